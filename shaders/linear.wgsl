@@ -1,0 +1,100 @@
+// Linear layer: y[rows, out] = act(x[rows, inp] · w[out, inp]ᵀ + b[out]).
+// Composed after activation.wgsl (the engine prepends it).
+// Tiled matrix product: a workgroup of 16×16 threads computes a 64×64 output tile, each thread a
+// 4×4 block, stepping through `inp` in slices of 16 that are staged in workgroup memory. Every
+// load and store is bounds-checked, so any shape works (tiles past the edge read zeros).
+
+struct LinearParams {
+    rows: u32,
+    inp: u32,
+    out: u32,
+    _pad: u32,
+}
+
+// Variants, set at pipeline creation: whether `b` is read, and which activation is fused
+// (0 none, 1 GELU, 2 SiLU).
+override HAS_BIAS: bool = true;
+override ACT: u32 = 0u;
+
+@group(0) @binding(0) var<storage, read> x: array<f32>;
+@group(0) @binding(1) var<storage, read> w: array<f32>;
+@group(0) @binding(2) var<storage, read> b: array<f32>;
+@group(0) @binding(3) var<storage, read_write> y: array<f32>;
+@group(0) @binding(4) var<uniform> p: LinearParams;
+
+const TILE_M: u32 = 64u;
+const TILE_N: u32 = 64u;
+const TILE_K: u32 = 16u;
+
+// Staged slices, k-major: xs[k * TILE_M + m], ws[k * TILE_N + n].
+var<workgroup> xs: array<f32, 1024>;
+var<workgroup> ws: array<f32, 1024>;
+
+@compute @workgroup_size(16, 16, 1)
+fn linear(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(local_invocation_id) lid: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+) {
+    let row0 = wg.y * TILE_M;
+    let col0 = wg.x * TILE_N;
+    var acc: array<f32, 16>;
+    for (var i = 0u; i < 16u; i++) {
+        acc[i] = 0.0;
+    }
+
+    for (var k0 = 0u; k0 < p.inp; k0 += TILE_K) {
+        // 256 threads stage 64×16 elements of x and of w each: 4 apiece, consecutive threads
+        // reading consecutive k.
+        for (var t = 0u; t < 4u; t++) {
+            let e = li + t * 256u;
+            let mn = e / TILE_K;
+            let kk = e % TILE_K;
+            let k = k0 + kk;
+            let r = row0 + mn;
+            var xv = 0.0;
+            if (r < p.rows && k < p.inp) {
+                xv = x[r * p.inp + k];
+            }
+            xs[kk * TILE_M + mn] = xv;
+            let c = col0 + mn;
+            var wv = 0.0;
+            if (c < p.out && k < p.inp) {
+                wv = w[c * p.inp + k];
+            }
+            ws[kk * TILE_N + mn] = wv;
+        }
+        workgroupBarrier();
+        for (var kk = 0u; kk < TILE_K; kk++) {
+            var a: array<f32, 4>;
+            var bv: array<f32, 4>;
+            for (var i = 0u; i < 4u; i++) {
+                a[i] = xs[kk * TILE_M + lid.y * 4u + i];
+                bv[i] = ws[kk * TILE_N + lid.x * 4u + i];
+            }
+            for (var i = 0u; i < 4u; i++) {
+                for (var j = 0u; j < 4u; j++) {
+                    acc[i * 4u + j] = fma(a[i], bv[j], acc[i * 4u + j]);
+                }
+            }
+        }
+        workgroupBarrier();
+    }
+
+    for (var i = 0u; i < 4u; i++) {
+        let r = row0 + lid.y * 4u + i;
+        if (r >= p.rows) {
+            break;
+        }
+        for (var j = 0u; j < 4u; j++) {
+            let c = col0 + lid.x * 4u + j;
+            if (c < p.out) {
+                var v = acc[i * 4u + j];
+                if (HAS_BIAS) {
+                    v += b[c];
+                }
+                y[r * p.out + c] = activate(v, ACT);
+            }
+        }
+    }
+}

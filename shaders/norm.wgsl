@@ -1,0 +1,81 @@
+// Layer norm over the last axis, one workgroup per row, with its two variants:
+//   affine:   y = (x - mean) / sqrt(var + eps) · gamma + beta      (gamma, beta optional)
+//   modulate: y = (x - mean) / sqrt(var + eps) · (1 + scale) + shift (adaLN; one shift/scale row
+//             per group of `rows_per_group` consecutive rows, e.g. all slots of one frame)
+// Mean and variance are two passes over the row (stable for large means).
+
+struct NormParams {
+    rows: u32,
+    dim: u32,
+    rows_per_group: u32,
+    eps: f32,
+}
+
+// 0: affine (gamma/beta read per HAS_GAMMA/HAS_BETA), 1: modulate (p0 = shift, p1 = scale).
+override MODE: u32 = 0u;
+override HAS_GAMMA: bool = false;
+override HAS_BETA: bool = false;
+
+@group(0) @binding(0) var<storage, read> x: array<f32>;
+@group(0) @binding(1) var<storage, read> p0: array<f32>;
+@group(0) @binding(2) var<storage, read> p1: array<f32>;
+@group(0) @binding(3) var<storage, read_write> y: array<f32>;
+@group(0) @binding(4) var<uniform> p: NormParams;
+
+const WG: u32 = 128u;
+var<workgroup> partial: array<f32, WG>;
+
+// Sum of `v` over the workgroup; every thread gets the total.
+fn workgroup_sum(lid: u32, v: f32) -> f32 {
+    partial[lid] = v;
+    workgroupBarrier();
+    for (var stride = WG / 2u; stride > 0u; stride /= 2u) {
+        if (lid < stride) {
+            partial[lid] += partial[lid + stride];
+        }
+        workgroupBarrier();
+    }
+    let total = partial[0];
+    workgroupBarrier();
+    return total;
+}
+
+@compute @workgroup_size(128, 1, 1)
+fn layer_norm(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_id) lid3: vec3<u32>,
+) {
+    let row = wg.y * nwg.x + wg.x;
+    if (row >= p.rows) {
+        return;
+    }
+    let lid = lid3.x;
+    let base = row * p.dim;
+    var s = 0.0;
+    for (var j = lid; j < p.dim; j += WG) {
+        s += x[base + j];
+    }
+    let mean = workgroup_sum(lid, s) / f32(p.dim);
+    var s2 = 0.0;
+    for (var j = lid; j < p.dim; j += WG) {
+        let d = x[base + j] - mean;
+        s2 += d * d;
+    }
+    let inv = inverseSqrt(workgroup_sum(lid, s2) / f32(p.dim) + p.eps);
+    let mrow = (row / max(p.rows_per_group, 1u)) * p.dim;
+    for (var j = lid; j < p.dim; j += WG) {
+        var v = (x[base + j] - mean) * inv;
+        if (MODE == 1u) {
+            v = v * (1.0 + p1[mrow + j]) + p0[mrow + j];
+        } else {
+            if (HAS_GAMMA) {
+                v *= p0[j];
+            }
+            if (HAS_BETA) {
+                v += p1[j];
+            }
+        }
+        y[base + j] = v;
+    }
+}

@@ -1,0 +1,563 @@
+//! The GPU backend: the op set of [`crate::Backend`] as hand-written WGSL compute kernels
+//! (`shaders/`) dispatched through wgpu.
+//!
+//! A [`GpuBackend`] owns or borrows a `wgpu::Device` and `Queue` ([`GpuBackend::headless`],
+//! [`GpuBackend::from_wgpu`]). Pipelines are compiled once per (kernel, entry point, override
+//! constants) and cached; tensor storage comes from a pool of power-of-two buffers that tensors
+//! return on drop; every op is recorded into one pending command encoder that is submitted only at
+//! sync points (a read-back, an upload that could reuse a buffer, [`Backend::sync`], or every
+//! [`MAX_PENDING_DISPATCHES`] dispatches to bound memory). Nothing is read back unless asked.
+
+mod ops;
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use wgpu::util::DeviceExt;
+
+use crate::error::{Error, Result};
+use crate::tensor::HostTensor;
+
+/// Dispatches recorded before the pending encoder is submitted on its own.
+pub const MAX_PENDING_DISPATCHES: usize = 512;
+
+/// Free pooled bytes kept for reuse; buffers returned beyond this are destroyed.
+const POOL_KEEP_BYTES: u64 = 1 << 30;
+
+/// Smallest buffer the pool hands out (also keeps zero-element tensors bindable).
+const MIN_BUFFER_BYTES: u64 = 256;
+
+/// Workgroups per dispatch axis allowed by every WebGPU device.
+pub(crate) const MAX_GROUPS_PER_AXIS: u32 = 65_535;
+
+/// The kernel families, one WGSL file each (plus shared snippets prepended to some).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub(crate) enum Kernel {
+    Linear,
+    Norm,
+    Softmax,
+    Attention,
+    Elementwise,
+    Embedding,
+    Rng,
+}
+
+const ACTIVATION_WGSL: &str = include_str!("../../../shaders/activation.wgsl");
+
+impl Kernel {
+    const ALL: [Kernel; 7] = [
+        Kernel::Linear,
+        Kernel::Norm,
+        Kernel::Softmax,
+        Kernel::Attention,
+        Kernel::Elementwise,
+        Kernel::Embedding,
+        Kernel::Rng,
+    ];
+
+    /// The shader files this kernel's module is made of, in order.
+    fn files(self) -> &'static [(&'static str, &'static str)] {
+        match self {
+            Kernel::Linear => &[
+                ("activation.wgsl", ACTIVATION_WGSL),
+                ("linear.wgsl", include_str!("../../../shaders/linear.wgsl")),
+            ],
+            Kernel::Norm => &[("norm.wgsl", include_str!("../../../shaders/norm.wgsl"))],
+            Kernel::Softmax => &[("softmax.wgsl", include_str!("../../../shaders/softmax.wgsl"))],
+            Kernel::Attention => &[("attention.wgsl", include_str!("../../../shaders/attention.wgsl"))],
+            Kernel::Elementwise => &[
+                ("activation.wgsl", ACTIVATION_WGSL),
+                ("elementwise.wgsl", include_str!("../../../shaders/elementwise.wgsl")),
+            ],
+            Kernel::Embedding => &[("embedding.wgsl", include_str!("../../../shaders/embedding.wgsl"))],
+            Kernel::Rng => &[("rng.wgsl", include_str!("../../../shaders/rng.wgsl"))],
+        }
+    }
+
+    fn source(self) -> String {
+        self.files().iter().map(|(_, src)| *src).collect::<Vec<_>>().join("\n")
+    }
+}
+
+/// Every WGSL module the engine compiles, as `(files it is made of, full source)`; the naga
+/// validation test checks each and that together they cover every file in `shaders/`.
+pub fn shader_modules() -> Vec<(Vec<&'static str>, String)> {
+    Kernel::ALL.iter().map(|k| (k.files().iter().map(|(name, _)| *name).collect(), k.source())).collect()
+}
+
+/// A pipeline variant: kernel, entry point and pipeline-overridable constants.
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
+pub(crate) struct PipelineKey {
+    pub kernel: Kernel,
+    pub entry: &'static str,
+    pub constants: Vec<(&'static str, u32)>,
+}
+
+struct CachedPipeline {
+    pipeline: wgpu::ComputePipeline,
+    layout: wgpu::BindGroupLayout,
+}
+
+/// Free buffers by size class (a power of two in bytes).
+#[derive(Default)]
+struct BufferPool {
+    free: HashMap<u64, Vec<wgpu::Buffer>>,
+    free_bytes: u64,
+}
+
+/// A pooled storage buffer; goes back to the pool when the last tensor using it is dropped.
+pub(crate) struct PooledBuffer {
+    buffer: Option<wgpu::Buffer>,
+    class: u64,
+    pool: Arc<Mutex<BufferPool>>,
+}
+
+impl PooledBuffer {
+    pub(crate) fn buffer(&self) -> &wgpu::Buffer {
+        self.buffer.as_ref().expect("present until drop")
+    }
+}
+
+impl Drop for PooledBuffer {
+    fn drop(&mut self) {
+        let Some(buffer) = self.buffer.take() else {
+            return;
+        };
+        let mut pool = lock(&self.pool);
+        if pool.free_bytes + self.class <= POOL_KEEP_BYTES {
+            pool.free_bytes += self.class;
+            pool.free.entry(self.class).or_default().push(buffer);
+        }
+    }
+}
+
+impl std::fmt::Debug for PooledBuffer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "PooledBuffer({} bytes)", self.class)
+    }
+}
+
+#[derive(Default)]
+struct Pending {
+    encoder: Option<wgpu::CommandEncoder>,
+    dispatches: usize,
+}
+
+struct Context {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    description: String,
+    modules: Mutex<HashMap<Kernel, wgpu::ShaderModule>>,
+    pipelines: Mutex<HashMap<PipelineKey, Arc<CachedPipeline>>>,
+    pool: Arc<Mutex<BufferPool>>,
+    pending: Mutex<Pending>,
+    /// Bound in place of an absent optional input (no bias, no mask).
+    dummy: wgpu::Buffer,
+}
+
+/// A tensor in GPU memory: a pooled buffer plus a shape. Cloning shares the buffer.
+#[derive(Clone, Debug)]
+pub struct GpuTensor {
+    shape: Vec<usize>,
+    buf: Arc<PooledBuffer>,
+}
+
+impl GpuTensor {
+    /// The shape.
+    pub fn shape(&self) -> &[usize] {
+        &self.shape
+    }
+
+    /// The underlying storage buffer (its size may exceed the tensor; elements start at 0), for
+    /// hosts that read the engine's results in their own passes.
+    pub fn buffer(&self) -> &wgpu::Buffer {
+        self.buf.buffer()
+    }
+}
+
+/// The GPU backend. Cheap to clone (shares the device, caches and pool).
+#[derive(Clone)]
+pub struct GpuBackend {
+    ctx: Arc<Context>,
+}
+
+impl std::fmt::Debug for GpuBackend {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "GpuBackend({})", self.ctx.description)
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    // A panic while holding one of these locks leaves plain data behind; keep going.
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+impl GpuBackend {
+    /// Features a device must have for the engine (none beyond WebGPU's core).
+    pub fn required_features() -> wgpu::Features {
+        wgpu::Features::empty()
+    }
+
+    /// Limits a device must meet for the engine: WebGPU's defaults (the kernels use at most 12.5 KiB
+    /// of workgroup memory, 256 invocations per workgroup and 6 bindings per pipeline). Larger
+    /// tensors need a larger `max_storage_buffer_binding_size` and `max_buffer_size`; hosts that
+    /// generate big batches should raise those two to what their adapter allows.
+    pub fn required_limits() -> wgpu::Limits {
+        wgpu::Limits::defaults()
+    }
+
+    /// Creates its own instance, adapter and device. `WGPU_BACKEND` (e.g. `vulkan`),
+    /// `WGPU_POWER_PREF` and `WGPU_ADAPTER_NAME` (a substring of the adapter's name) choose
+    /// among adapters. Storage-size limits are raised to the adapter's maxima.
+    pub fn headless() -> Result<Self> {
+        pollster::block_on(Self::headless_async())
+    }
+
+    async fn headless_async() -> Result<Self> {
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let adapter = match std::env::var("WGPU_ADAPTER_NAME") {
+            Ok(wanted) => {
+                let wanted = wanted.to_lowercase();
+                let adapters = instance.enumerate_adapters(wgpu::Backends::all()).await;
+                let names: Vec<String> = adapters.iter().map(|a| a.get_info().name).collect();
+                adapters
+                    .into_iter()
+                    .find(|a| a.get_info().name.to_lowercase().contains(&wanted))
+                    .ok_or_else(|| {
+                        Error::GpuUnavailable(format!(
+                            "WGPU_ADAPTER_NAME={wanted:?} matches none of the adapters {names:?}"
+                        ))
+                    })?
+            }
+            Err(_) => instance
+                .request_adapter(&wgpu::RequestAdapterOptions {
+                    power_preference: wgpu::PowerPreference::from_env().unwrap_or(wgpu::PowerPreference::HighPerformance),
+                    ..Default::default()
+                })
+                .await
+                .map_err(|e| {
+                    Error::GpuUnavailable(format!(
+                        "no adapter found ({e}); on Linux without a GPU install Mesa's lavapipe (package mesa-vulkan-drivers)"
+                    ))
+                })?,
+        };
+        let available = adapter.limits();
+        let mut limits = Self::required_limits();
+        if !limits.check_limits(&available) {
+            return Err(Error::GpuRequirements(format!(
+                "adapter {} does not meet {}",
+                adapter.get_info().name,
+                describe_limit_failures(&limits, &available)
+            )));
+        }
+        limits.max_storage_buffer_binding_size = available.max_storage_buffer_binding_size;
+        limits.max_buffer_size = available.max_buffer_size;
+        let (device, queue) = adapter
+            .request_device(&wgpu::DeviceDescriptor {
+                label: Some("duethoi"),
+                required_features: Self::required_features(),
+                required_limits: limits,
+                experimental_features: wgpu::ExperimentalFeatures::disabled(),
+                memory_hints: wgpu::MemoryHints::Performance,
+                trace: wgpu::Trace::Off,
+            })
+            .await
+            .map_err(|e| Error::GpuUnavailable(format!("could not create the device: {e}")))?;
+        let info = adapter.get_info();
+        let description = format!("{} ({:?}, {})", info.name, info.backend, info.driver);
+        Ok(Self::with_device(device, queue, description))
+    }
+
+    /// Borrows a host application's device and queue (the engine records and submits on that
+    /// queue). Fails with [`Error::GpuRequirements`] if the device lacks
+    /// [`Self::required_features`] or [`Self::required_limits`].
+    pub fn from_wgpu(device: wgpu::Device, queue: wgpu::Queue) -> Result<Self> {
+        let missing = Self::required_features() - device.features();
+        if !missing.is_empty() {
+            return Err(Error::GpuRequirements(format!("missing features {missing:?}")));
+        }
+        let required = Self::required_limits();
+        let have = device.limits();
+        if !required.check_limits(&have) {
+            return Err(Error::GpuRequirements(describe_limit_failures(&required, &have)));
+        }
+        Ok(Self::with_device(device, queue, "host device".to_string()))
+    }
+
+    fn with_device(device: wgpu::Device, queue: wgpu::Queue, description: String) -> Self {
+        let dummy = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("duethoi.unused-binding"),
+            size: MIN_BUFFER_BYTES,
+            usage: wgpu::BufferUsages::STORAGE,
+            mapped_at_creation: false,
+        });
+        GpuBackend {
+            ctx: Arc::new(Context {
+                device,
+                queue,
+                description,
+                modules: Mutex::new(HashMap::new()),
+                pipelines: Mutex::new(HashMap::new()),
+                pool: Arc::new(Mutex::new(BufferPool::default())),
+                pending: Mutex::new(Pending::default()),
+                dummy,
+            }),
+        }
+    }
+
+    /// The device the engine runs on.
+    pub fn device(&self) -> &wgpu::Device {
+        &self.ctx.device
+    }
+
+    /// The queue the engine submits to.
+    pub fn queue(&self) -> &wgpu::Queue {
+        &self.ctx.queue
+    }
+
+    /// Number of distinct pipelines compiled so far (each variant once).
+    pub fn cached_pipelines(&self) -> usize {
+        lock(&self.ctx.pipelines).len()
+    }
+
+    /// Submits the pending encoder, if any, without waiting.
+    fn flush(&self) {
+        submit_pending(&self.ctx.queue, &mut lock(&self.ctx.pending));
+    }
+
+    fn pipeline(&self, key: &PipelineKey) -> Arc<CachedPipeline> {
+        if let Some(p) = lock(&self.ctx.pipelines).get(key) {
+            return p.clone();
+        }
+        let module = lock(&self.ctx.modules)
+            .entry(key.kernel)
+            .or_insert_with(|| {
+                self.ctx.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                    label: Some(key.kernel.files().last().expect("one file").0),
+                    source: wgpu::ShaderSource::Wgsl(key.kernel.source().into()),
+                })
+            })
+            .clone();
+        let constants: Vec<(&str, f64)> = key.constants.iter().map(|&(n, v)| (n, f64::from(v))).collect();
+        let pipeline = self.ctx.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(key.entry),
+            layout: None,
+            module: &module,
+            entry_point: Some(key.entry),
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants: &constants,
+                zero_initialize_workgroup_memory: false,
+            },
+            cache: None,
+        });
+        let layout = pipeline.get_bind_group_layout(0);
+        let cached = Arc::new(CachedPipeline { pipeline, layout });
+        lock(&self.ctx.pipelines).insert(key.clone(), cached.clone());
+        cached
+    }
+
+    /// A buffer of at least `bytes` from the pool.
+    fn alloc(&self, bytes: u64) -> Result<Arc<PooledBuffer>> {
+        let class = bytes.max(MIN_BUFFER_BYTES).next_power_of_two();
+        let limits = self.ctx.device.limits();
+        let max = limits.max_buffer_size.min(u64::from(limits.max_storage_buffer_binding_size));
+        if bytes > max {
+            return Err(Error::Gpu(format!(
+                "a tensor of {bytes} bytes exceeds the device's storage buffer limit of {max} bytes"
+            )));
+        }
+        // Round to the class but stay within the limit (the top class may not be a power of two).
+        let size = class.min(max.max(MIN_BUFFER_BYTES));
+        let reused = {
+            let mut pool = lock(&self.ctx.pool);
+            let found = pool.free.get_mut(&class).and_then(Vec::pop);
+            if found.is_some() {
+                pool.free_bytes -= class;
+            }
+            found
+        };
+        let buffer = reused.unwrap_or_else(|| {
+            self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("duethoi.tensor"),
+                size,
+                usage: wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::COPY_SRC
+                    | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            })
+        });
+        Ok(Arc::new(PooledBuffer { buffer: Some(buffer), class, pool: self.ctx.pool.clone() }))
+    }
+
+    /// An uninitialised output tensor of `shape`.
+    pub(crate) fn empty(&self, shape: &[usize]) -> Result<GpuTensor> {
+        let bytes = (crate::tensor::numel(shape) * 4) as u64;
+        Ok(GpuTensor { shape: shape.to_vec(), buf: self.alloc(bytes)? })
+    }
+
+    /// Records one dispatch of `key` with `inputs` bound at 0.., `params` as a uniform after them.
+    pub(crate) fn dispatch(
+        &self,
+        key: &PipelineKey,
+        inputs: &[&wgpu::Buffer],
+        params: &[u8],
+        groups: [u32; 3],
+    ) {
+        if groups.contains(&0) {
+            return;
+        }
+        let cached = self.pipeline(key);
+        let uniform = self.ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("duethoi.params"),
+            contents: params,
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let mut entries: Vec<wgpu::BindGroupEntry> = inputs
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
+            .collect();
+        entries.push(wgpu::BindGroupEntry {
+            binding: inputs.len() as u32,
+            resource: uniform.as_entire_binding(),
+        });
+        let bind_group = self.ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(key.entry),
+            layout: &cached.layout,
+            entries: &entries,
+        });
+        {
+            let mut pending = lock(&self.ctx.pending);
+            let device = &self.ctx.device;
+            let encoder = pending.encoder.get_or_insert_with(|| {
+                device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("duethoi") })
+            });
+            {
+                let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: Some(key.entry),
+                    timestamp_writes: None,
+                });
+                pass.set_pipeline(&cached.pipeline);
+                pass.set_bind_group(0, &bind_group, &[]);
+                pass.dispatch_workgroups(groups[0], groups[1], groups[2]);
+            }
+            pending.dispatches += 1;
+            if pending.dispatches >= MAX_PENDING_DISPATCHES {
+                submit_pending(&self.ctx.queue, &mut pending);
+            }
+        }
+    }
+
+    /// The buffer bound in place of an absent optional input.
+    pub(crate) fn unused_binding(&self) -> &wgpu::Buffer {
+        &self.ctx.dummy
+    }
+
+    pub(crate) fn upload_host(&self, t: &HostTensor) -> Result<GpuTensor> {
+        // A pooled buffer may still be read by recorded, unsubmitted work, and `write_buffer` lands
+        // before the next submission. So, with the pending encoder locked (no other thread can
+        // record in between), submit it first, then take the buffer and write.
+        let mut pending = lock(&self.ctx.pending);
+        submit_pending(&self.ctx.queue, &mut pending);
+        let out = self.empty(t.shape())?;
+        if t.numel() > 0 {
+            self.ctx.queue.write_buffer(out.buffer(), 0, bytemuck::cast_slice(t.data()));
+        }
+        drop(pending);
+        Ok(out)
+    }
+
+    pub(crate) fn download(&self, t: &GpuTensor) -> Result<HostTensor> {
+        let n = t.shape.iter().product::<usize>();
+        if n == 0 {
+            return HostTensor::new(&t.shape, Vec::new());
+        }
+        let bytes = (n * 4) as u64;
+        let staging = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("duethoi.readback"),
+            size: bytes,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        {
+            // Record the copy behind the pending work and submit while holding the lock, so
+            // submissions keep the order in which work was recorded.
+            let mut pending = lock(&self.ctx.pending);
+            let device = &self.ctx.device;
+            pending
+                .encoder
+                .get_or_insert_with(|| {
+                    device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("duethoi") })
+                })
+                .copy_buffer_to_buffer(t.buffer(), 0, &staging, 0, bytes);
+            submit_pending(&self.ctx.queue, &mut pending);
+        }
+        let (tx, rx) = std::sync::mpsc::channel();
+        staging.slice(..).map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.wait()?;
+        rx.recv()
+            .map_err(|_| Error::Gpu("read-back callback never ran".into()))?
+            .map_err(|e| Error::Gpu(format!("mapping the read-back buffer failed: {e}")))?;
+        let data: Vec<f32> = {
+            let view = staging
+                .slice(..)
+                .get_mapped_range()
+                .map_err(|e| Error::Gpu(format!("reading the mapped read-back buffer failed: {e}")))?;
+            bytemuck::cast_slice::<u8, f32>(&view).to_vec()
+        };
+        staging.unmap();
+        HostTensor::new(&t.shape, data)
+    }
+
+    fn wait(&self) -> Result<()> {
+        self.ctx
+            .device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map(|_| ())
+            .map_err(|e| Error::Gpu(format!("waiting for the device failed: {e}")))
+    }
+
+    pub(crate) fn submit_and_wait(&self) -> Result<()> {
+        self.flush();
+        self.wait()
+    }
+
+    pub(crate) fn description(&self) -> &str {
+        &self.ctx.description
+    }
+
+    pub(crate) fn view(&self, t: &GpuTensor, shape: &[usize]) -> GpuTensor {
+        GpuTensor { shape: shape.to_vec(), buf: t.buf.clone() }
+    }
+}
+
+/// Submits the pending encoder. Callers hold the pending lock, which makes the queue's order the
+/// order in which work was recorded; pooled-buffer reuse relies on that.
+fn submit_pending(queue: &wgpu::Queue, pending: &mut Pending) {
+    pending.dispatches = 0;
+    if let Some(encoder) = pending.encoder.take() {
+        queue.submit([encoder.finish()]);
+    }
+}
+
+fn describe_limit_failures(required: &wgpu::Limits, have: &wgpu::Limits) -> String {
+    let mut failures = Vec::new();
+    required.check_limits_with_fail_fn(have, false, |name, want, got| {
+        failures.push(format!("{name}: needs {want}, device has {got}"));
+    });
+    failures.join("; ")
+}
+
+/// A 1-D grid of `threads` threads in workgroups of `per_group`, folded onto two axes when one
+/// would exceed the per-axis limit (kernels recover the flat index from `num_workgroups`).
+pub(crate) fn grid_1d(threads: usize, per_group: u32) -> Result<[u32; 3]> {
+    let groups = threads.div_ceil(per_group as usize);
+    let x = groups.min(MAX_GROUPS_PER_AXIS as usize);
+    let y = if x == 0 { 0 } else { groups.div_ceil(x) };
+    if y > MAX_GROUPS_PER_AXIS as usize {
+        return Err(Error::invalid("GPU dispatch", format!("{threads} threads exceed the dispatch limit")));
+    }
+    Ok([x as u32, y as u32, 1])
+}

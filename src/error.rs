@@ -1,0 +1,61 @@
+//! The engine's one error type. Every fallible public function returns [`Result`]; each variant
+//! carries the context a user needs to fix the input (which file, which tensor, which shape).
+
+use std::path::PathBuf;
+
+/// Result alias used across the engine.
+pub type Result<T> = std::result::Result<T, Error>;
+
+/// Everything that can go wrong in the engine, by cause.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// Tensor shapes that do not fit the operation (op name, what was expected, what was given).
+    #[error("{op}: {message}")]
+    Shape { op: &'static str, message: String },
+
+    /// An argument outside its valid range (for example 0 attention heads, a dim that heads do not divide).
+    #[error("{what}: {message}")]
+    InvalidArgument { what: &'static str, message: String },
+
+    /// A file could not be read or written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+
+    /// A weight file that is not valid safetensors (truncated, corrupt header, bad offsets).
+    #[error("{}: not a valid safetensors file: {message}", path.display())]
+    WeightFormat { path: PathBuf, message: String },
+
+    /// A weight file whose tensors do not match what the model expects; lists every problem at once.
+    #[error("{}: the weights do not match the model:\n{}", path.display(), problems.join("\n"))]
+    WeightMismatch { path: PathBuf, problems: Vec<String> },
+
+    /// A weight file whose embedded config is missing or malformed.
+    #[error("{}: config: {message}", path.display())]
+    Config { path: PathBuf, message: String },
+
+    /// No GPU adapter could be found or the device could not be created.
+    #[error("GPU unavailable: {0}")]
+    GpuUnavailable(String),
+
+    /// A GPU device that lacks a feature or limit the engine needs (for `from_wgpu`).
+    #[error("GPU device does not meet the engine's requirements: {0}")]
+    GpuRequirements(String),
+
+    /// A GPU operation failed at run time (mapping a buffer, a lost device).
+    #[error("GPU error: {0}")]
+    Gpu(String),
+}
+
+impl Error {
+    pub(crate) fn shape(op: &'static str, message: impl Into<String>) -> Self {
+        Error::Shape { op, message: message.into() }
+    }
+
+    pub(crate) fn invalid(what: &'static str, message: impl Into<String>) -> Self {
+        Error::InvalidArgument { what, message: message.into() }
+    }
+}

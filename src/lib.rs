@@ -1,0 +1,17 @@
+//! duethoi: bimanual hand–object motion from a language instruction and an object (DuetHOI), on
+//! hand-written WGSL compute shaders through wgpu, with a CPU reference path.
+//!
+//! The engine core: [`HostTensor`], the op interface [`Backend`] with its two implementations
+//! [`CpuBackend`] and [`GpuBackend`], the counter-based RNG [`rng`], and weight loading
+//! ([`weights`]). Model code is written once against [`Backend`].
+
+pub mod backend;
+pub mod error;
+pub mod rng;
+pub mod tensor;
+
+pub use backend::cpu::{CpuBackend, CpuTensor};
+pub use backend::gpu::{GpuBackend, GpuTensor};
+pub use backend::{Activation, AttentionAxis, Backend, BinaryOp};
+pub use error::{Error, Result};
+pub use tensor::HostTensor;

@@ -1,0 +1,71 @@
+//! Shared test setup: the GPU backend (or a loud skip outside CI), seeded random tensors, and the
+//! closeness check every parity test uses.
+#![allow(dead_code)]
+
+use std::sync::OnceLock;
+
+use duethoi::{GpuBackend, HostTensor};
+
+/// The GPU backend for tests. In CI (`CI` set) a missing adapter fails the test; elsewhere the
+/// test is skipped with a message on stderr.
+pub fn gpu() -> Option<&'static GpuBackend> {
+    static GPU: OnceLock<Option<GpuBackend>> = OnceLock::new();
+    GPU.get_or_init(|| match GpuBackend::headless() {
+        Ok(g) => {
+            eprintln!("GPU tests run on {g:?}");
+            Some(g)
+        }
+        Err(e) if std::env::var_os("CI").is_some() => {
+            panic!("CI must run the GPU tests, but no GPU backend could be created: {e}")
+        }
+        Err(e) => {
+            eprintln!("\n*** SKIPPING GPU TESTS: {e} ***\n*** (install mesa-vulkan-drivers; in CI this fails) ***\n");
+            None
+        }
+    })
+    .as_ref()
+}
+
+/// Uniform values in `[-scale, scale)` from the engine's counter-based RNG.
+pub fn rand_tensor(shape: &[usize], seed: u64, scale: f32) -> HostTensor {
+    let n: usize = shape.iter().product();
+    let data = (0..n as u64).map(|i| (duethoi::rng::uniform(seed, 0, i) * 2.0 - 1.0) * scale).collect();
+    HostTensor::new(shape, data).unwrap()
+}
+
+/// A 0/1 mask of `shape` where each element is 0 with probability `p_masked`.
+pub fn rand_mask(shape: &[usize], seed: u64, p_masked: f32) -> HostTensor {
+    let n: usize = shape.iter().product();
+    let data =
+        (0..n as u64).map(|i| if duethoi::rng::uniform(seed, 1, i) < p_masked { 0.0 } else { 1.0 }).collect();
+    HostTensor::new(shape, data).unwrap()
+}
+
+/// A size in `[lo, hi]` drawn from `seed`.
+pub fn rand_size(seed: u64, lo: usize, hi: usize) -> usize {
+    lo + (duethoi::rng::uniform(seed, 2, 0) * (hi - lo + 1) as f32) as usize
+}
+
+/// Asserts `|got - want| <= atol + rtol·|want|` elementwise (NaN only where `want` has NaN).
+pub fn assert_close(what: &str, got: &HostTensor, want: &HostTensor, atol: f32, rtol: f32) {
+    assert_eq!(got.shape(), want.shape(), "{what}: shapes differ");
+    let mut worst = (0.0f32, 0usize);
+    for (i, (&g, &w)) in got.data().iter().zip(want.data()).enumerate() {
+        if w.is_nan() || g.is_nan() {
+            assert!(w.is_nan() && g.is_nan(), "{what}: element {i}: got {g}, want {w}");
+            continue;
+        }
+        let excess = (g - w).abs() - (atol + rtol * w.abs());
+        if excess > worst.0 {
+            worst = (excess, i);
+        }
+    }
+    let i = worst.1;
+    assert!(
+        worst.0 <= 0.0,
+        "{what}: element {i} of {:?}: got {}, want {} (atol {atol}, rtol {rtol})",
+        want.shape(),
+        got.data()[i],
+        want.data()[i]
+    );
+}
