@@ -1,0 +1,125 @@
+//! The GPU backend as an engine: an adapter must exist in CI, pipelines compile once per variant,
+//! a host's own device can be shared, the backend is safe to use from several threads, and bad
+//! calls give errors.
+
+mod common;
+
+use common::{assert_close, gpu, rand_tensor};
+use duethoi::{Activation, AttentionAxis, Backend, CpuBackend, Error, GpuBackend, HostTensor};
+
+#[test]
+fn gpu_adapter_is_found_in_ci() {
+    match GpuBackend::headless() {
+        Ok(g) => eprintln!("GPU adapter: {}", g.name()),
+        Err(e) if std::env::var_os("CI").is_some() => panic!("CI has no GPU adapter: {e}"),
+        Err(e) => eprintln!("\n*** NO GPU ADAPTER ({e}); GPU tests skip outside CI ***\n"),
+    }
+}
+
+#[test]
+fn pipelines_are_compiled_once_per_variant() {
+    let Some(_) = gpu() else { return };
+    // A backend of its own, so other tests' pipelines do not count.
+    let g = GpuBackend::headless().unwrap();
+    let x = g.upload(&rand_tensor(&[9, 16], 1, 1.0)).unwrap();
+    let w = g.upload(&rand_tensor(&[4, 16], 2, 1.0)).unwrap();
+    for _ in 0..5 {
+        g.linear(&x, &w, None, Activation::None).unwrap();
+        g.gelu(&x).unwrap();
+    }
+    assert_eq!(g.cached_pipelines(), 2);
+    g.linear(&x, &w, None, Activation::Silu).unwrap();
+    assert_eq!(g.cached_pipelines(), 3);
+    g.sync().unwrap();
+}
+
+#[test]
+fn a_host_device_can_be_shared() {
+    let Some(_) = gpu() else { return };
+    // What an embedding application does: its own instance, adapter and device, with the
+    // engine's published requirements.
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    let adapter =
+        pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions::default())).unwrap();
+    let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+        required_features: GpuBackend::required_features(),
+        required_limits: GpuBackend::required_limits(),
+        ..Default::default()
+    }))
+    .unwrap();
+    let g = GpuBackend::from_wgpu(device.clone(), queue.clone()).unwrap();
+    let x = rand_tensor(&[5, 8], 3, 1.0);
+    let y = g.to_host(&g.softmax(&g.upload(&x).unwrap()).unwrap()).unwrap();
+    let c = CpuBackend::new();
+    let want = c.to_host(&c.softmax(&c.upload(&x).unwrap()).unwrap()).unwrap();
+    assert_close("softmax on a host device", &y, &want, 1e-6, 1e-5);
+
+    // A device below the engine's limits is refused with the reason.
+    let (small, small_queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+        required_limits: wgpu::Limits {
+            max_compute_workgroup_storage_size: 4096,
+            ..wgpu::Limits::downlevel_defaults()
+        },
+        ..Default::default()
+    }))
+    .unwrap();
+    match GpuBackend::from_wgpu(small, small_queue) {
+        Err(Error::GpuRequirements(msg)) => {
+            assert!(msg.contains("max_compute_workgroup_storage_size"), "{msg}")
+        }
+        other => panic!("expected a requirements error, got {other:?}"),
+    }
+}
+
+#[test]
+fn many_threads_share_one_backend() {
+    // Uploads, ops, drops (buffers back to the pool) and read-backs interleave across threads;
+    // every thread must still see its own results.
+    let Some(g) = gpu() else { return };
+    let c = CpuBackend::new();
+    std::thread::scope(|s| {
+        for t in 0..4u64 {
+            let c = &c;
+            s.spawn(move || {
+                for i in 0..20u64 {
+                    let x = rand_tensor(&[3, 5, 2, 8], t * 100 + i, 1.0);
+                    let w = rand_tensor(&[8, 8], t * 100 + i + 50, 0.4);
+                    let run = |b: &dyn Fn(&HostTensor, &HostTensor) -> HostTensor| b(&x, &w);
+                    let on_gpu = run(&|x, w| {
+                        let (x, w) = (g.upload(x).unwrap(), g.upload(w).unwrap());
+                        let h = g.linear(&x, &w, None, Activation::Gelu).unwrap();
+                        drop(x);
+                        let a = g.attention(&h, &h, &h, 2, AttentionAxis::Temporal, None).unwrap();
+                        g.to_host(&g.layer_norm(&a, None, None, 1e-5).unwrap()).unwrap()
+                    });
+                    let on_cpu = run(&|x, w| {
+                        let (x, w) = (c.upload(x).unwrap(), c.upload(w).unwrap());
+                        let h = c.linear(&x, &w, None, Activation::Gelu).unwrap();
+                        let a = c.attention(&h, &h, &h, 2, AttentionAxis::Temporal, None).unwrap();
+                        c.to_host(&c.layer_norm(&a, None, None, 1e-5).unwrap()).unwrap()
+                    });
+                    assert_close(&format!("thread {t} iteration {i}"), &on_gpu, &on_cpu, 1e-4, 1e-4);
+                }
+            });
+        }
+    });
+}
+
+#[test]
+fn gpu_ops_reject_bad_shapes_and_limits_with_errors() {
+    let Some(g) = gpu() else { return };
+    let t = |s: &[usize]| g.upload(&HostTensor::zeros(s)).unwrap();
+    assert!(matches!(g.linear(&t(&[3, 4]), &t(&[5, 3]), None, Activation::None), Err(Error::Shape { .. })));
+    assert!(matches!(g.modulate(&t(&[2, 3, 4]), &t(&[3, 4]), &t(&[3, 4])), Err(Error::Shape { .. })));
+    let big = t(&[1, 2, 3, 258]);
+    match g.attention(&big, &big, &big, 1, AttentionAxis::Slot, None) {
+        Err(Error::InvalidArgument { message, .. }) => assert!(message.contains("128"), "{message}"),
+        other => panic!("head dim 258 must be refused, got {other:?}"),
+    }
+    // Zero-sized tensors pass through every op without a dispatch.
+    let empty = t(&[0, 16]);
+    let w = t(&[4, 16]);
+    assert_eq!(g.to_host(&g.linear(&empty, &w, None, Activation::None).unwrap()).unwrap().shape(), &[0, 4]);
+    assert_eq!(g.to_host(&g.softmax(&empty).unwrap()).unwrap().numel(), 0);
+    assert_eq!(g.to_host(&g.gelu(&t(&[0])).unwrap()).unwrap().numel(), 0);
+}

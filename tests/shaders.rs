@@ -1,0 +1,40 @@
+//! Every WGSL module the engine compiles passes naga's parser and validator, and together the
+//! modules use every file in `shaders/` (so no kernel escapes validation).
+
+use std::collections::BTreeSet;
+
+#[test]
+fn every_shader_module_parses_and_validates_with_naga() {
+    let mut covered = BTreeSet::new();
+    for (files, source) in duethoi::backend::gpu::shader_modules() {
+        let module = naga::front::wgsl::parse_str(&source)
+            .unwrap_or_else(|e| panic!("{files:?} does not parse:\n{}", e.emit_to_string(&source)));
+        naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty())
+            .validate(&module)
+            .unwrap_or_else(|e| panic!("{files:?} does not validate:\n{}", e.emit_to_string(&source)));
+        assert!(!module.entry_points.is_empty(), "{files:?} has no entry point");
+        covered.extend(files);
+    }
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/shaders");
+    let on_disk: BTreeSet<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .filter(|n| n.ends_with(".wgsl"))
+        .collect();
+    let covered: BTreeSet<String> = covered.into_iter().map(String::from).collect();
+    assert_eq!(on_disk, covered, "shaders/ files and the engine's modules differ");
+}
+
+#[test]
+fn naga_rejects_a_broken_kernel() {
+    // The check above must be able to fail: a module with a type error does not validate.
+    let bad = "@group(0) @binding(0) var<storage, read_write> y: array<f32>;\n\
+               @compute @workgroup_size(1) fn main() { y[0] = 1u; }";
+    let parsed = naga::front::wgsl::parse_str(bad);
+    let validated = parsed.map(|m| {
+        naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty())
+            .validate(&m)
+            .is_ok()
+    });
+    assert!(!matches!(validated, Ok(true)));
+}
