@@ -7,11 +7,14 @@
 
 pub mod backend;
 pub mod error;
+pub mod nn;
 pub mod rng;
 pub mod tensor;
+pub mod weights;
 
 pub use backend::cpu::{CpuBackend, CpuTensor};
 pub use backend::gpu::{GpuBackend, GpuTensor};
 pub use backend::{Activation, AttentionAxis, Backend, BinaryOp};
 pub use error::{Error, Result};
 pub use tensor::HostTensor;
+pub use weights::{save_weights, StoreDtype, WeightFile, WeightLoader};

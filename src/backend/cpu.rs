@@ -265,49 +265,56 @@ impl Backend for CpuBackend {
         let l =
             check_attention(&q.shape, &k.shape, &v.shape, heads, axis, key_mask.map(|m| m.shape.as_slice()))?;
         let dim = l.heads * l.head_dim;
-        let scale = 1.0 / (l.head_dim as f32).sqrt();
-        let per_task: Vec<Vec<f32>> = (0..l.sequences * l.heads)
+        let hd = l.head_dim;
+        let scale = 1.0 / (hd as f32).sqrt();
+        // One task per sequence, all heads: gather the valid keys' K and V rows of a head into
+        // contiguous buffers, then per query a small mat-vec for the scores, a softmax, and a
+        // weighted sum of V rows.
+        let per_seq: Vec<Vec<f32>> = (0..l.sequences)
             .into_par_iter()
-            .map(|task| {
-                let (seq, head) = (task / l.heads, task % l.heads);
-                fn row<'t>(t: &'t CpuTensor, base: usize, len: usize) -> &'t [f32] {
-                    &t.data[base..base + len]
-                }
-                let base = |pos: usize| l.token(seq, pos) * dim + head * l.head_dim;
-                let at = |t, pos| row(t, base(pos), l.head_dim);
+            .map(|seq| {
                 let valid: Vec<usize> =
                     (0..l.len).filter(|&p| key_mask.is_none_or(|m| m.data[l.token(seq, p)] != 0.0)).collect();
-                let mut out = vec![0.0f32; l.len * l.head_dim];
+                let mut out = vec![0.0f32; l.len * dim];
+                if valid.is_empty() {
+                    return out;
+                }
+                let mut keys = vec![0.0f32; valid.len() * hd];
+                let mut values = vec![0.0f32; valid.len() * hd];
                 let mut scores = vec![0.0f32; valid.len()];
-                for qp in 0..l.len {
-                    if valid.is_empty() {
-                        continue;
+                for head in 0..l.heads {
+                    for (j, &p) in valid.iter().enumerate() {
+                        let base = l.token(seq, p) * dim + head * hd;
+                        keys[j * hd..(j + 1) * hd].copy_from_slice(&k.data[base..base + hd]);
+                        values[j * hd..(j + 1) * hd].copy_from_slice(&v.data[base..base + hd]);
                     }
-                    let qv = at(q, qp);
-                    for (s, &kp) in scores.iter_mut().zip(&valid) {
-                        *s = qv.iter().zip(at(k, kp)).map(|(a, b)| a * b).sum::<f32>() * scale;
-                    }
-                    let max = scores.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-                    let mut denom = 0.0f32;
-                    for s in scores.iter_mut() {
-                        *s = (*s - max).exp();
-                        denom += *s;
-                    }
-                    let o = &mut out[qp * l.head_dim..(qp + 1) * l.head_dim];
-                    for (s, &kp) in scores.iter().zip(&valid) {
-                        let w = s / denom;
-                        o.iter_mut().zip(at(v, kp)).for_each(|(o, v)| *o += w * v);
+                    for qp in 0..l.len {
+                        let qbase = l.token(seq, qp) * dim + head * hd;
+                        let qv = &q.data[qbase..qbase + hd];
+                        for (s, krow) in scores.iter_mut().zip(keys.chunks_exact(hd)) {
+                            *s = dot(qv, krow) * scale;
+                        }
+                        let max = scores.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                        let mut denom = 0.0f32;
+                        for s in scores.iter_mut() {
+                            *s = (*s - max).exp();
+                            denom += *s;
+                        }
+                        let o = &mut out[qp * dim + head * hd..qp * dim + (head + 1) * hd];
+                        for (s, vrow) in scores.iter().zip(values.chunks_exact(hd)) {
+                            let w = s / denom;
+                            o.iter_mut().zip(vrow).for_each(|(o, v)| *o += w * v);
+                        }
                     }
                 }
                 out
             })
             .collect();
         let mut out = vec![0.0f32; q.data.len()];
-        for (task, vals) in per_task.iter().enumerate() {
-            let (seq, head) = (task / l.heads, task % l.heads);
+        for (seq, vals) in per_seq.iter().enumerate() {
             for pos in 0..l.len {
-                let base = l.token(seq, pos) * dim + head * l.head_dim;
-                out[base..base + l.head_dim].copy_from_slice(&vals[pos * l.head_dim..(pos + 1) * l.head_dim]);
+                let base = l.token(seq, pos) * dim;
+                out[base..base + dim].copy_from_slice(&vals[pos * dim..(pos + 1) * dim]);
             }
         }
         Ok(CpuTensor::new(q.shape.clone(), out))
@@ -410,6 +417,20 @@ impl Backend for CpuBackend {
         let data = (0..n as u64).into_par_iter().map(|i| crate::rng::normal(seed, stream, i)).collect();
         Ok(CpuTensor::new(shape.to_vec(), data))
     }
+}
+
+/// Dot product with eight independent partial sums, so the compiler can keep them in one SIMD
+/// register (a single running sum would serialise on float addition order).
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
+    for (x, y) in ca.zip(cb) {
+        for i in 0..8 {
+            acc[i] += x[i] * y[i];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
 }
 
 /// Frequency `max_period^(-j/half)` of column `j` of a sinusoidal embedding (in `f32`, as the

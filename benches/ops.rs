@@ -1,0 +1,197 @@
+//! Kernel and block benchmarks on both backends: `cargo bench --bench ops`.
+//!
+//! Prints, per case and backend, the median wall time of one call (GPU: recorded, submitted and
+//! waited for, no read-back) and the GFLOP/s it implies. Shapes are the models': linear at the
+//! DualFormer token count (32 sequences · 64 frames · 5 slots = 10240 tokens, d = 128 → 384 for a
+//! fused qkv) and at the paper config's width (64 × 512 → 512), slot and temporal attention on
+//! the same grid, and one DualFormer block (slot attention + temporal attention + MLP with adaLN,
+//! d = 128, 4 heads, 64 frames, 5 slots, batch 32).
+//!
+//! Where PyTorch is importable, `benches/torch_ops.py` times the same cases on the CPU in the same
+//! run and the ratio torch-time / engine-time is printed (above 1: the engine is faster).
+//! Options (environment): `DUETHOI_BENCH_SECONDS` (time budget per case, default 2),
+//! `DUETHOI_BENCH_TORCH=0` skips the PyTorch run, `DUETHOI_BENCH_GPU=0` the GPU backend.
+
+use std::collections::HashMap;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use duethoi::nn::{DualBlock, RandomParams};
+use duethoi::{Activation, AttentionAxis, Backend, CpuBackend, GpuBackend, HostTensor};
+
+/// One benchmark case: a name, its floating-point operation count, and how to run it.
+struct Case {
+    name: &'static str,
+    flops: f64,
+    kind: Kind,
+}
+
+enum Kind {
+    Linear { rows: usize, inp: usize, out: usize },
+    Attention { shape: [usize; 4], heads: usize, axis: AttentionAxis },
+    Block { batch: usize, frames: usize, slots: usize, dim: usize, heads: usize },
+}
+
+fn cases() -> Vec<Case> {
+    let lin = |name, rows: usize, inp: usize, out: usize| Case {
+        name,
+        flops: 2.0 * (rows * inp * out) as f64,
+        kind: Kind::Linear { rows, inp, out },
+    };
+    let (b, n, s, d, h) = (32, 64, 5, 128, 4);
+    let att = |name, axis, len: usize| Case {
+        name,
+        // QKᵀ and AV: 2·len·dim multiply-adds per token each.
+        flops: 4.0 * (b * n * s * len * d) as f64,
+        kind: Kind::Attention { shape: [b, n, s, d], heads: h, axis },
+    };
+    vec![
+        lin("linear 10240x128 . 128x384", 10240, 128, 384),
+        lin("linear 64x512 . 512x512", 64, 512, 512),
+        att("attention slot [32,64,5,128] h4", AttentionAxis::Slot, s),
+        att("attention temporal [32,64,5,128] h4", AttentionAxis::Temporal, n),
+        Case {
+            name: "dualformer block d128 n64 s5 b32",
+            flops: block_flops(b, n, s, d),
+            kind: Kind::Block { batch: b, frames: n, slots: s, dim: d, heads: h },
+        },
+    ]
+}
+
+/// FLOPs of one DualBlock: adaLN projection, two attentions (qkv, products, output projection)
+/// and the ×4 MLP. Elementwise work is not counted.
+fn block_flops(b: usize, n: usize, s: usize, d: usize) -> f64 {
+    let tokens = (b * n * s) as f64;
+    let d = d as f64;
+    let ada = 2.0 * (b * n) as f64 * d * 9.0 * d;
+    let proj = 2.0 * (2.0 * tokens * d * 3.0 * d + 2.0 * tokens * d * d);
+    let products = 4.0 * tokens * d * (s as f64) + 4.0 * tokens * d * (n as f64);
+    let mlp = 2.0 * 2.0 * tokens * d * 4.0 * d;
+    ada + proj + products + mlp
+}
+
+fn budget() -> Duration {
+    let secs: f64 = std::env::var("DUETHOI_BENCH_SECONDS").ok().and_then(|s| s.parse().ok()).unwrap_or(2.0);
+    Duration::from_secs_f64(secs)
+}
+
+/// Median seconds of `f` over as many runs as fit the budget (at least 3, after one warm-up).
+fn time(mut f: impl FnMut()) -> f64 {
+    f();
+    let start = Instant::now();
+    let mut samples = Vec::new();
+    while samples.len() < 3 || (start.elapsed() < budget() && samples.len() < 200) {
+        let t = Instant::now();
+        f();
+        samples.push(t.elapsed().as_secs_f64());
+    }
+    samples.sort_by(f64::total_cmp);
+    samples[samples.len() / 2]
+}
+
+fn rand(shape: &[usize], seed: u64) -> HostTensor {
+    let n: usize = shape.iter().product();
+    HostTensor::new(shape, (0..n as u64).map(|i| duethoi::rng::uniform(seed, 0, i) - 0.5).collect()).unwrap()
+}
+
+fn run_case<B: Backend>(b: &B, case: &Case) -> f64 {
+    match case.kind {
+        Kind::Linear { rows, inp, out } => {
+            let x = b.upload(&rand(&[rows, inp], 1)).unwrap();
+            let w = b.upload(&rand(&[out, inp], 2)).unwrap();
+            let bias = b.upload(&rand(&[out], 3)).unwrap();
+            time(|| {
+                b.linear(&x, &w, Some(&bias), Activation::None).unwrap();
+                b.sync().unwrap();
+            })
+        }
+        Kind::Attention { shape, heads, axis } => {
+            let q = b.upload(&rand(&shape, 4)).unwrap();
+            let k = b.upload(&rand(&shape, 5)).unwrap();
+            let v = b.upload(&rand(&shape, 6)).unwrap();
+            time(|| {
+                b.attention(&q, &k, &v, heads, axis, None).unwrap();
+                b.sync().unwrap();
+            })
+        }
+        Kind::Block { batch, frames, slots, dim, heads } => {
+            let block = DualBlock::load(b, &mut RandomParams::new(7), "block", dim, heads, 4, false).unwrap();
+            let x = b.upload(&rand(&[batch, frames, slots, dim], 8)).unwrap();
+            let c = b.upload(&rand(&[batch, frames, dim], 9)).unwrap();
+            time(|| {
+                block.forward(b, &x, &c, None).unwrap();
+                b.sync().unwrap();
+            })
+        }
+    }
+}
+
+/// Seconds per case from the PyTorch twin of this bench, if torch is importable.
+fn torch_times() -> HashMap<String, f64> {
+    if std::env::var("DUETHOI_BENCH_TORCH").as_deref() == Ok("0") {
+        return HashMap::new();
+    }
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/benches/torch_ops.py");
+    let out =
+        Command::new("python3").arg(script).arg("--seconds").arg(budget().as_secs_f64().to_string()).output();
+    match out {
+        Ok(o) if o.status.success() => String::from_utf8_lossy(&o.stdout)
+            .lines()
+            .filter_map(|l| {
+                let (name, secs) = l.rsplit_once('\t')?;
+                Some((name.to_string(), secs.parse().ok()?))
+            })
+            .collect(),
+        Ok(o) => {
+            eprintln!(
+                "PyTorch comparison skipped: {}",
+                String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or("")
+            );
+            HashMap::new()
+        }
+        Err(e) => {
+            eprintln!("PyTorch comparison skipped: {e}");
+            HashMap::new()
+        }
+    }
+}
+
+fn report(backend: &str, case: &Case, secs: f64, torch: Option<f64>) {
+    let ratio =
+        torch.map(|t| format!("  torch-cpu {:>9.3} ms  x{:.2}", t * 1e3, t / secs)).unwrap_or_default();
+    println!(
+        "{:<40} {:<28} {:>9.3} ms {:>8.2} GFLOP/s{ratio}",
+        case.name,
+        backend,
+        secs * 1e3,
+        case.flops / secs / 1e9
+    );
+}
+
+fn main() {
+    // `cargo bench` passes `--bench`; a filter argument selects cases by substring.
+    let filter: Option<String> = std::env::args().skip(1).find(|a| !a.starts_with("--"));
+    let cases: Vec<Case> =
+        cases().into_iter().filter(|c| filter.as_deref().is_none_or(|f| c.name.contains(f))).collect();
+    let torch = torch_times();
+    let cpu = CpuBackend::new();
+    let cpu_name = cpu.name();
+    println!("{:<40} {:<28} {:>12} {:>16}", "case", "backend", "median", "throughput");
+    for case in &cases {
+        report(&cpu_name, case, run_case(&cpu, case), torch.get(case.name).copied());
+    }
+    if std::env::var("DUETHOI_BENCH_GPU").as_deref() == Ok("0") {
+        return;
+    }
+    match GpuBackend::headless() {
+        Ok(gpu) => {
+            let name = gpu.name();
+            let short: String = name.chars().take(28).collect();
+            println!("GPU: {name}");
+            for case in &cases {
+                report(&short, case, run_case(&gpu, case), torch.get(case.name).copied());
+            }
+        }
+        Err(e) => println!("GPU backend unavailable: {e}"),
+    }
+}

@@ -1,0 +1,100 @@
+//! Neural-network building blocks written once over [`Backend`]: the layers the DuetHOI modules
+//! and the text encoder are made of. Parameter names follow PyTorch `state_dict` conventions so
+//! the reference in `train/` exports straight into them.
+
+mod dual_block;
+mod layers;
+
+pub use dual_block::DualBlock;
+pub use layers::{LayerNorm, Linear, Mlp, SelfAttention};
+
+use crate::backend::Backend;
+use crate::error::Result;
+use crate::tensor::HostTensor;
+
+/// Where a model's parameters come from: a checked weight file, or seeded random values for
+/// tests and benchmarks. Names are full `state_dict` keys; shapes are what the model expects.
+pub trait ParamSource {
+    /// The tensor `name` of `shape`. Implementations that collect problems (missing, misshapen)
+    /// may return a placeholder and report every problem together later.
+    fn param(&mut self, name: &str, shape: &[usize]) -> HostTensor;
+}
+
+/// PyTorch-style random parameters from the engine's counter-based RNG: weights and biases of a
+/// layer with fan-in `f` uniform in `[-1/sqrt(f), 1/sqrt(f))` (as `nn.Linear`'s default init),
+/// layer-norm weights 1 and biases 0. Deterministic given the seed and names.
+pub struct RandomParams {
+    seed: u64,
+    counter: u64,
+    last_fan_in: usize,
+}
+
+impl RandomParams {
+    /// Random parameters under `seed`.
+    pub fn new(seed: u64) -> Self {
+        Self { seed, counter: 0, last_fan_in: 1 }
+    }
+}
+
+impl ParamSource for RandomParams {
+    fn param(&mut self, name: &str, shape: &[usize]) -> HostTensor {
+        self.counter += 1;
+        if name.ends_with("norm.weight") {
+            return HostTensor::full(shape, 1.0);
+        }
+        if name.ends_with("norm.bias") {
+            return HostTensor::zeros(shape);
+        }
+        // A weight's fan-in is its last axis; a bias is requested right after its weight and
+        // shares that fan-in, as in `nn.Linear`.
+        if shape.len() >= 2 {
+            self.last_fan_in = shape[shape.len() - 1].max(1);
+        }
+        let fan_in = self.last_fan_in;
+        let bound = 1.0 / (fan_in as f32).sqrt();
+        let n: usize = shape.iter().product();
+        let data = (0..n as u64)
+            .map(|i| (crate::rng::uniform(self.seed, self.counter, i) * 2.0 - 1.0) * bound)
+            .collect();
+        HostTensor::new(shape, data).expect("element count matches shape")
+    }
+}
+
+/// Uploads a parameter to the backend.
+pub(crate) fn upload_param<B: Backend>(
+    b: &B,
+    src: &mut dyn ParamSource,
+    name: &str,
+    shape: &[usize],
+) -> Result<B::Tensor> {
+    b.upload(&src.param(name, shape))
+}
+
+impl ParamSource for crate::weights::WeightLoader<'_> {
+    fn param(&mut self, name: &str, shape: &[usize]) -> HostTensor {
+        self.take(name, shape)
+    }
+}
+
+/// Records every parameter requested from an inner source, under its name: used to write a
+/// model's parameters into a weight file, and to list the names a model expects.
+pub struct RecordingParams<'a> {
+    inner: &'a mut dyn ParamSource,
+    /// Every parameter requested so far, by `state_dict` name.
+    pub recorded: std::collections::BTreeMap<String, HostTensor>,
+}
+
+impl<'a> RecordingParams<'a> {
+    /// Records what `inner` hands out.
+    pub fn new(inner: &'a mut dyn ParamSource) -> Self {
+        Self { inner, recorded: Default::default() }
+    }
+}
+
+impl ParamSource for RecordingParams<'_> {
+    fn param(&mut self, name: &str, shape: &[usize]) -> HostTensor {
+        let t = self.inner.param(name, shape);
+        self.recorded.insert(name.to_string(), t.clone());
+        t
+    }
+}

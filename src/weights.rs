@@ -1,0 +1,485 @@
+//! Weight files: safetensors with PyTorch `state_dict` names and layouts (`Linear.weight` is
+//! `[out, in]`), one file per model, with the model config as a JSON document stored as a string
+//! under the safetensors metadata key [`CONFIG_KEY`].
+//!
+//! [`WeightFile::open`] reads and validates a file; a [`WeightLoader`] hands a model its tensors by
+//! name and expected shape and, at [`WeightLoader::finish`], reports every missing, unexpected,
+//! misshapen, wrong-dtype and non-finite tensor in one [`Error::WeightMismatch`]. [`save_weights`]
+//! writes a file atomically, for tests and conversion tools.
+
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::fmt;
+use std::fs::{self, OpenOptions};
+use std::io::{self, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use half::{bf16, f16};
+use safetensors::tensor::{Metadata, SafeTensorError, TensorInfo, TensorView};
+pub use safetensors::Dtype;
+use safetensors::SafeTensors;
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use crate::error::{Error, Result};
+use crate::tensor::{numel, HostTensor};
+
+/// The safetensors metadata key whose value is the model config, a JSON document as a string.
+pub const CONFIG_KEY: &str = "config";
+
+/// Every safetensors file starts with its header length as a little-endian `u64`.
+const HEADER_LEN_BYTES: usize = 8;
+
+/// The key safetensors reserves in the header for the string-to-string metadata map.
+const METADATA_HEADER_KEY: &str = "__metadata__";
+
+/// A validated safetensors weight file held in memory.
+///
+/// Opening checks the header and that every tensor's byte range fits its dtype and shape and that
+/// the ranges exactly cover the data; tensors are decoded to `f32` only when a [`WeightLoader`]
+/// takes them. The whole file stays in memory until this value is dropped.
+pub struct WeightFile {
+    path: PathBuf,
+    bytes: Vec<u8>,
+    /// Offset of the tensor data in `bytes`; tensor `data_offsets` are relative to it.
+    data_start: usize,
+    tensors: BTreeMap<String, TensorInfo>,
+    /// The parsed config, or why there is none. A broken config does not fail [`WeightFile::open`]
+    /// so that the file can still be inspected (`duethoi info`).
+    config: std::result::Result<Value, String>,
+}
+
+/// One tensor as the file's header describes it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TensorEntry<'a> {
+    /// The `state_dict` name, e.g. `blocks.0.attn.qkv.weight`.
+    pub name: &'a str,
+    /// The stored dtype; only `F32`, `F16` and `BF16` can be loaded.
+    pub dtype: Dtype,
+    /// The shape, outermost axis first.
+    pub shape: &'a [usize],
+}
+
+impl TensorEntry<'_> {
+    /// Number of parameters (elements); 1 for a scalar.
+    pub fn numel(&self) -> usize {
+        numel(self.shape)
+    }
+}
+
+impl WeightFile {
+    /// Reads and validates the safetensors file at `path`.
+    ///
+    /// Fails with [`Error::Io`] if the file cannot be read and with [`Error::WeightFormat`] if it
+    /// is not valid safetensors (truncated, corrupt header, offsets beyond the data, trailing
+    /// bytes). A missing or malformed config is reported later, by [`WeightFile::config`].
+    pub fn open(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref().to_path_buf();
+        match fs::read(&path) {
+            Ok(bytes) => Self::parse(path, bytes),
+            Err(source) => Err(Error::Io { path, source }),
+        }
+    }
+
+    fn parse(path: PathBuf, bytes: Vec<u8>) -> Result<Self> {
+        let (header_len, metadata) = match SafeTensors::read_metadata(&bytes) {
+            Ok(parsed) => parsed,
+            Err(err) => {
+                let message = describe_format_error(&bytes, &err);
+                return Err(Error::WeightFormat { path, message });
+            }
+        };
+        let config = match metadata.metadata().as_ref().and_then(|m| m.get(CONFIG_KEY)) {
+            None => Err(format!("the safetensors metadata has no \"{CONFIG_KEY}\" entry")),
+            Some(text) => serde_json::from_str(text)
+                .map_err(|e| format!("the \"{CONFIG_KEY}\" metadata entry is not valid JSON: {e}")),
+        };
+        let tensors = metadata.tensors().into_iter().map(|(name, info)| (name, info.clone())).collect();
+        Ok(Self { path, bytes, data_start: HEADER_LEN_BYTES + header_len, tensors, config })
+    }
+
+    /// The path the file was opened from (what errors name).
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The model config stored under [`CONFIG_KEY`]; [`Error::Config`] if it is missing or not JSON.
+    pub fn config(&self) -> Result<&Value> {
+        self.config.as_ref().map_err(|message| self.config_error(message.clone()))
+    }
+
+    /// The model config deserialised into `T`; [`Error::Config`] naming the file and the first
+    /// field that does not fit if it is missing, not JSON, or not a `T`.
+    pub fn config_as<T: DeserializeOwned>(&self) -> Result<T> {
+        T::deserialize(self.config()?).map_err(|e| {
+            self.config_error(format!("does not match the expected {}: {e}", std::any::type_name::<T>()))
+        })
+    }
+
+    fn config_error(&self, message: String) -> Error {
+        Error::Config { path: self.path.clone(), message }
+    }
+
+    /// The tensors in the file, sorted by name.
+    pub fn tensors(&self) -> impl Iterator<Item = TensorEntry<'_>> {
+        self.tensors.iter().map(|(name, info)| TensorEntry { name, dtype: info.dtype, shape: &info.shape })
+    }
+
+    /// Total number of parameters (elements) over all tensors.
+    pub fn parameter_count(&self) -> usize {
+        self.tensors().map(|entry| entry.numel()).sum()
+    }
+
+    /// The report `duethoi info` prints: the config as pretty JSON (or why there is none), then a
+    /// table of tensors (name, dtype, shape, parameter count) sorted by name, then the total.
+    pub fn describe(&self) -> String {
+        let mut out = match &self.config {
+            Ok(config) => format!("config:\n{config:#}\n\n"),
+            Err(message) => format!("config: none ({message})\n\n"),
+        };
+        let mut rows = vec![["name".to_owned(), "dtype".to_owned(), "shape".to_owned(), "params".to_owned()]];
+        rows.extend(self.tensors().map(|entry| {
+            [
+                entry.name.to_owned(),
+                entry.dtype.to_string(),
+                format!("{:?}", entry.shape),
+                entry.numel().to_string(),
+            ]
+        }));
+        rows.push(["total".to_owned(), String::new(), String::new(), self.parameter_count().to_string()]);
+        let mut widths = [0; 4];
+        for row in &rows {
+            for (width, cell) in widths.iter_mut().zip(row) {
+                *width = (*width).max(cell.len());
+            }
+        }
+        for [name, dtype, shape, params] in &rows {
+            let [w_name, w_dtype, w_shape, w_params] = widths;
+            let line = format!("{name:<w_name$}  {dtype:<w_dtype$}  {shape:<w_shape$}  {params:>w_params$}");
+            out.push_str(line.trim_end());
+            out.push('\n');
+        }
+        out
+    }
+
+    /// The tensor's bytes; in range because `read_metadata` checked the offsets against the file.
+    fn data(&self, info: &TensorInfo) -> &[u8] {
+        let (start, end) = info.data_offsets;
+        &self.bytes[self.data_start + start..self.data_start + end]
+    }
+
+    /// The tensor as `f32` if it has the expected shape, a loadable dtype and only finite values;
+    /// otherwise every reason it does not, as lines for [`Error::WeightMismatch`].
+    fn checked_tensor(
+        &self,
+        name: &str,
+        info: &TensorInfo,
+        shape: &[usize],
+    ) -> std::result::Result<HostTensor, Vec<String>> {
+        let mut problems = Vec::new();
+        let decoder = float_decoder(info.dtype);
+        if decoder.is_none() {
+            problems.push(format!("wrong dtype: `{name}` is {}; only F32, F16 and BF16 load", info.dtype));
+        }
+        if info.shape != shape {
+            problems.push(format!("misshapen: `{name}` expected shape {shape:?}, found {:?}", info.shape));
+        }
+        let Some(decode) = decoder.filter(|_| problems.is_empty()) else {
+            return Err(problems);
+        };
+        let values = decode(self.data(info));
+        let non_finite = values.iter().filter(|v| !v.is_finite()).count();
+        if non_finite > 0 {
+            return Err(vec![format!(
+                "non-finite: `{name}` has {non_finite} NaN/Inf values out of {}",
+                values.len()
+            )]);
+        }
+        HostTensor::new(shape, values).map_err(|e| vec![format!("`{name}`: {e}")])
+    }
+}
+
+// The raw bytes would flood any debug output; the summary is what a reader needs.
+impl fmt::Debug for WeightFile {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("WeightFile")
+            .field("path", &self.path)
+            .field("tensors", &self.tensors.len())
+            .field("bytes", &self.bytes.len())
+            .finish_non_exhaustive()
+    }
+}
+
+/// Converts a tensor's little-endian bytes to `f32` values.
+type Decoder = fn(&[u8]) -> Vec<f32>;
+
+/// The decoder for the dtypes the engine loads; `None` for every other dtype.
+fn float_decoder(dtype: Dtype) -> Option<Decoder> {
+    match dtype {
+        Dtype::F32 => Some(|bytes| {
+            bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
+        }),
+        Dtype::F16 => {
+            Some(|bytes| bytes.chunks_exact(2).map(|b| f16::from_le_bytes([b[0], b[1]]).to_f32()).collect())
+        }
+        Dtype::BF16 => {
+            Some(|bytes| bytes.chunks_exact(2).map(|b| bf16::from_le_bytes([b[0], b[1]]).to_f32()).collect())
+        }
+        _ => None,
+    }
+}
+
+/// Turns a safetensors parse error into a message that says what is wrong with this file, with
+/// the numbers (lengths, offsets) and tensor names the crate's own error leaves out.
+fn describe_format_error(bytes: &[u8], err: &SafeTensorError) -> String {
+    let file_len = bytes.len();
+    let header_len = bytes
+        .get(..HEADER_LEN_BYTES)
+        .and_then(|b| <[u8; HEADER_LEN_BYTES]>::try_from(b).ok())
+        .map(u64::from_le_bytes)
+        .unwrap_or(0);
+    let header = header_text(bytes);
+    match err {
+        SafeTensorError::HeaderTooSmall => format!(
+            "the file is {file_len} bytes, too short for the {HEADER_LEN_BYTES}-byte header length \
+             (truncated, or not a safetensors file)"
+        ),
+        SafeTensorError::HeaderTooLarge => format!(
+            "the header length field says {header_len} bytes, over safetensors' 100 MB limit \
+             (corrupt, or not a safetensors file)"
+        ),
+        SafeTensorError::InvalidHeaderLength => format!(
+            "the header length field says {header_len} bytes but only {} bytes follow it \
+             (truncated, or not a safetensors file)",
+            file_len.saturating_sub(HEADER_LEN_BYTES)
+        ),
+        SafeTensorError::InvalidHeader(e) => format!("the header is not UTF-8 text: {e}"),
+        SafeTensorError::InvalidHeaderDeserialization(e) => {
+            format!("the header is not a valid safetensors JSON header: {e}")
+        }
+        SafeTensorError::InvalidOffset(name) => {
+            format!("tensor `{name}`: its data_offsets do not start where the previous tensor's data ends")
+        }
+        SafeTensorError::TensorInvalidInfo => header
+            .and_then(describe_size_mismatch)
+            .unwrap_or_else(|| "a tensor's data_offsets do not match its dtype and shape".to_owned()),
+        SafeTensorError::MetadataIncompleteBuffer => {
+            let described =
+                header.and_then(|h| serde_json::from_str::<Metadata>(h).ok()).map(|m| m.data_len());
+            let found = file_len.saturating_sub(HEADER_LEN_BYTES + header.map_or(0, str::len));
+            match described {
+                Some(expected) => format!(
+                    "the header describes {expected} bytes of tensor data but the file holds {found} \
+                     after the header ({})",
+                    if found < expected { "truncated" } else { "unexpected trailing bytes" }
+                ),
+                None => err.to_string(),
+            }
+        }
+        SafeTensorError::ValidationOverflow => {
+            "a tensor's shape is so large that its byte size overflows".to_owned()
+        }
+        other => other.to_string(),
+    }
+}
+
+/// The header JSON text, if the length field fits the file and the bytes are UTF-8.
+fn header_text(bytes: &[u8]) -> Option<&str> {
+    let len_bytes = <[u8; HEADER_LEN_BYTES]>::try_from(bytes.get(..HEADER_LEN_BYTES)?).ok()?;
+    let len = usize::try_from(u64::from_le_bytes(len_bytes)).ok()?;
+    std::str::from_utf8(bytes.get(HEADER_LEN_BYTES..HEADER_LEN_BYTES.checked_add(len)?)?).ok()
+}
+
+/// Names the first tensor (by name) whose byte range does not match its dtype and shape.
+fn describe_size_mismatch(header: &str) -> Option<String> {
+    let entries: BTreeMap<String, Value> = serde_json::from_str(header).ok()?;
+    entries.into_iter().filter(|(name, _)| name != METADATA_HEADER_KEY).find_map(|(name, value)| {
+        let info = TensorInfo::deserialize(value).ok()?;
+        let (start, end) = info.data_offsets;
+        let elements = info.shape.iter().try_fold(1usize, |n, &dim| n.checked_mul(dim))?;
+        let needed = elements.checked_mul(info.dtype.bitsize())? / 8;
+        let spanned = end.checked_sub(start)?;
+        (needed != spanned).then(|| {
+            format!(
+                "tensor `{name}`: {} {:?} needs {needed} bytes but its data_offsets [{start}, {end}] \
+                 span {spanned}",
+                info.dtype, info.shape
+            )
+        })
+    })
+}
+
+/// Hands a model the tensors of a [`WeightFile`] by name and expected shape, collecting every
+/// problem instead of stopping at the first, so one load reports all of them.
+///
+/// ```no_run
+/// # fn main() -> duethoi::Result<()> {
+/// use duethoi::weights::{WeightFile, WeightLoader};
+/// let file = WeightFile::open("duethoi-small.safetensors")?;
+/// let mut loader = WeightLoader::new(&file);
+/// let qkv = loader.take("blocks.0.attn.qkv.weight", &[384, 128]);
+/// let bias = loader.take_optional("blocks.0.attn.qkv.bias", &[384]);
+/// loader.finish()?; // Err lists every missing, unexpected, misshapen, wrong-dtype tensor
+/// # Ok(()) }
+/// ```
+#[derive(Debug)]
+pub struct WeightLoader<'f> {
+    file: &'f WeightFile,
+    /// Names taken so far, including ones that had problems, so they are not also "unexpected".
+    taken: HashSet<&'f str>,
+    problems: Vec<String>,
+}
+
+impl<'f> WeightLoader<'f> {
+    /// A loader over `file` that has taken nothing yet.
+    pub fn new(file: &'f WeightFile) -> Self {
+        Self { file, taken: HashSet::new(), problems: Vec::new() }
+    }
+
+    /// The tensor `name` as `f32` with the expected `shape` (PyTorch layout, e.g. `[out, in]` for
+    /// a `Linear.weight`). If it is missing, has another shape, an unloadable dtype or NaN/Inf
+    /// values, the problem is recorded for [`WeightLoader::finish`] and zeros of `shape` are
+    /// returned so the model can still be built. Taking a name twice is allowed (tied weights).
+    pub fn take(&mut self, name: &str, shape: &[usize]) -> HostTensor {
+        self.take_optional(name, shape).unwrap_or_else(|| {
+            self.problems.push(format!("missing: `{name}` (expected shape {shape:?})"));
+            HostTensor::zeros(shape)
+        })
+    }
+
+    /// Like [`WeightLoader::take`], but a tensor absent from the file is not a problem: `None`.
+    /// A tensor that is present but misshapen, of the wrong dtype or non-finite is still recorded
+    /// (and comes back as zeros of `shape`).
+    pub fn take_optional(&mut self, name: &str, shape: &[usize]) -> Option<HostTensor> {
+        let (stored_name, info) = self.file.tensors.get_key_value(name)?;
+        self.taken.insert(stored_name);
+        Some(self.file.checked_tensor(name, info, shape).unwrap_or_else(|problems| {
+            self.problems.extend(problems);
+            HostTensor::zeros(shape)
+        }))
+    }
+
+    /// `Ok(())` if every tensor taken was present and sound and every tensor in the file was
+    /// taken; otherwise one [`Error::WeightMismatch`] listing all problems, in the order taken,
+    /// then the unexpected (never taken) tensors by name.
+    pub fn finish(self) -> Result<()> {
+        let mut problems = self.problems;
+        problems.extend(self.file.tensors().filter(|entry| !self.taken.contains(entry.name)).map(|entry| {
+            format!(
+                "unexpected: `{}` ({} {:?}) is in the file but the model does not use it",
+                entry.name, entry.dtype, entry.shape
+            )
+        }));
+        if problems.is_empty() {
+            Ok(())
+        } else {
+            Err(Error::WeightMismatch { path: self.file.path.clone(), problems })
+        }
+    }
+}
+
+/// The element type [`save_weights`] stores.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StoreDtype {
+    /// Exact.
+    F32,
+    /// Half the size; values round to the nearest f16 (about 3 significant digits).
+    F16,
+}
+
+impl StoreDtype {
+    fn dtype(self) -> Dtype {
+        match self {
+            StoreDtype::F32 => Dtype::F32,
+            StoreDtype::F16 => Dtype::F16,
+        }
+    }
+
+    fn encode(self, name: &str, tensor: &HostTensor) -> Result<Vec<u8>> {
+        let values = tensor.data();
+        match self {
+            StoreDtype::F32 => Ok(values.iter().flat_map(|v| v.to_le_bytes()).collect()),
+            StoreDtype::F16 => {
+                // NaN and Inf are stored as given; a finite value that f16 would turn into Inf
+                // is refused, since the writer must not change values beyond rounding.
+                if let Some(v) = values.iter().find(|v| v.is_finite() && f16::from_f32(**v).is_infinite()) {
+                    return Err(Error::invalid(
+                        "save_weights",
+                        format!("tensor `{name}`: {v} is outside the f16 range (±65504); store as F32"),
+                    ));
+                }
+                Ok(values.iter().flat_map(|v| f16::from_f32(*v).to_le_bytes()).collect())
+            }
+        }
+    }
+}
+
+/// Writes `tensors` (name → tensor, PyTorch layout) as a safetensors file at `path` with `config`
+/// serialised as JSON under [`CONFIG_KEY`].
+///
+/// The file is written to a temporary file in the same directory, synced, then renamed over
+/// `path`, so a reader never sees a half-written file and a failed save leaves `path` untouched.
+/// Values are stored as given (NaN included); with [`StoreDtype::F16`] a finite value beyond the
+/// f16 range is an [`Error::InvalidArgument`].
+pub fn save_weights<C: Serialize + ?Sized>(
+    path: impl AsRef<Path>,
+    tensors: &BTreeMap<String, HostTensor>,
+    config: &C,
+    dtype: StoreDtype,
+) -> Result<()> {
+    let path = path.as_ref();
+    let config_json = serde_json::to_string(config).map_err(|e| Error::Config {
+        path: path.to_path_buf(),
+        message: format!("cannot serialise the config: {e}"),
+    })?;
+    let format_error = |e: SafeTensorError| Error::WeightFormat {
+        path: path.to_path_buf(),
+        message: format!("cannot serialise: {e}"),
+    };
+    let encoded = tensors
+        .iter()
+        .map(|(name, tensor)| Ok((name.as_str(), tensor.shape(), dtype.encode(name, tensor)?)))
+        .collect::<Result<Vec<_>>>()?;
+    let views = encoded
+        .iter()
+        .map(|(name, shape, bytes)| {
+            TensorView::new(dtype.dtype(), shape.to_vec(), bytes).map(|view| (*name, view))
+        })
+        .collect::<std::result::Result<Vec<_>, _>>()
+        .map_err(format_error)?;
+    let metadata = HashMap::from([(CONFIG_KEY.to_owned(), config_json)]);
+    let bytes = safetensors::serialize(views, Some(metadata)).map_err(format_error)?;
+    write_atomically(path, &bytes)
+}
+
+/// Writes `bytes` to a fresh temporary sibling of `path`, syncs it, and renames it over `path`.
+fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
+    // Distinguishes concurrent saves from one process; the pid distinguishes processes.
+    static SAVE_COUNTER: AtomicU64 = AtomicU64::new(0);
+    let io_error = |source| Error::Io { path: path.to_path_buf(), source };
+    let file_name = path
+        .file_name()
+        .ok_or_else(|| io_error(io::Error::new(io::ErrorKind::InvalidInput, "not a file path")))?;
+    let temp = path.with_file_name(format!(
+        ".{}.{}-{}.tmp",
+        file_name.to_string_lossy(),
+        std::process::id(),
+        SAVE_COUNTER.fetch_add(1, Ordering::Relaxed)
+    ));
+    let written = OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&temp)
+        .and_then(|mut file| {
+            file.write_all(bytes)?;
+            // Synced before the rename so a crash cannot leave `path` naming an incomplete file.
+            file.sync_all()
+        })
+        .and_then(|()| fs::rename(&temp, path));
+    if written.is_err() {
+        // Best effort: the write error is what the caller needs; a leftover temp file is harmless.
+        let _ = fs::remove_file(&temp);
+    }
+    written.map_err(io_error)
+}
