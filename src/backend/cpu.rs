@@ -137,7 +137,9 @@ impl Backend for CpuBackend {
         let d = check_linear(&x.shape, &weight.shape, bias.map(|b| b.shape.as_slice()))?;
         let mut out = vec![0.0f32; d.rows * d.out];
         if d.rows > 0 && d.out > 0 && d.inp > 0 {
-            let parallelism = if d.rows * d.out * d.inp >= 1 << 18 {
+            // Threads pay only for large products: at 64×512·512×512 one thread was measured
+            // faster than two (docs/benchmarks.md).
+            let parallelism = if d.rows * d.out * d.inp >= 1 << 25 {
                 gemm::Parallelism::Rayon(0)
             } else {
                 gemm::Parallelism::None
