@@ -1,8 +1,10 @@
-// Layer norm over the last axis, one workgroup per row, with its two variants:
+// Row-wise normalisations over the last axis, one workgroup per row.
+// layer_norm, with its two variants:
 //   affine:   y = (x - mean) / sqrt(var + eps) · gamma + beta      (gamma, beta optional)
 //   modulate: y = (x - mean) / sqrt(var + eps) · (1 + scale) + shift (adaLN; one shift/scale row
 //             per group of `rows_per_group` consecutive rows, e.g. all slots of one frame)
 // Mean and variance are two passes over the row (stable for large means).
+// softmax: max, then sum of exponentials, then scale.
 
 struct NormParams {
     rows: u32,
@@ -25,13 +27,14 @@ override HAS_BETA: bool = false;
 const WG: u32 = 128u;
 var<workgroup> partial: array<f32, WG>;
 
-// Sum of `v` over the workgroup; every thread gets the total.
-fn workgroup_sum(lid: u32, v: f32) -> f32 {
+// Sum (or, with `take_max`, maximum) of `v` over the workgroup; every thread gets the result.
+fn workgroup_reduce(lid: u32, v: f32, take_max: bool) -> f32 {
     partial[lid] = v;
     workgroupBarrier();
     for (var stride = WG / 2u; stride > 0u; stride /= 2u) {
         if (lid < stride) {
-            partial[lid] += partial[lid + stride];
+            let other = partial[lid + stride];
+            partial[lid] = select(partial[lid] + other, max(partial[lid], other), take_max);
         }
         workgroupBarrier();
     }
@@ -56,13 +59,13 @@ fn layer_norm(
     for (var j = lid; j < p.dim; j += WG) {
         s += x[base + j];
     }
-    let mean = workgroup_sum(lid, s) / f32(p.dim);
+    let mean = workgroup_reduce(lid, s, false) / f32(p.dim);
     var s2 = 0.0;
     for (var j = lid; j < p.dim; j += WG) {
         let d = x[base + j] - mean;
         s2 += d * d;
     }
-    let inv = inverseSqrt(workgroup_sum(lid, s2) / f32(p.dim) + p.eps);
+    let inv = inverseSqrt(workgroup_reduce(lid, s2, false) / f32(p.dim) + p.eps);
     let mrow = (row / max(p.rows_per_group, 1u)) * p.dim;
     for (var j = lid; j < p.dim; j += WG) {
         var v = (x[base + j] - mean) * inv;
@@ -77,5 +80,43 @@ fn layer_norm(
             }
         }
         y[base + j] = v;
+    }
+}
+
+struct SoftmaxParams {
+    rows: u32,
+    dim: u32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+@group(0) @binding(0) var<storage, read> s_x: array<f32>;
+@group(0) @binding(1) var<storage, read_write> s_y: array<f32>;
+@group(0) @binding(2) var<uniform> s_p: SoftmaxParams;
+
+@compute @workgroup_size(128, 1, 1)
+fn softmax(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_id) lid3: vec3<u32>,
+) {
+    let row = wg.y * nwg.x + wg.x;
+    if (row >= s_p.rows) {
+        return;
+    }
+    let lid = lid3.x;
+    let base = row * s_p.dim;
+    var m = -3.4028235e38;
+    for (var j = lid; j < s_p.dim; j += WG) {
+        m = max(m, s_x[base + j]);
+    }
+    let row_max = workgroup_reduce(lid, m, true);
+    var s = 0.0;
+    for (var j = lid; j < s_p.dim; j += WG) {
+        s += exp(s_x[base + j] - row_max);
+    }
+    let denom = workgroup_reduce(lid, s, false);
+    for (var j = lid; j < s_p.dim; j += WG) {
+        s_y[base + j] = exp(s_x[base + j] - row_max) / denom;
     }
 }

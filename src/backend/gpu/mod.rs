@@ -35,7 +35,6 @@ pub(crate) const MAX_GROUPS_PER_AXIS: u32 = 65_535;
 pub(crate) enum Kernel {
     Linear,
     Norm,
-    Softmax,
     Attention,
     Elementwise,
     Embedding,
@@ -45,10 +44,9 @@ pub(crate) enum Kernel {
 const ACTIVATION_WGSL: &str = include_str!("../../../shaders/activation.wgsl");
 
 impl Kernel {
-    const ALL: [Kernel; 7] = [
+    const ALL: [Kernel; 6] = [
         Kernel::Linear,
         Kernel::Norm,
-        Kernel::Softmax,
         Kernel::Attention,
         Kernel::Elementwise,
         Kernel::Embedding,
@@ -63,7 +61,6 @@ impl Kernel {
                 ("linear.wgsl", include_str!("../../../shaders/linear.wgsl")),
             ],
             Kernel::Norm => &[("norm.wgsl", include_str!("../../../shaders/norm.wgsl"))],
-            Kernel::Softmax => &[("softmax.wgsl", include_str!("../../../shaders/softmax.wgsl"))],
             Kernel::Attention => &[("attention.wgsl", include_str!("../../../shaders/attention.wgsl"))],
             Kernel::Elementwise => &[
                 ("activation.wgsl", ACTIVATION_WGSL),

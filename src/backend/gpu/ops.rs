@@ -411,7 +411,7 @@ impl Backend for GpuBackend {
         let out = self.empty(&x.shape)?;
         let params = RowsParams { rows: u32_of("rows", rows)?, dim: u32_of("dim", dim)?, _pad: [0; 2] };
         self.dispatch(
-            &key(Kernel::Softmax, "softmax", &[]),
+            &key(Kernel::Norm, "softmax", &[]),
             &[x.buffer(), out.buffer()],
             bytemuck::bytes_of(&params),
             if dim == 0 { [0, 0, 0] } else { row_grid(rows)? },
