@@ -1,0 +1,6 @@
+//! Geometry shared by the hand, the objects, the data generator and export: triangle meshes in
+//! metres in the engine's right-handed, +Y-up frame (DESIGN.md §3).
+
+mod mesh;
+
+pub use mesh::TriMesh;
