@@ -2,5 +2,6 @@
 //! metres in the engine's right-handed, +Y-up frame (DESIGN.md §3).
 
 mod mesh;
+pub mod rotation;
 
 pub use mesh::TriMesh;
