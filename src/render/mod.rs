@@ -1,0 +1,74 @@
+//! A small software rasteriser for looking at geometry headless: renders triangle meshes with a
+//! z-buffer, Lambert shading and 2× supersampling into an RGB image, lays images out as a labelled
+//! contact sheet, and writes PNG. Used for the pictures in the docs (objects, hand poses, sampled
+//! frames of generated motion), not for anything the models compute.
+
+mod font;
+mod raster;
+
+pub use raster::{render, Camera, Image, RenderMesh};
+
+use std::path::Path;
+
+use crate::error::{Error, Result};
+
+impl Image {
+    /// Writes the image as an 8-bit RGB PNG, atomically (a temporary file in the same folder,
+    /// then a rename), so a failed write leaves no half-written picture.
+    pub fn write_png(&self, path: &Path) -> Result<()> {
+        let io = |source: std::io::Error| Error::Io { path: path.to_path_buf(), source };
+        let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let tmp = dir.join(format!(
+            ".{}.tmp-{}",
+            path.file_name().and_then(|n| n.to_str()).unwrap_or("image"),
+            std::process::id()
+        ));
+        let result = (|| {
+            let file = std::fs::File::create(&tmp).map_err(io)?;
+            let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), self.width, self.height);
+            encoder.set_color(png::ColorType::Rgb);
+            encoder.set_depth(png::BitDepth::Eight);
+            let png_err = |e: png::EncodingError| Error::Io {
+                path: path.to_path_buf(),
+                source: std::io::Error::other(e),
+            };
+            let mut writer = encoder.write_header().map_err(png_err)?;
+            writer.write_image_data(&self.rgb).map_err(png_err)?;
+            writer.finish().map_err(png_err)?;
+            std::fs::rename(&tmp, path).map_err(io)
+        })();
+        if result.is_err() {
+            let _ = std::fs::remove_file(&tmp);
+        }
+        result
+    }
+}
+
+/// Lays `tiles` (all the same size) out in rows of `columns`, each with its label drawn below it
+/// on a white strip, on a white background.
+pub fn contact_sheet(tiles: &[(Image, String)], columns: usize) -> Result<Image> {
+    let Some((first, _)) = tiles.first() else {
+        return Err(Error::invalid("contact sheet", "no images to lay out"));
+    };
+    if columns == 0 {
+        return Err(Error::invalid("contact sheet", "columns must be at least 1"));
+    }
+    let (tw, th) = (first.width, first.height);
+    if let Some((img, label)) = tiles.iter().find(|(img, _)| img.width != tw || img.height != th) {
+        return Err(Error::invalid(
+            "contact sheet",
+            format!("tile {label:?} is {}x{}, the first is {tw}x{th}", img.width, img.height),
+        ));
+    }
+    let label_h = font::GLYPH_HEIGHT * font::SCALE + 8;
+    let rows = tiles.len().div_ceil(columns);
+    let mut sheet = Image::filled(tw * columns as u32, (th + label_h) * rows as u32, [255, 255, 255]);
+    for (i, (img, label)) in tiles.iter().enumerate() {
+        let (x0, y0) = ((i % columns) as u32 * tw, (i / columns) as u32 * (th + label_h));
+        sheet.blit(img, x0, y0);
+        let text_w = font::text_width(label);
+        let tx = x0 + tw.saturating_sub(text_w) / 2;
+        font::draw_text(&mut sheet, label, tx, y0 + th + 4, [30, 30, 30]);
+    }
+    Ok(sheet)
+}
