@@ -7,6 +7,7 @@
 
 pub mod backend;
 pub mod error;
+pub mod export;
 pub mod geometry;
 pub mod nn;
 pub mod render;

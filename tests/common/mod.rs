@@ -69,3 +69,39 @@ pub fn assert_close(what: &str, got: &HostTensor, want: &HostTensor, atol: f32, 
         want.data()[i]
     );
 }
+
+/// Runs the Khronos glTF validator (`tools/gltf-validator`, installed by `.ci/run` with npm) on
+/// `path` and returns the messages of its errors. Outside CI, with no node or validator
+/// installed, returns `None` after a loud message; in CI that fails the test.
+pub fn gltf_validation_errors(path: &std::path::Path) -> Option<Vec<String>> {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/tools/gltf-validator");
+    let ready = std::path::Path::new(dir).join("node_modules/gltf-validator").exists();
+    let out = ready
+        .then(|| std::process::Command::new("node").arg(format!("{dir}/validate.mjs")).arg(path).output());
+    match out {
+        Some(Ok(o)) if o.status.success() => {
+            let issues: serde_json::Value = serde_json::from_slice(&o.stdout).expect("validator prints JSON");
+            let errors = issues["messages"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter(|m| m["severity"] == 0)
+                .map(|m| format!("{} at {}: {}", m["code"], m["pointer"], m["message"]))
+                .collect();
+            assert!(issues["numErrors"].is_number(), "unexpected validator output: {issues}");
+            Some(errors)
+        }
+        other => {
+            let why = match other {
+                None => format!("{dir}/node_modules is missing (npm ci --prefix tools/gltf-validator)"),
+                Some(Ok(o)) => String::from_utf8_lossy(&o.stderr).into_owned(),
+                Some(Err(e)) => format!("node could not run: {e}"),
+            };
+            if std::env::var_os("CI").is_some() {
+                panic!("CI must validate glTF output, but the validator is unavailable: {why}");
+            }
+            eprintln!("\n*** SKIPPING glTF VALIDATION: {why} ***\n");
+            None
+        }
+    }
+}

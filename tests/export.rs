@@ -1,0 +1,166 @@
+//! glTF export: files the engine writes pass the Khronos validator with no errors, and bad scenes
+//! are refused before anything is written.
+
+mod common;
+
+use duethoi::export::{write_atomically, AnimationChannel, GlbScene, MeshData, NodeData, SkinData};
+use glam::{Mat4, Quat, Vec3};
+
+/// A two-joint skinned strip plus a static box-like mesh on an animated hinge.
+fn scene() -> GlbScene {
+    let positions: Vec<Vec3> =
+        (0..6).map(|i| Vec3::new((i / 2) as f32 * 0.1, (i % 2) as f32 * 0.02, 0.0)).collect();
+    let normals = vec![Vec3::Z; 6];
+    let triangles = vec![[0, 2, 1], [1, 2, 3], [2, 4, 3], [3, 4, 5]];
+    let joints = vec![[0, 1, 0, 0]; 6];
+    let weights: Vec<[f32; 4]> = (0..6)
+        .map(|i| {
+            let w = (i / 2) as f32 / 2.0;
+            [1.0 - w, w, 0.0, 0.0]
+        })
+        .collect();
+    let bone_offset = Vec3::new(0.1, 0.0, 0.0);
+    let frames = 5;
+    GlbScene {
+        meshes: vec![
+            MeshData {
+                name: "strip".into(),
+                positions: positions.clone(),
+                normals: normals.clone(),
+                triangles: triangles.clone(),
+                color: [0.9, 0.7, 0.6, 1.0],
+                skin: Some((joints, weights)),
+            },
+            MeshData {
+                name: "lid".into(),
+                positions,
+                normals,
+                triangles,
+                color: [0.3, 0.3, 0.35, 1.0],
+                skin: None,
+            },
+        ],
+        nodes: vec![
+            NodeData {
+                name: "root_joint".into(),
+                parent: None,
+                translation: Vec3::ZERO,
+                rotation: Quat::IDENTITY,
+                mesh: None,
+                skin: None,
+            },
+            NodeData {
+                name: "child_joint".into(),
+                parent: Some(0),
+                translation: bone_offset,
+                rotation: Quat::IDENTITY,
+                mesh: None,
+                skin: None,
+            },
+            NodeData {
+                name: "hand_mesh".into(),
+                parent: None,
+                translation: Vec3::ZERO,
+                rotation: Quat::IDENTITY,
+                mesh: Some(0),
+                skin: Some(0),
+            },
+            NodeData {
+                name: "base".into(),
+                parent: None,
+                translation: Vec3::new(0.0, 0.0, -0.2),
+                rotation: Quat::IDENTITY,
+                mesh: None,
+                skin: None,
+            },
+            NodeData {
+                name: "moving".into(),
+                parent: Some(3),
+                translation: Vec3::ZERO,
+                rotation: Quat::IDENTITY,
+                mesh: Some(1),
+                skin: None,
+            },
+        ],
+        skins: vec![SkinData {
+            name: "hand".into(),
+            joints: vec![0, 1],
+            inverse_bind: vec![Mat4::IDENTITY, Mat4::from_translation(-bone_offset)],
+        }],
+        animation: Some((
+            20.0,
+            frames,
+            vec![
+                AnimationChannel::Rotation {
+                    node: 1,
+                    values: (0..frames).map(|i| Quat::from_rotation_z(i as f32 * 0.2)).collect(),
+                },
+                AnimationChannel::Translation {
+                    node: 0,
+                    values: (0..frames).map(|i| Vec3::new(0.0, i as f32 * 0.01, 0.0)).collect(),
+                },
+                AnimationChannel::Rotation {
+                    node: 4,
+                    values: (0..frames).map(|i| Quat::from_rotation_x(-(i as f32) * 0.3)).collect(),
+                },
+            ],
+        )),
+    }
+}
+
+#[test]
+fn an_animated_skinned_scene_passes_the_gltf_validator() {
+    let bytes = scene().to_glb().unwrap();
+    assert_eq!(&bytes[..4], b"glTF");
+    assert_eq!(u32::from_le_bytes(bytes[8..12].try_into().unwrap()) as usize, bytes.len());
+    let dir = std::env::temp_dir().join(format!("duethoi-export-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("scene.glb");
+    write_atomically(&path, &bytes).unwrap();
+    if let Some(errors) = common::gltf_validation_errors(&path) {
+        assert!(errors.is_empty(), "validator errors: {errors:#?}");
+    }
+    // A corrupted file must fail validation: the check itself works.
+    let mut broken = bytes.clone();
+    broken[20..24].copy_from_slice(b"XXXX");
+    let bad = dir.join("broken.glb");
+    write_atomically(&bad, &broken).unwrap();
+    if let Some(errors) = common::gltf_validation_errors(&bad) {
+        assert!(!errors.is_empty(), "the validator accepted a corrupted file");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bad_scenes_are_refused() {
+    let mut s = scene();
+    s.meshes[0].normals.pop();
+    assert!(s.to_glb().is_err());
+    let mut s = scene();
+    s.nodes[1].parent = Some(3);
+    assert!(s.to_glb().is_err());
+    let mut s = scene();
+    s.meshes[1].positions[0] = Vec3::NAN;
+    assert!(s.to_glb().is_err());
+    let mut s = scene();
+    if let Some((_, _, channels)) = &mut s.animation {
+        channels.push(AnimationChannel::Translation { node: 2, values: vec![Vec3::ZERO; 2] });
+    }
+    let err = s.to_glb().unwrap_err().to_string();
+    assert!(err.contains("one per frame"), "{err}");
+    assert!(GlbScene::default().to_glb().is_err());
+}
+
+#[test]
+fn atomic_writes_leave_nothing_behind_on_failure() {
+    let dir = std::env::temp_dir().join(format!("duethoi-atomic-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let missing = dir.join("no-such-dir").join("x.glb");
+    assert!(write_atomically(&missing, b"abc").is_err());
+    let target = dir.join("x.glb");
+    write_atomically(&target, b"first").unwrap();
+    write_atomically(&target, b"second").unwrap();
+    assert_eq!(std::fs::read(&target).unwrap(), b"second");
+    assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
