@@ -13,6 +13,7 @@ pub mod nn;
 pub mod render;
 pub mod rng;
 pub mod tensor;
+pub mod text;
 pub mod weights;
 
 pub use backend::cpu::{CpuBackend, CpuTensor};

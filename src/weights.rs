@@ -483,3 +483,11 @@ fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
     }
     written.map_err(io_error)
 }
+
+/// The folder with the shipped weights: `$DUETHOI_WEIGHTS` if set, otherwise this checkout's
+/// `weights/` (where `text/`, `hand/` and the model files live).
+pub fn default_dir() -> PathBuf {
+    std::env::var_os("DUETHOI_WEIGHTS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/weights")))
+}

@@ -1,0 +1,24 @@
+//! Text encoders: a language instruction → a fixed-size embedding that conditions the models.
+//! DESIGN.md §5 fixes all-MiniLM-L6-v2 ([`MiniLm`]); the [`TextEncoder`] interface lets another
+//! encoder (e.g. CLIP's text tower) stand in later.
+
+mod minilm;
+
+pub use minilm::{MiniLm, MiniLmConfig};
+
+use crate::backend::Backend;
+use crate::error::Result;
+use crate::tensor::HostTensor;
+
+/// A frozen text encoder run on a backend.
+pub trait TextEncoder<B: Backend> {
+    /// Length of one embedding.
+    fn dim(&self) -> usize;
+
+    /// The token ids the encoder reads for `text`, special tokens included. Fails on empty text
+    /// and on text longer than the encoder's maximum sequence length.
+    fn token_ids(&self, text: &str) -> Result<Vec<u32>>;
+
+    /// Embeddings of `texts`, `[texts.len(), dim]`, one row each (unit length for MiniLM).
+    fn embed(&self, backend: &B, texts: &[&str]) -> Result<HostTensor>;
+}
