@@ -46,6 +46,14 @@ fn philox4x32_10(counter: vec4<u32>, key: vec2<u32>) -> vec4<u32> {
     return c;
 }
 
+// Standard normal sample of element `index` of stream (lo, hi) under seed (lo, hi).
+fn philox_normal(index: u32, stream: vec2<u32>, seed: vec2<u32>) -> f32 {
+    let r = philox4x32_10(vec4<u32>(index, 0u, stream.x, stream.y), seed);
+    let u1 = f32((r.x >> 8u) + 1u) * (1.0 / 16777216.0);
+    let u2 = f32(r.y >> 8u) * (1.0 / 16777216.0);
+    return sqrt(-2.0 * log(u1)) * cos(6.283185307179586 * u2);
+}
+
 @compute @workgroup_size(256, 1, 1)
 fn randn(
     @builtin(workgroup_id) wg: vec3<u32>,
@@ -56,8 +64,5 @@ fn randn(
     if (i >= p.n) {
         return;
     }
-    let r = philox4x32_10(vec4<u32>(i, 0u, p.stream_lo, p.stream_hi), vec2<u32>(p.seed_lo, p.seed_hi));
-    let u1 = f32((r.x >> 8u) + 1u) * (1.0 / 16777216.0);
-    let u2 = f32(r.y >> 8u) * (1.0 / 16777216.0);
-    out[i] = sqrt(-2.0 * log(u1)) * cos(6.283185307179586 * u2);
+    out[i] = philox_normal(i, vec2<u32>(p.stream_lo, p.stream_hi), vec2<u32>(p.seed_lo, p.seed_hi));
 }

@@ -39,18 +39,21 @@ pub(crate) enum Kernel {
     Elementwise,
     Embedding,
     Rng,
+    Diffusion,
 }
 
 const ACTIVATION_WGSL: &str = include_str!("../../../shaders/activation.wgsl");
+const RNG_WGSL: &str = include_str!("../../../shaders/rng.wgsl");
 
 impl Kernel {
-    const ALL: [Kernel; 6] = [
+    const ALL: [Kernel; 7] = [
         Kernel::Linear,
         Kernel::Norm,
         Kernel::Attention,
         Kernel::Elementwise,
         Kernel::Embedding,
         Kernel::Rng,
+        Kernel::Diffusion,
     ];
 
     /// The shader files this kernel's module is made of, in order.
@@ -67,7 +70,10 @@ impl Kernel {
                 ("elementwise.wgsl", include_str!("../../../shaders/elementwise.wgsl")),
             ],
             Kernel::Embedding => &[("embedding.wgsl", include_str!("../../../shaders/embedding.wgsl"))],
-            Kernel::Rng => &[("rng.wgsl", include_str!("../../../shaders/rng.wgsl"))],
+            Kernel::Rng => &[("rng.wgsl", RNG_WGSL)],
+            Kernel::Diffusion => {
+                &[("rng.wgsl", RNG_WGSL), ("diffusion.wgsl", include_str!("../../../shaders/diffusion.wgsl"))]
+            }
         }
     }
 

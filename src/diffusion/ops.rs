@@ -1,0 +1,99 @@
+//! The per-step update on each backend.
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::backend::cpu::{CpuBackend, CpuTensor};
+use crate::backend::gpu::{grid_1d, GpuBackend, GpuTensor, Kernel, PipelineKey};
+use crate::backend::{check_same, Backend};
+use crate::error::{Error, Result};
+use crate::tensor::HostTensor;
+
+/// One reverse-diffusion step as a backend op.
+pub trait DiffusionOps: Backend {
+    /// `x_prev = a·x0 + b·x_t + σ·z` with `[a, b, σ, _]` row `step` of `table` (a
+    /// [`super::SamplingPlan::table`] uploaded once), and `z[i] = rng::normal(seed, step, i)`.
+    /// `x_t` and `x0` share a shape; the result has it too.
+    fn diffusion_step(
+        &self,
+        x_t: &Self::Tensor,
+        x0: &Self::Tensor,
+        table: &Self::Tensor,
+        step: usize,
+        seed: u64,
+    ) -> Result<Self::Tensor>;
+}
+
+fn check_step(x_t: &[usize], x0: &[usize], table: &[usize], step: usize) -> Result<()> {
+    check_same("diffusion_step", x_t, x0)?;
+    if table.len() != 2 || table[1] != 4 || step >= table[0] {
+        return Err(Error::shape(
+            "diffusion_step",
+            format!("step {step} needs a coefficient table [steps > {step}, 4], got {table:?}"),
+        ));
+    }
+    Ok(())
+}
+
+impl DiffusionOps for CpuBackend {
+    fn diffusion_step(
+        &self,
+        x_t: &CpuTensor,
+        x0: &CpuTensor,
+        table: &CpuTensor,
+        step: usize,
+        seed: u64,
+    ) -> Result<CpuTensor> {
+        check_step(x_t.shape(), x0.shape(), table.shape(), step)?;
+        let c = &table.data()[step * 4..step * 4 + 4];
+        let data = x_t
+            .data()
+            .iter()
+            .zip(x0.data())
+            .enumerate()
+            .map(|(i, (&xt, &x0))| {
+                let noise =
+                    if c[2] == 0.0 { 0.0 } else { c[2] * crate::rng::normal(seed, step as u64, i as u64) };
+                c[0] * x0 + c[1] * xt + noise
+            })
+            .collect();
+        self.upload(&HostTensor::new(x_t.shape(), data)?)
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct StepParams {
+    n: u32,
+    step: u32,
+    seed_lo: u32,
+    seed_hi: u32,
+}
+
+impl DiffusionOps for GpuBackend {
+    fn diffusion_step(
+        &self,
+        x_t: &GpuTensor,
+        x0: &GpuTensor,
+        table: &GpuTensor,
+        step: usize,
+        seed: u64,
+    ) -> Result<GpuTensor> {
+        check_step(x_t.shape(), x0.shape(), table.shape(), step)?;
+        let n = x_t.shape().iter().product::<usize>();
+        let params = StepParams {
+            n: u32::try_from(n)
+                .map_err(|_| Error::invalid("diffusion_step", "tensor too large for the GPU kernel"))?,
+            step: step as u32,
+            seed_lo: seed as u32,
+            seed_hi: (seed >> 32) as u32,
+        };
+        let out = self.empty(x_t.shape())?;
+        self.dispatch(
+            &PipelineKey { kernel: Kernel::Diffusion, entry: "diffusion_step", constants: Vec::new() },
+            &[x_t.buffer(), x0.buffer(), table.buffer(), out.buffer()],
+            bytemuck::bytes_of(&params),
+            grid_1d(n, 256)?,
+        );
+        Ok(out)
+    }
+}
