@@ -11,6 +11,7 @@ pub mod error;
 pub mod export;
 pub mod geometry;
 pub mod nn;
+pub mod pointnet;
 pub mod render;
 pub mod rng;
 pub mod tensor;

@@ -40,13 +40,14 @@ pub(crate) enum Kernel {
     Embedding,
     Rng,
     Diffusion,
+    PointNet,
 }
 
 const ACTIVATION_WGSL: &str = include_str!("../../../shaders/activation.wgsl");
 const RNG_WGSL: &str = include_str!("../../../shaders/rng.wgsl");
 
 impl Kernel {
-    const ALL: [Kernel; 7] = [
+    const ALL: [Kernel; 8] = [
         Kernel::Linear,
         Kernel::Norm,
         Kernel::Attention,
@@ -54,6 +55,7 @@ impl Kernel {
         Kernel::Embedding,
         Kernel::Rng,
         Kernel::Diffusion,
+        Kernel::PointNet,
     ];
 
     /// The shader files this kernel's module is made of, in order.
@@ -71,6 +73,7 @@ impl Kernel {
             ],
             Kernel::Embedding => &[("embedding.wgsl", include_str!("../../../shaders/embedding.wgsl"))],
             Kernel::Rng => &[("rng.wgsl", RNG_WGSL)],
+            Kernel::PointNet => &[("pointnet.wgsl", include_str!("../../../shaders/pointnet.wgsl"))],
             Kernel::Diffusion => {
                 &[("rng.wgsl", RNG_WGSL), ("diffusion.wgsl", include_str!("../../../shaders/diffusion.wgsl"))]
             }
