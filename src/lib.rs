@@ -10,6 +10,7 @@ pub mod diffusion;
 pub mod error;
 pub mod export;
 pub mod geometry;
+pub mod models;
 pub mod nn;
 pub mod pointnet;
 pub mod render;

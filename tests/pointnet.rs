@@ -86,3 +86,33 @@ fn bad_point_op_arguments_are_refused() {
     assert!(c.max_pool(&c.upload(&HostTensor::zeros(&[3])).unwrap()).is_err());
     assert!(c.gather_rows(&pts, &c.upload(&HostTensor::zeros(&[2, 4])).unwrap()).is_err());
 }
+
+#[test]
+fn pointnet2_matches_cpu_on_gpu() {
+    use duethoi::models::{PointNet2, PointNet2Config, SetAbstraction};
+    use duethoi::nn::RandomParams;
+    let Some(g) = gpu() else { return };
+    let c = CpuBackend::new();
+    let config = PointNet2Config {
+        sa: vec![
+            SetAbstraction { centres: 64, radius: 0.08, k: 16, widths: vec![16, 32] },
+            SetAbstraction { centres: 16, radius: 0.16, k: 8, widths: vec![32, 48] },
+        ],
+        global_mlp: vec![48, 64],
+    };
+    let pts = rand_tensor(&[2, 256, 3], 1, 0.2);
+    let feats = rand_tensor(&[2, 256, 1], 2, 0.5).data().iter().map(|v| v + 0.5).collect::<Vec<_>>();
+    let feats = HostTensor::new(&[2, 256, 1], feats).unwrap();
+    let run = |b: &dyn Fn() -> HostTensor| b();
+    let on_cpu = run(&|| {
+        let m = PointNet2::load(&c, &mut RandomParams::new(3), "object_encoder", &config, 1).unwrap();
+        c.to_host(&m.forward(&c, &c.upload(&pts).unwrap(), &c.upload(&feats).unwrap()).unwrap()).unwrap()
+    });
+    let on_gpu = run(&|| {
+        let m = PointNet2::load(g, &mut RandomParams::new(3), "object_encoder", &config, 1).unwrap();
+        g.to_host(&m.forward(g, &g.upload(&pts).unwrap(), &g.upload(&feats).unwrap()).unwrap()).unwrap()
+    });
+    assert_eq!(on_cpu.shape(), &[2, 64]);
+    // Identical sampling and grouping (exact), then three small MLPs: linear-layer tolerance.
+    common::assert_close("PointNet2", &on_gpu, &on_cpu, 2e-5, 1e-4);
+}

@@ -76,6 +76,47 @@ impl<B: Backend> Mlp<B> {
     }
 }
 
+/// A stack of linear layers `{prefix}.layers.{i}` with the activation after every layer (or
+/// after every layer but the last): the MLPs of docs/models.md.
+pub struct LinearStack<B: Backend> {
+    pub layers: Vec<Linear<B>>,
+    pub act: Activation,
+    pub act_after_last: bool,
+}
+
+impl<B: Backend> LinearStack<B> {
+    /// Loads `widths.len() − 1` layers mapping `widths[i] → widths[i + 1]`.
+    pub fn load(
+        b: &B,
+        src: &mut dyn ParamSource,
+        prefix: &str,
+        widths: &[usize],
+        act: Activation,
+        act_after_last: bool,
+    ) -> Result<Self> {
+        let layers = widths
+            .windows(2)
+            .enumerate()
+            .map(|(i, w)| Linear::load(b, src, &format!("{prefix}.layers.{i}"), w[0], w[1], true))
+            .collect::<Result<_>>()?;
+        Ok(Self { layers, act, act_after_last })
+    }
+
+    /// `[.., widths[0]] → [.., widths[last]]`.
+    pub fn forward(&self, b: &B, x: &B::Tensor) -> Result<B::Tensor> {
+        let mut h = x.clone();
+        for (i, layer) in self.layers.iter().enumerate() {
+            let last = i + 1 == self.layers.len();
+            h = layer.forward(
+                b,
+                &h,
+                if last && !self.act_after_last { Activation::None } else { self.act },
+            )?;
+        }
+        Ok(h)
+    }
+}
+
 /// Multi-head self-attention over one axis of a `[batch, frames, slots, dim]` token grid: a fused
 /// `qkv` projection (`dim → 3·dim`, q then k then v, as `timm`'s `Attention`), attention, and an
 /// output projection `proj`.

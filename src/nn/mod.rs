@@ -6,7 +6,7 @@ mod dual_block;
 mod layers;
 
 pub use dual_block::DualBlock;
-pub use layers::{LayerNorm, Linear, Mlp, SelfAttention};
+pub use layers::{LayerNorm, Linear, LinearStack, Mlp, SelfAttention};
 
 use crate::backend::Backend;
 use crate::error::Result;

@@ -1,0 +1,7 @@
+//! The DuetHOI modules, written once over the backend ops, following the contract in
+//! docs/models.md (layers, parameter names, shapes) that the PyTorch reference in `train/` also
+//! follows.
+
+mod pointnet2;
+
+pub use pointnet2::{PointNet2, PointNet2Config, SetAbstraction};
