@@ -1,7 +1,9 @@
 //! Geometry shared by the hand, the objects, the data generator and export: triangle meshes in
-//! metres in the engine's right-handed, +Y-up frame (DESIGN.md §3).
+//! metres in the engine's right-handed, +Y-up frame, rotation representations and left ↔ right
+//! mirroring (DESIGN.md §3).
 
 mod mesh;
+pub mod mirror;
 pub mod rotation;
 
 pub use mesh::TriMesh;
