@@ -4,8 +4,10 @@
 //!
 //! [`WeightFile::open`] reads and validates a file; a [`WeightLoader`] hands a model its tensors by
 //! name and expected shape and, at [`WeightLoader::finish`], reports every missing, unexpected,
-//! misshapen, wrong-dtype and non-finite tensor in one [`Error::WeightMismatch`]. [`save_weights`]
-//! writes a file atomically, for tests and conversion tools.
+//! misshapen, wrong-dtype and non-finite tensor in one [`Error::WeightMismatch`]. Float tensors
+//! load as `f32` ([`WeightLoader::take`]); integer tensors (indices, such as a mesh's faces) load
+//! as `i64` from `I32` or `I64` ([`WeightLoader::take_indices`]). [`save_weights`] and
+//! [`save_weights_with_indices`] write a file atomically, for tests and conversion tools.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::fmt;
@@ -126,6 +128,12 @@ impl WeightFile {
         self.tensors.iter().map(|(name, info)| TensorEntry { name, dtype: info.dtype, shape: &info.shape })
     }
 
+    /// The tensor `name` as the header describes it, if the file has it.
+    pub fn entry(&self, name: &str) -> Option<TensorEntry<'_>> {
+        let (name, info) = self.tensors.get_key_value(name)?;
+        Some(TensorEntry { name, dtype: info.dtype, shape: &info.shape })
+    }
+
     /// Total number of parameters (elements) over all tensors.
     pub fn parameter_count(&self) -> usize {
         self.tensors().map(|entry| entry.numel()).sum()
@@ -198,6 +206,31 @@ impl WeightFile {
         }
         HostTensor::new(shape, values).map_err(|e| vec![format!("`{name}`: {e}")])
     }
+
+    /// The integer tensor as `i64` if it has the expected shape and dtype `I32` or `I64`;
+    /// otherwise every reason it does not.
+    fn checked_indices(
+        &self,
+        name: &str,
+        info: &TensorInfo,
+        shape: &[usize],
+    ) -> std::result::Result<Vec<i64>, Vec<String>> {
+        let mut problems = Vec::new();
+        let decoder = index_decoder(info.dtype);
+        if decoder.is_none() {
+            problems.push(format!(
+                "wrong dtype: `{name}` is {}; integer tensors load from I32 and I64",
+                info.dtype
+            ));
+        }
+        if info.shape != shape {
+            problems.push(format!("misshapen: `{name}` expected shape {shape:?}, found {:?}", info.shape));
+        }
+        match decoder.filter(|_| problems.is_empty()) {
+            Some(decode) => Ok(decode(self.data(info))),
+            None => Err(problems),
+        }
+    }
 }
 
 // The raw bytes would flood any debug output; the summary is what a reader needs.
@@ -226,6 +259,25 @@ fn float_decoder(dtype: Dtype) -> Option<Decoder> {
         Dtype::BF16 => {
             Some(|bytes| bytes.chunks_exact(2).map(|b| bf16::from_le_bytes([b[0], b[1]]).to_f32()).collect())
         }
+        _ => None,
+    }
+}
+
+/// Converts an integer tensor's little-endian bytes to `i64` values.
+type IndexDecoder = fn(&[u8]) -> Vec<i64>;
+
+/// The decoder for the integer dtypes the engine loads; `None` for every other dtype.
+fn index_decoder(dtype: Dtype) -> Option<IndexDecoder> {
+    match dtype {
+        Dtype::I32 => Some(|bytes| {
+            bytes.chunks_exact(4).map(|b| i64::from(i32::from_le_bytes([b[0], b[1], b[2], b[3]]))).collect()
+        }),
+        Dtype::I64 => Some(|bytes| {
+            bytes
+                .chunks_exact(8)
+                .map(|b| i64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]))
+                .collect()
+        }),
         _ => None,
     }
 }
@@ -360,6 +412,22 @@ impl<'f> WeightLoader<'f> {
         }))
     }
 
+    /// The integer tensor `name` (stored as `I32` or `I64`) as row-major `i64` values with the
+    /// expected `shape`, e.g. a mesh's faces `[F, 3]`. Ranges are the caller's to check. If it is
+    /// missing, has another shape or another dtype (floats included), the problem is recorded for
+    /// [`WeightLoader::finish`] and zeros of `shape` are returned.
+    pub fn take_indices(&mut self, name: &str, shape: &[usize]) -> Vec<i64> {
+        let Some((stored_name, info)) = self.file.tensors.get_key_value(name) else {
+            self.problems.push(format!("missing: `{name}` (integer tensor, expected shape {shape:?})"));
+            return vec![0; numel(shape)];
+        };
+        self.taken.insert(stored_name);
+        self.file.checked_indices(name, info, shape).unwrap_or_else(|problems| {
+            self.problems.extend(problems);
+            vec![0; numel(shape)]
+        })
+    }
+
     /// `Ok(())` if every tensor taken was present and sound and every tensor in the file was
     /// taken; otherwise one [`Error::WeightMismatch`] listing all problems, in the order taken,
     /// then the unexpected (never taken) tensors by name.
@@ -415,6 +483,37 @@ impl StoreDtype {
     }
 }
 
+/// An integer tensor (indices, parents, faces) for [`save_weights_with_indices`]: a shape and its
+/// row-major values, stored as `I64`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct IndexTensor {
+    shape: Vec<usize>,
+    values: Vec<i64>,
+}
+
+impl IndexTensor {
+    /// An integer tensor from its shape and row-major values; fails if the count does not match.
+    pub fn new(shape: &[usize], values: Vec<i64>) -> Result<Self> {
+        if numel(shape) != values.len() {
+            return Err(Error::shape(
+                "IndexTensor::new",
+                format!("shape {shape:?} holds {} elements but {} were given", numel(shape), values.len()),
+            ));
+        }
+        Ok(Self { shape: shape.to_vec(), values })
+    }
+
+    /// The shape, outermost axis first.
+    pub fn shape(&self) -> &[usize] {
+        &self.shape
+    }
+
+    /// The row-major values.
+    pub fn values(&self) -> &[i64] {
+        &self.values
+    }
+}
+
 /// Writes `tensors` (name → tensor, PyTorch layout) as a safetensors file at `path` with `config`
 /// serialised as JSON under [`CONFIG_KEY`].
 ///
@@ -428,7 +527,25 @@ pub fn save_weights<C: Serialize + ?Sized>(
     config: &C,
     dtype: StoreDtype,
 ) -> Result<()> {
+    save_weights_with_indices(path, tensors, &BTreeMap::new(), config, dtype)
+}
+
+/// Like [`save_weights`], with integer tensors `indices` (stored as `I64`) beside the float
+/// `tensors` (stored as `dtype`). A name in both maps is an [`Error::InvalidArgument`].
+pub fn save_weights_with_indices<C: Serialize + ?Sized>(
+    path: impl AsRef<Path>,
+    tensors: &BTreeMap<String, HostTensor>,
+    indices: &BTreeMap<String, IndexTensor>,
+    config: &C,
+    dtype: StoreDtype,
+) -> Result<()> {
     let path = path.as_ref();
+    if let Some(name) = indices.keys().find(|name| tensors.contains_key(*name)) {
+        return Err(Error::invalid(
+            "save_weights",
+            format!("tensor `{name}` is given both as a float and as an integer tensor"),
+        ));
+    }
     let config_json = serde_json::to_string(config).map_err(|e| Error::Config {
         path: path.to_path_buf(),
         message: format!("cannot serialise the config: {e}"),
@@ -437,14 +554,17 @@ pub fn save_weights<C: Serialize + ?Sized>(
         path: path.to_path_buf(),
         message: format!("cannot serialise: {e}"),
     };
-    let encoded = tensors
+    let mut encoded = tensors
         .iter()
-        .map(|(name, tensor)| Ok((name.as_str(), tensor.shape(), dtype.encode(name, tensor)?)))
+        .map(|(name, tensor)| Ok((name.as_str(), dtype.dtype(), tensor.shape(), dtype.encode(name, tensor)?)))
         .collect::<Result<Vec<_>>>()?;
+    encoded.extend(indices.iter().map(|(name, t)| {
+        (name.as_str(), Dtype::I64, t.shape(), t.values.iter().flat_map(|v| v.to_le_bytes()).collect())
+    }));
     let views = encoded
         .iter()
-        .map(|(name, shape, bytes)| {
-            TensorView::new(dtype.dtype(), shape.to_vec(), bytes).map(|view| (*name, view))
+        .map(|(name, dtype, shape, bytes)| {
+            TensorView::new(*dtype, shape.to_vec(), bytes).map(|view| (*name, view))
         })
         .collect::<std::result::Result<Vec<_>, _>>()
         .map_err(format_error)?;

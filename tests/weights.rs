@@ -5,7 +5,10 @@ use std::collections::{BTreeMap, HashMap};
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use duethoi::weights::{save_weights, Dtype, StoreDtype, TensorEntry, WeightFile, WeightLoader};
+use duethoi::weights::{
+    save_weights, save_weights_with_indices, Dtype, IndexTensor, StoreDtype, TensorEntry, WeightFile,
+    WeightLoader,
+};
 use duethoi::{Error, HostTensor};
 use safetensors::tensor::TensorView;
 use serde::Deserialize;
@@ -183,6 +186,90 @@ fn bf16_tensors_load() {
     for (&a, &b) in original.iter().zip(w.data()) {
         assert!((a - b).abs() <= a.abs() * 2f32.powi(-8), "{a} came back as {b}");
     }
+}
+
+#[test]
+fn integer_tensors_load_from_i32_and_i64() {
+    let dir = TempDir::new("indices");
+    let path = dir.file("model.safetensors");
+    let small = [-1i32, 0, 7, i32::MAX, i32::MIN, 3];
+    let large = [-1i64, 1 << 40, i64::MIN, 5];
+    write_raw(
+        &path,
+        &[
+            ("faces", Dtype::I32, &[2, 3], small.iter().flat_map(|v| v.to_le_bytes()).collect()),
+            ("ids", Dtype::I64, &[4], large.iter().flat_map(|v| v.to_le_bytes()).collect()),
+        ],
+        Some(&config()),
+    );
+    let file = WeightFile::open(&path).unwrap();
+    assert_eq!(file.entry("faces"), Some(TensorEntry { name: "faces", dtype: Dtype::I32, shape: &[2, 3] }));
+    assert_eq!(file.entry("absent"), None);
+
+    let mut loader = WeightLoader::new(&file);
+    assert_eq!(loader.take_indices("faces", &[2, 3]), small.map(i64::from));
+    assert_eq!(loader.take_indices("ids", &[4]), large);
+    loader.finish().unwrap();
+}
+
+#[test]
+fn integer_tensors_report_missing_misshapen_and_float_dtypes_in_the_one_error() {
+    let dir = TempDir::new("indices-bad");
+    let path = dir.file("model.safetensors");
+    write_raw(
+        &path,
+        &[
+            ("faces", Dtype::I64, &[3, 2], [0i64; 6].iter().flat_map(|v| v.to_le_bytes()).collect()),
+            ("parents", Dtype::F32, &[2], f32_bytes(&[-1.0, 0.0])),
+            ("tips", Dtype::U8, &[2], vec![1, 2]),
+        ],
+        Some(&config()),
+    );
+    let file = WeightFile::open(&path).unwrap();
+    let mut loader = WeightLoader::new(&file);
+    // Placeholders keep the expected element count.
+    assert_eq!(loader.take_indices("faces", &[2, 3]), vec![0; 6]);
+    assert_eq!(loader.take_indices("parents", &[2]), vec![0; 2]);
+    assert_eq!(loader.take_indices("tips", &[2]), vec![0; 2]);
+    assert_eq!(loader.take_indices("weights_ids", &[4]), vec![0; 4]);
+
+    let (problems, message) = mismatch_problems(loader.finish(), &path);
+    assert_eq!(problems.len(), 4, "{problems:#?}");
+    assert!(message.contains("`faces` expected shape [2, 3], found [3, 2]"), "{message}");
+    assert!(message.contains("`parents` is F32"), "{message}");
+    assert!(message.contains("`tips` is U8"), "{message}");
+    assert!(message.contains("missing: `weights_ids`"), "{message}");
+    assert!(!message.contains("unexpected"), "taken tensors are not unexpected: {message}");
+}
+
+#[test]
+fn integer_tensors_round_trip_through_save_weights_with_indices() {
+    let dir = TempDir::new("indices-save");
+    let path = dir.file("model.safetensors");
+    let floats = model_tensors();
+    let faces = IndexTensor::new(&[2, 3], vec![0, 1, 2, 2, 1, 3]).unwrap();
+    let parents = IndexTensor::new(&[3], vec![-1, 0, 1]).unwrap();
+    let indices = BTreeMap::from([("faces".to_owned(), faces.clone()), ("parents".to_owned(), parents)]);
+    save_weights_with_indices(&path, &floats, &indices, &config(), StoreDtype::F16).unwrap();
+
+    let file = WeightFile::open(&path).unwrap();
+    assert_eq!(file.entry("faces").unwrap().dtype, Dtype::I64);
+    assert_eq!(file.entry("embed.weight").unwrap().dtype, Dtype::F16);
+    let mut loader = WeightLoader::new(&file);
+    assert_eq!(loader.take_indices("faces", &[2, 3]), faces.values());
+    assert_eq!(loader.take_indices("parents", &[3]), [-1, 0, 1]);
+    for (name, t) in &floats {
+        loader.take(name, t.shape());
+    }
+    loader.finish().unwrap();
+
+    assert!(IndexTensor::new(&[2, 2], vec![1, 2, 3]).is_err());
+    let clash = BTreeMap::from([("scale".to_owned(), IndexTensor::new(&[], vec![1]).unwrap())]);
+    let err =
+        save_weights_with_indices(dir.file("clash.safetensors"), &floats, &clash, &config(), StoreDtype::F32)
+            .unwrap_err();
+    assert!(matches!(err, Error::InvalidArgument { .. }) && err.to_string().contains("scale"), "{err}");
+    assert!(!dir.file("clash.safetensors").exists());
 }
 
 #[test]
