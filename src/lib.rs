@@ -8,6 +8,7 @@
 pub mod backend;
 pub mod error;
 pub mod geometry;
+pub mod hand;
 pub mod nn;
 pub mod rng;
 pub mod tensor;

@@ -2,6 +2,8 @@
 //! closeness check every parity test uses.
 #![allow(dead_code)]
 
+pub mod synthetic_hand;
+
 use std::sync::OnceLock;
 
 use duethoi::{GpuBackend, HostTensor};

@@ -39,18 +39,20 @@ pub(crate) enum Kernel {
     Elementwise,
     Embedding,
     Rng,
+    Skinning,
 }
 
 const ACTIVATION_WGSL: &str = include_str!("../../../shaders/activation.wgsl");
 
 impl Kernel {
-    const ALL: [Kernel; 6] = [
+    const ALL: [Kernel; 7] = [
         Kernel::Linear,
         Kernel::Norm,
         Kernel::Attention,
         Kernel::Elementwise,
         Kernel::Embedding,
         Kernel::Rng,
+        Kernel::Skinning,
     ];
 
     /// The shader files this kernel's module is made of, in order.
@@ -68,6 +70,7 @@ impl Kernel {
             ],
             Kernel::Embedding => &[("embedding.wgsl", include_str!("../../../shaders/embedding.wgsl"))],
             Kernel::Rng => &[("rng.wgsl", include_str!("../../../shaders/rng.wgsl"))],
+            Kernel::Skinning => &[("skinning.wgsl", include_str!("../../../shaders/skinning.wgsl"))],
         }
     }
 
