@@ -555,3 +555,60 @@ fn a_config_that_is_not_a_hand_config_is_refused() {
     let (err, _) = load_error_after("side", |raw| raw.config["side"] = "both".into());
     assert!(matches!(err, Error::Config { .. }), "{err:?}");
 }
+
+// ---- the converter's fixture -----------------------------------------------------------------
+
+/// `tests/fixtures/mano_synthetic_right.safetensors` is what `tools/mano_to_duethoi.py` writes
+/// for the tiny synthetic MANO pickle of `tools/test_mano_to_duethoi.py` (`fixture_model`); the
+/// values below are that model's formulas, evaluated in f64 and rounded to f32 as the converter
+/// does, so they must match exactly.
+#[test]
+fn the_converter_fixture_loads_with_the_values_it_was_made_from() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/mano_synthetic_right.safetensors");
+    let model = HandModel::load(path).unwrap();
+    let p = model.right().parts();
+    assert_eq!((p.side, p.name.as_str()), (Side::Right, "synthetic-mano"));
+    assert!(p.source.contains("mano_to_duethoi.py") && p.source.contains("licence"), "{}", p.source);
+    let corners = [[0.0, 0.0, 0.0], [0.02, 0.0, 0.0], [0.0, 0.02, 0.0], [0.0, 0.0, 0.02]];
+    let shift = [0.01, -0.005, 0.003];
+    let want_template: Vec<Vec3> = corners
+        .iter()
+        .map(|c: &[f64; 3]| {
+            Vec3::new((c[0] + shift[0]) as f32, (c[1] + shift[1]) as f32, (c[2] + shift[2]) as f32)
+        })
+        .collect();
+    assert_eq!(p.v_template, want_template);
+    for v in 0..4 {
+        for c in 0..3 {
+            for k in 0..NUM_BETAS {
+                let factor = if c == 1 { 1.0 } else { -0.5 };
+                let want = (1e-3 * (v + 1) as f64 * (k + 1) as f64 * factor) as f32;
+                assert_eq!(p.shapedirs[(v * 3 + c) * NUM_BETAS + k], want, "shapedirs[{v}, {c}, {k}]");
+            }
+            for k in 0..NUM_POSE_FEATURES {
+                let want = (1e-4 * ((((v * 3 + c) * 135 + k) % 13) as f64 - 6.0)) as f32;
+                assert_eq!(p.posedirs[(v * 3 + c) * NUM_POSE_FEATURES + k], want, "posedirs[{v}, {c}, {k}]");
+            }
+        }
+    }
+    for j in 0..NUM_JOINTS {
+        let mut row = [0.0f32; 4];
+        row[j % 4] = 0.75;
+        row[(j + 1) % 4] += 0.25;
+        assert_eq!(&p.j_regressor[j * 4..j * 4 + 4], &row, "J_regressor row {j} (from the sparse CSC)");
+    }
+    for v in 0..4 {
+        let mut row = [0.0f32; NUM_JOINTS];
+        (row[v], row[v + 6], row[15]) = (0.5, 0.3, 0.2);
+        assert_eq!(&p.weights[v * 16..v * 16 + 16], &row, "weights row {v}");
+    }
+    assert_eq!(p.faces, [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]);
+    assert_eq!(p.tip_vertex_ids, [1, 2, 3, 0, 1]);
+    assert_eq!(p.pose_pca, None);
+
+    // At rest with the wrist on J_0 = 0.75·v0 + 0.25·v1 the forward returns the template.
+    let j0 = 0.75 * want_template[0] + 0.25 * want_template[1];
+    let hand = model.right().forward(&[0.0; NUM_BETAS], &HandPose::identity(), j0).unwrap();
+    assert_points("fixture at rest", &hand.vertices_m, &want_template, TOL_M);
+    assert!((hand.joints_m[16] - want_template[1]).length() <= TOL_M, "index fingertip is vertex 1");
+}
