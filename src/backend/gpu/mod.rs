@@ -41,13 +41,14 @@ pub(crate) enum Kernel {
     Rng,
     Diffusion,
     PointNet,
+    Skinning,
 }
 
 const ACTIVATION_WGSL: &str = include_str!("../../../shaders/activation.wgsl");
 const RNG_WGSL: &str = include_str!("../../../shaders/rng.wgsl");
 
 impl Kernel {
-    const ALL: [Kernel; 8] = [
+    const ALL: [Kernel; 9] = [
         Kernel::Linear,
         Kernel::Norm,
         Kernel::Attention,
@@ -56,6 +57,7 @@ impl Kernel {
         Kernel::Rng,
         Kernel::Diffusion,
         Kernel::PointNet,
+        Kernel::Skinning,
     ];
 
     /// The shader files this kernel's module is made of, in order.
@@ -77,6 +79,7 @@ impl Kernel {
             Kernel::Diffusion => {
                 &[("rng.wgsl", RNG_WGSL), ("diffusion.wgsl", include_str!("../../../shaders/diffusion.wgsl"))]
             }
+            Kernel::Skinning => &[("skinning.wgsl", include_str!("../../../shaders/skinning.wgsl"))],
         }
     }
 
