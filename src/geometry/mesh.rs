@@ -18,6 +18,15 @@ impl TriMesh {
     /// A mesh from positions and faces; fails on an empty mesh, an index out of range, a
     /// degenerate face (a repeated vertex) or a non-finite position. `what` names the mesh in errors.
     pub fn new(what: &str, positions: Vec<Vec3>, faces: Vec<[u32; 3]>) -> Result<Self> {
+        let mesh = Self { positions, faces };
+        mesh.validate(what)?;
+        Ok(mesh)
+    }
+
+    /// Checks what [`Self::new`] checks, for a mesh whose public fields may have been edited since;
+    /// consumers that index faces and positions call it first. `what` names the mesh in errors.
+    pub fn validate(&self, what: &str) -> Result<()> {
+        let (positions, faces) = (&self.positions, &self.faces);
         let bad = |message: String| Error::invalid("mesh", format!("{what}: {message}"));
         if positions.is_empty() || faces.is_empty() {
             return Err(bad(format!("empty ({} vertices, {} faces)", positions.len(), faces.len())));
@@ -36,7 +45,7 @@ impl TriMesh {
                 return Err(bad(format!("face {f} repeats a vertex: {face:?}")));
             }
         }
-        Ok(Self { positions, faces })
+        Ok(())
     }
 
     /// The three corners of face `f`.
