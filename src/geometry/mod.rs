@@ -2,6 +2,7 @@
 //! metres in the engine's right-handed, +Y-up frame (DESIGN.md §3).
 
 mod mesh;
+pub mod proximity;
 pub mod rotation;
 
 pub use mesh::TriMesh;
