@@ -1,6 +1,6 @@
 //! Proximity queries: the CPU scene against analytic answers (cube faces, edges and vertices, an
 //! icosphere, overlapping and separate parts) and against a brute-force f64 reference over every
-//! triangle; bad input.
+//! triangle; the GPU kernel against the same reference and the CPU scene; bad input.
 //!
 //! Tolerances. Every query is a handful of f32 products and sums of coordinates, so a nearest
 //! point or distance is off by a few ulps of the coordinates involved (ulp(x) ≤ 1.2e-7·|x|):
@@ -10,9 +10,10 @@
 
 mod common;
 
+use common::gpu;
 use duethoi::geometry::proximity::{ProxiCueParams, ProximityScene, SurfacePoint, CUE_WIDTH};
 use duethoi::geometry::TriMesh;
-use duethoi::{Error, HostTensor};
+use duethoi::{Backend, Error, GpuBackend, HostTensor};
 use glam::{Affine3A, DVec3, Quat, Vec3};
 
 const TOL_M: f32 = 5e-7;
@@ -621,4 +622,148 @@ fn open_or_inward_shells_refuse_the_inside_test_but_answer_nearest() {
             assert!(msg.contains("part 1") && msg.contains(why), "{msg}");
         }
     }
+}
+
+// ---- GPU ----------------------------------------------------------------------------------------
+
+fn upload_points(gpu: &GpuBackend, shape: &[usize], points: &[Vec3]) -> duethoi::GpuTensor {
+    let data = points.iter().flat_map(|p| p.to_array()).collect();
+    gpu.upload(&HostTensor::new(shape, data).unwrap()).unwrap()
+}
+
+/// Downloads a GPU result as host `SurfacePoint`s.
+fn download_nearest(gpu: &GpuBackend, n: &duethoi::backend::gpu::GpuNearest) -> Vec<SurfacePoint> {
+    let point = gpu.to_host(&n.point).unwrap();
+    let distance = gpu.to_host(&n.distance).unwrap();
+    let part_face = gpu.to_host(&n.part_face).unwrap();
+    (0..distance.numel())
+        .map(|i| SurfacePoint {
+            point: Vec3::from_slice(&point.data()[3 * i..]),
+            distance: distance.data()[i],
+            part: part_face.data()[2 * i] as u32,
+            face: part_face.data()[2 * i + 1] as u32,
+        })
+        .collect()
+}
+
+#[test]
+fn gpu_nearest_matches_the_reference_and_the_cpu() {
+    let Some(gpu) = gpu() else { return };
+    let object = parity_object();
+    let points = parity_points(&object);
+    let scene = ProximityScene::new(&object).unwrap();
+    let cpu = scene.nearest(&points).unwrap();
+    let triangles = gpu.upload_triangles(&[&object]).unwrap();
+    assert_eq!((triangles.batch(), triangles.triangle_count()), (1, 1306));
+    let result = gpu.nearest_surface(&triangles, &upload_points(gpu, &[points.len(), 3], &points)).unwrap();
+    assert_eq!(result.point.shape(), [points.len(), 3]);
+    assert_eq!(result.distance.shape(), [points.len()]);
+    assert_eq!(result.part_face.shape(), [points.len(), 2]);
+    let got = download_nearest(gpu, &result);
+    let (mut worst_ref, mut worst_cpu) = (0.0f32, 0.0f32);
+    for ((p, g), c) in points.iter().zip(&got).zip(&cpu) {
+        worst_ref = worst_ref.max(check_against_reference("gpu", *p, g, &reference(&object, *p)));
+        let diff = (g.distance - c.distance).abs();
+        assert!(diff <= tol_far(*p), "{p}: gpu {} vs cpu {}", g.distance, c.distance);
+        worst_cpu = worst_cpu.max(diff / tol_far(*p));
+    }
+    eprintln!(
+        "gpu: worst error {worst_ref:.3} of the tolerance vs exact; distances {worst_cpu:.3} of it vs cpu"
+    );
+}
+
+#[test]
+fn gpu_nearest_batches_one_soup_per_pose_or_shares_one() {
+    let Some(gpu) = gpu() else { return };
+    let object = parity_object();
+    let pose = Affine3A::from_rotation_translation(Quat::from_rotation_y(0.7), v(0.3, -0.2, 0.1));
+    let posed: Vec<TriMesh> = object.iter().map(|m| m.transformed(&pose)).collect();
+    let n = 150;
+    let points = uniform_points(2 * n, 21, v(-0.4, -0.4, -0.3), v(0.6, 0.4, 0.4));
+    // One soup per batch element: element b queries pose b.
+    let soups = gpu.upload_triangles(&[&object, &posed]).unwrap();
+    let got = download_nearest(
+        gpu,
+        &gpu.nearest_surface(&soups, &upload_points(gpu, &[2, n, 3], &points)).unwrap(),
+    );
+    for (b, parts) in [&object, &posed].into_iter().enumerate() {
+        let range = b * n..(b + 1) * n;
+        for (p, g) in points[range.clone()].iter().zip(&got[range]) {
+            check_against_reference(&format!("gpu batch {b}"), *p, g, &reference(parts, *p));
+        }
+    }
+    // One soup for points of any leading shape.
+    let shared = gpu.upload_triangles(&[&posed]).unwrap();
+    let got = download_nearest(
+        gpu,
+        &gpu.nearest_surface(&shared, &upload_points(gpu, &[3, 10, 10, 3], &points)).unwrap(),
+    );
+    for (p, g) in points.iter().zip(&got) {
+        check_against_reference("gpu shared soup", *p, g, &reference(&posed, *p));
+    }
+}
+
+#[test]
+fn gpu_proxi_cue_matches_the_cpu() {
+    let Some(gpu) = gpu() else { return };
+    let object = parity_object();
+    let scene = ProximityScene::new(&object).unwrap();
+    // Two hands of 21 joints over 5 frames, most within a few centimetres of the surface.
+    let joints = uniform_points(5 * 2 * 21, 31, v(-0.25, -0.15, -0.15), v(0.3, 0.3, 0.15));
+    let data: Vec<f32> = joints.iter().flat_map(|p| p.to_array()).collect();
+    let host = HostTensor::new(&[5, 2, 21, 3], data).unwrap();
+    let params = ProxiCueParams::default();
+    let want = scene.proxi_cue(&host, &params).unwrap();
+    let triangles = gpu.upload_triangles(&[&object]).unwrap();
+    let got = gpu.proxi_cue(&triangles, &gpu.upload(&host).unwrap(), &params).unwrap();
+    let (cue, mask) = (gpu.to_host(&got.cue).unwrap(), gpu.to_host(&got.mask).unwrap());
+    assert_eq!(cue.shape(), [5, 2, 21, CUE_WIDTH]);
+    assert_eq!(mask.shape(), [5, 2, 21]);
+    // Offsets and d carry the nearest-point tolerance; exp(−η d) moves by η·TOL_M = 5e-5 at
+    // most (its slope is η·exp(−η d) ≤ η), plus an ulp of the device's exp.
+    let columns = |t: &HostTensor, cols: std::ops::Range<usize>| {
+        let data: Vec<f32> = t.data().chunks(CUE_WIDTH).flat_map(|r| r[cols.clone()].to_vec()).collect();
+        HostTensor::new(&[t.numel() / CUE_WIDTH, cols.len()], data).unwrap()
+    };
+    common::assert_close("cue offsets and d", &columns(&cue, 0..4), &columns(&want.cue, 0..4), TOL_M, 0.0);
+    let weight_tol = params.eta_per_m * TOL_M + 1e-6;
+    common::assert_close("cue weights", &columns(&cue, 4..5), &columns(&want.cue, 4..5), weight_tol, 0.0);
+    let mut in_mask = 0;
+    for (i, (g, w)) in mask.data().iter().zip(want.mask.data()).enumerate() {
+        // Joints within TOL_M of the threshold may fall on either side of it.
+        if (want.nearest[i].distance - params.mask_below_m).abs() > TOL_M {
+            assert_eq!(g, w, "joint {i} at {} m", want.nearest[i].distance);
+        }
+        in_mask += *w as usize;
+    }
+    assert!(in_mask > 10 && in_mask < 200, "{in_mask} of 210 joints in the mask: the test needs both kinds");
+}
+
+#[test]
+fn gpu_bad_input_gives_clear_errors() {
+    let Some(gpu) = gpu() else { return };
+    let cube = box_mesh(Vec3::ZERO, Vec3::ONE);
+    let small = box_mesh(Vec3::ZERO, Vec3::ONE).merged(&box_mesh(Vec3::ONE, Vec3::splat(2.0)));
+    assert!(invalid_message(gpu.upload_triangles(&[])).contains("no objects"));
+    let no_parts: &[TriMesh] = &[];
+    assert!(invalid_message(gpu.upload_triangles(&[no_parts])).contains("no parts"));
+    let msg =
+        invalid_message(gpu.upload_triangles(&[std::slice::from_ref(&cube), std::slice::from_ref(&small)]));
+    assert!(msg.contains("object 1 has 24 triangles"), "{msg}");
+    let mut broken = cube.clone();
+    broken.positions[3].x = f32::NAN;
+    assert!(invalid_message(gpu.upload_triangles(&[&[broken]])).contains("vertex 3"));
+
+    let one = gpu.upload_triangles(&[std::slice::from_ref(&cube)]).unwrap();
+    let two = gpu.upload_triangles(&[std::slice::from_ref(&cube), std::slice::from_ref(&cube)]).unwrap();
+    let flat = gpu.upload(&HostTensor::zeros(&[4, 2])).unwrap();
+    assert!(invalid_message(gpu.nearest_surface(&one, &flat)).contains("[.., 3]"));
+    let three = gpu.upload(&HostTensor::zeros(&[3, 4, 3])).unwrap();
+    assert!(invalid_message(gpu.nearest_surface(&two, &three)).contains("2 soups"));
+    let params = ProxiCueParams { eta_per_m: -1.0, ..Default::default() };
+    let joints = gpu.upload(&HostTensor::zeros(&[2, 4, 3])).unwrap();
+    assert!(invalid_message(gpu.proxi_cue(&two, &joints, &params)).contains("eta_per_m"));
+    // Zero points is an empty answer, not an error.
+    let none = gpu.upload(&HostTensor::zeros(&[0, 3])).unwrap();
+    assert_eq!(gpu.to_host(&gpu.nearest_surface(&one, &none).unwrap().distance).unwrap().numel(), 0);
 }

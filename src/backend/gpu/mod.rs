@@ -9,6 +9,7 @@
 //! [`MAX_PENDING_DISPATCHES`] dispatches to bound memory). Nothing is read back unless asked.
 
 mod ops;
+mod proximity;
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -17,6 +18,8 @@ use wgpu::util::DeviceExt;
 
 use crate::error::{Error, Result};
 use crate::tensor::HostTensor;
+
+pub use proximity::{GpuNearest, GpuProxiCue, GpuTriangles, SOUP_TRIANGLE_WIDTH};
 
 /// Dispatches recorded before the pending encoder is submitted on its own.
 pub const MAX_PENDING_DISPATCHES: usize = 512;
@@ -39,18 +42,20 @@ pub(crate) enum Kernel {
     Elementwise,
     Embedding,
     Rng,
+    Proximity,
 }
 
 const ACTIVATION_WGSL: &str = include_str!("../../../shaders/activation.wgsl");
 
 impl Kernel {
-    const ALL: [Kernel; 6] = [
+    const ALL: [Kernel; 7] = [
         Kernel::Linear,
         Kernel::Norm,
         Kernel::Attention,
         Kernel::Elementwise,
         Kernel::Embedding,
         Kernel::Rng,
+        Kernel::Proximity,
     ];
 
     /// The shader files this kernel's module is made of, in order.
@@ -68,6 +73,7 @@ impl Kernel {
             ],
             Kernel::Embedding => &[("embedding.wgsl", include_str!("../../../shaders/embedding.wgsl"))],
             Kernel::Rng => &[("rng.wgsl", include_str!("../../../shaders/rng.wgsl"))],
+            Kernel::Proximity => &[("proximity.wgsl", include_str!("../../../shaders/proximity.wgsl"))],
         }
     }
 

@@ -119,7 +119,7 @@ struct RngParams {
     _pad: [u32; 3],
 }
 
-fn key(kernel: Kernel, entry: &'static str, constants: &[(&'static str, u32)]) -> PipelineKey {
+pub(super) fn key(kernel: Kernel, entry: &'static str, constants: &[(&'static str, u32)]) -> PipelineKey {
     PipelineKey { kernel, entry, constants: constants.to_vec() }
 }
 
@@ -132,7 +132,7 @@ fn act_code(act: Activation) -> u32 {
 }
 
 /// Sizes the kernels index with `u32`; larger tensors are refused rather than wrapped.
-fn u32_of(what: &'static str, v: usize) -> Result<u32> {
+pub(super) fn u32_of(what: &'static str, v: usize) -> Result<u32> {
     u32::try_from(v)
         .map_err(|_| Error::invalid(what, format!("{v} exceeds the GPU kernels' 32-bit indexing")))
 }

@@ -1,0 +1,180 @@
+// Proximity between query points and a posed object's triangle soup (DESIGN.md §4, §5).
+//   nearest_triangle: one thread per query point, WG per workgroup. The workgroup walks the soup
+//     in tiles of TILE triangles staged in workgroup memory (each thread loads one triangle),
+//     and each thread keeps the closest point found so far: closest point on a triangle by its
+//     Voronoi regions (Ericson, Real-Time Collision Detection, §5.1.5). Ties keep the lowest
+//     triangle index. Workgroups (x, y) cover the points of one batch element, z is the batch
+//     element; each element reads its own soup, or all read one (soup_stride = 0).
+//   proxi_cue: one thread per joint, the ProxiRefine cue [joint − nearest (3), d, exp(−η d)] and
+//     the mask d < threshold.
+// A triangle is three vec4: (a, part id), (b, face id), (c, unused); ids are exact f32 integers.
+
+const WG: u32 = 64u;
+// Equal to WG: thread `lid` stages triangle `lid` of every tile.
+const TILE: u32 = 64u;
+
+fn flat_index(wg: vec3<u32>, nwg: vec3<u32>, lid: vec3<u32>) -> u32 {
+    return (wg.y * nwg.x + wg.x) * WG + lid.x;
+}
+
+// ---- nearest_triangle ------------------------------------------------------------------------
+
+struct NearestParams {
+    points: u32,      // query points per batch element
+    triangles: u32,   // triangles per soup
+    soup_stride: u32, // vec4s from one batch element's soup to the next (0: one shared soup)
+    _pad: u32,
+}
+
+@group(0) @binding(0) var<storage, read> n_points: array<f32>;
+@group(0) @binding(1) var<storage, read> n_soup: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read_write> n_nearest: array<f32>;
+@group(0) @binding(3) var<storage, read_write> n_distance: array<f32>;
+@group(0) @binding(4) var<storage, read_write> n_part_face: array<f32>;
+@group(0) @binding(5) var<uniform> n_p: NearestParams;
+
+var<workgroup> tile: array<vec4<f32>, 192>; // TILE · 3
+
+// Closest point to p on segment ab (a for a zero-length segment).
+fn closest_on_segment(p: vec3<f32>, a: vec3<f32>, b: vec3<f32>) -> vec3<f32> {
+    let ab = b - a;
+    let len2 = dot(ab, ab);
+    let t = select(0.0, clamp(dot(p - a, ab) / len2, 0.0, 1.0), len2 > 0.0);
+    return a + t * ab;
+}
+
+// Closest point to p on triangle abc (Ericson §5.1.5): vertex regions, then edge regions, then
+// the face. A triangle without area (collinear corners) has no face region; its points are those
+// of its longest edge.
+fn closest_on_triangle(p: vec3<f32>, a: vec3<f32>, b: vec3<f32>, c: vec3<f32>) -> vec3<f32> {
+    let ab = b - a;
+    let ac = c - a;
+    let ap = p - a;
+    let d1 = dot(ab, ap);
+    let d2 = dot(ac, ap);
+    if (d1 <= 0.0 && d2 <= 0.0) {
+        return a;
+    }
+    let bp = p - b;
+    let d3 = dot(ab, bp);
+    let d4 = dot(ac, bp);
+    if (d3 >= 0.0 && d4 <= d3) {
+        return b;
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if (vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0) {
+        return a + (d1 / (d1 - d3)) * ab;
+    }
+    let cp = p - c;
+    let d5 = dot(ab, cp);
+    let d6 = dot(ac, cp);
+    if (d6 >= 0.0 && d5 <= d6) {
+        return c;
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if (vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0) {
+        return a + (d2 / (d2 - d6)) * ac;
+    }
+    let va = d3 * d6 - d5 * d4;
+    if (va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0) {
+        return b + ((d4 - d3) / ((d4 - d3) + (d5 - d6))) * (c - b);
+    }
+    let area2 = va + vb + vc;
+    if (area2 > 0.0) {
+        return a + (vb / area2) * ab + (vc / area2) * ac;
+    }
+    let bc = c - b;
+    let lab = dot(ab, ab);
+    let lac = dot(ac, ac);
+    let lbc = dot(bc, bc);
+    if (lab >= lac && lab >= lbc) {
+        return closest_on_segment(p, a, b);
+    }
+    if (lac >= lbc) {
+        return closest_on_segment(p, a, c);
+    }
+    return closest_on_segment(p, b, c);
+}
+
+@compute @workgroup_size(64, 1, 1)
+fn nearest_triangle(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_id) lid3: vec3<u32>,
+) {
+    let lid = lid3.x;
+    let i = flat_index(wg, nwg, lid3);
+    let valid = i < n_p.points;
+    // Threads past the last point still stage triangles and meet every barrier.
+    let row = wg.z * n_p.points + min(i, n_p.points - 1u);
+    let q = vec3<f32>(n_points[3u * row], n_points[3u * row + 1u], n_points[3u * row + 2u]);
+    let soup = wg.z * n_p.soup_stride;
+
+    var best_d2 = -1.0;
+    var best_q = q;
+    var best_t = 0u;
+    for (var start = 0u; start < n_p.triangles; start += TILE) {
+        let t = start + lid;
+        if (t < n_p.triangles) {
+            tile[3u * lid] = n_soup[soup + 3u * t];
+            tile[3u * lid + 1u] = n_soup[soup + 3u * t + 1u];
+            tile[3u * lid + 2u] = n_soup[soup + 3u * t + 2u];
+        }
+        workgroupBarrier();
+        let count = min(TILE, n_p.triangles - start);
+        for (var k = 0u; k < count; k++) {
+            let c = closest_on_triangle(q, tile[3u * k].xyz, tile[3u * k + 1u].xyz, tile[3u * k + 2u].xyz);
+            let d = c - q;
+            let d2 = dot(d, d);
+            if (d2 < best_d2 || best_d2 < 0.0) {
+                best_d2 = d2;
+                best_q = c;
+                best_t = start + k;
+            }
+        }
+        workgroupBarrier();
+    }
+    if (valid) {
+        n_nearest[3u * row] = best_q.x;
+        n_nearest[3u * row + 1u] = best_q.y;
+        n_nearest[3u * row + 2u] = best_q.z;
+        n_distance[row] = sqrt(best_d2);
+        n_part_face[2u * row] = n_soup[soup + 3u * best_t].w;
+        n_part_face[2u * row + 1u] = n_soup[soup + 3u * best_t + 1u].w;
+    }
+}
+
+// ---- proxi_cue -------------------------------------------------------------------------------
+
+struct CueParams {
+    n: u32,
+    eta: f32,       // per metre
+    threshold: f32, // metres
+    _pad: u32,
+}
+
+@group(0) @binding(0) var<storage, read> c_joints: array<f32>;
+@group(0) @binding(1) var<storage, read> c_nearest: array<f32>;
+@group(0) @binding(2) var<storage, read> c_distance: array<f32>;
+@group(0) @binding(3) var<storage, read_write> c_cue: array<f32>;
+@group(0) @binding(4) var<storage, read_write> c_mask: array<f32>;
+@group(0) @binding(5) var<uniform> c_p: CueParams;
+
+@compute @workgroup_size(64, 1, 1)
+fn proxi_cue(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_id) lid: vec3<u32>,
+) {
+    let i = flat_index(wg, nwg, lid);
+    if (i >= c_p.n) {
+        return;
+    }
+    let d = c_distance[i];
+    for (var k = 0u; k < 3u; k++) {
+        c_cue[5u * i + k] = c_joints[3u * i + k] - c_nearest[3u * i + k];
+    }
+    c_cue[5u * i + 3u] = d;
+    c_cue[5u * i + 4u] = exp(-c_p.eta * d);
+    c_mask[i] = select(0.0, 1.0, d < c_p.threshold);
+}
