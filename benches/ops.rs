@@ -5,7 +5,9 @@
 //! DualFormer token count (32 sequences · 64 frames · 5 slots = 10240 tokens, d = 128 → 384 for a
 //! fused qkv) and at the paper config's width (64 × 512 → 512), slot and temporal attention on
 //! the same grid, and one DualFormer block (slot attention + temporal attention + MLP with adaLN,
-//! d = 128, 4 heads, 64 frames, 5 slots, batch 32).
+//! d = 128, 4 heads, 64 frames, 5 slots, batch 32), and the proximity query of ProxiRefine: the
+//! 21 joints of 2 hands over 64 frames against a posed object of ~2k triangles (CPU: BVH queries
+//! on a prebuilt scene; GPU: brute force over an uploaded soup), reported in points per second.
 //!
 //! Where PyTorch is importable, `benches/torch_ops.py` times the same cases on the CPU in the same
 //! run and the ratio torch-time / engine-time is printed (above 1: the engine is faster).
@@ -16,33 +18,43 @@ use std::collections::HashMap;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+use duethoi::geometry::proximity::ProximityScene;
+use duethoi::geometry::TriMesh;
 use duethoi::nn::{DualBlock, RandomParams};
 use duethoi::{Activation, AttentionAxis, Backend, CpuBackend, GpuBackend, HostTensor};
+use glam::Vec3;
 
-/// One benchmark case: a name, its floating-point operation count, and how to run it.
+/// One benchmark case: a name, the work one call does, and how to run it.
 struct Case {
     name: &'static str,
-    flops: f64,
+    work: Work,
     kind: Kind,
+}
+
+/// What a case's throughput counts.
+enum Work {
+    Flops(f64),
+    Points(f64),
 }
 
 enum Kind {
     Linear { rows: usize, inp: usize, out: usize },
     Attention { shape: [usize; 4], heads: usize, axis: AttentionAxis },
     Block { batch: usize, frames: usize, slots: usize, dim: usize, heads: usize },
+    Proximity { points: usize, segments: usize },
 }
 
 fn cases() -> Vec<Case> {
     let lin = |name, rows: usize, inp: usize, out: usize| Case {
         name,
-        flops: 2.0 * (rows * inp * out) as f64,
+        work: Work::Flops(2.0 * (rows * inp * out) as f64),
         kind: Kind::Linear { rows, inp, out },
     };
     let (b, n, s, d, h) = (32, 64, 5, 128, 4);
     let att = |name, axis, len: usize| Case {
         name,
         // QKᵀ and AV: 2·len·dim multiply-adds per token each.
-        flops: 4.0 * (b * n * s * len * d) as f64,
+        work: Work::Flops(4.0 * (b * n * s * len * d) as f64),
         kind: Kind::Attention { shape: [b, n, s, d], heads: h, axis },
     };
     vec![
@@ -52,8 +64,13 @@ fn cases() -> Vec<Case> {
         att("attention temporal [32,64,5,128] h4", AttentionAxis::Temporal, n),
         Case {
             name: "dualformer block d128 n64 s5 b32",
-            flops: block_flops(b, n, s, d),
+            work: Work::Flops(block_flops(b, n, s, d)),
             kind: Kind::Block { batch: b, frames: n, slots: s, dim: d, heads: h },
+        },
+        Case {
+            name: "proximity 21x2x64 joints vs 2k triangles",
+            work: Work::Points((21 * 2 * 64) as f64),
+            kind: Kind::Proximity { points: 21 * 2 * 64, segments: 32 },
         },
     ]
 }
@@ -94,7 +111,64 @@ fn rand(shape: &[usize], seed: u64) -> HostTensor {
     HostTensor::new(shape, (0..n as u64).map(|i| duethoi::rng::uniform(seed, 0, i) - 0.5).collect()).unwrap()
 }
 
-fn run_case<B: Backend>(b: &B, case: &Case) -> f64 {
+/// A UV sphere of radius 5 cm with `segments` meridians and parallels: 2·s·(s−1) triangles.
+fn uv_sphere(segments: usize) -> TriMesh {
+    let s = segments as u32;
+    let r = 0.05;
+    let mut positions = vec![Vec3::Y * r, -Vec3::Y * r];
+    for ring in 1..s {
+        let (sin_t, cos_t) = (std::f32::consts::PI * ring as f32 / s as f32).sin_cos();
+        for k in 0..s {
+            let (sin_p, cos_p) = (std::f32::consts::TAU * k as f32 / s as f32).sin_cos();
+            positions.push(r * Vec3::new(sin_t * cos_p, cos_t, sin_t * sin_p));
+        }
+    }
+    let at = |ring: u32, k: u32| 2 + (ring - 1) * s + k % s;
+    let mut faces = Vec::new();
+    for k in 0..s {
+        faces.push([0, at(1, k + 1), at(1, k)]);
+        faces.push([1, at(s - 1, k), at(s - 1, k + 1)]);
+        for ring in 1..s - 1 {
+            faces.push([at(ring, k), at(ring, k + 1), at(ring + 1, k + 1)]);
+            faces.push([at(ring, k), at(ring + 1, k + 1), at(ring + 1, k)]);
+        }
+    }
+    TriMesh::new("uv sphere", positions, faces).unwrap()
+}
+
+/// Joints scattered within 10 cm of the sphere's centre.
+fn joints(n: usize) -> Vec<Vec3> {
+    let u = |i: usize, k: u64| duethoi::rng::uniform(10, k, i as u64) * 0.2 - 0.1;
+    (0..n).map(|i| Vec3::new(u(i, 0), u(i, 1), u(i, 2))).collect()
+}
+
+/// The proximity query on each backend's own path.
+trait NearestBench {
+    fn time_nearest(&self, parts: &[TriMesh], points: &[Vec3]) -> f64;
+}
+
+impl NearestBench for CpuBackend {
+    fn time_nearest(&self, parts: &[TriMesh], points: &[Vec3]) -> f64 {
+        let scene = ProximityScene::new(parts).unwrap();
+        time(|| {
+            scene.nearest(points).unwrap();
+        })
+    }
+}
+
+impl NearestBench for GpuBackend {
+    fn time_nearest(&self, parts: &[TriMesh], points: &[Vec3]) -> f64 {
+        let triangles = self.upload_triangles(&[parts]).unwrap();
+        let data = points.iter().flat_map(|p| p.to_array()).collect();
+        let points = self.upload(&HostTensor::new(&[points.len(), 3], data).unwrap()).unwrap();
+        time(|| {
+            self.nearest_surface(&triangles, &points).unwrap();
+            self.sync().unwrap();
+        })
+    }
+}
+
+fn run_case<B: Backend + NearestBench>(b: &B, case: &Case) -> f64 {
     match case.kind {
         Kind::Linear { rows, inp, out } => {
             let x = b.upload(&rand(&[rows, inp], 1)).unwrap();
@@ -123,6 +197,7 @@ fn run_case<B: Backend>(b: &B, case: &Case) -> f64 {
                 b.sync().unwrap();
             })
         }
+        Kind::Proximity { points, segments } => b.time_nearest(&[uv_sphere(segments)], &joints(points)),
     }
 }
 
@@ -159,13 +234,11 @@ fn torch_times() -> HashMap<String, f64> {
 fn report(backend: &str, case: &Case, secs: f64, torch: Option<f64>) {
     let ratio =
         torch.map(|t| format!("  torch-cpu {:>9.3} ms  x{:.2}", t * 1e3, t / secs)).unwrap_or_default();
-    println!(
-        "{:<40} {:<28} {:>9.3} ms {:>8.2} GFLOP/s{ratio}",
-        case.name,
-        backend,
-        secs * 1e3,
-        case.flops / secs / 1e9
-    );
+    let throughput = match case.work {
+        Work::Flops(flops) => format!("{:>8.2} GFLOP/s", flops / secs / 1e9),
+        Work::Points(points) => format!("{:>8.2} Mpoint/s", points / secs / 1e6),
+    };
+    println!("{:<40} {:<28} {:>9.3} ms {throughput}{ratio}", case.name, backend, secs * 1e3);
 }
 
 fn main() {
