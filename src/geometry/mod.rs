@@ -4,6 +4,7 @@
 
 mod mesh;
 pub mod mirror;
+pub mod proximity;
 pub mod rotation;
 
 pub use mesh::TriMesh;

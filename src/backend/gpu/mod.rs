@@ -9,6 +9,7 @@
 //! [`MAX_PENDING_DISPATCHES`] dispatches to bound memory). Nothing is read back unless asked.
 
 mod ops;
+mod proximity;
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -17,6 +18,8 @@ use wgpu::util::DeviceExt;
 
 use crate::error::{Error, Result};
 use crate::tensor::HostTensor;
+
+pub use proximity::{GpuNearest, GpuProxiCue, GpuTriangles, SOUP_TRIANGLE_WIDTH};
 
 /// Dispatches recorded before the pending encoder is submitted on its own.
 pub const MAX_PENDING_DISPATCHES: usize = 512;
@@ -42,13 +45,14 @@ pub(crate) enum Kernel {
     Diffusion,
     PointNet,
     Skinning,
+    Proximity,
 }
 
 const ACTIVATION_WGSL: &str = include_str!("../../../shaders/activation.wgsl");
 const RNG_WGSL: &str = include_str!("../../../shaders/rng.wgsl");
 
 impl Kernel {
-    const ALL: [Kernel; 9] = [
+    const ALL: [Kernel; 10] = [
         Kernel::Linear,
         Kernel::Norm,
         Kernel::Attention,
@@ -58,6 +62,7 @@ impl Kernel {
         Kernel::Diffusion,
         Kernel::PointNet,
         Kernel::Skinning,
+        Kernel::Proximity,
     ];
 
     /// The shader files this kernel's module is made of, in order.
@@ -80,6 +85,7 @@ impl Kernel {
                 &[("rng.wgsl", RNG_WGSL), ("diffusion.wgsl", include_str!("../../../shaders/diffusion.wgsl"))]
             }
             Kernel::Skinning => &[("skinning.wgsl", include_str!("../../../shaders/skinning.wgsl"))],
+            Kernel::Proximity => &[("proximity.wgsl", include_str!("../../../shaders/proximity.wgsl"))],
         }
     }
 
