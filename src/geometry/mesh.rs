@@ -90,15 +90,19 @@ impl TriMesh {
             })
     }
 
-    /// Signed volume in m³ (positive for a closed mesh with outward-facing normals).
+    /// Signed volume in m³ (positive for a closed mesh with outward-facing normals). Summed about
+    /// the vertex centroid, so a small mesh far from the origin keeps its precision.
     pub fn signed_volume(&self) -> f32 {
-        self.faces
+        let centre = self.positions.iter().copied().sum::<Vec3>() / self.positions.len().max(1) as f32;
+        let volume: f64 = self
+            .faces
             .iter()
             .map(|f| {
-                let [a, b, c] = f.map(|v| self.positions[v as usize]);
-                a.dot(b.cross(c)) / 6.0
+                let [a, b, c] = f.map(|v| self.positions[v as usize] - centre);
+                f64::from(a.dot(b.cross(c))) / 6.0
             })
-            .sum()
+            .sum();
+        volume as f32
     }
 
     /// Whether the mesh is closed and consistently oriented: every directed edge appears exactly
@@ -155,6 +159,13 @@ mod tests {
         assert!((t.signed_volume() - 1.0 / 6.0).abs() < 1e-6);
         let mirrored = t.transformed(&Affine3A::from_scale(Vec3::new(-1.0, 1.0, 1.0)));
         assert!((mirrored.signed_volume() - 1.0 / 6.0).abs() < 1e-6);
+        // A 1 cm tetrahedron 150 m from the origin keeps its volume.
+        let far = t.transformed(&Affine3A::from_scale_rotation_translation(
+            Vec3::splat(0.01),
+            glam::Quat::IDENTITY,
+            Vec3::new(150.0, 0.0, 0.0),
+        ));
+        assert!((far.signed_volume() / (1e-6 / 6.0) - 1.0).abs() < 1e-2, "{}", far.signed_volume());
         let mut open = t.clone();
         open.faces.pop();
         assert!(open.check_watertight().is_err());
