@@ -164,3 +164,67 @@ fn atomic_writes_leave_nothing_behind_on_failure() {
     assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// World transforms of every node from the scene's rest TRS.
+fn world_transforms(scene: &GlbScene) -> Vec<Mat4> {
+    let mut world: Vec<Mat4> = Vec::with_capacity(scene.nodes.len());
+    for n in &scene.nodes {
+        let local = Mat4::from_rotation_translation(n.rotation, n.translation);
+        world.push(n.parent.map_or(local, |p| world[p] * local));
+    }
+    world
+}
+
+#[test]
+fn exported_hands_validate_and_their_skeleton_matches_the_hand_forward() {
+    use duethoi::export::{add_hand, HandExport};
+    use duethoi::hand::{HandModel, HandPose, Side};
+    let model = HandModel::load(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/mano_synthetic_right.safetensors"
+    ))
+    .unwrap();
+    let frames = 6;
+    let poses: Vec<HandPose> = (0..frames)
+        .map(|f| {
+            let aa: [Vec3; 16] =
+                std::array::from_fn(|j| Vec3::new(0.1 * f as f32, 0.05 * j as f32, -0.02 * f as f32));
+            HandPose::from_axis_angle(&aa).unwrap()
+        })
+        .collect();
+    let wrists: Vec<Vec3> = (0..frames).map(|f| Vec3::new(0.1, 0.2 + 0.01 * f as f32, -0.05)).collect();
+    let mut scene = GlbScene::default();
+    for (side, name) in [(Side::Right, "right_hand"), (Side::Left, "left_hand")] {
+        let hand = HandExport {
+            name,
+            rig: model.rig(side),
+            betas: [0.0; 10],
+            poses: &poses,
+            wrists_m: &wrists,
+            color: [0.9, 0.7, 0.6, 1.0],
+        };
+        add_hand(&mut scene, &hand, 20.0).unwrap();
+    }
+    // Frame 0's skeleton, as a glTF viewer computes it, puts every joint where the engine does.
+    let world = world_transforms(&scene);
+    for (h, side) in [Side::Right, Side::Left].into_iter().enumerate() {
+        let posed = model.rig(side).forward(&[0.0; 10], &poses[0], wrists[0]).unwrap();
+        let first = h * 17;
+        for j in 0..16 {
+            let got = world[first + j].transform_point3(Vec3::ZERO);
+            assert!(
+                (got - posed.joints_m[j]).length() < 1e-5,
+                "{side:?} joint {j}: {got} vs {}",
+                posed.joints_m[j]
+            );
+        }
+    }
+    let dir = std::env::temp_dir().join(format!("duethoi-hands-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("hands.glb");
+    write_atomically(&path, &scene.to_glb().unwrap()).unwrap();
+    if let Some(errors) = common::gltf_validation_errors(&path) {
+        assert!(errors.is_empty(), "validator errors: {errors:#?}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

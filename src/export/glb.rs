@@ -108,6 +108,21 @@ fn invalid(message: String) -> Error {
 }
 
 impl GlbScene {
+    /// Adds keyframe channels to the scene's animation, creating it at `fps` with `frames` frames;
+    /// every contributor must agree on both.
+    pub fn add_channels(&mut self, fps: f32, frames: usize, channels: Vec<AnimationChannel>) -> Result<()> {
+        match &mut self.animation {
+            None => self.animation = Some((fps, frames, channels)),
+            Some((f, n, existing)) if *f == fps && *n == frames => existing.extend(channels),
+            Some((f, n, _)) => {
+                return Err(invalid(format!(
+                    "animation is {n} frames at {f} fps; cannot add {frames} at {fps}"
+                )));
+            }
+        }
+        Ok(())
+    }
+
     /// Checks references and sizes, then serialises the scene as a `.glb` byte string.
     pub fn to_glb(&self) -> Result<Vec<u8>> {
         self.validate()?;

@@ -2,8 +2,10 @@
 //! hierarchies, skins and keyframe animation (DESIGN.md §7). Files are written atomically.
 
 mod glb;
+mod hand;
 
 pub use glb::{AnimationChannel, GlbScene, MeshData, NodeData, SkinData};
+pub use hand::{add_hand, HandExport};
 
 use std::path::Path;
 
