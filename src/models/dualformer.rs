@@ -1,0 +1,186 @@
+//! DualFormer (DuetHOI §3.4, docs/models.md): the x0-predicting denoiser over a token grid of five
+//! semantic slots `[z_l, z_r, R_l, R_r, O]` per frame, with factorised slot and temporal attention
+//! in adaLN-Zero blocks conditioned per frame.
+
+use serde::{Deserialize, Serialize};
+
+use crate::backend::{Activation, Backend};
+use crate::error::{Error, Result};
+use crate::nn::{DualBlock, Linear, LinearStack, ParamSource};
+use crate::tensor::HostTensor;
+
+/// The slots in grid order, with their state-dict names and widths.
+pub const SLOTS: [(&str, usize); 5] = [("z_l", 16), ("z_r", 16), ("R_l", 3), ("R_r", 3), ("O", 10)];
+
+/// Width of one frame of the diffusion target: the five slots concatenated.
+pub const TARGET_WIDTH: usize = 48;
+
+/// DualFormer's part of the config.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DualFormerConfig {
+    pub dim: usize,
+    pub blocks: usize,
+    pub heads: usize,
+    pub mlp_ratio: usize,
+    #[serde(default)]
+    pub flattened: bool,
+    #[serde(default)]
+    pub slot_restricted_heads: bool,
+}
+
+/// The denoiser. Slot widths are those of [`SLOTS`] (hand tokens of 16).
+pub struct DualFormer<B: Backend> {
+    config: DualFormerConfig,
+    in_proj: Vec<Linear<B>>,
+    slot_embed: B::Tensor,
+    text_proj: Linear<B>,
+    object_proj: Linear<B>,
+    time_mlp: LinearStack<B>,
+    art_proj: Linear<B>,
+    blocks: Vec<DualBlock<B>>,
+    final_ada: Linear<B>,
+    out_proj: Vec<Linear<B>>,
+}
+
+/// Per-request conditions of one sampling run, computed once before the loop.
+pub struct DualCondition<B: Backend> {
+    /// Global part without the timestep: `text_proj(text) + object_proj(object)`, `[batch, d]`.
+    global: B::Tensor,
+    /// Per-frame part `art_proj([γ̄, sin γ̄, cos γ̄])`, `[batch, frames, d]`.
+    per_frame: B::Tensor,
+}
+
+impl<B: Backend> DualFormer<B> {
+    /// Loads the parameters under `{prefix}.` (see docs/models.md, DualFormer) for a text
+    /// embedding of `text_dim` and an object feature of `object_dim`.
+    pub fn load(
+        b: &B,
+        src: &mut dyn ParamSource,
+        prefix: &str,
+        config: &DualFormerConfig,
+        text_dim: usize,
+        object_dim: usize,
+    ) -> Result<Self> {
+        let d = config.dim;
+        if d == 0 || config.heads == 0 || d % config.heads != 0 || config.blocks == 0 {
+            return Err(Error::invalid(
+                "DualFormer config",
+                format!("dim {d}, {} heads, {} blocks", config.heads, config.blocks),
+            ));
+        }
+        let p = |name: &str| format!("{prefix}.{name}");
+        let in_proj = SLOTS
+            .iter()
+            .map(|(name, w)| Linear::load(b, src, &p(&format!("in_proj.{name}")), *w, d, true))
+            .collect::<Result<_>>()?;
+        let head_in = if config.slot_restricted_heads { d } else { SLOTS.len() * d };
+        let out_proj = SLOTS
+            .iter()
+            .map(|(name, w)| Linear::load(b, src, &p(&format!("out_proj.{name}")), head_in, *w, true))
+            .collect::<Result<_>>()?;
+        Ok(Self {
+            in_proj,
+            slot_embed: b.upload(&src.param(&p("slot_embed"), &[SLOTS.len(), d]))?,
+            text_proj: Linear::load(b, src, &p("text_proj"), text_dim, d, true)?,
+            object_proj: Linear::load(b, src, &p("object_proj"), object_dim, d, true)?,
+            time_mlp: LinearStack::load(b, src, &p("time_mlp"), &[d, d, d], Activation::Gelu, false)?,
+            art_proj: Linear::load(b, src, &p("art_proj"), 3, d, true)?,
+            blocks: (0..config.blocks)
+                .map(|k| {
+                    DualBlock::load(
+                        b,
+                        src,
+                        &p(&format!("blocks.{k}")),
+                        d,
+                        config.heads,
+                        config.mlp_ratio,
+                        config.flattened,
+                    )
+                })
+                .collect::<Result<_>>()?,
+            final_ada: Linear::load(b, src, &p("final_ada"), d, 2 * d, true)?,
+            out_proj,
+            config: config.clone(),
+        })
+    }
+
+    /// The timestep-free conditions: `text: [batch, text_dim]` (zeros for the unconditional
+    /// branch of guidance), `object: [batch, object_dim]` (PointNet++ of points and contact
+    /// probabilities), `art_reference: [batch, frames]` (ArtPlanner's γ̄, radians or metres).
+    pub fn condition(
+        &self,
+        b: &B,
+        text: &B::Tensor,
+        object: &B::Tensor,
+        art_reference: &HostTensor,
+    ) -> Result<DualCondition<B>> {
+        let global = b.add(
+            &self.text_proj.forward(b, text, Activation::None)?,
+            &self.object_proj.forward(b, object, Activation::None)?,
+        )?;
+        let s = art_reference.shape();
+        if s.len() != 2 {
+            return Err(Error::shape(
+                "DualFormer",
+                format!("articulation reference must be [batch, frames], got {s:?}"),
+            ));
+        }
+        let features: Vec<f32> = art_reference.data().iter().flat_map(|&g| [g, g.sin(), g.cos()]).collect();
+        let features = b.upload(&HostTensor::new(&[s[0], s[1], 3], features)?)?;
+        Ok(DualCondition { global, per_frame: self.art_proj.forward(b, &features, Activation::None)? })
+    }
+
+    /// x̂0 for `x_t: [batch, frames, 48]` (standardised slots, [`SLOTS`] order) at diffusion
+    /// timesteps `t: [batch]`, with `key_mask: [batch, frames, 5]` (1 = present slot).
+    pub fn forward(
+        &self,
+        b: &B,
+        x_t: &B::Tensor,
+        t: &B::Tensor,
+        cond: &DualCondition<B>,
+        key_mask: Option<&B::Tensor>,
+    ) -> Result<B::Tensor> {
+        let xs = b.shape(x_t).to_vec();
+        if xs.len() != 3 || xs[2] != TARGET_WIDTH {
+            return Err(Error::shape(
+                "DualFormer",
+                format!("x_t must be [batch, frames, {TARGET_WIDTH}], got {xs:?}"),
+            ));
+        }
+        let (batch, frames, d) = (xs[0], xs[1], self.config.dim);
+        let widths: Vec<usize> = SLOTS.iter().map(|s| s.1).collect();
+        let slots = b.split(x_t, &widths)?;
+        let projected: Vec<B::Tensor> = slots
+            .iter()
+            .zip(&self.in_proj)
+            .map(|(x, p)| p.forward(b, x, Activation::None))
+            .collect::<Result<_>>()?;
+        let refs: Vec<&B::Tensor> = projected.iter().collect();
+        let grid = b.reshape(&b.concat(&refs)?, &[batch, frames, SLOTS.len(), d])?;
+        let frame_index = b.upload(&HostTensor::new(&[frames], (0..frames).map(|i| i as f32).collect())?)?;
+        let frame_pe = b.reshape(&b.sinusoidal(&frame_index, d, 10_000.0)?, &[1, frames, 1, d])?;
+        let mut x = b.add(&b.add(&grid, &frame_pe)?, &self.slot_embed)?;
+
+        let time = self.time_mlp.forward(b, &b.sinusoidal(t, d, 10_000.0)?)?;
+        let global = b.reshape(&b.add(&cond.global, &time)?, &[batch, 1, d])?;
+        let c = b.add(&cond.per_frame, &global)?;
+        for block in &self.blocks {
+            x = block.forward(b, &x, &c, key_mask)?;
+        }
+        let m = b.split(&self.final_ada.forward(b, &b.silu(&c)?, Activation::None)?, &[d, d])?;
+        let h = b.layer_norm_modulate(&x, &m[0], &m[1], 1e-6)?;
+        let outs: Vec<B::Tensor> = if self.config.slot_restricted_heads {
+            let per_slot = b.split(&b.reshape(&h, &[batch, frames, SLOTS.len() * d])?, &[d; 5])?;
+            per_slot
+                .iter()
+                .zip(&self.out_proj)
+                .map(|(h, p)| p.forward(b, h, Activation::None))
+                .collect::<Result<_>>()?
+        } else {
+            let all = b.reshape(&h, &[batch, frames, SLOTS.len() * d])?;
+            self.out_proj.iter().map(|p| p.forward(b, &all, Activation::None)).collect::<Result<_>>()?
+        };
+        let refs: Vec<&B::Tensor> = outs.iter().collect();
+        b.concat(&refs)
+    }
+}
