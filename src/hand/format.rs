@@ -7,7 +7,7 @@ use std::path::Path;
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
-use super::rig::{HandRig, HandRigParts, PosePca, Side};
+use super::rig::{rig_problems, HandRig, HandRigParts, PosePca, Side};
 use super::{FINGER_AXIS_ANGLE_LEN, MANO_PARENTS, NUM_BETAS, NUM_JOINTS, NUM_POSE_FEATURES, NUM_TIPS};
 use crate::error::{Error, Result};
 use crate::tensor::HostTensor;
@@ -126,7 +126,7 @@ impl HandRig {
             tip_vertex_ids: std::array::from_fn(|k| tips[k]),
             pose_pca,
         };
-        problems.extend(HandRig::problems(&parts));
+        problems.extend(rig_problems(&parts));
         if problems.is_empty() {
             HandRig::new(parts)
         } else {

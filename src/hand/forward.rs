@@ -2,9 +2,9 @@
 //! kinematics, linear blend skinning and fingertips — for one hand ([`HandRig::forward`]) or a
 //! batch of frames × hands ([`HandModel::forward`]).
 //!
-//! For a rig with template `T̄`, shape dirs `S`, pose dirs `P`, regressor `J` and weights `W`:
+//! For a rig with template `T̄`, shape dirs `S`, pose dirs `D`, regressor `J` and weights `W`:
 //! 1. shape blend `v_s = T̄ + S β`, joints `J(β) = J v_s` ([`HandRig::shaped`], once per β);
-//! 2. pose correctives `v_p = v_s + P f(R)` with `f = (R_j − I)` row-major for joints 1..15;
+//! 2. pose correctives `v_p = v_s + D f(R)` with `f = (R_j − I)` row-major for joints 1..15;
 //! 3. forward kinematics `G_0 = [R_0 | J_0]`, `G_j = G_parent(j) · [R_j | J_j − J_parent(j)]`;
 //! 4. linear blend skinning `v = (Σ_j W_vj A_j) [v_p; 1]` with `A_j = [R^G_j | t^G_j − R^G_j J_j]`
 //!    (the world transform `G_j` relative to the joint's rest position), the blended matrix
@@ -172,8 +172,9 @@ impl HandBatch {
             }
         }
         for (h, track) in tracks.iter().enumerate() {
-            check_finite("hand batch betas", &track.betas)
-                .map_err(|e| Error::invalid("hand batch", format!("hand {h}: {e}")))?;
+            if let Some(k) = track.betas.iter().position(|b| !b.is_finite()) {
+                return Err(Error::invalid("hand batch", format!("hand {h}: β_{k} is {}", track.betas[k])));
+            }
         }
         for (name, t) in [("pose_rot6d", &pose_rot6d), ("wrist_m", &wrist_m)] {
             let width = t.shape()[2];

@@ -11,13 +11,15 @@ use crate::geometry::TriMesh;
 
 /// How far a vertex's skin weights may sum from 1. Weights exported in f32 from f64 sums are off
 /// by ~1e-7; 1e-4 accepts that rounding and still refuses weights that were never normalised.
-pub(crate) const WEIGHT_SUM_TOLERANCE: f32 = 1e-4;
+const WEIGHT_SUM_TOLERANCE: f32 = 1e-4;
 
 /// Which hand.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Side {
+    /// The left hand.
     Left,
+    /// The right hand.
     Right,
 }
 
@@ -97,11 +99,6 @@ impl HandRig {
         } else {
             Err(Error::invalid("hand rig", format!("`{}`: {}", parts.name, problems.join("; "))))
         }
-    }
-
-    /// Every way `parts` fails to be a valid rig (empty when it is one).
-    pub(crate) fn problems(parts: &HandRigParts) -> Vec<String> {
-        rig_problems(parts)
     }
 
     /// The rig's arrays.
@@ -222,7 +219,8 @@ fn mirror_axis_angle_slice(aa: &[f32]) -> [f32; 3] {
     mirror_axis_angle(Vec3::from_slice(aa)).to_array()
 }
 
-fn rig_problems(p: &HandRigParts) -> Vec<String> {
+/// Every way `p` fails to be a valid rig (empty when it is one).
+pub(crate) fn rig_problems(p: &HandRigParts) -> Vec<String> {
     let v = p.v_template.len();
     if v == 0 {
         return vec!["`v_template` has no vertices".to_owned()];
@@ -262,7 +260,9 @@ fn rig_problems(p: &HandRigParts) -> Vec<String> {
         }
     }
     let sums: Vec<f32> = p.weights.chunks_exact(NUM_JOINTS).map(|row| row.iter().sum()).collect();
-    let off: Vec<usize> = (0..v).filter(|&i| !((sums[i] - 1.0).abs() <= WEIGHT_SUM_TOLERANCE)).collect();
+    // Written so that a NaN sum counts as off.
+    let sums_to_one = |s: f32| (s - 1.0).abs() <= WEIGHT_SUM_TOLERANCE;
+    let off: Vec<usize> = (0..v).filter(|&i| !sums_to_one(sums[i])).collect();
     if let Some(&first) = off.first() {
         problems.push(format!(
             "`weights`: {} of {v} vertices have weights that do not sum to 1 (within {WEIGHT_SUM_TOLERANCE}); \
