@@ -5,10 +5,12 @@
 
 mod common;
 
+use common::TempDir;
+
 use std::collections::BTreeMap;
 use std::f32::consts::FRAC_PI_2;
 use std::fs;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use common::synthetic_hand::{end_cap, joint_positions, ring_start, synthetic_parts, RING, VERTICES};
 use duethoi::geometry::mirror::{mirror_axis_angle, mirror_point};
@@ -351,27 +353,6 @@ fn hand_rig_new_lists_every_problem() {
 
 // ---- the hand format -------------------------------------------------------------------------
 
-/// A fresh directory per test under the system temp dir, removed when the test ends.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(test: &str) -> Self {
-        let dir = std::env::temp_dir().join(format!("duethoi-hand-{}-{test}", std::process::id()));
-        let _ = fs::remove_dir_all(&dir);
-        fs::create_dir_all(&dir).unwrap();
-        Self(dir)
-    }
-
-    fn file(&self, name: &str) -> PathBuf {
-        self.0.join(name)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = fs::remove_dir_all(&self.0);
-    }
-}
 
 /// A safetensors file's tensors (dtype, shape, bytes) and config, to edit and write back.
 struct RawFile {
@@ -421,7 +402,7 @@ impl RawFile {
 
 /// Saves the synthetic rig, applies `edit` to the raw file, and returns the load error's message.
 fn load_error_after(test: &str, edit: impl FnOnce(&mut RawFile)) -> (Error, String) {
-    let dir = TempDir::new(test);
+    let dir = TempDir::new("hand", test);
     let path = dir.file("hand.safetensors");
     rig(true).save(&path).unwrap();
     let mut raw = RawFile::read(&path);
@@ -435,7 +416,7 @@ fn load_error_after(test: &str, edit: impl FnOnce(&mut RawFile)) -> (Error, Stri
 
 #[test]
 fn a_rig_round_trips_through_the_hand_format() {
-    let dir = TempDir::new("round-trip");
+    let dir = TempDir::new("hand", "round-trip");
     let path = dir.file("hand.safetensors");
     let original = rig(true);
     original.save(&path).unwrap();

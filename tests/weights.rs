@@ -1,9 +1,12 @@
 //! Weight files: round trips through `save_weights`, the config, the checked loader's one error
 //! that lists every problem, and corrupt or truncated files failing with a message, not a panic.
 
+mod common;
+
+use common::TempDir;
 use std::collections::{BTreeMap, HashMap};
 use std::fs;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use duethoi::weights::{
     save_weights, save_weights_with_indices, Dtype, IndexTensor, StoreDtype, TensorEntry, WeightFile,
@@ -14,27 +17,6 @@ use safetensors::tensor::TensorView;
 use serde::Deserialize;
 use serde_json::{json, Value};
 
-/// A fresh directory per test under the system temp dir, removed when the test ends.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(test: &str) -> Self {
-        let dir = std::env::temp_dir().join(format!("duethoi-weights-{}-{test}", std::process::id()));
-        let _ = fs::remove_dir_all(&dir);
-        fs::create_dir_all(&dir).unwrap();
-        Self(dir)
-    }
-
-    fn file(&self, name: &str) -> PathBuf {
-        self.0.join(name)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = fs::remove_dir_all(&self.0);
-    }
-}
 
 fn config() -> Value {
     json!({"name": "duethoi-test", "dim": 4, "heads": 2, "blocks": [{"kind": "slot"}, {"kind": "temporal"}]})
@@ -118,7 +100,7 @@ fn mismatch_problems(result: duethoi::Result<()>, path: &Path) -> (Vec<String>, 
 
 #[test]
 fn f32_round_trip_is_exact() {
-    let dir = TempDir::new("f32");
+    let dir = TempDir::new("weights", "f32");
     let path = dir.file("model.safetensors");
     let tensors = model_tensors();
     save_weights(&path, &tensors, &config(), StoreDtype::F32).unwrap();
@@ -132,7 +114,7 @@ fn f32_round_trip_is_exact() {
 
 #[test]
 fn f16_round_trip_is_within_f16_rounding() {
-    let dir = TempDir::new("f16");
+    let dir = TempDir::new("weights", "f16");
     let (path16, path32) = (dir.file("model-f16.safetensors"), dir.file("model-f32.safetensors"));
     let tensors = model_tensors();
     save_weights(&path16, &tensors, &config(), StoreDtype::F16).unwrap();
@@ -158,7 +140,7 @@ fn f16_round_trip_is_within_f16_rounding() {
 
 #[test]
 fn f16_save_refuses_values_beyond_f16_range_and_leaves_the_old_file() {
-    let dir = TempDir::new("f16-range");
+    let dir = TempDir::new("weights", "f16-range");
     let path = dir.file("model.safetensors");
     save_weights(&path, &model_tensors(), &config(), StoreDtype::F32).unwrap();
     let before = fs::read(&path).unwrap();
@@ -173,7 +155,7 @@ fn f16_save_refuses_values_beyond_f16_range_and_leaves_the_old_file() {
 
 #[test]
 fn bf16_tensors_load() {
-    let dir = TempDir::new("bf16");
+    let dir = TempDir::new("weights", "bf16");
     let path = dir.file("model.safetensors");
     let original = [1.0f32, -2.5, 0.15625, 3.0e5];
     let bytes = original.iter().flat_map(|v| half::bf16::from_f32(*v).to_le_bytes()).collect();
@@ -190,7 +172,7 @@ fn bf16_tensors_load() {
 
 #[test]
 fn integer_tensors_load_from_i32_and_i64() {
-    let dir = TempDir::new("indices");
+    let dir = TempDir::new("weights", "indices");
     let path = dir.file("model.safetensors");
     let small = [-1i32, 0, 7, i32::MAX, i32::MIN, 3];
     let large = [-1i64, 1 << 40, i64::MIN, 5];
@@ -214,7 +196,7 @@ fn integer_tensors_load_from_i32_and_i64() {
 
 #[test]
 fn integer_tensors_report_missing_misshapen_and_float_dtypes_in_the_one_error() {
-    let dir = TempDir::new("indices-bad");
+    let dir = TempDir::new("weights", "indices-bad");
     let path = dir.file("model.safetensors");
     write_raw(
         &path,
@@ -244,7 +226,7 @@ fn integer_tensors_report_missing_misshapen_and_float_dtypes_in_the_one_error() 
 
 #[test]
 fn integer_tensors_round_trip_through_save_weights_with_indices() {
-    let dir = TempDir::new("indices-save");
+    let dir = TempDir::new("weights", "indices-save");
     let path = dir.file("model.safetensors");
     let floats = model_tensors();
     let faces = IndexTensor::new(&[2, 3], vec![0, 1, 2, 2, 1, 3]).unwrap();
@@ -286,7 +268,7 @@ fn config_reads_back_as_json_and_as_a_type() {
         layers: usize,
     }
 
-    let dir = TempDir::new("config");
+    let dir = TempDir::new("weights", "config");
     let path = dir.file("model.safetensors");
     save_weights(&path, &model_tensors(), &config(), StoreDtype::F32).unwrap();
     let file = WeightFile::open(&path).unwrap();
@@ -307,7 +289,7 @@ fn config_reads_back_as_json_and_as_a_type() {
 
 #[test]
 fn missing_config_is_a_config_error_but_tensors_still_load() {
-    let dir = TempDir::new("no-config");
+    let dir = TempDir::new("weights", "no-config");
     let path = dir.file("model.safetensors");
     write_raw(&path, &[("w", Dtype::F32, &[2], f32_bytes(&[1.0, 2.0]))], None);
 
@@ -324,7 +306,7 @@ fn missing_config_is_a_config_error_but_tensors_still_load() {
 
 #[test]
 fn config_that_is_not_json_is_a_config_error() {
-    let dir = TempDir::new("bad-config");
+    let dir = TempDir::new("weights", "bad-config");
     let path = dir.file("model.safetensors");
     let views = vec![("w", TensorView::new(Dtype::F32, vec![1], &[0, 0, 128, 63]).unwrap())];
     let metadata = HashMap::from([("config".to_owned(), "{dim: 4".to_owned())]);
@@ -337,7 +319,7 @@ fn config_that_is_not_json_is_a_config_error() {
 
 #[test]
 fn one_error_lists_missing_unexpected_misshapen_and_wrong_dtype() {
-    let dir = TempDir::new("mismatch");
+    let dir = TempDir::new("weights", "mismatch");
     let path = dir.file("model.safetensors");
     write_raw(
         &path,
@@ -370,7 +352,7 @@ fn one_error_lists_missing_unexpected_misshapen_and_wrong_dtype() {
 
 #[test]
 fn optional_tensors_may_be_absent_but_not_wrong() {
-    let dir = TempDir::new("optional");
+    let dir = TempDir::new("weights", "optional");
     let path = dir.file("model.safetensors");
     write_raw(
         &path,
@@ -393,7 +375,7 @@ fn optional_tensors_may_be_absent_but_not_wrong() {
 
 #[test]
 fn non_finite_values_are_reported_with_their_count() {
-    let dir = TempDir::new("non-finite");
+    let dir = TempDir::new("weights", "non-finite");
     let path = dir.file("model.safetensors");
     let mut tensors = model_tensors();
     tensors.insert(
@@ -414,7 +396,7 @@ fn non_finite_values_are_reported_with_their_count() {
 
 #[test]
 fn truncated_files_are_format_errors_at_every_cut() {
-    let dir = TempDir::new("truncated");
+    let dir = TempDir::new("weights", "truncated");
     let path = dir.file("model.safetensors");
     save_weights(&path, &model_tensors(), &config(), StoreDtype::F32).unwrap();
     let whole = fs::read(&path).unwrap();
@@ -441,7 +423,7 @@ fn truncated_files_are_format_errors_at_every_cut() {
 
 #[test]
 fn garbage_bytes_are_format_errors() {
-    let dir = TempDir::new("garbage");
+    let dir = TempDir::new("weights", "garbage");
     let path = dir.file("garbage.safetensors");
     let mut state = 0x2545_f491_u32;
     let garbage: Vec<u8> = (0..4096)
@@ -462,7 +444,7 @@ fn garbage_bytes_are_format_errors() {
 
 #[test]
 fn header_length_beyond_the_file_is_a_format_error() {
-    let dir = TempDir::new("long-header");
+    let dir = TempDir::new("weights", "long-header");
     let path = dir.file("model.safetensors");
     save_weights(&path, &model_tensors(), &config(), StoreDtype::F32).unwrap();
     let mut bytes = fs::read(&path).unwrap();
@@ -478,7 +460,7 @@ fn header_length_beyond_the_file_is_a_format_error() {
 
 #[test]
 fn header_that_is_not_json_is_a_format_error() {
-    let dir = TempDir::new("not-json");
+    let dir = TempDir::new("weights", "not-json");
     let path = dir.file("model.safetensors");
     let header = "this is not json at all";
     let message = format_error(&path, &raw_file(header.len() as u64, header, &[]));
@@ -487,7 +469,7 @@ fn header_that_is_not_json_is_a_format_error() {
 
 #[test]
 fn offsets_beyond_the_data_are_format_errors() {
-    let dir = TempDir::new("offsets");
+    let dir = TempDir::new("weights", "offsets");
     let path = dir.file("model.safetensors");
     let header = r#"{"w":{"dtype":"F32","shape":[100],"data_offsets":[0,400]}}"#;
     let message = format_error(&path, &raw_file(header.len() as u64, header, &[0; 16]));
@@ -496,7 +478,7 @@ fn offsets_beyond_the_data_are_format_errors() {
 
 #[test]
 fn data_length_that_does_not_fit_dtype_and_shape_names_the_tensor() {
-    let dir = TempDir::new("span");
+    let dir = TempDir::new("weights", "span");
     let path = dir.file("model.safetensors");
     let header = r#"{"a":{"dtype":"F32","shape":[1],"data_offsets":[0,4]},"w":{"dtype":"F32","shape":[2,2],"data_offsets":[4,12]}}"#;
     let message = format_error(&path, &raw_file(header.len() as u64, header, &[0; 12]));
@@ -505,7 +487,7 @@ fn data_length_that_does_not_fit_dtype_and_shape_names_the_tensor() {
 
 #[test]
 fn trailing_bytes_are_a_format_error() {
-    let dir = TempDir::new("trailing");
+    let dir = TempDir::new("weights", "trailing");
     let path = dir.file("model.safetensors");
     save_weights(&path, &model_tensors(), &config(), StoreDtype::F32).unwrap();
     let mut bytes = fs::read(&path).unwrap();
@@ -515,7 +497,7 @@ fn trailing_bytes_are_a_format_error() {
 
 #[test]
 fn nonexistent_path_is_an_io_error_naming_it() {
-    let dir = TempDir::new("nonexistent");
+    let dir = TempDir::new("weights", "nonexistent");
     let path = dir.file("no-such-model.safetensors");
     match WeightFile::open(&path) {
         Err(err @ Error::Io { .. }) => {
@@ -528,7 +510,7 @@ fn nonexistent_path_is_an_io_error_naming_it() {
 
 #[test]
 fn save_replaces_atomically_and_leaves_no_temporary_files() {
-    let dir = TempDir::new("atomic");
+    let dir = TempDir::new("weights", "atomic");
     let path = dir.file("model.safetensors");
     save_weights(&path, &model_tensors(), &config(), StoreDtype::F32).unwrap();
     let replacement = BTreeMap::from([("only".to_owned(), tensor(&[2], 9.0))]);
@@ -537,7 +519,7 @@ fn save_replaces_atomically_and_leaves_no_temporary_files() {
     let file = WeightFile::open(&path).unwrap();
     assert_eq!(file.config().unwrap(), &json!({"v": 2}));
     assert_eq!(load_all(&file, &replacement), replacement);
-    let names: Vec<_> = fs::read_dir(&dir.0).unwrap().map(|e| e.unwrap().file_name()).collect();
+    let names: Vec<_> = fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
     assert_eq!(names, ["model.safetensors"]);
 
     let err =
@@ -551,7 +533,7 @@ fn save_replaces_atomically_and_leaves_no_temporary_files() {
 
 #[test]
 fn describe_prints_config_and_a_tensor_table_with_total() {
-    let dir = TempDir::new("describe");
+    let dir = TempDir::new("weights", "describe");
     let path = dir.file("model.safetensors");
     let tensors = BTreeMap::from([
         ("a.weight".to_owned(), tensor(&[2, 3], 0.0)),

@@ -107,3 +107,32 @@ pub fn gltf_validation_errors(path: &std::path::Path) -> Option<Vec<String>> {
         }
     }
 }
+
+/// A fresh directory per test under the system temp dir, removed when the test ends.
+pub struct TempDir(std::path::PathBuf);
+
+impl TempDir {
+    /// `duethoi-{suite}-{pid}-{test}` under the temp dir, emptied first.
+    pub fn new(suite: &str, test: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("duethoi-{suite}-{}-{test}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        Self(dir)
+    }
+
+    /// The directory.
+    pub fn path(&self) -> &std::path::Path {
+        &self.0
+    }
+
+    /// A path inside the directory.
+    pub fn file(&self, name: &str) -> std::path::PathBuf {
+        self.0.join(name)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
