@@ -3,5 +3,6 @@
 
 mod mesh;
 pub mod rotation;
+pub mod shapes;
 
 pub use mesh::TriMesh;
