@@ -48,6 +48,11 @@ pub enum Error {
     /// A GPU operation failed at run time (mapping a buffer, a lost device).
     #[error("GPU error: {0}")]
     Gpu(String),
+
+    /// An OBJ file that cannot be read as a triangle mesh (`line` counts from 1; `None` when the
+    /// problem is the file as a whole, such as having no faces).
+    #[error("{}: {}{message}", path.display(), line.map(|l| format!("line {l}: ")).unwrap_or_default())]
+    ObjFormat { path: PathBuf, line: Option<usize>, message: String },
 }
 
 impl Error {

@@ -454,7 +454,7 @@ pub fn save_weights<C: Serialize + ?Sized>(
 }
 
 /// Writes `bytes` to a fresh temporary sibling of `path`, syncs it, and renames it over `path`.
-fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
+pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
     // Distinguishes concurrent saves from one process; the pid distinguishes processes.
     static SAVE_COUNTER: AtomicU64 = AtomicU64::new(0);
     let io_error = |source| Error::Io { path: path.to_path_buf(), source };

@@ -2,6 +2,7 @@
 //! metres in the engine's right-handed, +Y-up frame (DESIGN.md §3).
 
 mod mesh;
+pub mod obj;
 pub mod rotation;
 pub mod shapes;
 
