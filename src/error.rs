@@ -53,6 +53,15 @@ pub enum Error {
     /// problem is the file as a whole, such as having no faces).
     #[error("{}: {}{message}", path.display(), line.map(|l| format!("line {l}: ")).unwrap_or_default())]
     ObjFormat { path: PathBuf, line: Option<usize>, message: String },
+
+    /// A user object's file (its JSON joint spec or one of its part meshes) that does not define
+    /// a valid object.
+    #[error("{}: {problem}", path.display())]
+    ObjectFile { path: PathBuf, problem: crate::object::ObjectProblem },
+
+    /// An object built in code that is not valid (its name, then what is wrong).
+    #[error("object '{object}': {problem}")]
+    InvalidObject { object: String, problem: crate::object::ObjectProblem },
 }
 
 impl Error {

@@ -9,6 +9,7 @@ pub mod backend;
 pub mod error;
 pub mod geometry;
 pub mod nn;
+pub mod object;
 pub mod rng;
 pub mod tensor;
 pub mod weights;
