@@ -4,12 +4,14 @@
 //!
 //! - [`ArticulatedObject`] holds the parts and the joint and poses them: a moving-part point `p`
 //!   sits at `R_obj · J(γ) · p + α`, a base point at `R_obj · p + α`.
-//! - [`ArticulatedObject::load`] and [`ArticulatedObject::save`] read and write user objects (OBJ
-//!   per part + JSON spec, see `docs/formats.md`).
+//! - [`library`] builds the built-in objects; [`ArticulatedObject::load`] and
+//!   [`ArticulatedObject::save`] read and write user objects (OBJ per part + JSON spec, see
+//!   `docs/formats.md`).
 //! - [`ArticulatedObject::sample_surface`] gives the object encoder's surface points.
 //!
 //! Units are metres and radians; frames are right-handed, +Y up.
 
+pub mod library;
 mod model;
 mod problem;
 mod sampling;

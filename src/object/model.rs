@@ -255,6 +255,14 @@ impl Joint {
             }
         }
     }
+
+    /// The same joint for the object moved by `offset` (metres).
+    pub(crate) fn translated(self, offset: Vec3) -> Joint {
+        match self {
+            Joint::Revolute { axis, pivot, range } => Joint::Revolute { axis, pivot: pivot + offset, range },
+            other => other,
+        }
+    }
 }
 
 /// Words for the articulation of an object, for language templates.
