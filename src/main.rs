@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+use duethoi::object::{library, summary_table, ArticulatedObject, ObjectSummary};
 use duethoi::{Error, Result, WeightFile};
 
 /// Bimanual hand–object motion from language (DuetHOI).
@@ -24,6 +25,21 @@ enum Command {
         /// The safetensors weight file.
         file: PathBuf,
     },
+    /// List objects: the built-in library, or the named built-ins and user objects (JSON specs,
+    /// `*.json`), with joint, range, size and mesh counts. Loading a spec checks it.
+    Objects {
+        /// Built-in object names and/or paths of object specs (`*.json`); all built-ins if none.
+        objects: Vec<String>,
+        /// Print JSON (one array of objects, engine units) instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Also write each listed object into this folder as OBJ files + a JSON spec.
+        #[arg(long, value_name = "DIR")]
+        write: Option<PathBuf>,
+        /// The articulation to write the objects at (radians or metres, inside each joint range).
+        #[arg(long, default_value_t = 0.0, requires = "write", allow_negative_numbers = true)]
+        articulation: f32,
+    },
 }
 
 fn main() -> ExitCode {
@@ -39,7 +55,45 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Info { file } => print_stdout(&WeightFile::open(&file)?.describe()),
+        Command::Objects { objects, json, write, articulation } => {
+            let objects = resolve_objects(&objects)?;
+            if let Some(folder) = write {
+                std::fs::create_dir_all(&folder)
+                    .map_err(|source| Error::Io { path: folder.clone(), source })?;
+                for object in &objects {
+                    let spec = object.save(&folder, articulation)?;
+                    eprintln!("wrote {}", spec.display());
+                }
+            }
+            let rows: Vec<ObjectSummary> = objects.iter().map(ObjectSummary::of).collect();
+            if json {
+                let mut text = serde_json::to_string_pretty(&rows)
+                    .map_err(|e| Error::Io { path: PathBuf::from("<stdout>"), source: e.into() })?;
+                text.push('\n');
+                print_stdout(&text)
+            } else {
+                print_stdout(&summary_table(&rows))
+            }
+        }
     }
+}
+
+/// The objects named on the command line (`*.json` paths are user specs, other names built-ins),
+/// or the whole library when none are.
+fn resolve_objects(names: &[String]) -> Result<Vec<ArticulatedObject>> {
+    if names.is_empty() {
+        return library::library();
+    }
+    names
+        .iter()
+        .map(|name| {
+            if name.ends_with(".json") {
+                ArticulatedObject::load(std::path::Path::new(name))
+            } else {
+                library::builtin(name)
+            }
+        })
+        .collect()
 }
 
 /// Writes to stdout without `print!`'s panic when the reader has gone (`duethoi info f | head`).

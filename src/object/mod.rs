@@ -16,6 +16,7 @@ mod model;
 mod problem;
 mod sampling;
 mod spec;
+mod summary;
 
 pub use model::{
     ArticulatedObject, ArticulationWords, Joint, JointRange, ObjectInfo, ObjectState, Part, PartId, Wording,
@@ -23,3 +24,4 @@ pub use model::{
 pub use problem::{MeshProblem, ObjectProblem};
 pub use sampling::{SurfaceSamples, DEFAULT_SAMPLE_COUNT, SURFACE_SAMPLE_STREAM};
 pub use spec::SPEC_FORMAT;
+pub use summary::{summary_table, JointSummary, ObjectSummary};
