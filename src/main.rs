@@ -58,6 +58,19 @@ fn run(cli: Cli) -> Result<()> {
         Command::Objects { objects, json, write, articulation } => {
             let objects = resolve_objects(&objects)?;
             if let Some(folder) = write {
+                // Checked for every object first, so that a bad value writes nothing.
+                if let Some(object) = objects.iter().find(|o| !o.joint_range().contains(articulation)) {
+                    let range = object.joint_range();
+                    return Err(Error::InvalidArgument {
+                        what: "--articulation",
+                        message: format!(
+                            "{articulation} lies outside the joint range [{}, {}] of '{}'",
+                            range.min,
+                            range.max,
+                            object.name()
+                        ),
+                    });
+                }
                 std::fs::create_dir_all(&folder)
                     .map_err(|source| Error::Io { path: folder.clone(), source })?;
                 for object in &objects {

@@ -733,6 +733,16 @@ fn the_cli_lists_the_library_and_checks_user_objects() {
     let listed = String::from_utf8(out.stdout).unwrap();
     assert!(out.status.success() && listed.contains("-10–20 cm"), "{listed}");
 
+    // A value outside one object's range writes nothing, not even the folder.
+    let untouched = dir.join("untouched");
+    let out = std::process::Command::new(exe)
+        .args(["objects", "drawer", "laptop", "--articulation", "2.0", "--write"])
+        .arg(&untouched)
+        .output()
+        .unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("'drawer'"));
+    assert!(!untouched.exists());
+
     let out = std::process::Command::new(exe).args(["objects", "spaceship"]).output().unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("'spaceship'"));
