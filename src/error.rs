@@ -48,6 +48,20 @@ pub enum Error {
     /// A GPU operation failed at run time (mapping a buffer, a lost device).
     #[error("GPU error: {0}")]
     Gpu(String),
+
+    /// An OBJ file that cannot be read as a triangle mesh (`line` counts from 1; `None` when the
+    /// problem is the file as a whole, such as having no faces).
+    #[error("{}: {}{message}", path.display(), line.map(|l| format!("line {l}: ")).unwrap_or_default())]
+    ObjFormat { path: PathBuf, line: Option<usize>, message: String },
+
+    /// A user object's file (its JSON joint spec or one of its part meshes) that does not define
+    /// a valid object.
+    #[error("{}: {problem}", path.display())]
+    ObjectFile { path: PathBuf, problem: crate::object::ObjectProblem },
+
+    /// An object built in code that is not valid (its name, then what is wrong).
+    #[error("object '{object}': {problem}")]
+    InvalidObject { object: String, problem: crate::object::ObjectProblem },
 }
 
 impl Error {

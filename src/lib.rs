@@ -13,6 +13,7 @@ pub mod geometry;
 pub mod hand;
 pub mod models;
 pub mod nn;
+pub mod object;
 pub mod pointnet;
 pub mod render;
 pub mod rng;

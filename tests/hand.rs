@@ -353,7 +353,6 @@ fn hand_rig_new_lists_every_problem() {
 
 // ---- the hand format -------------------------------------------------------------------------
 
-
 /// A safetensors file's tensors (dtype, shape, bytes) and config, to edit and write back.
 struct RawFile {
     tensors: BTreeMap<String, (Dtype, Vec<usize>, Vec<u8>)>,

@@ -17,7 +17,6 @@ use safetensors::tensor::TensorView;
 use serde::Deserialize;
 use serde_json::{json, Value};
 
-
 fn config() -> Value {
     json!({"name": "duethoi-test", "dim": 4, "heads": 2, "blocks": [{"kind": "slot"}, {"kind": "temporal"}]})
 }

@@ -4,7 +4,9 @@
 
 mod mesh;
 pub mod mirror;
+pub mod obj;
 pub mod proximity;
 pub mod rotation;
+pub mod shapes;
 
 pub use mesh::TriMesh;
