@@ -52,6 +52,26 @@ enum Command {
         #[arg(long, default_value_t = 0.0, requires = "write", allow_negative_numbers = true)]
         articulation: f32,
     },
+    /// Write a built-in or user object, posed at an articulation, to `.glb` or `.obj`.
+    ExportObject {
+        /// A built-in object name or the path of an object spec (`*.json`).
+        object: String,
+        /// Articulation γ (radians for a hinge, metres for a slide), inside the joint range.
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        articulation: f32,
+        /// Output file: `.glb` (parts as nodes, moving part a child of the base) or `.obj`.
+        #[arg(short, long)]
+        out: PathBuf,
+    },
+    /// Render a contact sheet (PNG) of the built-in objects, each opened to a fraction of its range.
+    RenderObjects {
+        /// Fraction of each joint range to open the moving part to (0 closed, 1 fully open).
+        #[arg(long, default_value_t = 0.6)]
+        open: f32,
+        /// Output `.png`.
+        #[arg(short, long)]
+        out: PathBuf,
+    },
 }
 
 /// Which backend runs the models.
@@ -106,6 +126,8 @@ fn run(cli: Cli) -> Result<()> {
             let dir = weights.unwrap_or_else(duethoi::weights::default_dir).join("text");
             with_backend!(backend, |b| embed(b, &dir, &text))
         }
+        Command::RenderObjects { open, out } => render_objects(open, &out),
+        Command::ExportObject { object, articulation, out } => export_object(&object, articulation, &out),
         Command::Objects { objects, json, write, articulation } => {
             let objects = resolve_objects(&objects)?;
             if let Some(folder) = write {
@@ -148,6 +170,90 @@ fn embed<B: Backend>(b: &B, dir: &std::path::Path, text: &str) -> Result<()> {
     let embedding = encoder.embed(b, &[text])?;
     let json = serde_json::json!({"ids": ids, "embedding": embedding.data()});
     print_stdout(&format!("{json}\n"))
+}
+
+/// The output format an export path asks for, by extension.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum MeshFormat {
+    Glb,
+    Obj,
+}
+
+fn mesh_format(path: &std::path::Path) -> Result<MeshFormat> {
+    match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+        Some("glb") => Ok(MeshFormat::Glb),
+        Some("obj") => Ok(MeshFormat::Obj),
+        _ => Err(Error::InvalidArgument {
+            what: "--out",
+            message: format!("{}: the file must end in .glb or .obj", path.display()),
+        }),
+    }
+}
+
+fn export_object(name: &str, articulation: f32, out: &std::path::Path) -> Result<()> {
+    let format = mesh_format(out)?;
+    let object = resolve_objects(&[name.to_string()])?.remove(0);
+    let range = object.joint_range();
+    if !range.contains(articulation) {
+        return Err(Error::InvalidArgument {
+            what: "--articulation",
+            message: format!(
+                "{articulation} lies outside the joint range [{}, {}] of '{}'",
+                range.min,
+                range.max,
+                object.name()
+            ),
+        });
+    }
+    let state = object.canonical_state(articulation);
+    match format {
+        MeshFormat::Glb => {
+            let mut scene = duethoi::export::GlbScene::default();
+            duethoi::export::add_object(&mut scene, &object, &[state], 20.0)?;
+            duethoi::export::write_atomically(out, &scene.to_glb()?)?;
+        }
+        MeshFormat::Obj => {
+            let posed = object.posed_meshes(&state);
+            let mesh = posed.iter().skip(1).fold(posed[0].1.clone(), |m, (_, p)| m.merged(p));
+            let comment = format!("duethoi object '{}' at articulation {articulation}", object.name());
+            duethoi::geometry::obj::write_obj(out, &mesh, &comment)?;
+        }
+    }
+    eprintln!("wrote {}", out.display());
+    Ok(())
+}
+
+fn render_objects(open: f32, out: &std::path::Path) -> Result<()> {
+    use duethoi::render::{contact_sheet, render, Camera, RenderMesh};
+    if !(0.0..=1.0).contains(&open) {
+        return Err(Error::InvalidArgument {
+            what: "--open",
+            message: format!("{open} is not a fraction in [0, 1]"),
+        });
+    }
+    let tiles = library::library()?
+        .iter()
+        .map(|object| {
+            let range = object.joint_range();
+            let state = object.canonical_state(range.min + range.span() * open);
+            let posed = object.posed_meshes(&state);
+            let colors = [duethoi::export::BASE_COLOR, duethoi::export::MOVING_COLOR];
+            let meshes: Vec<RenderMesh> = posed
+                .iter()
+                .zip(colors)
+                .map(|((_, mesh), c)| RenderMesh { mesh, color: [c[0], c[1], c[2]] })
+                .collect();
+            let (lo, hi) = posed.iter().map(|(_, m)| m.bounds()).fold(
+                (glam::Vec3::splat(f32::INFINITY), glam::Vec3::splat(f32::NEG_INFINITY)),
+                |(lo, hi), (a, b)| (lo.min(a), hi.max(b)),
+            );
+            let camera = Camera::framing(lo, hi, 35f32.to_radians(), 25f32.to_radians());
+            (render(&meshes, &camera, 240, 200), object.name().replace('_', " "))
+        })
+        .collect::<Vec<_>>();
+    contact_sheet(&tiles, 5)?.write_png(out)?;
+    eprintln!("wrote {}", out.display());
+    Ok(())
 }
 
 /// The objects named on the command line (`*.json` paths are user specs, other names built-ins),

@@ -11,10 +11,8 @@
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::fmt;
-use std::fs::{self, OpenOptions};
-use std::io::{self, Write};
+use std::fs;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use half::{bf16, f16};
 use safetensors::tensor::{Metadata, SafeTensorError, TensorInfo, TensorView};
@@ -570,38 +568,7 @@ pub fn save_weights_with_indices<C: Serialize + ?Sized>(
         .map_err(format_error)?;
     let metadata = HashMap::from([(CONFIG_KEY.to_owned(), config_json)]);
     let bytes = safetensors::serialize(views, Some(metadata)).map_err(format_error)?;
-    write_atomically(path, &bytes)
-}
-
-/// Writes `bytes` to a fresh temporary sibling of `path`, syncs it, and renames it over `path`.
-pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
-    // Distinguishes concurrent saves from one process; the pid distinguishes processes.
-    static SAVE_COUNTER: AtomicU64 = AtomicU64::new(0);
-    let io_error = |source| Error::Io { path: path.to_path_buf(), source };
-    let file_name = path
-        .file_name()
-        .ok_or_else(|| io_error(io::Error::new(io::ErrorKind::InvalidInput, "not a file path")))?;
-    let temp = path.with_file_name(format!(
-        ".{}.{}-{}.tmp",
-        file_name.to_string_lossy(),
-        std::process::id(),
-        SAVE_COUNTER.fetch_add(1, Ordering::Relaxed)
-    ));
-    let written = OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .open(&temp)
-        .and_then(|mut file| {
-            file.write_all(bytes)?;
-            // Synced before the rename so a crash cannot leave `path` naming an incomplete file.
-            file.sync_all()
-        })
-        .and_then(|()| fs::rename(&temp, path));
-    if written.is_err() {
-        // Best effort: the write error is what the caller needs; a leftover temp file is harmless.
-        let _ = fs::remove_file(&temp);
-    }
-    written.map_err(io_error)
+    crate::export::write_atomically(path, &bytes)
 }
 
 /// The folder with the shipped weights: `$DUETHOI_WEIGHTS` if set, otherwise this checkout's

@@ -228,3 +228,52 @@ fn exported_hands_validate_and_their_skeleton_matches_the_hand_forward() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn every_builtin_object_exports_animated_and_validates() {
+    use duethoi::export::add_object;
+    use duethoi::object::library;
+    let dir = common::TempDir::new("export", "objects");
+    for object in library::library().unwrap() {
+        let range = object.joint_range();
+        let states: Vec<_> =
+            (0..8).map(|i| object.canonical_state(range.min + range.span() * i as f32 / 7.0)).collect();
+        let mut scene = GlbScene::default();
+        add_object(&mut scene, &object, &states, 20.0).unwrap();
+        // The moving node's world transform at the last frame poses its mesh as the engine does.
+        if let Some((_, _, channels)) = &scene.animation {
+            let last = |node: usize, want_rotation: bool| {
+                channels.iter().find_map(|c| match c {
+                    AnimationChannel::Translation { node: n, values } if *n == node && !want_rotation => {
+                        Some((values[7], Quat::IDENTITY))
+                    }
+                    AnimationChannel::Rotation { node: n, values } if *n == node && want_rotation => {
+                        Some((Vec3::ZERO, values[7]))
+                    }
+                    _ => None,
+                })
+            };
+            let frame_transform = |node: usize| {
+                let (t, _) = last(node, false).unwrap();
+                let (_, r) = last(node, true).unwrap();
+                Mat4::from_rotation_translation(r, t)
+            };
+            let world = if scene.nodes.len() > 1 {
+                frame_transform(0) * frame_transform(1)
+            } else {
+                frame_transform(0)
+            };
+            let posed = object.posed_meshes(&states[7]);
+            let (id, want) = posed.last().unwrap();
+            let part = object.part(*id).unwrap().mesh();
+            for (p, w) in part.positions.iter().zip(&want.positions).step_by(7) {
+                assert!((world.transform_point3(*p) - *w).length() < 1e-5, "{}: {p} -> {w}", object.name());
+            }
+        }
+        let path = dir.file(&format!("{}.glb", object.name()));
+        write_atomically(&path, &scene.to_glb().unwrap()).unwrap();
+        if let Some(errors) = common::gltf_validation_errors(&path) {
+            assert!(errors.is_empty(), "{}: validator errors: {errors:#?}", object.name());
+        }
+    }
+}

@@ -3,30 +3,47 @@
 
 mod glb;
 mod hand;
+mod object;
 
 pub use glb::{AnimationChannel, GlbScene, MeshData, NodeData, SkinData};
 pub use hand::{add_hand, HandExport};
+pub use object::{add_object, BASE_COLOR, MOVING_COLOR};
 
+use std::fs::{self, OpenOptions};
+use std::io::{self, Write};
 use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::error::{Error, Result};
 
-/// Writes `bytes` to `path` through a temporary file in the same folder and a rename, so a
-/// failed write leaves no half-written file.
+/// Writes `bytes` to a fresh temporary sibling of `path`, syncs it, and renames it over `path`,
+/// so a failed or interrupted write leaves no half-written file (the old one, if any, stays).
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
-    use std::io::Write;
-    let io = |source: std::io::Error| Error::Io { path: path.to_path_buf(), source };
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp).map_err(io)?;
-        f.write_all(bytes).map_err(io)?;
-        f.sync_all().map_err(io)?;
-        std::fs::rename(&tmp, path).map_err(io)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
+    // Distinguishes concurrent saves from one process; the pid distinguishes processes.
+    static SAVE_COUNTER: AtomicU64 = AtomicU64::new(0);
+    let io_error = |source| Error::Io { path: path.to_path_buf(), source };
+    let file_name = path
+        .file_name()
+        .ok_or_else(|| io_error(io::Error::new(io::ErrorKind::InvalidInput, "not a file path")))?;
+    let temp = path.with_file_name(format!(
+        ".{}.{}-{}.tmp",
+        file_name.to_string_lossy(),
+        std::process::id(),
+        SAVE_COUNTER.fetch_add(1, Ordering::Relaxed)
+    ));
+    let written = OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&temp)
+        .and_then(|mut file| {
+            file.write_all(bytes)?;
+            // Synced before the rename so a crash cannot leave `path` naming an incomplete file.
+            file.sync_all()
+        })
+        .and_then(|()| fs::rename(&temp, path));
+    if written.is_err() {
+        // Best effort: the write error is what the caller needs; a leftover temp file is harmless.
+        let _ = fs::remove_file(&temp);
     }
-    result
+    written.map_err(io_error)
 }

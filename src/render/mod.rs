@@ -16,31 +16,18 @@ impl Image {
     /// Writes the image as an 8-bit RGB PNG, atomically (a temporary file in the same folder,
     /// then a rename), so a failed write leaves no half-written picture.
     pub fn write_png(&self, path: &Path) -> Result<()> {
-        let io = |source: std::io::Error| Error::Io { path: path.to_path_buf(), source };
-        let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-        let tmp = dir.join(format!(
-            ".{}.tmp-{}",
-            path.file_name().and_then(|n| n.to_str()).unwrap_or("image"),
-            std::process::id()
-        ));
-        let result = (|| {
-            let file = std::fs::File::create(&tmp).map_err(io)?;
-            let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), self.width, self.height);
+        let png_err =
+            |e: png::EncodingError| Error::Io { path: path.to_path_buf(), source: std::io::Error::other(e) };
+        let mut bytes = Vec::new();
+        {
+            let mut encoder = png::Encoder::new(&mut bytes, self.width, self.height);
             encoder.set_color(png::ColorType::Rgb);
             encoder.set_depth(png::BitDepth::Eight);
-            let png_err = |e: png::EncodingError| Error::Io {
-                path: path.to_path_buf(),
-                source: std::io::Error::other(e),
-            };
             let mut writer = encoder.write_header().map_err(png_err)?;
             writer.write_image_data(&self.rgb).map_err(png_err)?;
             writer.finish().map_err(png_err)?;
-            std::fs::rename(&tmp, path).map_err(io)
-        })();
-        if result.is_err() {
-            let _ = std::fs::remove_file(&tmp);
         }
-        result
+        crate::export::write_atomically(path, &bytes)
     }
 }
 
