@@ -9,11 +9,45 @@ use crate::error::{Error, Result};
 use crate::nn::{DualBlock, Linear, LinearStack, ParamSource};
 use crate::tensor::HostTensor;
 
-/// The slots in grid order, with their state-dict names and widths.
-pub const SLOTS: [(&str, usize); 5] = [("z_l", 16), ("z_r", 16), ("R_l", 3), ("R_r", 3), ("O", 10)];
+/// The slots in grid order, by state-dict name.
+pub const SLOT_NAMES: [&str; 5] = ["z_l", "z_r", "R_l", "R_r", "O"];
 
-/// Width of one frame of the diffusion target: the five slots concatenated.
-pub const TARGET_WIDTH: usize = 48;
+/// Widths of the five slots for hand tokens of `token` numbers: `[token, token, 3, 3, 10]`.
+pub fn slot_widths(token: usize) -> [usize; 5] {
+    [token, token, 3, 3, 10]
+}
+
+/// Which slots are present, per (batch, frame): the attention key mask and the same mask spread
+/// over each slot's entries, so absent entries of x_t and x̂0 are zeroed (docs/models.md: masking
+/// keys alone would leak an absent slot's values through the concatenating output heads).
+pub struct SlotPresence<B: Backend> {
+    key_mask: B::Tensor,
+    entry_mask: B::Tensor,
+}
+
+impl<B: Backend> SlotPresence<B> {
+    /// From `present: [batch, frames, 5]` (1 = present, 0 = absent) for hand tokens of `token`.
+    pub fn new(b: &B, present: &HostTensor, token: usize) -> Result<Self> {
+        let s = present.shape();
+        if s.len() != 3 || s[2] != SLOT_NAMES.len() {
+            return Err(Error::shape(
+                "DualFormer",
+                format!("slot presence must be [batch, frames, 5], got {s:?}"),
+            ));
+        }
+        let widths = slot_widths(token);
+        let entries: Vec<f32> = present
+            .data()
+            .chunks_exact(SLOT_NAMES.len())
+            .flat_map(|row| row.iter().zip(widths).flat_map(|(&p, w)| std::iter::repeat_n(p, w)))
+            .collect();
+        let width = widths.iter().sum();
+        Ok(Self {
+            key_mask: b.upload(present)?,
+            entry_mask: b.upload(&HostTensor::new(&[s[0], s[1], width], entries)?)?,
+        })
+    }
+}
 
 /// DualFormer's part of the config.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -28,9 +62,12 @@ pub struct DualFormerConfig {
     pub slot_restricted_heads: bool,
 }
 
-/// The denoiser. Slot widths are those of [`SLOTS`] (hand tokens of 16).
+/// The denoiser, over slots of [`slot_widths`]`(token)`.
 pub struct DualFormer<B: Backend> {
     config: DualFormerConfig,
+    widths: [usize; 5],
+    /// Per slot, the training statistics `(mean, std)` that standardise it.
+    stats: Vec<(HostTensor, HostTensor)>,
     in_proj: Vec<Linear<B>>,
     slot_embed: B::Tensor,
     text_proj: Linear<B>,
@@ -51,13 +88,14 @@ pub struct DualCondition<B: Backend> {
 }
 
 impl<B: Backend> DualFormer<B> {
-    /// Loads the parameters under `{prefix}.` (see docs/models.md, DualFormer) for a text
-    /// embedding of `text_dim` and an object feature of `object_dim`.
+    /// Loads the parameters under `{prefix}.` (see docs/models.md, DualFormer) for hand tokens
+    /// of `token` numbers, a text embedding of `text_dim` and an object feature of `object_dim`.
     pub fn load(
         b: &B,
         src: &mut dyn ParamSource,
         prefix: &str,
         config: &DualFormerConfig,
+        token: usize,
         text_dim: usize,
         object_dim: usize,
     ) -> Result<Self> {
@@ -69,18 +107,30 @@ impl<B: Backend> DualFormer<B> {
             ));
         }
         let p = |name: &str| format!("{prefix}.{name}");
-        let in_proj = SLOTS
-            .iter()
-            .map(|(name, w)| Linear::load(b, src, &p(&format!("in_proj.{name}")), *w, d, true))
+        let widths = slot_widths(token);
+        let slots = SLOT_NAMES.iter().zip(widths);
+        let stats = slots
+            .clone()
+            .map(|(name, w)| {
+                (
+                    src.param(&p(&format!("stats.{name}.mean")), &[w]),
+                    src.param(&p(&format!("stats.{name}.std")), &[w]),
+                )
+            })
+            .collect();
+        let in_proj = slots
+            .clone()
+            .map(|(name, w)| Linear::load(b, src, &p(&format!("in_proj.{name}")), w, d, true))
             .collect::<Result<_>>()?;
-        let head_in = if config.slot_restricted_heads { d } else { SLOTS.len() * d };
-        let out_proj = SLOTS
-            .iter()
-            .map(|(name, w)| Linear::load(b, src, &p(&format!("out_proj.{name}")), head_in, *w, true))
+        let head_in = if config.slot_restricted_heads { d } else { SLOT_NAMES.len() * d };
+        let out_proj = slots
+            .map(|(name, w)| Linear::load(b, src, &p(&format!("out_proj.{name}")), head_in, w, true))
             .collect::<Result<_>>()?;
         Ok(Self {
+            widths,
+            stats,
             in_proj,
-            slot_embed: b.upload(&src.param(&p("slot_embed"), &[SLOTS.len(), d]))?,
+            slot_embed: b.upload(&src.param(&p("slot_embed"), &[SLOT_NAMES.len(), d]))?,
             text_proj: Linear::load(b, src, &p("text_proj"), text_dim, d, true)?,
             object_proj: Linear::load(b, src, &p("object_proj"), object_dim, d, true)?,
             time_mlp: LinearStack::load(b, src, &p("time_mlp"), &[d, d, d], Activation::Gelu, false)?,
@@ -130,33 +180,49 @@ impl<B: Backend> DualFormer<B> {
         Ok(DualCondition { global, per_frame: self.art_proj.forward(b, &features, Activation::None)? })
     }
 
-    /// x̂0 for `x_t: [batch, frames, 48]` (standardised slots, [`SLOTS`] order) at diffusion
-    /// timesteps `t: [batch]`, with `key_mask: [batch, frames, 5]` (1 = present slot).
+    /// Width of one frame of the diffusion target (the five slots concatenated).
+    pub fn width(&self) -> usize {
+        self.widths.iter().sum()
+    }
+
+    /// Per slot (in [`SLOT_NAMES`] order) the training mean and standard deviation, `[width]` each:
+    /// diffusion runs on `(x − mean)/std`.
+    pub fn stats(&self) -> &[(HostTensor, HostTensor)] {
+        &self.stats
+    }
+
+    /// x̂0 for `x_t: [batch, frames, width]` (standardised slots, [`SLOT_NAMES`] order) at
+    /// diffusion timesteps `t: [batch]`, with the slots' presence (all present when `None`).
     pub fn forward(
         &self,
         b: &B,
         x_t: &B::Tensor,
         t: &B::Tensor,
         cond: &DualCondition<B>,
-        key_mask: Option<&B::Tensor>,
+        presence: Option<&SlotPresence<B>>,
     ) -> Result<B::Tensor> {
         let xs = b.shape(x_t).to_vec();
-        if xs.len() != 3 || xs[2] != TARGET_WIDTH {
+        let width = self.width();
+        if xs.len() != 3 || xs[2] != width {
             return Err(Error::shape(
                 "DualFormer",
-                format!("x_t must be [batch, frames, {TARGET_WIDTH}], got {xs:?}"),
+                format!("x_t must be [batch, frames, {width}], got {xs:?}"),
             ));
         }
         let (batch, frames, d) = (xs[0], xs[1], self.config.dim);
-        let widths: Vec<usize> = SLOTS.iter().map(|s| s.1).collect();
-        let slots = b.split(x_t, &widths)?;
+        let x_t = match presence {
+            Some(p) => b.mul(x_t, &p.entry_mask)?,
+            None => x_t.clone(),
+        };
+        let key_mask = presence.map(|p| &p.key_mask);
+        let slots = b.split(&x_t, &self.widths)?;
         let projected: Vec<B::Tensor> = slots
             .iter()
             .zip(&self.in_proj)
             .map(|(x, p)| p.forward(b, x, Activation::None))
             .collect::<Result<_>>()?;
         let refs: Vec<&B::Tensor> = projected.iter().collect();
-        let grid = b.reshape(&b.concat(&refs)?, &[batch, frames, SLOTS.len(), d])?;
+        let grid = b.reshape(&b.concat(&refs)?, &[batch, frames, SLOT_NAMES.len(), d])?;
         let frame_index = b.upload(&HostTensor::new(&[frames], (0..frames).map(|i| i as f32).collect())?)?;
         let frame_pe = b.reshape(&b.sinusoidal(&frame_index, d, 10_000.0)?, &[1, frames, 1, d])?;
         let mut x = b.add(&b.add(&grid, &frame_pe)?, &self.slot_embed)?;
@@ -170,17 +236,21 @@ impl<B: Backend> DualFormer<B> {
         let m = b.split(&self.final_ada.forward(b, &b.silu(&c)?, Activation::None)?, &[d, d])?;
         let h = b.layer_norm_modulate(&x, &m[0], &m[1], 1e-6)?;
         let outs: Vec<B::Tensor> = if self.config.slot_restricted_heads {
-            let per_slot = b.split(&b.reshape(&h, &[batch, frames, SLOTS.len() * d])?, &[d; 5])?;
+            let per_slot = b.split(&b.reshape(&h, &[batch, frames, SLOT_NAMES.len() * d])?, &[d; 5])?;
             per_slot
                 .iter()
                 .zip(&self.out_proj)
                 .map(|(h, p)| p.forward(b, h, Activation::None))
                 .collect::<Result<_>>()?
         } else {
-            let all = b.reshape(&h, &[batch, frames, SLOTS.len() * d])?;
+            let all = b.reshape(&h, &[batch, frames, SLOT_NAMES.len() * d])?;
             self.out_proj.iter().map(|p| p.forward(b, &all, Activation::None)).collect::<Result<_>>()?
         };
         let refs: Vec<&B::Tensor> = outs.iter().collect();
-        b.concat(&refs)
+        let x0 = b.concat(&refs)?;
+        match presence {
+            Some(p) => b.mul(&x0, &p.entry_mask),
+            None => Ok(x0),
+        }
     }
 }

@@ -5,5 +5,5 @@
 mod dualformer;
 mod pointnet2;
 
-pub use dualformer::{DualCondition, DualFormer, DualFormerConfig, SLOTS, TARGET_WIDTH};
+pub use dualformer::{slot_widths, DualCondition, DualFormer, DualFormerConfig, SlotPresence, SLOT_NAMES};
 pub use pointnet2::{PointNet2, PointNet2Config, SetAbstraction};
