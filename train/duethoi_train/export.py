@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 import tempfile
 from pathlib import Path
 
 import torch
 from safetensors import safe_open
-from safetensors.torch import save_file
 from torch import nn
 
 from .config import ModelConfig
@@ -28,15 +28,35 @@ MODULE_KEY = "module"
 WHOLE_MODEL = "duethoi"
 
 
+def safetensors_bytes(tensors: dict[str, torch.Tensor], metadata: dict[str, str]) -> bytes:
+    """A safetensors file of ``tensors`` as little-endian float32 with string ``metadata``, laid out
+    deterministically (tensors in name order, header keys sorted), so equal contents give equal
+    bytes."""
+    for key, value in metadata.items():
+        if not isinstance(key, str) or not isinstance(value, str):
+            raise TypeError(f"safetensors metadata must map strings to strings, got {key!r}: {value!r}")
+    header: dict = {"__metadata__": dict(sorted(metadata.items()))}
+    blobs, offset = [], 0
+    for name in sorted(tensors):
+        data = tensors[name].detach().to(torch.float32).cpu().contiguous().numpy().astype("<f4").tobytes()
+        header[name] = {"dtype": "F32", "shape": list(tensors[name].shape), "data_offsets": [offset, offset + len(data)]}
+        blobs.append(data)
+        offset += len(data)
+    text = json.dumps(header, sort_keys=True, separators=(",", ":"), ensure_ascii=False).encode()
+    text += b" " * (-len(text) % 8)
+    return struct.pack("<Q", len(text)) + text + b"".join(blobs)
+
+
 def save_tensor_file(path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str]) -> None:
-    """Writes ``tensors`` (as contiguous float32) with string ``metadata`` to ``path`` atomically."""
+    """Writes ``tensors`` (as float32) with string ``metadata`` to ``path`` atomically
+    (:func:`safetensors_bytes`)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    plain = {k: v.detach().to(torch.float32).contiguous().clone() for k, v in tensors.items()}
+    content = safetensors_bytes(tensors, metadata)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
     try:
-        save_file(plain, tmp, metadata=metadata)
+        with os.fdopen(fd, "wb") as f:
+            f.write(content)
         os.replace(tmp, path)
     except BaseException:
         os.unlink(tmp)

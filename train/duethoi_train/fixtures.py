@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
+import json
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -443,7 +445,7 @@ def build_fixtures(seed: int = 0):
         module, case = dual_forward_case(
             gen, cfg, variant, variant,
             f"DualFormer forward under the ablation config of {variant}.weights.safetensors "
-            f"(dual {dual_cfg}).",
+            f"(`dual` = `{json.dumps(dataclasses.asdict(dual_cfg))}`).",
         )
         weights[variant] = (module, cfg, "dual")
         cases.append(case)
@@ -486,8 +488,18 @@ def readme(weights, cases) -> str:
         "- Expected outputs are computed in float64 from the stored float32 weights and inputs, so a "
         "float32 engine differs only by its own rounding. FPS and ball-query decisions have margins of "
         f"at least {DECISION_MARGIN:g} relative.",
-        "- B = 2 everywhere. The weights config is `duethoi-tiny` (`ModelConfig.tiny()`), or its ablation "
-        "variant for `dual_flattened` and `dual_slot_heads`.",
+        "- B = 2 (ManiVAE: S = 5 samples). The weights config is `duethoi-tiny` (`ModelConfig.tiny()`, "
+        "below), or its ablation variant for `dual_flattened` and `dual_slot_heads`.",
+        "- Sampling runs: step i evaluates the model at `out.timesteps[i]` (a float) on the state before "
+        "it, guides, and applies `x_prev = a·x̂0 + b·x_t + σ·z` with row i of `out.coefficients`. Absent "
+        "entries of `out.x` hold whatever that update leaves (the model ignores them); those of the "
+        "final `out.sample` are 0 and those of `out.sample_raw` the stream means.",
+        "",
+        "`duethoi-tiny`:",
+        "",
+        "```json",
+        ModelConfig.tiny().to_json(),
+        "```",
         "",
         "## Weights",
         "",

@@ -277,7 +277,6 @@ class DualFormer(nn.Module):
     def __init__(self, config: ModelConfig):
         super().__init__()
         d, cfg = config.dual.dim, config.dual
-        self.frames = config.frames
         self.dims = config.stream_dims
         self.slot_restricted_heads = cfg.slot_restricted_heads
         self.stats = nn.Module()

@@ -74,3 +74,15 @@ def test_writes_are_atomic(tmp_path):
     with safe_open(str(path), framework="pt") as f:
         assert torch.equal(f.get_tensor("a"), torch.ones(2))
     assert [p.name for p in tmp_path.iterdir()] == ["w.safetensors"]
+
+
+def test_files_are_byte_for_byte_deterministic_and_readable(tmp_path):
+    module = randomize_(models.build_module("contact", CFG), torch.Generator().manual_seed(3))
+    a, b = tmp_path / "a.safetensors", tmp_path / "b.safetensors"
+    save_module(module, CFG, "contact", a)
+    save_module(module, CFG, "contact", b)
+    assert a.read_bytes() == b.read_bytes()
+    header_len = int.from_bytes(a.read_bytes()[:8], "little")
+    assert header_len % 8 == 0
+    with safe_open(str(a), framework="pt") as f:
+        assert torch.equal(f.get_tensor("contact.decoder.mlp.layers.2.bias"), module.decoder.mlp.layers[2].bias)

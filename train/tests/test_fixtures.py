@@ -1,6 +1,5 @@
 """The committed parity fixtures are what fixtures.py writes, small, and self-consistent."""
 import json
-from pathlib import Path
 
 import pytest
 import torch
