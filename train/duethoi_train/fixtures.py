@@ -177,6 +177,7 @@ def object_states(gen: torch.Generator, frames: int) -> torch.Tensor:
 
 
 def pointnet_case(gen, config):
+    """Random PointNet++ (one feature channel) and its per-level and global outputs on one cloud pair."""
     module = randomize_(PointNet2(config.pointnet), gen)
     points = object_points(gen, config)
     features = torch.rand(BATCH, config.points, 1, generator=gen)
@@ -202,6 +203,7 @@ def pointnet_case(gen, config):
 
 
 def contact_case(gen, config):
+    """Random ContactVAE: encoder on 0/1 labels, decoder on a given z."""
     module = randomize_(ContactVAE(config), gen)
     points = object_points(gen, config)
     labels = (torch.rand(BATCH, config.points, generator=gen) < 0.2).float()
@@ -230,6 +232,7 @@ def contact_case(gen, config):
 
 
 def art_case(gen, config):
+    """Random ArtPlanner: condition, prior, posterior and the three decodes."""
     module = randomize_(ArtPlanner(config), gen)
     points = object_points(gen, config)
     prob = torch.rand(BATCH, config.points, generator=gen)
@@ -273,6 +276,7 @@ def art_case(gen, config):
 
 
 def mani_case(gen, config):
+    """Random ManiVAE on 5 (frame, hand) samples: object feature, posterior, decode of a given z."""
     module = randomize_(ManiVAE(config), gen)
     samples, k = 5, config.mani.points
     pose = random_rot6d(gen, (samples, POSE_DIM // 6), 1.0).reshape(samples, POSE_DIM)
@@ -311,6 +315,7 @@ class DualInputs:
     key_mask: torch.Tensor
 
     def listed(self):
+        """``(name, tensor, meaning)`` rows of the io file."""
         return [
             ("in.text", self.text, "[B, text_dim]"),
             ("in.points", self.points, "[B, M, 3] metres"),
@@ -321,6 +326,7 @@ class DualInputs:
 
 
 def dual_inputs(gen, config) -> DualInputs:
+    """Conditions for batch 2 under ``config``; sample 1 lacks its left hand."""
     key_mask = torch.ones(BATCH, config.frames, len(STREAMS))
     key_mask[1, :, STREAMS.index("z_l")] = 0
     key_mask[1, :, STREAMS.index("R_l")] = 0
@@ -334,6 +340,8 @@ def dual_inputs(gen, config) -> DualInputs:
 
 
 def dual_forward_case(gen, config, name, weights, description):
+    """Random DualFormer under ``config`` and one forward (timesteps 999, 371) with absent entries
+    of ``x_t`` set to large values."""
     module = randomize_(DualFormer(config), gen)
     inp = dual_inputs(gen, config)
     x_t = torch.randn(BATCH, config.frames, module.width, generator=gen)
@@ -363,6 +371,7 @@ def dual_forward_case(gen, config, name, weights, description):
 
 
 def sampling_case(module, gen, config, name, alphas_cumprod, plan, seed, guidance, description):
+    """A whole reverse run of ``module`` under ``plan`` from the engine's x_T, in float64."""
     inp = dual_inputs(gen, config)
     x_T = diffusion.initial_noise((BATCH, config.frames, module.width), seed)
     m64 = copy.deepcopy(module).double()
@@ -389,6 +398,8 @@ def sampling_case(module, gen, config, name, alphas_cumprod, plan, seed, guidanc
 
 
 def refine_case(gen, config):
+    """Random ProxiRefine on cues built from random joints and nearest points; sample 1 lacks its
+    right hand."""
     module = randomize_(ProxiRefine(config), gen)
     n = config.frames
     r = (torch.rand(BATCH, n, 2, 3, generator=gen) * 2 - 1) * 0.15
