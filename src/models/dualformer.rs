@@ -4,10 +4,16 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::backend::{Activation, Backend};
+use super::{ModelConfig, PointNet2};
+use crate::backend::{Activation, Backend, BinaryOp};
+use crate::diffusion::{DiffusionOps, SamplingPlan};
 use crate::error::{Error, Result};
 use crate::nn::{DualBlock, Linear, LinearStack, ParamSource};
+use crate::pointnet::PointCloudOps;
 use crate::tensor::HostTensor;
+
+/// The RNG stream of the initial noise x_T.
+pub const INITIAL_NOISE_STREAM: u64 = u64::MAX;
 
 /// The slots in grid order, by state-dict name.
 pub const SLOT_NAMES: [&str; 5] = ["z_l", "z_r", "R_l", "R_r", "O"];
@@ -62,8 +68,9 @@ pub struct DualFormerConfig {
     pub slot_restricted_heads: bool,
 }
 
-/// The denoiser, over slots of [`slot_widths`]`(token)`.
-pub struct DualFormer<B: Backend> {
+/// The denoiser, over slots of [`slot_widths`]`(token)`, with its own PointNet++ object encoder.
+pub struct DualFormer<B: PointCloudOps> {
+    object_encoder: PointNet2<B>,
     config: DualFormerConfig,
     widths: [usize; 5],
     /// Per slot, the training statistics `(mean, std)` that standardise it.
@@ -87,18 +94,12 @@ pub struct DualCondition<B: Backend> {
     per_frame: B::Tensor,
 }
 
-impl<B: Backend> DualFormer<B> {
-    /// Loads the parameters under `{prefix}.` (see docs/models.md, DualFormer) for hand tokens
-    /// of `token` numbers, a text embedding of `text_dim` and an object feature of `object_dim`.
-    pub fn load(
-        b: &B,
-        src: &mut dyn ParamSource,
-        prefix: &str,
-        config: &DualFormerConfig,
-        token: usize,
-        text_dim: usize,
-        object_dim: usize,
-    ) -> Result<Self> {
+impl<B: PointCloudOps> DualFormer<B> {
+    /// Loads the parameters under `{prefix}.` (see docs/models.md, DualFormer) for `model`'s
+    /// DualFormer, PointNet++, text and hand-token sizes.
+    pub fn load(b: &B, src: &mut dyn ParamSource, prefix: &str, model: &ModelConfig) -> Result<Self> {
+        let config = &model.dual;
+        let (token, text_dim, object_dim) = (model.mani.latent, model.text_dim, model.pointnet.out_dim());
         let d = config.dim;
         if d == 0 || config.heads == 0 || d % config.heads != 0 || config.blocks == 0 {
             return Err(Error::invalid(
@@ -126,7 +127,9 @@ impl<B: Backend> DualFormer<B> {
         let out_proj = slots
             .map(|(name, w)| Linear::load(b, src, &p(&format!("out_proj.{name}")), head_in, w, true))
             .collect::<Result<_>>()?;
+        let object_encoder = PointNet2::load(b, src, &p("object_encoder"), &model.pointnet, 1)?;
         Ok(Self {
+            object_encoder,
             widths,
             stats,
             in_proj,
@@ -154,9 +157,15 @@ impl<B: Backend> DualFormer<B> {
         })
     }
 
+    /// The object feature `[batch, object_dim]`: PointNet++ of `points: [batch, M, 3]` (metres,
+    /// object frame at rest) with the contact probabilities `contact: [batch, M, 1]`.
+    pub fn object_feature(&self, b: &B, points: &B::Tensor, contact: &B::Tensor) -> Result<B::Tensor> {
+        self.object_encoder.forward(b, points, contact)
+    }
+
     /// The timestep-free conditions: `text: [batch, text_dim]` (zeros for the unconditional
-    /// branch of guidance), `object: [batch, object_dim]` (PointNet++ of points and contact
-    /// probabilities), `art_reference: [batch, frames]` (ArtPlanner's γ̄, radians or metres).
+    /// branch of guidance), `object` from [`DualFormer::object_feature`], `art_reference:
+    /// [batch, frames]` (ArtPlanner's γ̄, radians or metres).
     pub fn condition(
         &self,
         b: &B,
@@ -252,5 +261,55 @@ impl<B: Backend> DualFormer<B> {
             Some(p) => b.mul(&x0, &p.entry_mask),
             None => Ok(x0),
         }
+    }
+}
+
+impl<B: PointCloudOps + DiffusionOps> DualFormer<B> {
+    /// Reverse diffusion in standardised units from `x_T` (`[batch, frames, width]`, e.g.
+    /// `randn(seed, INITIAL_NOISE_STREAM)`) along `plan`, with classifier-free guidance
+    /// `x̂0 = x̂0_u + g·(x̂0_c − x̂0_u)` when `unconditional` is given and `guidance ≠ 1`. Step i's
+    /// noise is `rng::normal(seed, i, ·)`. Returns the standardised sample.
+    #[allow(clippy::too_many_arguments)]
+    pub fn sample(
+        &self,
+        b: &B,
+        x_t: B::Tensor,
+        plan: &SamplingPlan,
+        conditional: &DualCondition<B>,
+        unconditional: Option<&DualCondition<B>>,
+        guidance: f32,
+        presence: Option<&SlotPresence<B>>,
+        seed: u64,
+    ) -> Result<B::Tensor> {
+        let batch = b.shape(&x_t).first().copied().unwrap_or(0);
+        let table = b.upload(&plan.table())?;
+        let g = b.upload(&HostTensor::new(&[1], vec![guidance])?)?;
+        let mut x = x_t;
+        for (step, &t) in plan.timesteps.iter().enumerate() {
+            let t = b.upload(&HostTensor::full(&[batch], t as f32))?;
+            let x0_c = self.forward(b, &x, &t, conditional, presence)?;
+            let x0 = match unconditional {
+                Some(u) if guidance != 1.0 => {
+                    let x0_u = self.forward(b, &x, &t, u, presence)?;
+                    b.add(&x0_u, &b.mul(&g, &b.binary(BinaryOp::Sub, &x0_c, &x0_u)?)?)?
+                }
+                _ => x0_c,
+            };
+            x = b.diffusion_step(&x, &x0, &table, step, seed)?;
+        }
+        Ok(x)
+    }
+
+    /// A standardised sample in the training units: `x·std + mean` per slot.
+    pub fn destandardise(&self, b: &B, x: &B::Tensor) -> Result<B::Tensor> {
+        let (std, mean): (Vec<f32>, Vec<f32>) = self
+            .stats
+            .iter()
+            .flat_map(|(m, s)| s.data().iter().copied().zip(m.data().iter().copied()))
+            .unzip();
+        let w = std.len();
+        let std = b.upload(&HostTensor::new(&[w], std)?)?;
+        let mean = b.upload(&HostTensor::new(&[w], mean)?)?;
+        b.add(&b.mul(x, &std)?, &mean)
     }
 }

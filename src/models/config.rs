@@ -1,0 +1,36 @@
+//! The model config: one nested JSON object (docs/models.md, "Config"), stored in every weight
+//! file under the metadata key `config`. The engine reads the sections its modules use and
+//! ignores the rest (the training-only `loss` section, for one).
+
+use serde::{Deserialize, Serialize};
+
+use super::{DualFormerConfig, PointNet2Config};
+
+/// ManiVAE's section; the hand-token width also sizes DualFormer's z slots.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ManiConfig {
+    pub latent: usize,
+}
+
+/// The diffusion section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DiffusionConfig {
+    /// T, the number of steps of the cosine schedule.
+    pub steps: usize,
+}
+
+/// The whole model's config (the parts the engine reads).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelConfig {
+    pub name: String,
+    /// N, frames per sequence.
+    pub frames: usize,
+    pub fps: f32,
+    /// M, object surface points.
+    pub points: usize,
+    pub text_dim: usize,
+    pub pointnet: PointNet2Config,
+    pub mani: ManiConfig,
+    pub dual: DualFormerConfig,
+    pub diffusion: DiffusionConfig,
+}

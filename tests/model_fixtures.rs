@@ -1,0 +1,167 @@
+//! The engine's modules against the PyTorch reference: weights, inputs and float64 outputs written
+//! by `train/duethoi_train/fixtures.py` (layout in tests/fixtures/models/README.md), on both
+//! backends.
+
+mod common;
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+
+use common::{assert_close, gpu};
+use duethoi::diffusion::{Sampler, SamplingPlan, Schedule};
+use duethoi::models::{DualFormer, ModelConfig, PointNet2, SlotPresence, INITIAL_NOISE_STREAM};
+use duethoi::{Backend, CpuBackend, HostTensor, WeightFile, WeightLoader};
+
+fn fixture(name: &str) -> PathBuf {
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/models")).join(name)
+}
+
+/// Every `in.*` / `out.*` tensor of a case file.
+fn case(name: &str) -> HashMap<String, HostTensor> {
+    let file = WeightFile::open(fixture(&format!("{name}.io.safetensors"))).unwrap();
+    let names: Vec<(String, Vec<usize>)> =
+        file.tensors().map(|e| (e.name.to_string(), e.shape.to_vec())).collect();
+    let mut loader = WeightLoader::new(&file);
+    let out = names.into_iter().map(|(n, s)| (n.clone(), loader.take(&n, &s))).collect();
+    loader.finish().unwrap();
+    out
+}
+
+fn with_weights<T>(stem: &str, build: impl FnOnce(&mut WeightLoader<'_>, &ModelConfig) -> T) -> T {
+    let file = WeightFile::open(fixture(&format!("{stem}.weights.safetensors"))).unwrap();
+    let config: ModelConfig = file.config_as().unwrap();
+    let mut loader = WeightLoader::new(&file);
+    let built = build(&mut loader, &config);
+    loader.finish().unwrap();
+    built
+}
+
+fn contact_features(c: &HashMap<String, HostTensor>) -> HostTensor {
+    let p = &c["in.contact_prob"];
+    p.clone().reshape(&[p.shape()[0], p.shape()[1], 1]).unwrap()
+}
+
+fn pointnet_matches<B: duethoi::pointnet::PointCloudOps>(b: &B) {
+    let c = case("pointnet2");
+    let got = with_weights("pointnet2", |l, cfg| {
+        let m = PointNet2::load(b, l, "pointnet2", &cfg.pointnet, 1).unwrap();
+        b.to_host(
+            &m.forward(b, &b.upload(&c["in.points"]).unwrap(), &b.upload(&c["in.features"]).unwrap())
+                .unwrap(),
+        )
+        .unwrap()
+    });
+    // f32 engine vs float64 reference through three small GELU MLPs.
+    assert_close(&format!("PointNet++ on {}", b.name()), &got, &c["out.global"], 1e-5, 1e-4);
+}
+
+fn dual_matches<B: duethoi::pointnet::PointCloudOps>(b: &B, stem: &str) {
+    let c = case(stem);
+    let got = with_weights(stem, |l, cfg| {
+        let m = DualFormer::load(b, l, "dual", cfg).unwrap();
+        let object = m
+            .object_feature(b, &b.upload(&c["in.points"]).unwrap(), &b.upload(&contact_features(&c)).unwrap())
+            .unwrap();
+        assert_close(
+            &format!("{stem} object feature"),
+            &b.to_host(&object).unwrap(),
+            &c["out.object_feature"],
+            1e-5,
+            1e-4,
+        );
+        let cond = m.condition(b, &b.upload(&c["in.text"]).unwrap(), &object, &c["in.art_ref"]).unwrap();
+        let presence = SlotPresence::new(b, &c["in.key_mask"], cfg.mani.latent).unwrap();
+        let x0 = m.forward(
+            b,
+            &b.upload(&c["in.x_t"]).unwrap(),
+            &b.upload(&c["in.t"]).unwrap(),
+            &cond,
+            Some(&presence),
+        );
+        b.to_host(&x0.unwrap()).unwrap()
+    });
+    // Two DualBlocks deep; the absent entries of x_t hold values of scale 50 that must not leak.
+    assert_close(&format!("{stem} x̂0 on {}", b.name()), &got, &c["out.x0_hat"], 2e-5, 1e-4);
+}
+
+fn ddim_matches<B: duethoi::pointnet::PointCloudOps + duethoi::diffusion::DiffusionOps>(
+    b: &B,
+    stem: &str,
+    sampler: Sampler,
+    steps: usize,
+    seed: u64,
+    guidance: f32,
+) {
+    let c = case(stem);
+    let (sample, raw, x_t) = with_weights("dual", |l, cfg| {
+        let m = DualFormer::load(b, l, "dual", cfg).unwrap();
+        let plan = SamplingPlan::new(&Schedule::cosine(steps).unwrap(), sampler).unwrap();
+        assert_close("plan coefficients", &plan.table(), &c["out.coefficients"], 1e-6, 1e-5);
+        let object = m
+            .object_feature(b, &b.upload(&c["in.points"]).unwrap(), &b.upload(&contact_features(&c)).unwrap())
+            .unwrap();
+        let text = b.upload(&c["in.text"]).unwrap();
+        let zero_text = b.upload(&HostTensor::zeros(c["in.text"].shape())).unwrap();
+        let cond = m.condition(b, &text, &object, &c["in.art_ref"]).unwrap();
+        let uncond = m.condition(b, &zero_text, &object, &c["in.art_ref"]).unwrap();
+        let presence = SlotPresence::new(b, &c["in.key_mask"], cfg.mani.latent).unwrap();
+        let x_t = b.randn(c["in.x_T"].shape(), seed, INITIAL_NOISE_STREAM).unwrap();
+        let x =
+            m.sample(b, x_t.clone(), &plan, &cond, Some(&uncond), guidance, Some(&presence), seed).unwrap();
+        let x = b.mul(&x, &b.upload(&presence_entries(&c, cfg.mani.latent)).unwrap()).unwrap();
+        let raw = m.destandardise(b, &x).unwrap();
+        (b.to_host(&x).unwrap(), b.to_host(&raw).unwrap(), b.to_host(&x_t).unwrap())
+    });
+    // The engine's x_T is the fixture's (same Philox numbers, device rounding of log/cos).
+    assert_close("x_T", &x_t, &c["in.x_T"], 1e-5, 1e-5);
+    // A few guided model evaluations deep, each ~1e-5; the DDIM update is a contraction.
+    assert_close(&format!("{stem} sample on {}", b.name()), &sample, &c["out.sample"], 1e-4, 1e-3);
+    let present = presence_entries(&c, 6);
+    let raw_present: Vec<f32> = raw.data().iter().zip(present.data()).map(|(v, p)| v * p).collect();
+    let want_present: Vec<f32> =
+        c["out.sample_raw"].data().iter().zip(present.data()).map(|(v, p)| v * p).collect();
+    let raw_present = HostTensor::new(raw.shape(), raw_present).unwrap();
+    let want_present = HostTensor::new(raw.shape(), want_present).unwrap();
+    assert_close(&format!("{stem} de-standardised sample"), &raw_present, &want_present, 1e-4, 1e-3);
+}
+
+/// The key mask spread over each slot's entries (the fixture's hand tokens are 6 wide).
+fn presence_entries(c: &HashMap<String, HostTensor>, token: usize) -> HostTensor {
+    let m = &c["in.key_mask"];
+    let widths = duethoi::models::slot_widths(token);
+    let data: Vec<f32> = m
+        .data()
+        .chunks_exact(5)
+        .flat_map(|r| r.iter().zip(widths).flat_map(|(&p, w)| std::iter::repeat_n(p, w)))
+        .collect();
+    HostTensor::new(&[m.shape()[0], m.shape()[1], widths.iter().sum()], data).unwrap()
+}
+
+#[test]
+fn pointnet2_matches_the_reference_on_cpu_and_gpu() {
+    pointnet_matches(&CpuBackend::new());
+    if let Some(g) = gpu() {
+        pointnet_matches(g);
+    }
+}
+
+#[test]
+fn dualformer_matches_the_reference_in_every_variant() {
+    for stem in ["dual", "dual_flattened", "dual_slot_heads"] {
+        dual_matches(&CpuBackend::new(), stem);
+        if let Some(g) = gpu() {
+            dual_matches(g, stem);
+        }
+    }
+}
+
+#[test]
+fn guided_ddim_and_ddpm_runs_match_the_reference() {
+    let ddim = |b: &dyn Fn()| b();
+    ddim(&|| ddim_matches(&CpuBackend::new(), "dual_ddim", Sampler::Ddim { steps: 4 }, 1000, 20260101, 2.0));
+    ddim(&|| ddim_matches(&CpuBackend::new(), "dual_ddpm", Sampler::Ddpm, 3, 7, 1.5));
+    if let Some(g) = gpu() {
+        ddim_matches(g, "dual_ddim", Sampler::Ddim { steps: 4 }, 1000, 20260101, 2.0);
+        ddim_matches(g, "dual_ddpm", Sampler::Ddpm, 3, 7, 1.5);
+    }
+}
