@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use common::{assert_close, gpu};
 use duethoi::diffusion::{Sampler, SamplingPlan, Schedule};
 use duethoi::models::{DualFormer, ModelConfig, PointNet2, SlotPresence, INITIAL_NOISE_STREAM};
-use duethoi::{Backend, CpuBackend, HostTensor, WeightFile, WeightLoader};
+use duethoi::{CpuBackend, HostTensor, WeightFile, WeightLoader};
 
 fn fixture(name: &str) -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/models")).join(name)
