@@ -165,3 +165,85 @@ fn guided_ddim_and_ddpm_runs_match_the_reference() {
         ddim_matches(g, "dual_ddpm", Sampler::Ddpm, 3, 7, 1.5);
     }
 }
+
+fn vaes_match<B: duethoi::pointnet::PointCloudOps>(b: &B) {
+    use duethoi::models::{ArtPlanner, ContactVae, ManiVae};
+    let up = |t: &HostTensor| b.upload(t).unwrap();
+    let host = |t: &_| b.to_host(t).unwrap();
+    // One or two small MLPs (art: after PointNet++) in f32 against float64.
+    let (atol, rtol) = (2e-5, 1e-4);
+
+    let c = case("contact");
+    with_weights("contact", |l, cfg| {
+        let m = ContactVae::load(b, l, "contact", cfg).unwrap();
+        let labels = c["in.contact"].clone().reshape(&[2, 64, 1]).unwrap();
+        let q = m.encode(b, &up(&c["in.points"]), &up(&labels), &up(&c["in.text"])).unwrap();
+        assert_close("contact μ", &host(&q.mean), &c["out.mu"], atol, rtol);
+        assert_close("contact log σ²", &host(&q.log_var), &c["out.logvar"], atol, rtol);
+        let logits = m.decode_logits(b, &up(&c["in.points"]), &up(&c["in.z"]), &up(&c["in.text"])).unwrap();
+        assert_close("contact logits", &host(&logits), &c["out.logits"], atol, rtol);
+        assert_close("contact Ĉ", &m.probabilities(b, &logits).unwrap(), &c["out.prob"], atol, rtol);
+    });
+
+    let c = case("art");
+    with_weights("art", |l, cfg| {
+        let m = ArtPlanner::load(b, l, "art", cfg).unwrap();
+        let gamma_1: Vec<f32> = c["in.gamma"].data().chunks(cfg.frames).map(|r| r[0]).collect();
+        let prob = contact_features(&c);
+        let cond = m.condition(b, &up(&c["in.points"]), &up(&prob), &up(&c["in.text"]), &gamma_1).unwrap();
+        assert_close("art c", &host(&cond), &c["out.cond"], atol, rtol);
+        let p = m.prior(b, &cond).unwrap();
+        assert_close("art prior μ", &host(&p.mean), &c["out.prior_mu"], atol, rtol);
+        assert_close("art prior log σ²", &host(&p.log_var), &c["out.prior_logvar"], atol, rtol);
+        let q = m.posterior(b, &up(&c["in.gamma"]), &cond).unwrap();
+        assert_close("art posterior μ", &host(&q.mean), &c["out.posterior_mu"], atol, rtol);
+        assert_close("art posterior log σ²", &host(&q.log_var), &c["out.posterior_logvar"], atol, rtol);
+        assert_close(
+            "art γ̄ (prior mean)",
+            &host(&m.plan(b, &cond, None).unwrap()),
+            &c["out.gamma_prior_mean"],
+            atol,
+            rtol,
+        );
+        assert_close(
+            "art γ̄ (prior sample)",
+            &host(&m.plan(b, &cond, Some(11)).unwrap()),
+            &c["out.gamma_prior_sample"],
+            atol,
+            rtol,
+        );
+        assert_close(
+            "art γ̄ (given z)",
+            &host(&m.decode(b, &up(&c["in.z"]), &cond).unwrap()),
+            &c["out.gamma_from_z"],
+            atol,
+            rtol,
+        );
+    });
+
+    let c = case("mani");
+    with_weights("mani", |l, cfg| {
+        let m = ManiVae::load(b, l, "mani", cfg).unwrap();
+        let r = up(&c["in.r"]);
+        let g = m.object_feature(b, &up(&c["in.points"]), &r).unwrap();
+        assert_close("mani g", &host(&g), &c["out.g"], atol, rtol);
+        let q = m.encode(b, &up(&c["in.pose"]), &r, &g).unwrap();
+        assert_close("mani μ", &host(&q.mean), &c["out.mu"], atol, rtol);
+        assert_close("mani log σ²", &host(&q.log_var), &c["out.logvar"], atol, rtol);
+        assert_close(
+            "mani P̂",
+            &host(&m.decode(b, &up(&c["in.z"]), &r, &g).unwrap()),
+            &c["out.pose_hat"],
+            atol,
+            rtol,
+        );
+    });
+}
+
+#[test]
+fn contact_art_and_mani_vaes_match_the_reference() {
+    vaes_match(&CpuBackend::new());
+    if let Some(g) = gpu() {
+        vaes_match(g);
+    }
+}

@@ -2,8 +2,9 @@
 //! that plans the articulation trajectory γ̄_{1:N} from text, object geometry with contact
 //! probabilities, and the initial articulation γ_1.
 
-use super::{PointNet2, PointNet2Config};
-use crate::backend::{Activation, Backend, BinaryOp};
+use super::vae::Gaussian;
+use super::{ModelConfig, PointNet2};
+use crate::backend::Activation;
 use crate::error::{Error, Result};
 use crate::nn::{LinearStack, ParamSource};
 use crate::pointnet::PointCloudOps;
@@ -23,25 +24,11 @@ pub struct ArtPlanner<B: PointCloudOps> {
     frames: usize,
 }
 
-/// A Gaussian over latents: mean and log-variance, each `[batch, latent]`.
-pub struct Gaussian<B: Backend> {
-    pub mean: B::Tensor,
-    pub log_var: B::Tensor,
-}
-
 impl<B: PointCloudOps> ArtPlanner<B> {
     /// Loads `{prefix}.object_encoder`, `.cond`, `.posterior`, `.prior` and `.decoder`.
-    #[allow(clippy::too_many_arguments)]
-    pub fn load(
-        b: &B,
-        src: &mut dyn ParamSource,
-        prefix: &str,
-        pointnet: &PointNet2Config,
-        text_dim: usize,
-        frames: usize,
-        hidden: usize,
-        latent: usize,
-    ) -> Result<Self> {
+    pub fn load(b: &B, src: &mut dyn ParamSource, prefix: &str, model: &ModelConfig) -> Result<Self> {
+        let (pointnet, text_dim, frames) = (&model.pointnet, model.text_dim, model.frames);
+        let (hidden, latent) = (model.art.hidden, model.art.latent);
         let p = |n: &str| format!("{prefix}.{n}");
         let object_encoder = PointNet2::load(b, src, &p("object_encoder"), pointnet, 1)?;
         let cond_in = pointnet.out_dim() + text_dim + 3;
@@ -49,9 +36,23 @@ impl<B: PointCloudOps> ArtPlanner<B> {
         Ok(Self {
             object_encoder,
             cond: LinearStack::load(b, src, &p("cond"), &[cond_in, hidden, hidden], act, false)?,
-            posterior: LinearStack::load(b, src, &p("posterior"), &[frames + hidden, hidden, 2 * latent], act, false)?,
+            posterior: LinearStack::load(
+                b,
+                src,
+                &p("posterior"),
+                &[frames + hidden, hidden, 2 * latent],
+                act,
+                false,
+            )?,
             prior: LinearStack::load(b, src, &p("prior"), &[hidden, hidden, 2 * latent], act, false)?,
-            decoder: LinearStack::load(b, src, &p("decoder"), &[latent + hidden, hidden, frames], act, false)?,
+            decoder: LinearStack::load(
+                b,
+                src,
+                &p("decoder"),
+                &[latent + hidden, hidden, frames],
+                act,
+                false,
+            )?,
             latent,
             frames,
         })
@@ -74,25 +75,21 @@ impl<B: PointCloudOps> ArtPlanner<B> {
         self.cond.forward(b, &b.concat(&[&object, text, &g])?)
     }
 
-    fn gaussian(&self, b: &B, stats: &B::Tensor) -> Result<Gaussian<B>> {
-        let mut parts = b.split(stats, &[self.latent, self.latent])?;
-        let log_var = parts.pop().expect("two parts");
-        let mean = parts.pop().expect("two parts");
-        Ok(Gaussian { mean, log_var })
-    }
-
     /// The conditional prior `p(z_A | c_A)`.
     pub fn prior(&self, b: &B, cond: &B::Tensor) -> Result<Gaussian<B>> {
-        self.gaussian(b, &self.prior.forward(b, cond)?)
+        Gaussian::from_head(b, &self.prior.forward(b, cond)?, self.latent)
     }
 
     /// The posterior `q(z_A | γ_{1:N}, c_A)` for `gamma: [batch, frames]`.
     pub fn posterior(&self, b: &B, gamma: &B::Tensor, cond: &B::Tensor) -> Result<Gaussian<B>> {
         let gs = b.shape(gamma);
         if gs.len() != 2 || gs[1] != self.frames {
-            return Err(Error::shape("ArtPlanner", format!("γ must be [batch, {}], got {gs:?}", self.frames)));
+            return Err(Error::shape(
+                "ArtPlanner",
+                format!("γ must be [batch, {}], got {gs:?}", self.frames),
+            ));
         }
-        self.gaussian(b, &self.posterior.forward(b, &b.concat(&[gamma, cond])?)?)
+        Gaussian::from_head(b, &self.posterior.forward(b, &b.concat(&[gamma, cond])?)?, self.latent)
     }
 
     /// The trajectory `γ̄: [batch, frames]` decoded from `z: [batch, latent]`.
@@ -106,13 +103,7 @@ impl<B: PointCloudOps> ArtPlanner<B> {
         let prior = self.prior(b, cond)?;
         let z = match seed {
             None => prior.mean,
-            Some(seed) => {
-                let shape = b.shape(&prior.mean).to_vec();
-                let eps = b.randn(&shape, seed, ART_PRIOR_STREAM)?;
-                let half = b.upload(&HostTensor::new(&[1], vec![0.5])?)?;
-                let std = b.host_exp(&b.mul(&prior.log_var, &half)?)?;
-                b.binary(BinaryOp::Add, &prior.mean, &b.mul(&std, &eps)?)?
-            }
+            Some(seed) => prior.sample(b, seed, ART_PRIOR_STREAM)?,
         };
         self.decode(b, &z, cond)
     }

@@ -6,10 +6,31 @@ use serde::{Deserialize, Serialize};
 
 use super::{DualFormerConfig, PointNet2Config};
 
-/// ManiVAE's section; the hand-token width also sizes DualFormer's z slots.
+/// ContactVAE's section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ContactConfig {
+    pub latent: usize,
+    pub hidden: usize,
+    pub point_hidden: usize,
+    pub text_proj: usize,
+}
+
+/// ArtPlanner's section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ArtConfig {
+    pub latent: usize,
+    pub hidden: usize,
+}
+
+/// ManiVAE's section; the hand-token width `latent` also sizes DualFormer's z slots.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ManiConfig {
     pub latent: usize,
+    pub hidden: usize,
+    /// Object points given to ManiVAE (picked by FPS from the M, once per object).
+    pub points: usize,
+    pub point_hidden: usize,
+    pub point_feat: usize,
 }
 
 /// The diffusion section.
@@ -30,6 +51,8 @@ pub struct ModelConfig {
     pub points: usize,
     pub text_dim: usize,
     pub pointnet: PointNet2Config,
+    pub contact: ContactConfig,
+    pub art: ArtConfig,
     pub mani: ManiConfig,
     pub dual: DualFormerConfig,
     pub diffusion: DiffusionConfig,

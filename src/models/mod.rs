@@ -2,12 +2,20 @@
 //! docs/models.md (layers, parameter names, shapes) that the PyTorch reference in `train/` also
 //! follows.
 
+mod art_planner;
 mod config;
+mod contact_vae;
 mod dualformer;
+mod mani_vae;
 mod pointnet2;
+mod vae;
 
-pub use config::{DiffusionConfig, ManiConfig, ModelConfig};
+pub use art_planner::{ArtPlanner, ART_PRIOR_STREAM};
+pub use config::{ArtConfig, ContactConfig, DiffusionConfig, ManiConfig, ModelConfig};
+pub use contact_vae::{ContactVae, CONTACT_LATENT_STREAM};
 pub use dualformer::{
     slot_widths, DualCondition, DualFormer, DualFormerConfig, SlotPresence, INITIAL_NOISE_STREAM, SLOT_NAMES,
 };
+pub use mani_vae::ManiVae;
 pub use pointnet2::{PointNet2, PointNet2Config, SetAbstraction};
+pub use vae::{sigmoid, Gaussian};
