@@ -247,3 +247,56 @@ fn contact_art_and_mani_vaes_match_the_reference() {
         vaes_match(g);
     }
 }
+
+fn refine_matches<B: duethoi::backend::Backend>(b: &B) {
+    use duethoi::models::ProxiRefine;
+    let c = case("refine");
+    let up = |t: &HostTensor| b.upload(t).unwrap();
+    with_weights("refine", |l, cfg| {
+        let m = ProxiRefine::load(b, l, "refine", cfg).unwrap();
+        let out = m
+            .forward(
+                b,
+                &up(&c["in.r"]),
+                &up(&c["in.pose"]),
+                &up(&c["in.cue"]),
+                &up(&c["in.obj"]),
+                &up(&c["in.presence"]),
+            )
+            .unwrap();
+        // Only present hands' outputs mean anything (sample 1 has no right hand).
+        let keep = |t: HostTensor, width: usize| {
+            let p = c["in.presence"].data();
+            let data = t
+                .data()
+                .chunks(width)
+                .zip(p)
+                .flat_map(|(row, &pr)| row.iter().map(move |v| v * pr))
+                .collect();
+            HostTensor::new(t.shape(), data).unwrap()
+        };
+        // Two pre-LN blocks over 32 tokens: linear-layer and attention tolerances compounded.
+        assert_close(
+            &format!("refine R on {}", b.name()),
+            &keep(b.to_host(&out.r).unwrap(), 3),
+            &keep(c["out.r_ref"].clone(), 3),
+            2e-5,
+            1e-4,
+        );
+        assert_close(
+            &format!("refine P on {}", b.name()),
+            &keep(b.to_host(&out.pose).unwrap(), 96),
+            &keep(c["out.pose_ref"].clone(), 96),
+            2e-5,
+            1e-4,
+        );
+    });
+}
+
+#[test]
+fn proxi_refine_matches_the_reference() {
+    refine_matches(&CpuBackend::new());
+    if let Some(g) = gpu() {
+        refine_matches(g);
+    }
+}

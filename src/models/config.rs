@@ -33,6 +33,19 @@ pub struct ManiConfig {
     pub point_feat: usize,
 }
 
+/// ProxiRefine's section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RefineConfig {
+    pub dim: usize,
+    pub blocks: usize,
+    pub heads: usize,
+    pub mlp_ratio: usize,
+    /// η of the proximity cue, m⁻¹.
+    pub eta: f32,
+    /// Distance below which a joint counts as near the surface, metres.
+    pub mask_distance: f32,
+}
+
 /// The diffusion section.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DiffusionConfig {
@@ -55,5 +68,6 @@ pub struct ModelConfig {
     pub art: ArtConfig,
     pub mani: ManiConfig,
     pub dual: DualFormerConfig,
+    pub refine: RefineConfig,
     pub diffusion: DiffusionConfig,
 }

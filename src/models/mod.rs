@@ -8,14 +8,16 @@ mod contact_vae;
 mod dualformer;
 mod mani_vae;
 mod pointnet2;
+mod proxi_refine;
 mod vae;
 
 pub use art_planner::{ArtPlanner, ART_PRIOR_STREAM};
-pub use config::{ArtConfig, ContactConfig, DiffusionConfig, ManiConfig, ModelConfig};
+pub use config::{ArtConfig, ContactConfig, DiffusionConfig, ManiConfig, ModelConfig, RefineConfig};
 pub use contact_vae::{ContactVae, CONTACT_LATENT_STREAM};
 pub use dualformer::{
     slot_widths, DualCondition, DualFormer, DualFormerConfig, SlotPresence, INITIAL_NOISE_STREAM, SLOT_NAMES,
 };
 pub use mani_vae::ManiVae;
 pub use pointnet2::{PointNet2, PointNet2Config, SetAbstraction};
+pub use proxi_refine::{ProxiRefine, Refined, CUE_WIDTH};
 pub use vae::{sigmoid, Gaussian};
