@@ -376,18 +376,21 @@ pub(crate) fn check_sinusoidal(positions: &[usize], dim: usize) -> Result<usize>
 }
 
 /// The exact GELU, `x·Φ(x)`, with Φ through [`erf`]. Shared by the CPU backend and mirrored in
-/// `shaders/elementwise.wgsl`.
+/// `shaders/activation.wgsl`.
+#[inline(always)]
 pub fn gelu(x: f32) -> f32 {
     0.5 * x * (1.0 + erf(x * std::f32::consts::FRAC_1_SQRT_2))
 }
 
 /// SiLU, `x·sigmoid(x)`.
+#[inline(always)]
 pub fn silu(x: f32) -> f32 {
-    x / (1.0 + (-x).exp())
+    x / (1.0 + exp(-x))
 }
 
 /// The error function to about 1.2e-7 (Numerical Recipes' `erfc` Chebyshev fit); the same
-/// polynomial is in `shaders/elementwise.wgsl` so both backends agree to float rounding.
+/// polynomial is in `shaders/activation.wgsl` so both backends agree to float rounding.
+#[inline(always)]
 pub fn erf(x: f32) -> f32 {
     let z = x.abs();
     let t = 1.0 / (1.0 + 0.5 * z);
@@ -399,10 +402,91 @@ pub fn erf(x: f32) -> f32 {
                         + t * (0.278_868_07
                             + t * (-1.135_203_98
                                 + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
-    let erfc = t * poly.exp();
+    let erfc = t * exp(poly);
     if x >= 0.0 {
         1.0 - erfc
     } else {
         erfc - 1.0
+    }
+}
+
+/// `e^x` in `f32`, within 1 ulp of the exact value for results in the normal range, like a
+/// device's `exp`. Results below the smallest normal float (x < −87.34) are 0 and x > 88.37 gives
+/// +∞ (the true overflow is at 88.72); NaN stays NaN.
+///
+/// The library `expf` is a call the compiler cannot vectorise; this one is branch-free, so the
+/// CPU backend's loops over GELU, SiLU and softmax run at full vector width. Cephes' `expf`:
+/// `x = n·ln 2 + r` with `|r| ≤ ln 2 / 2`, a degree-7 polynomial for `e^r`, and `2^n` built in
+/// the exponent bits.
+#[inline(always)]
+pub fn exp(x: f32) -> f32 {
+    // Adding 1.5·2²³ rounds to an integer and leaves it in the low bits of the mantissa.
+    const ROUND: f32 = 12_582_912.0;
+    const ROUND_BITS: i32 = 0x4B40_0000;
+    // ln 2 split so that n·LN2_HI is exact for |n| < 2⁹ and x − n·LN2_HI loses nothing.
+    const LN2_HI: f32 = 355.0 / 512.0;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    let shifted = x * std::f32::consts::LOG2_E + ROUND;
+    let n = shifted - ROUND;
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
+        + 0.166_666_65)
+        * r
+        + 0.5;
+    let e_r = p * (r * r) + r + 1.0;
+    let two_n = f32::from_bits(((shifted.to_bits() as i32 - ROUND_BITS + 127) << 23) as u32);
+    // Beyond these bounds `n` leaves the exponent's range; NaN fails both tests and stays NaN.
+    if x > 88.376 {
+        f32::INFINITY
+    } else if x < -87.336_55 {
+        0.0
+    } else {
+        e_r * two_n
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::exp;
+
+    /// Distance of `got` from `want` in units of the last place of `want` rounded to f32.
+    fn ulps(got: f32, want: f64) -> f64 {
+        let w = want as f32;
+        let ulp = f64::from(f32::from_bits(w.to_bits() + 1) - w);
+        (f64::from(got) - want).abs() / ulp
+    }
+
+    #[test]
+    fn exp_is_within_one_ulp_over_the_normal_range() {
+        let mut worst = (0.0f64, 0.0f32);
+        // Every 61st float from -87.3 to 88.3 (about 3·10⁷ arguments, all exponents).
+        let mut bits = (-87.3f32).to_bits();
+        while bits > 0x8000_0000 {
+            let x = f32::from_bits(bits);
+            let u = ulps(exp(x), f64::from(x).exp());
+            if u > worst.0 {
+                worst = (u, x);
+            }
+            bits -= 61.min(bits - 0x8000_0000);
+        }
+        let mut x = 0.0f32;
+        while x < 88.3 {
+            let u = ulps(exp(x), f64::from(x).exp());
+            if u > worst.0 {
+                worst = (u, x);
+            }
+            x = f32::from_bits(x.to_bits() + 61);
+        }
+        assert!(worst.0 <= 1.0, "exp({}) is {} ulps off", worst.1, worst.0);
+    }
+
+    #[test]
+    fn exp_saturates_and_keeps_nan() {
+        assert_eq!(exp(0.0), 1.0);
+        assert_eq!(exp(-100.0), 0.0);
+        assert_eq!(exp(f32::NEG_INFINITY), 0.0);
+        assert_eq!(exp(100.0), f32::INFINITY);
+        assert_eq!(exp(f32::INFINITY), f32::INFINITY);
+        assert!(exp(f32::NAN).is_nan());
     }
 }
