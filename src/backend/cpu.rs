@@ -3,9 +3,9 @@
 //! are split over rayon's thread pool, and their loops are plain Rust that [`simd::multiversion!`]
 //! compiles for the widest vector instructions the CPU has.
 
+mod pool;
 mod simd;
 
-use std::mem::MaybeUninit;
 use std::sync::Arc;
 
 use rayon::prelude::*;
@@ -13,10 +13,11 @@ use rayon::prelude::*;
 use super::{
     broadcast_shapes, broadcast_strides, check_affine, check_attention, check_concat, check_grouped,
     check_linear, check_same, check_sinusoidal, check_split, exp, gelu, linear_out_shape, silu, Activation,
-    AttentionAxis, AttentionLayout, Backend, BinaryOp, GroupDims,
+    AttentionAxis, AttentionLayout, Backend, BinaryOp, GroupDims, LinearDims,
 };
 use crate::error::{Error, Result};
 use crate::tensor::{numel, rows_cols, HostTensor};
+use pool::Buffer;
 use simd::multiversion;
 
 /// Rows of `dim` elements per rayon task in row-wise ops: about 32 KiB of output, small enough to
@@ -29,11 +30,11 @@ fn rows_per_task(dim: usize) -> usize {
 #[derive(Clone, Debug)]
 pub struct CpuTensor {
     shape: Vec<usize>,
-    data: Arc<Vec<f32>>,
+    data: Arc<Buffer>,
 }
 
 impl CpuTensor {
-    fn new(shape: Vec<usize>, data: Vec<f32>) -> Self {
+    fn new(shape: Vec<usize>, data: Buffer) -> Self {
         debug_assert_eq!(numel(&shape), data.len());
         Self { shape, data: Arc::new(data) }
     }
@@ -62,35 +63,24 @@ impl CpuBackend {
 
 /// A buffer of `len` elements built on rayon's pool: `fill(state, index, chunk)` gets it in
 /// `chunk_len`-element chunks (the last may be shorter), numbered from 0, with a `state` from
-/// `init` that a worker reuses across the chunks it takes.
-///
-/// Each chunk is zeroed just before `fill` gets it, while it is in cache. Zeroing the whole buffer
-/// up front (`vec![0.0; len]`) is a separate pass over memory that costs as much as a simple op.
+/// `init` that a worker reuses across the chunks it takes. The buffer comes from [`pool`] with
+/// stale values: `fill` must write every element of its chunk.
 fn par_build_with<S>(
     len: usize,
     chunk_len: usize,
     init: impl Fn() -> S + Sync + Send,
     fill: impl Fn(&mut S, usize, &mut [f32]) + Sync + Send,
-) -> Vec<f32> {
-    let mut out = Vec::with_capacity(len);
-    out.spare_capacity_mut()[..len].par_chunks_mut(chunk_len.max(1)).enumerate().for_each_init(
-        init,
-        |state, (i, chunk)| {
-            chunk.fill(MaybeUninit::new(0.0));
-            // SAFETY: every element of `chunk` was just initialised, and `MaybeUninit<f32>` has
-            // the layout of `f32`.
-            let chunk = unsafe { &mut *(chunk as *mut [MaybeUninit<f32>] as *mut [f32]) };
-            fill(state, i, chunk);
-        },
-    );
-    // SAFETY: the chunks cover the first `len` elements, and each chunk was initialised above
-    // (had `fill` panicked, the panic would have propagated before this point).
-    unsafe { out.set_len(len) };
+) -> Buffer {
+    let mut out = Buffer::uninitialised(len);
+    out.as_mut_slice()
+        .par_chunks_mut(chunk_len.max(1))
+        .enumerate()
+        .for_each_init(init, |state, (i, chunk)| fill(state, i, chunk));
     out
 }
 
 /// [`par_build_with`] without per-worker state.
-fn par_build(len: usize, chunk_len: usize, fill: impl Fn(usize, &mut [f32]) + Sync + Send) -> Vec<f32> {
+fn par_build(len: usize, chunk_len: usize, fill: impl Fn(usize, &mut [f32]) + Sync + Send) -> Buffer {
     par_build_with(len, chunk_len, || (), |_, i, chunk| fill(i, chunk))
 }
 
@@ -122,11 +112,11 @@ impl Backend for CpuBackend {
     }
 
     fn upload(&self, t: &HostTensor) -> Result<CpuTensor> {
-        Ok(CpuTensor::new(t.shape().to_vec(), t.data().to_vec()))
+        Ok(CpuTensor::new(t.shape().to_vec(), Buffer::copied(t.data())))
     }
 
     fn to_host(&self, t: &CpuTensor) -> Result<HostTensor> {
-        HostTensor::new(&t.shape, t.data.as_ref().clone())
+        HostTensor::new(&t.shape, t.data.to_vec())
     }
 
     fn shape<'a>(&self, t: &'a CpuTensor) -> &'a [usize] {
@@ -152,15 +142,30 @@ impl Backend for CpuBackend {
         act: Activation,
     ) -> Result<CpuTensor> {
         let d = check_linear(&x.shape, &weight.shape, bias.map(|b| b.shape.as_slice()))?;
-        let bias = bias.map(|b| b.data.as_slice());
-        let block = linear_block_rows(d.rows, d.inp, d.out);
-        let out = par_build(d.rows * d.out, block * d.out, |i, out_block| {
-            let rows = out_block.len() / d.out;
-            let x_block = &x.data[i * block * d.inp..][..rows * d.inp];
-            let (xm, wm) = (Strided::dense(rows, d.inp), Strided::dense(d.out, d.inp));
-            matmul(out_block, Strided::dense(rows, d.out), x_block, xm, &weight.data, wm, true, 1.0);
-            // While the block is still in cache.
-            bias_activation(out_block, d.out, bias, act);
+        let bias = bias.map(|b| b.data());
+        let tiles = LinearTiles::new(d);
+        let (row_tiles, col_tiles) = (d.rows.div_ceil(tiles.rows), d.out.div_ceil(tiles.cols));
+        let len = d.rows * d.out;
+        let mut out = Buffer::uninitialised(len);
+        let shared = SharedOutput(out.as_mut_slice().as_mut_ptr());
+        (0..row_tiles * col_tiles).into_par_iter().for_each(|t| {
+            let (r0, c0) = ((t / col_tiles) * tiles.rows, (t % col_tiles) * tiles.cols);
+            let (rows, cols) = (tiles.rows.min(d.rows - r0), tiles.cols.min(d.out - c0));
+            let tile = Strided { offset: r0 * d.out + c0, rows, cols, row_stride: d.out };
+            let xm = Strided { offset: r0 * d.inp, rows, cols: d.inp, row_stride: d.inp };
+            let wm = Strided { offset: c0 * d.inp, rows: cols, cols: d.inp, row_stride: d.inp };
+            // SAFETY: `out` holds `len` elements and the tiles partition them, so no other task
+            // touches this tile.
+            unsafe { matmul_into(shared.ptr(), len, tile, &x.data, xm, &weight.data, wm, true, 1.0) };
+            let bias = bias.map(|b| &b[c0..c0 + cols]);
+            for r in 0..rows {
+                // SAFETY: the row lies inside `out` and belongs to this tile only.
+                let row = unsafe {
+                    std::slice::from_raw_parts_mut(shared.ptr().add(tile.offset + r * d.out), cols)
+                };
+                // While the tile is still in cache.
+                bias_activation(row, cols, bias, act);
+            }
         });
         Ok(CpuTensor::new(linear_out_shape(&x.shape, d.out), out))
     }
@@ -175,7 +180,7 @@ impl Backend for CpuBackend {
         check_affine("layer_norm", &x.shape, gamma.map(|g| g.shape.as_slice()))?;
         check_affine("layer_norm", &x.shape, beta.map(|b| b.shape.as_slice()))?;
         let dim = rows_cols(&x.shape).1;
-        let (gamma, beta) = (gamma.map(|g| g.data.as_slice()), beta.map(|b| b.data.as_slice()));
+        let (gamma, beta) = (gamma.map(|g| g.data()), beta.map(|b| b.data()));
         Ok(map_rows(x, dim, |_, x, out| layer_norm_rows(x, out, dim, gamma, beta, eps)))
     }
 
@@ -224,7 +229,7 @@ impl Backend for CpuBackend {
         // Tasks own whole blocks of `outer_stride` tokens (a frame for slot attention, a batch
         // element otherwise), so each writes its sequences' outputs straight into its own block.
         let block = l.outer_stride * l.heads * l.head_dim;
-        let mask = key_mask.map(|m| m.data.as_slice());
+        let mask = key_mask.map(|m| m.data());
         let out = par_build_with(q.data.len(), block, AttentionScratch::default, |scratch, b, out| {
             for seq in b * l.inner_count..(b + 1) * l.inner_count {
                 attend_sequence(&q.data, &k.data, &v.data, mask, l, seq, scratch, out);
@@ -315,35 +320,75 @@ impl Backend for CpuBackend {
     fn sinusoidal(&self, positions: &CpuTensor, dim: usize, max_period: f32) -> Result<CpuTensor> {
         let n = check_sinusoidal(&positions.shape, dim)?;
         let half = dim / 2;
-        let mut out = vec![0.0f32; n * dim];
-        for (i, &p) in positions.data.iter().enumerate() {
-            for j in 0..half {
+        let mut out = Buffer::uninitialised(n * dim);
+        for (row, &p) in out.as_mut_slice().chunks_exact_mut(dim).zip(positions.data.iter()) {
+            let (cos, rest) = row.split_at_mut(half);
+            let (sin, odd_column) = rest.split_at_mut(half);
+            for (j, (c, s)) in cos.iter_mut().zip(sin).enumerate() {
                 let arg = p * sinusoidal_frequency(j, half, max_period);
-                out[i * dim + j] = arg.cos();
-                out[i * dim + half + j] = arg.sin();
+                (*c, *s) = (arg.cos(), arg.sin());
             }
+            odd_column.fill(0.0);
         }
         Ok(CpuTensor::new(vec![n, dim], out))
     }
 
     fn randn(&self, shape: &[usize], seed: u64, stream: u64) -> Result<CpuTensor> {
-        let n = numel(shape);
-        let data = (0..n as u64).into_par_iter().map(|i| crate::rng::normal(seed, stream, i)).collect();
+        const CHUNK: usize = 4096;
+        let data = par_build(numel(shape), CHUNK, |i, out| {
+            for (j, o) in (i * CHUNK..).zip(out) {
+                *o = crate::rng::normal(seed, stream, j as u64);
+            }
+        });
         Ok(CpuTensor::new(shape.to_vec(), data))
     }
 }
 
-/// Rows per task of [`Backend::linear`]. A task multiplies its block of rows with the whole weight
-/// and then adds the bias and applies the activation while the block's output is still in cache.
-fn linear_block_rows(rows: usize, inp: usize, out: usize) -> usize {
-    // Below this many multiply-adds per task, splitting costs more than it gains.
-    const MIN_TASK_MACS: usize = 1 << 20;
-    // 256 rows of up to 512 outputs (512 KiB) stay in a core's L2 cache.
-    const MAX_BLOCK_ROWS: usize = 256;
-    let threads = rayon::current_num_threads();
-    let macs_per_row = (inp * out).max(1);
-    let min_rows = MIN_TASK_MACS.div_ceil(macs_per_row);
-    rows.div_ceil(threads).max(min_rows).clamp(1, MAX_BLOCK_ROWS)
+/// How [`Backend::linear`] cuts its output `[rows, out]` into tiles of `rows × cols`, one task
+/// each. A task multiplies its rows of `x` with its rows of the weight, then adds the bias and
+/// applies the activation while the tile is still in cache.
+#[derive(Clone, Copy, Debug)]
+struct LinearTiles {
+    rows: usize,
+    cols: usize,
+}
+
+impl LinearTiles {
+    fn new(d: LinearDims) -> Self {
+        // Below this many multiply-adds a tile costs more to hand to a thread than it gains.
+        const MIN_TILE_MACS: usize = 1 << 20;
+        // gemm packs its share of the weight once per tile: taller tiles amortise that, and
+        // 512 rows of up to 512 outputs (1 MiB) still fit a core's L2 cache for the bias pass.
+        const MAX_TILE_ROWS: usize = 512;
+        // With fewer rows, split the columns instead, so that each task packs only its part of
+        // the weight: at 64 × 512 → 512 two column halves ran twice as fast as two row halves.
+        const MIN_ROWS_FOR_ROW_TILES: usize = 128;
+        // Column tiles in whole AVX-512 registers.
+        const COL_ALIGN: usize = 16;
+        let macs = d.rows * d.inp * d.out;
+        let tasks = rayon::current_num_threads().min(macs / MIN_TILE_MACS).max(1);
+        if d.rows < MIN_ROWS_FOR_ROW_TILES {
+            Self { rows: d.rows.max(1), cols: d.out.div_ceil(tasks).next_multiple_of(COL_ALIGN) }
+        } else {
+            Self { rows: d.rows.div_ceil(tasks).min(MAX_TILE_ROWS), cols: d.out.max(1) }
+        }
+    }
+}
+
+/// The start of an output buffer that tasks fill in disjoint parts.
+#[derive(Clone, Copy)]
+struct SharedOutput(*mut f32);
+
+// SAFETY: the pointer is only used to write parts of the output that no other task touches.
+unsafe impl Send for SharedOutput {}
+// SAFETY: as for `Send`.
+unsafe impl Sync for SharedOutput {}
+
+impl SharedOutput {
+    /// The pointer (a method, so that closures capture the `Sync` wrapper, not the bare field).
+    fn ptr(self) -> *mut f32 {
+        self.0
+    }
 }
 
 /// A matrix stored row-major in part of a slice: element `(r, c)` at `offset + r·row_stride + c`.
@@ -384,21 +429,43 @@ fn matmul(
     b_transposed: bool,
     alpha: f32,
 ) {
+    // SAFETY: `c` is borrowed exclusively for the call.
+    unsafe { matmul_into(c.as_mut_ptr(), c.len(), cm, a, am, b, bm, b_transposed, alpha) }
+}
+
+/// [`matmul`] into storage of `c_len` elements at `c`.
+///
+/// # Safety
+/// `c` must be valid for writes of `c_len` elements, and no other thread may access the elements
+/// that `cm` covers during the call.
+#[allow(clippy::too_many_arguments)]
+unsafe fn matmul_into(
+    c: *mut f32,
+    c_len: usize,
+    cm: Strided,
+    a: &[f32],
+    am: Strided,
+    b: &[f32],
+    bm: Strided,
+    b_transposed: bool,
+    alpha: f32,
+) {
     let (b_rows, b_cols) = if b_transposed { (bm.cols, bm.rows) } else { (bm.rows, bm.cols) };
     assert!(am.rows == cm.rows && am.cols == b_rows && b_cols == cm.cols, "matmul shapes");
     assert!(cm.row_stride >= cm.cols, "matmul output rows overlap");
-    assert!(cm.end() <= c.len() && am.end() <= a.len() && bm.end() <= b.len(), "matmul out of bounds");
+    assert!(cm.end() <= c_len && am.end() <= a.len() && bm.end() <= b.len(), "matmul out of bounds");
     // Strides of `b` as the k × n right-hand operand.
     let (b_rs, b_cs) = if b_transposed { (1, bm.row_stride) } else { (bm.row_stride, 1) };
-    // SAFETY: the assertions above keep every element the strides reach inside its slice, and
-    // output rows do not overlap. With `read_dst` false gemm reads nothing from `c` and writes
-    // each of its elements (zeros when the inner dimension is 0).
+    // SAFETY: the assertions keep every element the strides reach inside its buffer, output rows
+    // do not overlap, and the caller guarantees `c`'s part is ours. With `read_dst` false gemm
+    // reads nothing from `c` and writes each element `cm` covers (zeros when the inner
+    // dimension is 0).
     unsafe {
         gemm::gemm(
             cm.rows,
             cm.cols,
             am.cols,
-            c.as_mut_ptr().add(cm.offset),
+            c.add(cm.offset),
             1,
             cm.row_stride as isize,
             false,
