@@ -5,22 +5,44 @@
 //! [`multiversion!`] compiles a function's body again with AVX-512 and with AVX2 + FMA enabled, and
 //! runs the widest copy the CPU supports. The choice does not change results: Rust never fuses a
 //! multiply and an add, or reorders float sums, on its own, so every copy rounds the same
-//! operations in the same order.
+//! operations in the same order. (Matrix products go through `gemm`, which picks its own kernels
+//! the same way.)
 
-/// The instruction sets [`multiversion!`] compiles for, widest first.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+use std::sync::OnceLock;
+
+/// The instruction sets [`multiversion!`] compiles for, narrowest first.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 pub(crate) enum Level {
-    /// x86-64-v4: AVX-512 (F, BW, DQ, VL) with AVX2 and FMA.
-    Avx512,
-    /// x86-64-v3: AVX2 and FMA.
-    Avx2,
     /// The target the crate is built for.
     Baseline,
+    /// x86-64-v3: AVX2 and FMA.
+    Avx2,
+    /// x86-64-v4: AVX-512 (F, BW, DQ, VL) with AVX2 and FMA.
+    Avx512,
 }
 
-/// The widest [`Level`] this CPU supports (the standard library caches the CPUID probe).
+/// The widest [`Level`] this CPU supports, capped by the environment variable
+/// `DUETHOI_CPU_SIMD` (`avx512`, `avx2` or `baseline`) for debugging and for measuring the
+/// narrower copies. Decided once per process.
 #[inline]
 pub(crate) fn level() -> Level {
+    static LEVEL: OnceLock<Level> = OnceLock::new();
+    *LEVEL.get_or_init(|| {
+        let cap = match std::env::var("DUETHOI_CPU_SIMD").as_deref() {
+            Err(_) | Ok("avx512") => Level::Avx512,
+            Ok("avx2") => Level::Avx2,
+            Ok("baseline") => Level::Baseline,
+            Ok(other) => {
+                eprintln!("duethoi: DUETHOI_CPU_SIMD={other:?} is not avx512, avx2 or baseline; ignored");
+                Level::Avx512
+            }
+        };
+        detected_level().min(cap)
+    })
+}
+
+/// The widest [`Level`] the CPU reports.
+fn detected_level() -> Level {
     #[cfg(target_arch = "x86_64")]
     {
         use std::arch::is_x86_feature_detected as has;
