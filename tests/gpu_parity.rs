@@ -85,8 +85,9 @@ impl Case for LayerNorm {
 
 #[test]
 fn layer_norm_matches_cpu_on_gpu() {
-    // The CPU reference accumulates moments in f64, the GPU in f32 tree reductions: outputs are
-    // O(1) and agree to ~1e-6; 1e-5 leaves room for dim up to 1000 and an offset mean.
+    // Both accumulate moments in f32, the CPU in two passes of lane-parallel sums, the GPU in tree
+    // reductions: outputs are O(1) and agree to ~1e-6; 1e-5 leaves room for dim up to 1000 and an
+    // offset mean.
     for (i, &(rows, dim)) in [(1, 1), (3, 7), (10, 128), (33, 129), (5, 384), (2, 1000)].iter().enumerate() {
         let mut x = rand_tensor(&[rows, dim], i as u64, 2.0);
         x.data_mut().iter_mut().for_each(|v| *v += 3.0);
@@ -255,8 +256,8 @@ impl Case for Unary {
 
 #[test]
 fn softmax_gelu_silu_match_cpu_on_gpu() {
-    // exp/erf polynomials evaluated in f32 on both sides; the device's exp may differ by an ulp or
-    // two, so 1e-6 absolute plus 1e-5 relative.
+    // exp/erf polynomials evaluated in f32 on both sides; the CPU's polynomial exp and the device's
+    // exp may each be an ulp or two off, so 1e-6 absolute plus 1e-5 relative.
     for (i, shape) in [vec![1], vec![7, 3], vec![5, 129], vec![3, 2, 1000], vec![70_001]].iter().enumerate() {
         let x = rand_tensor(shape, 3000 + i as u64, 6.0);
         for (k, name) in ["gelu", "silu", "softmax"].iter().enumerate() {
