@@ -6,7 +6,7 @@
 mod pool;
 mod simd;
 
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use rayon::prelude::*;
 
@@ -31,12 +31,31 @@ fn rows_per_task(dim: usize) -> usize {
 pub struct CpuTensor {
     shape: Vec<usize>,
     data: Arc<Buffer>,
+    /// The transpose of a matrix, made the first time it is the weight of a [`Backend::linear`]
+    /// and shared by the tensor's clones: gemm reads `[in, out]` with the output features
+    /// contiguous as it is, where it would repack `[out, in]` for every call (64 × 512 → 512 ran
+    /// 1.5× faster). The cost is a second copy of each linear layer's weight.
+    transposed: Arc<OnceLock<Buffer>>,
 }
 
 impl CpuTensor {
     fn new(shape: Vec<usize>, data: Buffer) -> Self {
         debug_assert_eq!(numel(&shape), data.len());
-        Self { shape, data: Arc::new(data) }
+        Self { shape, data: Arc::new(data), transposed: Arc::default() }
+    }
+
+    /// The transpose `[cols, rows]` of this `[rows, cols]` matrix, row-major.
+    fn transposed(&self) -> &[f32] {
+        self.transposed.get_or_init(|| {
+            let (rows, cols) = rows_cols(&self.shape);
+            let mut t = Buffer::uninitialised(rows * cols);
+            for (c, t_row) in t.as_mut_slice().chunks_exact_mut(rows.max(1)).enumerate() {
+                for (r, v) in t_row.iter_mut().enumerate() {
+                    *v = self.data[r * cols + c];
+                }
+            }
+            t
+        })
     }
 
     /// The row-major elements.
@@ -127,7 +146,8 @@ impl Backend for CpuBackend {
         if numel(shape) != t.data.len() {
             return Err(Error::shape("reshape", format!("cannot view {:?} as {shape:?}", t.shape)));
         }
-        Ok(CpuTensor { shape: shape.to_vec(), data: t.data.clone() })
+        // A new shape has its own transpose.
+        Ok(CpuTensor { shape: shape.to_vec(), data: t.data.clone(), transposed: Arc::default() })
     }
 
     fn sync(&self) -> Result<()> {
@@ -146,6 +166,7 @@ impl Backend for CpuBackend {
         let tiles = LinearTiles::new(d);
         let (row_tiles, col_tiles) = (d.rows.div_ceil(tiles.rows), d.out.div_ceil(tiles.cols));
         let len = d.rows * d.out;
+        let weight_t = weight.transposed();
         let mut out = Buffer::uninitialised(len);
         let shared = SharedOutput(out.as_mut_slice().as_mut_ptr());
         (0..row_tiles * col_tiles).into_par_iter().for_each(|t| {
@@ -153,10 +174,10 @@ impl Backend for CpuBackend {
             let (rows, cols) = (tiles.rows.min(d.rows - r0), tiles.cols.min(d.out - c0));
             let tile = Strided { offset: r0 * d.out + c0, rows, cols, row_stride: d.out };
             let xm = Strided { offset: r0 * d.inp, rows, cols: d.inp, row_stride: d.inp };
-            let wm = Strided { offset: c0 * d.inp, rows: cols, cols: d.inp, row_stride: d.inp };
+            let wm = Strided { offset: c0, rows: d.inp, cols, row_stride: d.out };
             // SAFETY: `out` holds `len` elements and the tiles partition them, so no other task
             // touches this tile.
-            unsafe { matmul_into(shared.ptr(), len, tile, &x.data, xm, &weight.data, wm, true, 1.0) };
+            unsafe { matmul_into(shared.ptr(), len, tile, &x.data, xm, weight_t, wm, false, 1.0) };
             let bias = bias.map(|b| &b[c0..c0 + cols]);
             for r in 0..rows {
                 // SAFETY: the row lies inside `out` and belongs to this tile only.
@@ -345,8 +366,8 @@ impl Backend for CpuBackend {
 }
 
 /// How [`Backend::linear`] cuts its output `[rows, out]` into tiles of `rows × cols`, one task
-/// each. A task multiplies its rows of `x` with its rows of the weight, then adds the bias and
-/// applies the activation while the tile is still in cache.
+/// each. A task multiplies its rows of `x` with its columns of the transposed weight, then adds
+/// the bias and applies the activation while the tile is still in cache.
 #[derive(Clone, Copy, Debug)]
 struct LinearTiles {
     rows: usize,
@@ -357,10 +378,10 @@ impl LinearTiles {
     fn new(d: LinearDims) -> Self {
         // Below this many multiply-adds a tile costs more to hand to a thread than it gains.
         const MIN_TILE_MACS: usize = 1 << 20;
-        // gemm packs its share of the weight once per tile: taller tiles amortise that, and
-        // 512 rows of up to 512 outputs (1 MiB) still fit a core's L2 cache for the bias pass.
+        // Taller tiles amortise a task's set-up; 512 rows of up to 512 outputs (1 MiB) still fit
+        // a core's L2 cache for the bias pass.
         const MAX_TILE_ROWS: usize = 512;
-        // With fewer rows, split the columns instead, so that each task packs only its part of
+        // With fewer rows, split the columns instead, so that each task reads only its part of
         // the weight: at 64 × 512 → 512 two column halves ran twice as fast as two row halves.
         const MIN_ROWS_FOR_ROW_TILES: usize = 128;
         // Column tiles in whole AVX-512 registers.

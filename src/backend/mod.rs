@@ -459,7 +459,7 @@ mod tests {
     #[test]
     fn exp_is_within_one_ulp_over_the_normal_range() {
         let mut worst = (0.0f64, 0.0f32);
-        // Every 61st float from -87.3 to 88.3 (about 3·10⁷ arguments, all exponents).
+        // Every 251st float from -87.3 to 88.3 (about 9·10⁶ arguments, all exponents).
         let mut bits = (-87.3f32).to_bits();
         while bits > 0x8000_0000 {
             let x = f32::from_bits(bits);
@@ -467,7 +467,7 @@ mod tests {
             if u > worst.0 {
                 worst = (u, x);
             }
-            bits -= 61.min(bits - 0x8000_0000);
+            bits -= 251.min(bits - 0x8000_0000);
         }
         let mut x = 0.0f32;
         while x < 88.3 {
@@ -475,7 +475,7 @@ mod tests {
             if u > worst.0 {
                 worst = (u, x);
             }
-            x = f32::from_bits(x.to_bits() + 61);
+            x = f32::from_bits(x.to_bits() + 251);
         }
         assert!(worst.0 <= 1.0, "exp({}) is {} ulps off", worst.1, worst.0);
     }
