@@ -20,8 +20,8 @@ use crate::tensor::{numel, rows_cols, HostTensor};
 use pool::Buffer;
 use simd::multiversion;
 
-/// Rows of `dim` elements per rayon task in row-wise ops: about 32 KiB of output, small enough to
-/// balance and to stay in L1 between zeroing and filling, large enough to amortise a task.
+/// Rows of `dim` elements per chunk of a row-wise op: about 32 KiB of output, enough to amortise
+/// handing a chunk to a thread, and small enough to balance the threads' shares.
 fn rows_per_task(dim: usize) -> usize {
     (8192 / dim.max(1)).max(1)
 }
