@@ -554,7 +554,7 @@ fn combine_row(
 
 /// `x` with `act` applied to every element (GELU and SiLU as ops of their own).
 fn activated(x: &CpuTensor, act: Activation) -> CpuTensor {
-    // 4096 elements (16 KiB) per task: the copy is still in L1 when `activate` reads it back.
+    // 4096 elements (16 KiB) per chunk: the copy is still in L1 when the activation reads it.
     const CHUNK: usize = 4096;
     let out = par_build(x.data.len(), CHUNK, |i, out| {
         out.copy_from_slice(&x.data[i * CHUNK..][..out.len()]);

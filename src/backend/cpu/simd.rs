@@ -173,8 +173,8 @@ pub(crate) fn weighted_row_sum<'a>(out: &mut [f32], weights: &[f32], row: impl F
     }
 }
 
-/// Independent partial sums per group of lanes in [`weighted_row_sum`]: enough to cover the
-/// latency of an addition at two additions per cycle.
+/// Independent partial sums per group of lanes in [`weighted_row_sum`] (its four accumulators):
+/// enough to hide an addition's latency of about four cycles at one multiply-add per cycle.
 const CHAINS: usize = 4;
 
 /// Largest element of `v` (−∞ for an empty slice; NaNs are ignored, as by `f32::max`).
