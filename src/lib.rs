@@ -10,6 +10,7 @@ pub mod error;
 pub mod geometry;
 pub mod hand;
 pub mod nn;
+pub mod render;
 pub mod rng;
 pub mod tensor;
 pub mod weights;
