@@ -9,6 +9,8 @@
 //!   rig, mirroring the inputs and outputs of left hands (DESIGN.md §3).
 //! - [`GpuHandModel`] uploads a model's rig once and runs forward kinematics, pose correctives and
 //!   skinning in `shaders/skinning.wgsl` over frames × hands.
+//! - [`procedural`] builds the project's own open right-hand rig, the shipped
+//!   `weights/hand/duethoi_right.safetensors`.
 //!
 //! Conventions (DESIGN.md §3): metres and radians; 16 joints in MANO order and tree
 //! ([`MANO_PARENTS`]), global orient first; 21 output joints = those 16 then the fingertip
@@ -19,6 +21,7 @@
 mod format;
 mod forward;
 mod gpu;
+pub mod procedural;
 mod rig;
 
 pub use format::{HandConfig, HAND_FORMAT, TRANSLATION_CONVENTION};
