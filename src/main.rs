@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use duethoi::{Error, Result, WeightFile};
+use duethoi::{hand, Error, Result, WeightFile};
 
 /// Bimanual hand–object motion from language (DuetHOI).
 #[derive(Parser)]
@@ -24,6 +24,16 @@ enum Command {
         /// The safetensors weight file.
         file: PathBuf,
     },
+    /// Build the project's procedural right-hand rig (the shipped
+    /// `weights/hand/duethoi_right.safetensors`, byte for byte) and optionally a picture of it.
+    HandRig {
+        /// Where to write the rig (hand format `duethoi.hand/1`).
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write a PNG contact sheet of the rig (rest, fist, point, spread, left hand).
+        #[arg(long)]
+        picture: Option<PathBuf>,
+    },
 }
 
 fn main() -> ExitCode {
@@ -39,6 +49,14 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Info { file } => print_stdout(&WeightFile::open(&file)?.describe()),
+        Command::HandRig { out, picture } => {
+            let rig = hand::procedural::procedural_right_rig()?;
+            rig.save(&out)?;
+            if let Some(picture) = picture {
+                hand::procedural::rig_contact_sheet(&hand::HandModel::new(rig))?.write_png(&picture)?;
+            }
+            Ok(())
+        }
     }
 }
 
