@@ -3,8 +3,10 @@
 //! the mesh is one closed, outward, self-intersection-free manifold of adult size; the joints sit
 //! inside it and the fingertips at the tips; skin weights are smooth partitions of unity over at
 //! most four joints; each shape direction changes what it names; a fist keeps the fingers out of
-//! the palm; pose correctives keep a fist's volume; the left hand is the mirror image; the
-//! contact sheet renders.
+//! the palm; pose correctives keep a fist's volume; the left hand is the mirror image; the GPU
+//! skins it as the CPU does; the contact sheet renders.
+
+mod common;
 
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -13,7 +15,10 @@ use std::process::Command;
 use duethoi::geometry::mirror::mirror_point;
 use duethoi::geometry::TriMesh;
 use duethoi::hand::procedural::{procedural_right_rig, rig_contact_sheet, RigPose, ShapeDirection};
-use duethoi::hand::{HandModel, HandPose, HandRig, NUM_BETAS, NUM_JOINTS};
+use duethoi::hand::{
+    GpuHandModel, HandBatch, HandModel, HandPose, HandRig, HandTrack, Side, NUM_BETAS, NUM_JOINTS,
+};
+use duethoi::HostTensor;
 use glam::Vec3;
 
 /// The shipped rig.
@@ -539,6 +544,40 @@ fn the_left_hand_is_the_mirror_image_of_the_right() {
             mirror_point(*a)
         );
     }
+}
+
+/// The shipped rig through `shaders/skinning.wgsl`: every named pose, both hands, shaped, matches
+/// the CPU forward. Tolerances as in `tests/hand_gpu.rs`: the backends sum in different orders,
+/// a few f32 ulps on positions of ~0.2 m.
+#[test]
+fn the_gpu_skins_the_rig_as_the_cpu_does() {
+    let Some(gpu) = common::gpu() else { return };
+    let model = HandModel::new(rig());
+    let tracks = vec![
+        HandTrack { side: Side::Right, betas: std::array::from_fn(|k| 0.5 - 0.1 * k as f32) },
+        HandTrack { side: Side::Left, betas: [0.0; NUM_BETAS] },
+    ];
+    let poses: Vec<f32> = RigPose::ALL
+        .iter()
+        .flat_map(|p| {
+            let right = p.hand_pose();
+            [right.to_rot6d(), right.mirrored().to_rot6d()]
+        })
+        .flatten()
+        .collect();
+    let frames = RigPose::ALL.len();
+    let wrists: Vec<f32> =
+        (0..frames * 2).flat_map(|i| [0.3 * (i % 2) as f32 - 0.15, 1.0, 0.1 * i as f32]).collect();
+    let batch = HandBatch::new(
+        tracks,
+        HostTensor::new(&[frames, 2, 96], poses).unwrap(),
+        HostTensor::new(&[frames, 2, 3], wrists).unwrap(),
+    )
+    .unwrap();
+    let want = model.forward(&batch).unwrap();
+    let got = GpuHandModel::new(gpu, &model).unwrap().forward_batch(&batch).unwrap();
+    common::assert_close("vertices", &got.vertices_m, &want.vertices_m, 2e-6, 1e-6);
+    common::assert_close("joints", &got.joints_m, &want.joints_m, 2e-6, 1e-6);
 }
 
 #[test]

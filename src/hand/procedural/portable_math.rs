@@ -50,7 +50,8 @@ pub(super) fn solve(mut a: Vec<f64>, mut b: Vec<f64>, n: usize, m: usize) -> Opt
     for col in 0..n {
         let pivot = (col..n)
             .fold(col, |best, r| if a[r * n + col].abs() > a[best * n + col].abs() { r } else { best });
-        if !(a[pivot * n + col].abs() > 1e-12 * scale) {
+        let pivot_size = a[pivot * n + col].abs();
+        if pivot_size.is_nan() || pivot_size <= 1e-12 * scale {
             return None;
         }
         for k in 0..n {
