@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand, ValueEnum};
 use duethoi::object::{library, summary_table, ArticulatedObject, ObjectSummary};
 use duethoi::text::{MiniLm, TextEncoder};
-use duethoi::{Backend, CpuBackend, Error, GpuBackend, Result, WeightFile};
+use duethoi::{hand, Backend, CpuBackend, Error, GpuBackend, Result, WeightFile};
 
 /// Bimanual hand–object motion from language (DuetHOI).
 #[derive(Parser)]
@@ -71,6 +71,16 @@ enum Command {
         /// Output `.png`.
         #[arg(short, long)]
         out: PathBuf,
+    },
+    /// Build the project's procedural right-hand rig (the shipped
+    /// `weights/hand/duethoi_right.safetensors`, byte for byte) and optionally a picture of it.
+    HandRig {
+        /// Where to write the rig (hand format `duethoi.hand/1`).
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write a PNG contact sheet of the rig (rest, fist, point, spread, left hand).
+        #[arg(long)]
+        picture: Option<PathBuf>,
     },
 }
 
@@ -160,6 +170,14 @@ fn run(cli: Cli) -> Result<()> {
             } else {
                 print_stdout(&summary_table(&rows))
             }
+        }
+        Command::HandRig { out, picture } => {
+            let rig = hand::procedural::procedural_right_rig()?;
+            rig.save(&out)?;
+            if let Some(picture) = picture {
+                hand::procedural::rig_contact_sheet(&hand::HandModel::new(rig))?.write_png(&picture)?;
+            }
+            Ok(())
         }
     }
 }
