@@ -82,6 +82,34 @@ enum Command {
         #[arg(long)]
         picture: Option<PathBuf>,
     },
+    /// Write a hand of the rig, posed, to `.glb` (skinned, 16-joint skeleton) or `.obj`.
+    ExportHand {
+        /// Which hand.
+        #[arg(long, value_enum, default_value_t = SideChoice::Right)]
+        side: SideChoice,
+        /// A named pose: rest, fist, point or spread.
+        #[arg(long, default_value = "rest", conflicts_with = "pose_file")]
+        pose: String,
+        /// A JSON file with the 16 joint rotations as axis-angle triples (radians), MANO order.
+        #[arg(long)]
+        pose_file: Option<PathBuf>,
+        /// Shape coefficients β, up to 10, comma-separated (the rest are 0).
+        #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+        betas: Vec<f32>,
+        /// The hand rig (default: the shipped procedural rig in the weights folder).
+        #[arg(long)]
+        rig: Option<PathBuf>,
+        /// Output file: `.glb` or `.obj`.
+        #[arg(short, long)]
+        out: PathBuf,
+    },
+}
+
+/// Which hand.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum SideChoice {
+    Left,
+    Right,
 }
 
 /// Which backend runs the models.
@@ -137,6 +165,9 @@ fn run(cli: Cli) -> Result<()> {
             with_backend!(backend, |b| embed(b, &dir, &text))
         }
         Command::RenderObjects { open, out } => render_objects(open, &out),
+        Command::ExportHand { side, pose, pose_file, betas, rig, out } => {
+            export_hand(side, &pose, pose_file.as_deref(), &betas, rig, &out)
+        }
         Command::ExportObject { object, articulation, out } => export_object(&object, articulation, &out),
         Command::Objects { objects, json, write, articulation } => {
             let objects = resolve_objects(&objects)?;
@@ -206,6 +237,86 @@ fn mesh_format(path: &std::path::Path) -> Result<MeshFormat> {
             message: format!("{}: the file must end in .glb or .obj", path.display()),
         }),
     }
+}
+
+fn export_hand(
+    side: SideChoice,
+    pose: &str,
+    pose_file: Option<&std::path::Path>,
+    betas: &[f32],
+    rig: Option<PathBuf>,
+    out: &std::path::Path,
+) -> Result<()> {
+    use duethoi::hand::procedural::RigPose;
+    use duethoi::hand::{HandModel, HandPose, Side, NUM_BETAS};
+    let format = mesh_format(out)?;
+    if betas.len() > NUM_BETAS || betas.iter().any(|b| !b.is_finite()) {
+        return Err(Error::InvalidArgument {
+            what: "--betas",
+            message: format!("at most {NUM_BETAS} finite numbers, got {betas:?}"),
+        });
+    }
+    let mut shape = [0.0f32; NUM_BETAS];
+    shape[..betas.len()].copy_from_slice(betas);
+    let hand_pose = match pose_file {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+            let triples: Vec<[f32; 3]> = serde_json::from_str(&text).map_err(|e| Error::InvalidArgument {
+                what: "--pose-file",
+                message: format!(
+                    "{}: expected a JSON array of 16 [x, y, z] axis-angle triples: {e}",
+                    path.display()
+                ),
+            })?;
+            let triples: [[f32; 3]; 16] =
+                triples.try_into().map_err(|t: Vec<[f32; 3]>| Error::InvalidArgument {
+                    what: "--pose-file",
+                    message: format!("{}: {} rotations, the hand has 16 joints", path.display(), t.len()),
+                })?;
+            HandPose::from_axis_angle(&triples.map(glam::Vec3::from))?
+        }
+        None => RigPose::ALL
+            .iter()
+            .find(|p| p.name() == pose)
+            .ok_or_else(|| Error::InvalidArgument {
+                what: "--pose",
+                message: format!("unknown pose {pose:?}; one of {:?}", RigPose::ALL.map(|p| p.name())),
+            })?
+            .hand_pose(),
+    };
+    let rig_path =
+        rig.unwrap_or_else(|| duethoi::weights::default_dir().join("hand/duethoi_right.safetensors"));
+    let model = HandModel::load(&rig_path)?;
+    let side = if side == SideChoice::Left { Side::Left } else { Side::Right };
+    let hand_rig = model.rig(side);
+    match format {
+        MeshFormat::Glb => {
+            let mut scene = duethoi::export::GlbScene::default();
+            let hand = duethoi::export::HandExport {
+                name: if side == Side::Left { "left_hand" } else { "right_hand" },
+                rig: hand_rig,
+                betas: shape,
+                poses: &[hand_pose],
+                wrists_m: &[glam::Vec3::ZERO],
+                color: [0.9, 0.72, 0.62, 1.0],
+            };
+            duethoi::export::add_hand(&mut scene, &hand, 20.0)?;
+            duethoi::export::write_atomically(out, &scene.to_glb()?)?;
+        }
+        MeshFormat::Obj => {
+            let posed = hand_rig.forward(&shape, &hand_pose, glam::Vec3::ZERO)?;
+            let mesh =
+                duethoi::geometry::TriMesh { positions: posed.vertices_m, faces: hand_rig.faces().to_vec() };
+            duethoi::geometry::obj::write_obj(
+                out,
+                &mesh,
+                &format!("duethoi {} hand, pose {pose}", side.name()),
+            )?;
+        }
+    }
+    eprintln!("wrote {}", out.display());
+    Ok(())
 }
 
 fn export_object(name: &str, articulation: f32, out: &std::path::Path) -> Result<()> {

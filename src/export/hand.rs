@@ -44,7 +44,9 @@ fn top_influences(weights: &[f32]) -> (Vec<[u16; 4]>, Vec<[f32; 4]>) {
                     0.0
                 }
             });
-            (top.map(|j| j as u16), weights)
+            // glTF asks that a zero weight name joint 0.
+            let joints = std::array::from_fn(|k| if weights[k] > 0.0 { top[k] as u16 } else { 0 });
+            (joints, weights)
         })
         .unzip()
 }

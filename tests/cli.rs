@@ -1,0 +1,54 @@
+//! The command line as a user runs it: exports of objects and hands validate, pictures are
+//! written, and bad arguments fail with a message and leave no file behind.
+
+mod common;
+
+use std::process::Command;
+
+fn duethoi(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_duethoi")).args(args).output().expect("the binary runs")
+}
+
+#[test]
+fn exports_validate_and_bad_arguments_write_nothing() {
+    let dir = common::TempDir::new("cli", "exports");
+    let path = |n: &str| dir.file(n).to_string_lossy().into_owned();
+    for (args, file) in [
+        (vec!["export-object", "laptop", "--articulation", "1.2", "-o"], "laptop.glb"),
+        (vec!["export-object", "drawer", "--articulation", "0.1", "-o"], "drawer.obj"),
+        (vec!["export-hand", "--pose", "fist", "--side", "left", "-o"], "fist.glb"),
+        (vec!["export-hand", "--pose", "point", "--betas", "1,-0.5", "-o"], "point.obj"),
+    ] {
+        let out_path = path(file);
+        let mut a = args.clone();
+        a.push(&out_path);
+        let out = duethoi(&a);
+        assert!(out.status.success(), "{a:?}: {}", String::from_utf8_lossy(&out.stderr));
+        let written = std::fs::read(&out_path).unwrap();
+        if file.ends_with(".glb") {
+            if let Some(errors) = common::gltf_validation_errors(std::path::Path::new(&out_path)) {
+                assert!(errors.is_empty(), "{file}: {errors:#?}");
+            }
+        } else {
+            let text = String::from_utf8(written).unwrap();
+            assert!(text.lines().filter(|l| l.starts_with("f ")).count() > 100, "{file} has its faces");
+        }
+    }
+    for (args, needle) in [
+        (vec!["export-object", "laptop", "--articulation", "9", "-o", "x.glb"], "outside the joint range"),
+        (vec!["export-object", "no_such_thing", "-o", "x.glb"], "no_such_thing"),
+        (vec!["export-object", "laptop", "-o", "x.stl"], ".glb or .obj"),
+        (vec!["export-hand", "--pose", "wave", "-o", "x.glb"], "unknown pose"),
+        (vec!["export-hand", "--betas", "1,2,3,4,5,6,7,8,9,10,11", "-o", "x.glb"], "at most 10"),
+    ] {
+        let out = duethoi(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(needle), "{args:?}: {err}");
+    }
+    assert!(!std::path::Path::new("x.glb").exists() && !std::path::Path::new("x.stl").exists());
+
+    let png = path("objects.png");
+    let out = duethoi(&["render-objects", "-o", &png]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+}
