@@ -1,5 +1,5 @@
 """Weight files the engine loads (docs/formats.md, "Weight files"; docs/models.md, "Weight files"):
-float32 safetensors with the model config JSON under the metadata key ``config`` and the module's
+float32 (or float16) safetensors with the model config JSON under the metadata key ``config`` and the module's
 name under ``module``. Tensor names are always full names: ``{module}.{state_dict name}`` for a
 file holding one module (``dual.blocks.0.ada_ln.weight``), the ``DuetHOI`` state_dict for the whole
 model (``duethoi``), which is the union of its modules' files. Files are written atomically (a
@@ -13,6 +13,7 @@ import struct
 import tempfile
 from pathlib import Path
 
+import numpy as np
 import torch
 from safetensors import safe_open
 from torch import nn
@@ -26,20 +27,31 @@ CONFIG_KEY = "config"
 MODULE_KEY = "module"
 #: The module name of a whole-model file (names prefixed ``contact.``, ``art.``, …).
 WHOLE_MODEL = "duethoi"
+#: Stored float types: safetensors dtype name → little-endian numpy type.
+DTYPES = {"F32": "<f4", "F16": "<f2"}
 
 
-def safetensors_bytes(tensors: dict[str, torch.Tensor], metadata: dict[str, str]) -> bytes:
-    """A safetensors file of ``tensors`` as little-endian float32 with string ``metadata``, laid out
-    deterministically (tensors in name order, header keys sorted), so equal contents give equal
-    bytes."""
+def safetensors_bytes(tensors: dict[str, torch.Tensor], metadata: dict[str, str], dtype: str = "F32") -> bytes:
+    """A safetensors file of ``tensors`` as little-endian ``dtype`` (``F32`` or ``F16``, rounded to
+    nearest) with string ``metadata``, laid out deterministically (tensors in name order, header
+    keys sorted), so equal contents give equal bytes. ``F16`` refuses a finite value beyond its
+    range (±65504) rather than store an infinity."""
+    if dtype not in DTYPES:
+        raise ValueError(f"unsupported dtype {dtype!r}; known: {', '.join(DTYPES)}")
     for key, value in metadata.items():
         if not isinstance(key, str) or not isinstance(value, str):
             raise TypeError(f"safetensors metadata must map strings to strings, got {key!r}: {value!r}")
     header: dict = {"__metadata__": dict(sorted(metadata.items()))}
     blobs, offset = [], 0
     for name in sorted(tensors):
-        data = tensors[name].detach().to(torch.float32).cpu().contiguous().numpy().astype("<f4").tobytes()
-        header[name] = {"dtype": "F32", "shape": list(tensors[name].shape), "data_offsets": [offset, offset + len(data)]}
+        values = tensors[name].detach().to(torch.float32).cpu().contiguous().numpy()
+        with np.errstate(over="ignore"):
+            stored = values.astype(DTYPES[dtype])
+        overflow = np.isinf(stored) & np.isfinite(values)
+        if overflow.any():
+            raise ValueError(f"tensor {name!r}: {values[overflow][0]} is outside the {dtype} range; store as F32")
+        data = stored.tobytes()
+        header[name] = {"dtype": dtype, "shape": list(tensors[name].shape), "data_offsets": [offset, offset + len(data)]}
         blobs.append(data)
         offset += len(data)
     text = json.dumps(header, sort_keys=True, separators=(",", ":"), ensure_ascii=False).encode()
@@ -47,12 +59,14 @@ def safetensors_bytes(tensors: dict[str, torch.Tensor], metadata: dict[str, str]
     return struct.pack("<Q", len(text)) + text + b"".join(blobs)
 
 
-def save_tensor_file(path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str]) -> None:
-    """Writes ``tensors`` (as float32) with string ``metadata`` to ``path`` atomically
+def save_tensor_file(
+    path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str], dtype: str = "F32"
+) -> None:
+    """Writes ``tensors`` (as ``dtype``) with string ``metadata`` to ``path`` atomically
     (:func:`safetensors_bytes`)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    content = safetensors_bytes(tensors, metadata)
+    content = safetensors_bytes(tensors, metadata, dtype)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
@@ -69,13 +83,14 @@ def load_tensor_file(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[st
         return {k: f.get_tensor(k) for k in f.keys()}, dict(f.metadata() or {})
 
 
-def save_module(module: nn.Module, config: ModelConfig, name: str, path: str | Path) -> None:
-    """Writes ``module``'s state_dict (parameters and buffers) with ``config`` and the module
-    ``name`` (``pointnet2``, ``contact``, …, or ``duethoi`` for a :class:`DuetHOI`, whose names
-    carry their module prefixes already); a single module's names get the prefix ``{name}.``."""
+def save_module(module: nn.Module, config: ModelConfig, name: str, path: str | Path, dtype: str = "F32") -> None:
+    """Writes ``module``'s state_dict (parameters and buffers, as ``dtype``) with ``config`` and
+    the module ``name`` (``pointnet2``, ``contact``, …, or ``duethoi`` for a :class:`DuetHOI`,
+    whose names carry their module prefixes already); a single module's names get the prefix
+    ``{name}.``."""
     prefix = "" if name == WHOLE_MODEL else f"{name}."
     tensors = {prefix + k: v for k, v in module.state_dict().items()}
-    save_tensor_file(path, tensors, {CONFIG_KEY: config.to_json(), MODULE_KEY: name})
+    save_tensor_file(path, tensors, {CONFIG_KEY: config.to_json(), MODULE_KEY: name}, dtype)
 
 
 def load_module(path: str | Path) -> tuple[nn.Module, ModelConfig]:

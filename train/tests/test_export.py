@@ -86,3 +86,16 @@ def test_files_are_byte_for_byte_deterministic_and_readable(tmp_path):
     assert header_len % 8 == 0
     with safe_open(str(a), framework="pt") as f:
         assert torch.equal(f.get_tensor("contact.decoder.mlp.layers.2.bias"), module.decoder.mlp.layers[2].bias)
+
+
+def test_float16_files_round_and_refuse_overflow(tmp_path):
+    path = tmp_path / "h.safetensors"
+    save_tensor_file(path, {"a": torch.tensor([1.0, 1e-3, -3.3])}, {"config": "{}"}, "F16")
+    with safe_open(str(path), framework="pt") as f:
+        a = f.get_tensor("a")
+    assert a.dtype == torch.float16
+    assert torch.equal(a, torch.tensor([1.0, 1e-3, -3.3]).half())
+    with pytest.raises(ValueError, match="outside the F16 range"):
+        save_tensor_file(path, {"a": torch.tensor([7e4])}, {"config": "{}"}, "F16")
+    with pytest.raises(ValueError, match="unsupported dtype"):
+        save_tensor_file(path, {"a": torch.ones(1)}, {"config": "{}"}, "BF16")
