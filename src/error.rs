@@ -59,6 +59,11 @@ pub enum Error {
     #[error("{}: {problem}", path.display())]
     ObjectFile { path: PathBuf, problem: crate::object::ObjectProblem },
 
+    /// A generation request that cannot be run: its index in the batch (from 0), the field at
+    /// fault and what is wrong with it.
+    #[error("request {index}: {field}: {message}")]
+    InvalidRequest { index: usize, field: &'static str, message: String },
+
     /// An object built in code that is not valid (its name, then what is wrong).
     #[error("object '{object}': {problem}")]
     InvalidObject { object: String, problem: crate::object::ObjectProblem },

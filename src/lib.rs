@@ -14,6 +14,7 @@ pub mod hand;
 pub mod models;
 pub mod nn;
 pub mod object;
+pub mod pipeline;
 pub mod pointnet;
 pub mod render;
 pub mod rng;

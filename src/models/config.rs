@@ -53,6 +53,21 @@ pub struct DiffusionConfig {
     pub steps: usize,
 }
 
+/// The pipeline ablations (docs/models.md, "Ablations"). A removed module is absent from the
+/// weight file; a config without this section has none removed.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct AblationConfig {
+    /// No ContactVAE: the object encoders read Ĉ = 0.
+    #[serde(default)]
+    pub no_contact: bool,
+    /// No ArtPlanner: DualFormer's articulation reference is γ_1 for every frame.
+    #[serde(default)]
+    pub no_art: bool,
+    /// No ProxiRefine: the output is DualFormer's, decoded by ManiVAE.
+    #[serde(default)]
+    pub no_refine: bool,
+}
+
 /// The whole model's config (the parts the engine reads).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
@@ -70,4 +85,6 @@ pub struct ModelConfig {
     pub dual: DualFormerConfig,
     pub refine: RefineConfig,
     pub diffusion: DiffusionConfig,
+    #[serde(default)]
+    pub ablation: AblationConfig,
 }

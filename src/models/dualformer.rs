@@ -268,7 +268,9 @@ impl<B: PointCloudOps + DiffusionOps> DualFormer<B> {
     /// Reverse diffusion in standardised units from `x_T` (`[batch, frames, width]`, e.g.
     /// `randn(seed, INITIAL_NOISE_STREAM)`) along `plan`, with classifier-free guidance
     /// `x̂0 = x̂0_u + g·(x̂0_c − x̂0_u)` when `unconditional` is given and `guidance ≠ 1`. Step i's
-    /// noise is `rng::normal(seed, i, ·)`. Returns the standardised sample.
+    /// noise is `rng::normal(seed, i, ·)`. `on_step(i)` is called after step i is recorded (on the
+    /// GPU, recorded is not yet run: nothing waits inside the loop). Returns the standardised
+    /// sample.
     #[allow(clippy::too_many_arguments)]
     pub fn sample(
         &self,
@@ -280,6 +282,7 @@ impl<B: PointCloudOps + DiffusionOps> DualFormer<B> {
         guidance: f32,
         presence: Option<&SlotPresence<B>>,
         seed: u64,
+        on_step: &mut dyn FnMut(usize),
     ) -> Result<B::Tensor> {
         let batch = b.shape(&x_t).first().copied().unwrap_or(0);
         let table = b.upload(&plan.table())?;
@@ -296,6 +299,7 @@ impl<B: PointCloudOps + DiffusionOps> DualFormer<B> {
                 _ => x0_c,
             };
             x = b.diffusion_step(&x, &x0, &table, step, seed)?;
+            on_step(step);
         }
         Ok(x)
     }

@@ -12,7 +12,9 @@ mod proxi_refine;
 mod vae;
 
 pub use art_planner::{ArtPlanner, ART_PRIOR_STREAM};
-pub use config::{ArtConfig, ContactConfig, DiffusionConfig, ManiConfig, ModelConfig, RefineConfig};
+pub use config::{
+    AblationConfig, ArtConfig, ContactConfig, DiffusionConfig, ManiConfig, ModelConfig, RefineConfig,
+};
 pub use contact_vae::{ContactVae, CONTACT_LATENT_STREAM};
 pub use dualformer::{
     slot_widths, DualCondition, DualFormer, DualFormerConfig, SlotPresence, INITIAL_NOISE_STREAM, SLOT_NAMES,

@@ -1,0 +1,498 @@
+//! One request through the whole model (DuetHOI §3): text → contact map → articulation plan →
+//! guided DualFormer sampling → ManiVAE decoding → hand forward → proximity cues → ProxiRefine
+//! → placement. docs/pipeline.md describes each step and the spaces they work in.
+
+use std::sync::Arc;
+
+use glam::{Mat3, Vec3};
+use rayon::prelude::*;
+
+use super::model::{Model, ModelBackend};
+use super::motion::{HandMotion, Motion, MotionObject, ObjectOrigin};
+use super::request::{Hands, ObjectSource, Request};
+use crate::diffusion::SamplingPlan;
+use crate::error::{Error, Result};
+use crate::geometry::mirror::mirror_point;
+use crate::geometry::proximity::{ProxiCueParams, ProximityScene};
+use crate::geometry::rotation::rot6d_to_matrix;
+use crate::hand::{HandBatch, HandPose, HandTrack, Side, NUM_OUTPUT_JOINTS, POSE_ROT6D_LEN};
+use crate::models::{slot_widths, ProxiRefine, SlotPresence, CUE_WIDTH, INITIAL_NOISE_STREAM, SLOT_NAMES};
+use crate::object::{ArticulatedObject, Joint, ObjectState, PartId, SurfaceSamples};
+use crate::tensor::HostTensor;
+
+/// The seed of the object's surface points: fixed, so an object always gives the model the same
+/// M points (DESIGN.md §5: deterministic), whatever the request's seed.
+pub const SURFACE_POINTS_SEED: u64 = 0;
+
+/// The hands in ProxiRefine's role order (slot 0 left, 1 right) and the motion's.
+const SIDES: [Side; 2] = [Side::Left, Side::Right];
+
+/// Width of an object state `[α (3), β (6), γ]`.
+const OBJECT_WIDTH: usize = 10;
+
+/// Where a request is in the pipeline.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stage {
+    /// Text embedding, surface points, contact map and articulation plan.
+    Conditioning,
+    /// Reverse diffusion: `step` of `steps` recorded (from 1).
+    Denoising { step: usize, steps: usize },
+    /// ManiVAE decoding, hand forward, proximity cues and ProxiRefine.
+    Refining,
+    /// The motion is complete.
+    Done,
+}
+
+/// A progress report: request `request` (from 0) of `requests` has reached `stage`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Progress {
+    pub request: usize,
+    pub requests: usize,
+    pub stage: Stage,
+}
+
+/// A request after validation, with its object resolved.
+struct Prepared<'r> {
+    request: &'r Request,
+    object: Arc<ArticulatedObject>,
+}
+
+/// Hand states of every present hand for all frames, in the order of `sides`, frame-major.
+struct HandStates {
+    sides: Vec<Side>,
+    /// `[frames][hand]` object-centred wrist positions `R = T − O^α` (world axes, metres).
+    r: Vec<Vec<Vec3>>,
+    /// `[frames][hand]` poses (world frame).
+    poses: Vec<Vec<HandPose>>,
+}
+
+impl<B: ModelBackend> Model<B> {
+    /// Generates one motion per request, in order, on `b` (the backend the model was loaded on).
+    /// Every request is checked first, so a bad one fails the call before any work (an
+    /// [`Error::InvalidRequest`] naming it and its field).
+    pub fn generate(&self, b: &B, requests: &[Request]) -> Result<Vec<Motion>> {
+        self.generate_with_progress(b, requests, &mut |_| {})
+    }
+
+    /// [`Model::generate`], calling `on_progress` as each request moves through the stages.
+    pub fn generate_with_progress(
+        &self,
+        b: &B,
+        requests: &[Request],
+        on_progress: &mut dyn FnMut(Progress),
+    ) -> Result<Vec<Motion>> {
+        let prepared = requests
+            .iter()
+            .enumerate()
+            .map(|(index, request)| self.prepare(index, request))
+            .collect::<Result<Vec<_>>>()?;
+        let count = requests.len();
+        prepared
+            .iter()
+            .enumerate()
+            .map(|(index, p)| {
+                let mut report = |stage| on_progress(Progress { request: index, requests: count, stage });
+                let motion = self.generate_one(b, p, &mut report)?;
+                report(Stage::Done);
+                Ok(motion)
+            })
+            .collect()
+    }
+
+    fn prepare<'r>(&self, index: usize, request: &'r Request) -> Result<Prepared<'r>> {
+        let object = request.resolve(index, self.config.frames, self.schedule.len())?;
+        self.text.token_ids(&request.text).map_err(|e| Error::InvalidRequest {
+            index,
+            field: "text",
+            message: match e {
+                Error::InvalidArgument { message, .. } => message,
+                other => other.to_string(),
+            },
+        })?;
+        Ok(Prepared { request, object })
+    }
+
+    fn generate_one(&self, b: &B, p: &Prepared<'_>, report: &mut dyn FnMut(Stage)) -> Result<Motion> {
+        let (request, object) = (p.request, &*p.object);
+        let (frames, m) = (self.config.frames, self.config.points);
+        report(Stage::Conditioning);
+        let text = self.text.embed(b, &[request.text.as_str()])?;
+        let text_dim = text.shape()[1];
+        let text = b.upload(&text)?;
+        let surface = object.sample_surface(m, SURFACE_POINTS_SEED);
+        let points = b.upload(&HostTensor::new(
+            &[1, m, 3],
+            surface.points.iter().flat_map(|p| p.to_array()).collect(),
+        )?)?;
+
+        let contact = match &self.contact {
+            Some(contact) => contact.sample(b, &points, &text, request.seed)?,
+            None => HostTensor::zeros(&[1, m]),
+        };
+        let contact = b.upload(&contact.reshape(&[1, m, 1])?)?;
+        let art_reference = self.art_reference(b, object, request, &points, &contact, &text)?;
+
+        let dual = &self.dual;
+        let object_feature = dual.object_feature(b, &points, &contact)?;
+        let conditional = dual.condition(b, &text, &object_feature, &art_reference)?;
+        let unconditional = if request.guidance != 1.0 {
+            let zero_text = b.upload(&HostTensor::zeros(&[1, text_dim]))?;
+            Some(dual.condition(b, &zero_text, &object_feature, &art_reference)?)
+        } else {
+            None
+        };
+        let token = self.config.mani.latent;
+        let presence = match request.hands {
+            Hands::Both => None,
+            hands => Some(SlotPresence::new(b, &slot_presence(hands, frames), token)?),
+        };
+        let plan = SamplingPlan::new(&self.schedule, request.sampler)?;
+        let steps = plan.len();
+        let x_t = b.randn(&[1, frames, dual.width()], request.seed, INITIAL_NOISE_STREAM)?;
+        let sample = dual.sample(
+            b,
+            x_t,
+            &plan,
+            &conditional,
+            unconditional.as_ref(),
+            request.guidance,
+            presence.as_ref(),
+            request.seed,
+            &mut |step| report(Stage::Denoising { step: step + 1, steps }),
+        )?;
+        let x = b.to_host(&dual.destandardise(b, &sample)?)?;
+        check_finite("DualFormer's sample", x.data())?;
+
+        report(Stage::Refining);
+        let widths = slot_widths(token);
+        let slots = split_slots(&x, &widths);
+        let states: Vec<ObjectState> = slots[4].iter().map(|o| object_state(object, o)).collect();
+        let sides: Vec<Side> = SIDES.into_iter().filter(|&s| request.hands.has(s)).collect();
+        let decoded = self.decode_hands(b, object, &points, &surface, &states, &slots, &sides)?;
+        let hands = match &self.refine {
+            Some(refine) => self.refine_hands(b, refine, object, request, &states, decoded)?,
+            None => decoded,
+        };
+        self.assemble(object, request, states, hands)
+    }
+
+    /// ArtPlanner's reference `γ̄: [1, N]`: zeros for a rigid object, γ_1 everywhere without
+    /// ArtPlanner (`no_art`), else the decoded prior mean (or a prior sample).
+    fn art_reference(
+        &self,
+        b: &B,
+        object: &ArticulatedObject,
+        request: &Request,
+        points: &B::Tensor,
+        contact: &B::Tensor,
+        text: &B::Tensor,
+    ) -> Result<HostTensor> {
+        let frames = self.config.frames;
+        if matches!(object.joint(), Joint::Rigid) {
+            return Ok(HostTensor::zeros(&[1, frames]));
+        }
+        match &self.art {
+            None => Ok(HostTensor::full(&[1, frames], request.initial_articulation)),
+            Some(art) => {
+                let cond = art.condition(b, points, contact, text, &[request.initial_articulation])?;
+                let seed = request.stochastic_art.then_some(request.seed);
+                let plan = b.to_host(&art.plan(b, &cond, seed)?)?;
+                check_finite("ArtPlanner's plan", plan.data())?;
+                Ok(plan)
+            }
+        }
+    }
+
+    /// ManiVAE decodes each present hand's tokens per frame in the canonical right-hand space
+    /// (left hands mirrored in, and their poses mirrored back out), seeing the object's FPS
+    /// points rotated and articulated for the frame, relative to the wrist.
+    #[allow(clippy::too_many_arguments)]
+    fn decode_hands(
+        &self,
+        b: &B,
+        object: &ArticulatedObject,
+        points: &B::Tensor,
+        surface: &SurfaceSamples,
+        states: &[ObjectState],
+        slots: &[Vec<&[f32]>],
+        sides: &[Side],
+    ) -> Result<HandStates> {
+        let k = self.config.mani.points;
+        let picked = b.to_host(&b.farthest_point_sample(points, k)?)?;
+        let picked: Vec<(Vec3, PartId)> = picked
+            .data()
+            .iter()
+            .map(|&i| (surface.points[i as usize], surface.part_ids[i as usize]))
+            .collect();
+        let frames = states.len();
+        let hands = sides.len();
+        let token = self.config.mani.latent;
+        let (mut z, mut r, mut posed) = (Vec::new(), Vec::new(), Vec::new());
+        for (i, state) in states.iter().enumerate() {
+            // Rotated and articulated, not translated (docs/models.md, ManiVAE).
+            let unplaced = ObjectState { translation: Vec3::ZERO, ..*state };
+            let transforms = PartId::ALL.map(|id| object.part_transform(id, &unplaced));
+            for &side in sides {
+                let (z_slot, r_slot) = match side {
+                    Side::Left => (0, 2),
+                    Side::Right => (1, 3),
+                };
+                let wrist = Vec3::from_slice(slots[r_slot][i]);
+                let canonical = |p: Vec3| if side == Side::Left { mirror_point(p) } else { p };
+                z.extend_from_slice(slots[z_slot][i]);
+                r.extend(canonical(wrist).to_array());
+                for &(p, part) in &picked {
+                    let q = transforms[part.index() as usize].transform_point3(p);
+                    posed.extend(canonical(q).to_array());
+                }
+            }
+        }
+        let s = frames * hands;
+        let z = b.upload(&HostTensor::new(&[s, token], z)?)?;
+        let r_t = b.upload(&HostTensor::new(&[s, 3], r.clone())?)?;
+        let g = self.mani.object_feature(b, &b.upload(&HostTensor::new(&[s, k, 3], posed)?)?, &r_t)?;
+        let decoded = b.to_host(&self.mani.decode(b, &z, &r_t, &g)?)?;
+        check_finite("ManiVAE's poses", decoded.data())?;
+        let mut poses = Vec::with_capacity(frames);
+        let mut wrists = Vec::with_capacity(frames);
+        for i in 0..frames {
+            let mut frame_poses = Vec::with_capacity(hands);
+            let mut frame_r = Vec::with_capacity(hands);
+            for (h, &side) in sides.iter().enumerate() {
+                let sample = i * hands + h;
+                let pose =
+                    HandPose::from_rot6d(&decoded.data()[sample * POSE_ROT6D_LEN..][..POSE_ROT6D_LEN])?;
+                let r_canonical = Vec3::from_slice(&r[3 * sample..3 * sample + 3]);
+                let (pose, r_world) = match side {
+                    Side::Left => (pose.mirrored(), mirror_point(r_canonical)),
+                    Side::Right => (pose, r_canonical),
+                };
+                frame_poses.push(pose);
+                frame_r.push(r_world);
+            }
+            poses.push(frame_poses);
+            wrists.push(frame_r);
+        }
+        Ok(HandStates { sides: sides.to_vec(), r: wrists, poses })
+    }
+
+    /// The world joints `[frames, hands, 21, 3]` of `hands` with the object track `states`.
+    fn hand_joints(
+        &self,
+        request: &Request,
+        states: &[ObjectState],
+        hands: &HandStates,
+    ) -> Result<HostTensor> {
+        let tracks: Vec<HandTrack> =
+            hands.sides.iter().map(|&side| HandTrack { side, betas: *request.betas(side) }).collect();
+        let frames = states.len();
+        let count = tracks.len();
+        let pose: Vec<f32> = hands.poses.iter().flatten().flat_map(|p| p.to_rot6d()).collect();
+        let wrist: Vec<f32> = hands
+            .r
+            .iter()
+            .zip(states)
+            .flat_map(|(frame, state)| frame.iter().flat_map(move |r| (state.translation + *r).to_array()))
+            .collect();
+        let batch = HandBatch::new(
+            tracks,
+            HostTensor::new(&[frames, count, POSE_ROT6D_LEN], pose)?,
+            HostTensor::new(&[frames, count, 3], wrist)?,
+        )?;
+        Ok(self.hands.forward(&batch)?.joints_m)
+    }
+
+    /// ProxiRefine: the cues of the decoded hands against the posed object per frame, then the
+    /// residuals of R and P (world space, role slots 0 = left, 1 = right).
+    fn refine_hands(
+        &self,
+        b: &B,
+        refine: &ProxiRefine<B>,
+        object: &ArticulatedObject,
+        request: &Request,
+        states: &[ObjectState],
+        hands: HandStates,
+    ) -> Result<HandStates> {
+        let params = ProxiCueParams {
+            eta_per_m: self.config.refine.eta,
+            mask_below_m: self.config.refine.mask_distance,
+        };
+        let joints = self.hand_joints(request, states, &hands)?;
+        let count = hands.sides.len();
+        let per_frame = count * NUM_OUTPUT_JOINTS * 3;
+        let cues: Vec<HostTensor> = states
+            .par_iter()
+            .zip(joints.data().par_chunks_exact(per_frame))
+            .map(|(state, frame_joints)| {
+                let parts: Vec<_> = object.posed_meshes(state).into_iter().map(|(_, mesh)| mesh).collect();
+                let scene = ProximityScene::new(&parts)?;
+                let joints = HostTensor::new(&[count, NUM_OUTPUT_JOINTS, 3], frame_joints.to_vec())?;
+                Ok(scene.proxi_cue(&joints, &params)?.cue)
+            })
+            .collect::<Result<_>>()?;
+        let frames = states.len();
+        let (mut r, mut pose, mut cue, mut presence) = (
+            vec![0.0; frames * 2 * 3],
+            vec![0.0; frames * 2 * POSE_ROT6D_LEN],
+            vec![0.0; frames * 2 * CUE_WIDTH],
+            vec![0.0; frames * 2],
+        );
+        for (i, frame_cues) in cues.iter().enumerate() {
+            for (h, &side) in hands.sides.iter().enumerate() {
+                let slot = 2 * i + side_slot(side);
+                r[3 * slot..3 * slot + 3].copy_from_slice(&hands.r[i][h].to_array());
+                pose[POSE_ROT6D_LEN * slot..][..POSE_ROT6D_LEN]
+                    .copy_from_slice(&hands.poses[i][h].to_rot6d());
+                cue[CUE_WIDTH * slot..][..CUE_WIDTH]
+                    .copy_from_slice(&frame_cues.data()[CUE_WIDTH * h..][..CUE_WIDTH]);
+                presence[slot] = 1.0;
+            }
+        }
+        let object_track: Vec<f32> = states.iter().flat_map(|s| s.to_array()).collect();
+        let upload = |shape: &[usize], data: Vec<f32>| b.upload(&HostTensor::new(shape, data)?);
+        let refined = refine.forward(
+            b,
+            &upload(&[1, frames, 2, 3], r)?,
+            &upload(&[1, frames, 2, POSE_ROT6D_LEN], pose)?,
+            &upload(&[1, frames, 2, CUE_WIDTH], cue)?,
+            &upload(&[1, frames, OBJECT_WIDTH], object_track)?,
+            &upload(&[1, frames, 2], presence)?,
+        )?;
+        let (r, pose) = (b.to_host(&refined.r)?, b.to_host(&refined.pose)?);
+        check_finite("ProxiRefine's output", r.data())?;
+        check_finite("ProxiRefine's output", pose.data())?;
+        let mut out = HandStates { sides: hands.sides.clone(), r: Vec::new(), poses: Vec::new() };
+        for i in 0..frames {
+            let slots = hands.sides.iter().map(|&side| 2 * i + side_slot(side));
+            out.r.push(slots.clone().map(|s| Vec3::from_slice(&r.data()[3 * s..3 * s + 3])).collect());
+            out.poses.push(
+                slots
+                    .map(|s| HandPose::from_rot6d(&pose.data()[POSE_ROT6D_LEN * s..][..POSE_ROT6D_LEN]))
+                    .collect::<Result<_>>()?,
+            );
+        }
+        Ok(out)
+    }
+
+    /// The motion: final joints (if asked for), then the placement applied to everything.
+    fn assemble(
+        &self,
+        object: &ArticulatedObject,
+        request: &Request,
+        states: Vec<ObjectState>,
+        hands: HandStates,
+    ) -> Result<Motion> {
+        let joints = if request.joints { Some(self.hand_joints(request, &states, &hands)?) } else { None };
+        let placement = request.placement;
+        let (rotation, transform) = (placement.rotation_matrix(), placement.transform());
+        let mut tracks = [None, None];
+        for (h, &side) in hands.sides.iter().enumerate() {
+            let mut wrist_m = Vec::with_capacity(states.len());
+            let mut poses = Vec::with_capacity(states.len());
+            for (i, state) in states.iter().enumerate() {
+                wrist_m.push(transform.transform_point3(state.translation + hands.r[i][h]));
+                poses.push(place_pose(&hands.poses[i][h], rotation)?);
+            }
+            let joints_m = joints.as_ref().map(|j| {
+                let count = hands.sides.len();
+                j.data()
+                    .chunks_exact(NUM_OUTPUT_JOINTS * 3)
+                    .skip(h)
+                    .step_by(count)
+                    .map(|hand| {
+                        std::array::from_fn(|k| {
+                            transform.transform_point3(Vec3::from_slice(&hand[3 * k..3 * k + 3]))
+                        })
+                    })
+                    .collect()
+            });
+            tracks[side_slot(side)] =
+                Some(HandMotion { betas: *request.betas(side), wrist_m, poses, joints_m });
+        }
+        let object_states = states
+            .iter()
+            .map(|s| {
+                ObjectState::new(
+                    transform.transform_point3(s.translation),
+                    rotation * s.rotation(),
+                    s.articulation,
+                )
+            })
+            .collect();
+        let [left, right] = tracks;
+        Ok(Motion {
+            fps: self.config.fps,
+            text: request.text.clone(),
+            model: self.config.name.clone(),
+            seed: request.seed,
+            object: MotionObject {
+                name: object.name().to_string(),
+                origin: match request.object {
+                    ObjectSource::Builtin(_) => ObjectOrigin::Builtin,
+                    ObjectSource::Object(_) => ObjectOrigin::User,
+                },
+                placement,
+            },
+            object_states,
+            left,
+            right,
+        })
+    }
+}
+
+/// ProxiRefine's role slot of a hand: 0 left, 1 right.
+fn side_slot(side: Side) -> usize {
+    match side {
+        Side::Left => 0,
+        Side::Right => 1,
+    }
+}
+
+/// DualFormer's slot presence `[1, frames, 5]` for single-hand requests: the absent hand's z and
+/// R slots are 0, the object slot always 1.
+fn slot_presence(hands: Hands, frames: usize) -> HostTensor {
+    let row: [f32; SLOT_NAMES.len()] =
+        [hands.has(Side::Left), hands.has(Side::Right), hands.has(Side::Left), hands.has(Side::Right), true]
+            .map(|p| if p { 1.0 } else { 0.0 });
+    HostTensor::new(&[1, frames, SLOT_NAMES.len()], row.repeat(frames)).expect("five slots per frame")
+}
+
+/// The sample `x: [1, N, width]` cut into its five slots, each a per-frame list of slices.
+fn split_slots<'x>(x: &'x HostTensor, widths: &[usize; 5]) -> Vec<Vec<&'x [f32]>> {
+    let width: usize = widths.iter().sum();
+    let mut offsets = [0; 5];
+    for a in 1..5 {
+        offsets[a] = offsets[a - 1] + widths[a - 1];
+    }
+    (0..5)
+        .map(|a| {
+            x.data().chunks_exact(width).map(|frame| &frame[offsets[a]..offsets[a] + widths[a]]).collect()
+        })
+        .collect()
+}
+
+/// The object state a DualFormer object slot `[α, β, γ]` stands for: β orthonormalised by
+/// Gram–Schmidt, γ clamped to the joint range (0 for a rigid object).
+fn object_state(object: &ArticulatedObject, o: &[f32]) -> ObjectState {
+    let rot6d: [f32; 6] = o[3..9].try_into().expect("six rot6d numbers");
+    ObjectState::new(Vec3::from_slice(&o[..3]), rot6d_to_matrix(rot6d), object.joint_range().clamp(o[9]))
+}
+
+/// `pose` with its global orient turned by `rotation` (the placement; finger joints are
+/// parent-relative and stay).
+fn place_pose(pose: &HandPose, rotation: Mat3) -> Result<HandPose> {
+    let mut rotations = *pose.rotations();
+    rotations[0] = rotation * rotations[0];
+    HandPose::from_matrices(rotations)
+}
+
+/// Fails if a model output holds NaN or Inf (weights that overflow f32 somewhere).
+fn check_finite(what: &str, values: &[f32]) -> Result<()> {
+    match values.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(i) => Err(Error::invalid(
+            "generation",
+            format!("{what} holds a non-finite value ({} at index {i}); the weights overflow f32", values[i]),
+        )),
+    }
+}

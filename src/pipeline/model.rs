@@ -1,0 +1,158 @@
+//! The whole DuetHOI model: the text encoder, the hand rig and the five modules, loaded from one
+//! whole-model weight file (docs/models.md, "Weight files").
+
+use std::path::{Path, PathBuf};
+
+use crate::diffusion::{DiffusionOps, Schedule};
+use crate::error::{Error, Result};
+use crate::hand::HandModel;
+use crate::models::{ArtPlanner, ContactVae, DualFormer, ManiVae, ModelConfig, ProxiRefine};
+use crate::nn::ParamSource;
+use crate::pointnet::PointCloudOps;
+use crate::text::{MiniLm, TextEncoder};
+use crate::weights::{WeightFile, WeightLoader};
+
+/// The whole-model file in the weights folder: `duethoi-small`, untrained seed weights until
+/// trained ones ship (`weights/README.md`).
+pub const DEFAULT_MODEL_FILE: &str = "duethoi-small.safetensors";
+
+/// The shipped procedural hand rig, relative to the weights folder.
+pub const DEFAULT_HAND_RIG: &str = "hand/duethoi_right.safetensors";
+
+/// The text encoder's folder, relative to the weights folder.
+pub const TEXT_ENCODER_DIR: &str = "text";
+
+/// What the model runs on: a backend with the point-cloud and diffusion ops (both
+/// [`crate::CpuBackend`] and [`crate::GpuBackend`]).
+pub trait ModelBackend: PointCloudOps + DiffusionOps + 'static {}
+
+impl<B: PointCloudOps + DiffusionOps + 'static> ModelBackend for B {}
+
+/// The files a [`Model`] loads.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ModelFiles {
+    /// The whole-model weight file (config in its metadata).
+    pub model: PathBuf,
+    /// The text encoder's folder (`minilm-l6-v2.safetensors`, `tokenizer.json`).
+    pub text_dir: PathBuf,
+    /// The hand rig (`duethoi.hand/1`, either side).
+    pub hand_rig: PathBuf,
+}
+
+impl ModelFiles {
+    /// The shipped layout under the weights folder `dir`: [`DEFAULT_MODEL_FILE`],
+    /// [`TEXT_ENCODER_DIR`] and [`DEFAULT_HAND_RIG`].
+    pub fn in_dir(dir: &Path) -> Self {
+        Self {
+            model: dir.join(DEFAULT_MODEL_FILE),
+            text_dir: dir.join(TEXT_ENCODER_DIR),
+            hand_rig: dir.join(DEFAULT_HAND_RIG),
+        }
+    }
+}
+
+impl Default for ModelFiles {
+    /// [`ModelFiles::in_dir`] of [`crate::weights::default_dir`] (`$DUETHOI_WEIGHTS` or the
+    /// checkout's `weights/`).
+    fn default() -> Self {
+        Self::in_dir(&crate::weights::default_dir())
+    }
+}
+
+/// DuetHOI ready to generate: ContactVAE → ArtPlanner → DualFormer with ManiVAE hand tokens →
+/// ProxiRefine, less the modules the config's ablation removes, with the text encoder and the
+/// hand rig. Modules live on the backend `B` they were loaded on; pass the same backend to
+/// [`Model::generate`].
+pub struct Model<B: ModelBackend> {
+    pub(super) config: ModelConfig,
+    pub(super) text: Box<dyn TextEncoder<B>>,
+    pub(super) hands: HandModel,
+    pub(super) contact: Option<ContactVae<B>>,
+    pub(super) art: Option<ArtPlanner<B>>,
+    pub(super) mani: ManiVae<B>,
+    pub(super) dual: DualFormer<B>,
+    pub(super) refine: Option<ProxiRefine<B>>,
+    pub(super) schedule: Schedule,
+}
+
+impl<B: ModelBackend> Model<B> {
+    /// Loads the whole-model file, the text encoder and the hand rig of `files` onto `b`. Every
+    /// missing file is named in one [`Error::InvalidArgument`]; a weight file that does not fit
+    /// its config lists every problem ([`Error::WeightMismatch`]).
+    pub fn load(b: &B, files: &ModelFiles) -> Result<Self> {
+        let missing: Vec<String> = [
+            ("model weights", &files.model),
+            ("text encoder folder", &files.text_dir),
+            ("hand rig", &files.hand_rig),
+        ]
+        .into_iter()
+        .filter(|(_, path)| !path.exists())
+        .map(|(what, path)| format!("{what} {} does not exist", path.display()))
+        .collect();
+        if !missing.is_empty() {
+            return Err(Error::invalid("model files", missing.join("; ")));
+        }
+        let file = WeightFile::open(&files.model)?;
+        let config: ModelConfig = file.config_as()?;
+        let text = MiniLm::load_dir(b, &files.text_dir)?;
+        let hands = HandModel::load(&files.hand_rig)?;
+        let mut loader = WeightLoader::new(&file);
+        let built = Self::from_params(b, config, &mut loader, Box::new(text), hands);
+        // The loader's report names every bad tensor; it comes first when both fail.
+        loader.finish()?;
+        built
+    }
+
+    /// A model of `config` whose module parameters come from `src` (a [`WeightLoader`] over a
+    /// whole-model file, or [`crate::nn::RandomParams`] for tests), with a text encoder and a
+    /// hand rig. Fails if the text encoder's width is not the config's `text_dim` or the config
+    /// is inconsistent (no frames or points, more ManiVAE points than surface points).
+    pub fn from_params(
+        b: &B,
+        config: ModelConfig,
+        src: &mut dyn ParamSource,
+        text: Box<dyn TextEncoder<B>>,
+        hands: HandModel,
+    ) -> Result<Self> {
+        let bad = |message: String| Error::invalid("model config", message);
+        if text.dim() != config.text_dim {
+            return Err(bad(format!(
+                "the text encoder gives {}-wide embeddings but the model reads text_dim = {}",
+                text.dim(),
+                config.text_dim
+            )));
+        }
+        if config.frames == 0 || config.points == 0 || !(config.fps.is_finite() && config.fps > 0.0) {
+            return Err(bad(format!(
+                "frames {}, points {}, fps {}: each must be positive",
+                config.frames, config.points, config.fps
+            )));
+        }
+        if config.mani.points == 0 || config.mani.points > config.points {
+            return Err(bad(format!(
+                "mani.points = {} must lie in 1..={} (the surface points)",
+                config.mani.points, config.points
+            )));
+        }
+        let ablation = config.ablation.clone();
+        let contact =
+            (!ablation.no_contact).then(|| ContactVae::load(b, src, "contact", &config)).transpose()?;
+        let art = (!ablation.no_art).then(|| ArtPlanner::load(b, src, "art", &config)).transpose()?;
+        let mani = ManiVae::load(b, src, "mani", &config)?;
+        let dual = DualFormer::load(b, src, "dual", &config)?;
+        let refine =
+            (!ablation.no_refine).then(|| ProxiRefine::load(b, src, "refine", &config)).transpose()?;
+        let schedule = Schedule::cosine(config.diffusion.steps)?;
+        Ok(Self { config, text, hands, contact, art, mani, dual, refine, schedule })
+    }
+
+    /// The model's config (frames N, fps, widths, ablations).
+    pub fn config(&self) -> &ModelConfig {
+        &self.config
+    }
+
+    /// The hand rig (right, and its mirror image for left hands).
+    pub fn hand_model(&self) -> &HandModel {
+        &self.hands
+    }
+}

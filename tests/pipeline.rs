@@ -1,0 +1,317 @@
+//! The whole pipeline, request to motion: shapes, finiteness, determinism, CPU vs GPU agreement
+//! for a tiny config with random parameters, the shipped seed weights, ablations, placement, and
+//! every bad request.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use duethoi::diffusion::Sampler;
+use duethoi::hand::{HandModel, Side, NUM_OUTPUT_JOINTS};
+use duethoi::models::ModelConfig;
+use duethoi::nn::RandomParams;
+use duethoi::object::library;
+use duethoi::pipeline::{
+    Hands, Model, ModelBackend, ModelFiles, Motion, ObjectSource, Placement, Progress, Request, Stage,
+};
+use duethoi::text::MiniLm;
+use duethoi::{CpuBackend, Error};
+use glam::{Quat, Vec3};
+
+fn repo(path: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(path)
+}
+
+/// Until the shipped procedural rig lands in weights/hand/, the tests use the converter's
+/// synthetic fixture rig.
+fn rig() -> PathBuf {
+    repo("tests/fixtures/mano_synthetic_right.safetensors")
+}
+
+/// The parity fixtures' tiny config (train/: `ModelConfig.tiny()`), but with MiniLM's 384-wide
+/// text so the real text encoder drives it, and with `ablation` as given.
+fn tiny_config(ablation: serde_json::Value) -> ModelConfig {
+    serde_json::from_value(serde_json::json!({
+        "name": "duethoi-tiny", "frames": 8, "fps": 20, "points": 64, "text_dim": 384,
+        "pointnet": {
+            "sa": [{"centres": 16, "radius": 0.05, "k": 8, "widths": [16, 16]},
+                   {"centres": 4, "radius": 0.1, "k": 8, "widths": [16, 32]}],
+            "global_mlp": [32, 48]
+        },
+        "contact": {"latent": 8, "hidden": 32, "point_hidden": 16, "text_proj": 8},
+        "art": {"latent": 4, "hidden": 32},
+        "mani": {"latent": 6, "hidden": 32, "points": 16, "point_hidden": 8, "point_feat": 16},
+        "dual": {"dim": 32, "blocks": 2, "heads": 2, "mlp_ratio": 4},
+        "refine": {"dim": 32, "blocks": 2, "heads": 2, "mlp_ratio": 4, "eta": 100.0, "mask_distance": 0.02},
+        "diffusion": {"steps": 1000},
+        "ablation": ablation
+    }))
+    .unwrap()
+}
+
+/// A tiny model on `b` with every parameter drawn by `RandomParams(seed 7)`: unlike the shipped
+/// seed weights, no head is zero, so every module shapes the output.
+fn tiny_model<B: ModelBackend>(b: &B, ablation: serde_json::Value) -> Model<B> {
+    let text = MiniLm::load_dir(b, &repo("weights/text")).unwrap();
+    Model::from_params(
+        b,
+        tiny_config(ablation),
+        &mut RandomParams::new(7),
+        Box::new(text),
+        HandModel::load(rig()).unwrap(),
+    )
+    .unwrap()
+}
+
+/// An articulated object with both hands, and a rigid one with the left hand alone.
+fn requests() -> Vec<Request> {
+    let mut laptop = Request::builtin("laptop", "open the laptop with both hands");
+    laptop.sampler = Sampler::Ddim { steps: 3 };
+    laptop.guidance = 2.0;
+    laptop.initial_articulation = 0.3;
+    laptop.seed = 11;
+    let mut mug = Request::builtin("mug", "pick up the mug with the left hand");
+    mug.sampler = Sampler::Ddim { steps: 2 };
+    mug.hands = Hands::Left;
+    mug.seed = 12;
+    mug.betas_left[0] = 0.5;
+    vec![laptop, mug]
+}
+
+/// Every number of a motion, in a fixed order, for comparisons.
+fn flatten(m: &Motion) -> Vec<f32> {
+    let mut out: Vec<f32> = m.object_states.iter().flat_map(|s| s.to_array()).collect();
+    for hand in [&m.left, &m.right].into_iter().flatten() {
+        out.extend(hand.wrist_m.iter().flat_map(|w| w.to_array()));
+        out.extend(hand.poses.iter().flat_map(|p| p.to_rot6d()));
+        out.extend(hand.joints_m.iter().flatten().flatten().flat_map(|j| j.to_array()));
+    }
+    out
+}
+
+fn check_well_formed(m: &Motion, request: &Request, frames: usize) {
+    assert_eq!(m.frames(), frames);
+    assert_eq!(m.fps, 20.0);
+    assert_eq!(m.text, request.text);
+    assert_eq!(m.seed, request.seed);
+    for side in [Side::Left, Side::Right] {
+        let hand = m.hand(side);
+        assert_eq!(hand.is_some(), request.hands.has(side), "{side:?} hand presence");
+        if let Some(hand) = hand {
+            assert_eq!(&hand.betas, request.betas(side));
+            assert_eq!(hand.wrist_m.len(), frames);
+            assert_eq!(hand.poses.len(), frames);
+            let joints = hand.joints_m.as_ref().expect("joints were asked for");
+            assert_eq!(joints.len(), frames);
+            for (j, w) in joints.iter().zip(&hand.wrist_m) {
+                assert_eq!(j.len(), NUM_OUTPUT_JOINTS);
+                // The forward places joint 0 at the wrist position T.
+                assert!((j[0] - *w).length() < 1e-5, "joint 0 {} vs wrist {w}", j[0]);
+            }
+        }
+    }
+    let object = library::builtin(&m.object.name).unwrap();
+    let range = object.joint_range();
+    for s in &m.object_states {
+        assert!(range.contains(s.articulation), "γ {} outside {range:?}", s.articulation);
+        let r = s.rotation();
+        assert!((r.determinant() - 1.0).abs() < 1e-5, "object rotation {r}");
+    }
+    let values = flatten(m);
+    assert!(!values.is_empty() && values.iter().all(|v| v.is_finite()), "non-finite values in the motion");
+}
+
+fn generate_checked<B: ModelBackend>(b: &B) -> Vec<Motion> {
+    let model = tiny_model(b, serde_json::json!({}));
+    let requests = requests();
+    let mut stages = Vec::new();
+    let motions = model
+        .generate_with_progress(b, &requests, &mut |p: Progress| stages.push((p.request, p.stage)))
+        .unwrap();
+    assert_eq!(motions.len(), 2);
+    for (m, r) in motions.iter().zip(&requests) {
+        check_well_formed(m, r, 8);
+    }
+    assert_eq!(
+        stages.iter().filter(|(r, s)| *r == 0 && matches!(s, Stage::Denoising { .. })).count(),
+        3,
+        "one report per DDIM step"
+    );
+    assert_eq!(stages.last(), Some(&(1, Stage::Done)));
+    // The same seed gives the identical motion on the backend, even batched differently.
+    let again = model.generate(b, &requests[1..]).unwrap();
+    assert_eq!(flatten(&again[0]), flatten(&motions[1]), "{}: generation is not deterministic", b.name());
+    // Another seed gives another motion.
+    let mut other = requests[0].clone();
+    other.seed += 1;
+    let other = model.generate(b, &[other]).unwrap();
+    assert_ne!(flatten(&other[0]), flatten(&motions[0]), "the seed has no effect");
+    motions
+}
+
+#[test]
+fn cpu_motion_is_well_formed_and_deterministic() {
+    generate_checked(&CpuBackend::new());
+}
+
+#[test]
+fn gpu_motion_matches_cpu() {
+    let Some(g) = common::gpu() else { return };
+    let gpu = generate_checked(g);
+    let cpu = generate_checked(&CpuBackend::new());
+    for (g, c) in gpu.iter().zip(&cpu) {
+        let (g, c) = (flatten(g), flatten(c));
+        assert_eq!(g.len(), c.len());
+        // Each op agrees to ~1e-5 (docs/engine.md). The pipeline chains a few guided DDIM steps
+        // of DualFormer (guidance 2 doubles their differences), ManiVAE, Gram–Schmidt, the hand
+        // forward and ProxiRefine on values up to ~1.2; measured worst 1e-5 (lavapipe), so
+        // 2e-4 abs + 2e-4 rel leaves a 20× margin for other devices.
+        let worst =
+            g.iter().zip(&c).map(|(g, c)| (g - c).abs() - 2e-4 * c.abs()).fold(f32::NEG_INFINITY, f32::max);
+        assert!(worst <= 2e-4, "GPU and CPU motions differ by {worst} beyond 2e-4 rel");
+    }
+}
+
+#[test]
+fn ablated_models_run_without_their_modules() {
+    let b = CpuBackend::new();
+    let full = tiny_model(&b, serde_json::json!({})).generate(&b, &requests()[..1]).unwrap();
+    for ablation in ["no_contact", "no_art", "no_refine"] {
+        let model = tiny_model(&b, serde_json::json!({ ablation: true }));
+        let motion = model.generate(&b, &requests()[..1]).unwrap();
+        check_well_formed(&motion[0], &requests()[0], 8);
+        assert_ne!(flatten(&motion[0]), flatten(&full[0]), "{ablation} changed nothing");
+    }
+}
+
+#[test]
+fn placement_moves_the_whole_scene_rigidly() {
+    let b = CpuBackend::new();
+    let model = tiny_model(&b, serde_json::json!({}));
+    let mut request = requests().remove(0);
+    let canonical = model.generate(&b, std::slice::from_ref(&request)).unwrap().remove(0);
+    let placement = Placement::on_table(Vec3::new(0.4, 0.75, -0.2), 0.8);
+    request.placement = placement;
+    let placed = model.generate(&b, &[request]).unwrap().remove(0);
+    assert_eq!(placed.object.placement, placement);
+    let t = placement.transform();
+    let close = |a: Vec3, b: Vec3| (a - b).length() < 1e-5;
+    for (p, c) in placed.object_states.iter().zip(&canonical.object_states) {
+        assert!(close(p.translation, t.transform_point3(c.translation)));
+        assert!(p.rotation().abs_diff_eq(placement.rotation_matrix() * c.rotation(), 1e-5));
+        assert_eq!(p.articulation, c.articulation);
+    }
+    let (ph, ch) = (placed.right.as_ref().unwrap(), canonical.right.as_ref().unwrap());
+    for i in 0..placed.frames() {
+        assert!(close(ph.wrist_m[i], t.transform_point3(ch.wrist_m[i])));
+        let (pj, cj) = (&ph.joints_m.as_ref().unwrap()[i], &ch.joints_m.as_ref().unwrap()[i]);
+        assert!(pj.iter().zip(cj).all(|(p, c)| close(*p, t.transform_point3(*c))));
+        assert_eq!(ph.poses[i].rotations()[1..], ch.poses[i].rotations()[1..]);
+    }
+}
+
+#[test]
+fn shipped_seed_weights_generate_the_stream_means() {
+    let b = CpuBackend::new();
+    let files = ModelFiles { hand_rig: rig(), ..ModelFiles::default() };
+    let model = Model::load(&b, &files).unwrap();
+    assert_eq!(model.config().name, "duethoi-small");
+    let mut request = Request::builtin("box", "open the box");
+    request.sampler = Sampler::Ddim { steps: 2 };
+    request.initial_articulation = 0.2;
+    let motion = model.generate(&b, &[request.clone()]).unwrap().remove(0);
+    check_well_formed(&motion, &request, 64);
+    // DualFormer's output heads start at zero, so the sample is the stream means (zeros): the
+    // object rests at the origin, unrotated and closed, and both wrists sit at its origin.
+    for s in &motion.object_states {
+        assert_eq!((s.translation, s.articulation), (Vec3::ZERO, 0.0));
+        assert!(s.rotation().abs_diff_eq(glam::Mat3::IDENTITY, 1e-6));
+    }
+    for hand in [&motion.left, &motion.right] {
+        assert!(hand.as_ref().unwrap().wrist_m.iter().all(|w| *w == Vec3::ZERO));
+    }
+}
+
+#[test]
+fn missing_model_files_are_named() {
+    let b = CpuBackend::new();
+    let files = ModelFiles::in_dir(Path::new("/nonexistent/weights"));
+    let err = Model::load(&b, &files).err().expect("no files");
+    let text = err.to_string();
+    for name in ["duethoi-small.safetensors", "text", "duethoi_right.safetensors"] {
+        assert!(text.contains(name), "{text}");
+    }
+}
+
+fn request_error(model: &Model<CpuBackend>, request: Request) -> (usize, &'static str, String) {
+    let mut batch = requests();
+    batch.insert(1, request);
+    match model.generate(&CpuBackend::new(), &batch) {
+        Err(Error::InvalidRequest { index, field, message }) => (index, field, message),
+        other => panic!("expected an invalid request, got {:?}", other.map(|m| m.len())),
+    }
+}
+
+#[test]
+fn bad_requests_are_refused_naming_the_request_and_field() {
+    let b = CpuBackend::new();
+    let model = tiny_model(&b, serde_json::json!({}));
+    let base = || Request::builtin("laptop", "open the laptop");
+    let cases: Vec<(Request, &str, &str)> = vec![
+        (Request::builtin("toaster", "toast"), "object", "no built-in object is called 'toaster'"),
+        (Request { text: String::new(), ..base() }, "text", "empty"),
+        (Request { text: "open ".repeat(300), ..base() }, "text", "256"),
+        (Request { frames: Some(0), ..base() }, "frames", "1 to"),
+        (Request { frames: Some(1 << 40), ..base() }, "frames", "1 to"),
+        (Request { frames: Some(64), ..base() }, "frames", "exactly 8"),
+        (Request { sampler: Sampler::Ddim { steps: 0 }, ..base() }, "sampler", "1 to 1000"),
+        (Request { sampler: Sampler::Ddim { steps: 1001 }, ..base() }, "sampler", "1 to 1000"),
+        (Request { guidance: f32::NAN, ..base() }, "guidance", "NaN"),
+        (Request { guidance: -1.0, ..base() }, "guidance", "[0, 100]"),
+        (Request { initial_articulation: 7.0, ..base() }, "initial_articulation", "joint range"),
+        (Request { initial_articulation: f32::INFINITY, ..base() }, "initial_articulation", "joint range"),
+        (
+            Request { initial_articulation: 0.1, ..Request::builtin("mug", "lift the mug") },
+            "initial_articulation",
+            "rigid",
+        ),
+        (Request { betas_right: [f32::NAN; 10], ..base() }, "betas", "right hand"),
+        (
+            Request { placement: Placement { translation_m: Vec3::NAN, rotation: Quat::IDENTITY }, ..base() },
+            "placement",
+            "not finite",
+        ),
+        (
+            Request {
+                placement: Placement {
+                    translation_m: Vec3::ZERO,
+                    rotation: Quat::from_xyzw(0.0, 0.0, 0.0, 2.0),
+                },
+                ..base()
+            },
+            "placement",
+            "unit quaternion",
+        ),
+    ];
+    for (request, field, needle) in cases {
+        let (index, got_field, message) = request_error(&model, request);
+        assert_eq!((index, got_field), (1, field), "{message}");
+        assert!(message.contains(needle), "{field}: {message:?} lacks {needle:?}");
+    }
+    assert_eq!(model.generate(&b, &[]).unwrap().len(), 0);
+}
+
+#[test]
+fn user_objects_are_accepted_as_loaded() {
+    let b = CpuBackend::new();
+    let model = tiny_model(&b, serde_json::json!({}));
+    let object = Arc::new(library::builtin("drawer").unwrap());
+    let mut request = Request::new(ObjectSource::Object(object), "pull the drawer open");
+    request.sampler = Sampler::Ddim { steps: 1 };
+    request.hands = Hands::Right;
+    request.joints = false;
+    let motion = model.generate(&b, &[request]).unwrap().remove(0);
+    assert_eq!(motion.object.origin, duethoi::pipeline::ObjectOrigin::User);
+    assert!(motion.left.is_none() && motion.right.as_ref().unwrap().joints_m.is_none());
+}
