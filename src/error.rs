@@ -64,6 +64,11 @@ pub enum Error {
     #[error("request {index}: {field}: {message}")]
     InvalidRequest { index: usize, field: &'static str, message: String },
 
+    /// A motion file (`duethoi.motion/1`) that cannot be read: malformed JSON, a missing or
+    /// unknown field, or values that do not form a motion.
+    #[error("{}: not a valid duethoi.motion/1 file: {message}", path.display())]
+    MotionFormat { path: PathBuf, message: String },
+
     /// An object built in code that is not valid (its name, then what is wrong).
     #[error("object '{object}': {problem}")]
     InvalidObject { object: String, problem: crate::object::ObjectProblem },

@@ -4,65 +4,18 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 
+use common::tiny_model::{rig, tiny_model};
 use duethoi::diffusion::Sampler;
-use duethoi::hand::{HandModel, Side, NUM_OUTPUT_JOINTS};
-use duethoi::models::ModelConfig;
-use duethoi::nn::RandomParams;
+use duethoi::hand::{Side, NUM_OUTPUT_JOINTS};
 use duethoi::object::library;
 use duethoi::pipeline::{
     Hands, Model, ModelBackend, ModelFiles, Motion, ObjectSource, Placement, Progress, Request, Stage,
 };
-use duethoi::text::MiniLm;
 use duethoi::{CpuBackend, Error};
 use glam::{Quat, Vec3};
-
-fn repo(path: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(path)
-}
-
-/// Until the shipped procedural rig lands in weights/hand/, the tests use the converter's
-/// synthetic fixture rig.
-fn rig() -> PathBuf {
-    repo("tests/fixtures/mano_synthetic_right.safetensors")
-}
-
-/// The parity fixtures' tiny config (train/: `ModelConfig.tiny()`), but with MiniLM's 384-wide
-/// text so the real text encoder drives it, and with `ablation` as given.
-fn tiny_config(ablation: serde_json::Value) -> ModelConfig {
-    serde_json::from_value(serde_json::json!({
-        "name": "duethoi-tiny", "frames": 8, "fps": 20, "points": 64, "text_dim": 384,
-        "pointnet": {
-            "sa": [{"centres": 16, "radius": 0.05, "k": 8, "widths": [16, 16]},
-                   {"centres": 4, "radius": 0.1, "k": 8, "widths": [16, 32]}],
-            "global_mlp": [32, 48]
-        },
-        "contact": {"latent": 8, "hidden": 32, "point_hidden": 16, "text_proj": 8},
-        "art": {"latent": 4, "hidden": 32},
-        "mani": {"latent": 6, "hidden": 32, "points": 16, "point_hidden": 8, "point_feat": 16},
-        "dual": {"dim": 32, "blocks": 2, "heads": 2, "mlp_ratio": 4},
-        "refine": {"dim": 32, "blocks": 2, "heads": 2, "mlp_ratio": 4, "eta": 100.0, "mask_distance": 0.02},
-        "diffusion": {"steps": 1000},
-        "ablation": ablation
-    }))
-    .unwrap()
-}
-
-/// A tiny model on `b` with every parameter drawn by `RandomParams(seed 7)`: unlike the shipped
-/// seed weights, no head is zero, so every module shapes the output.
-fn tiny_model<B: ModelBackend>(b: &B, ablation: serde_json::Value) -> Model<B> {
-    let text = MiniLm::load_dir(b, &repo("weights/text")).unwrap();
-    Model::from_params(
-        b,
-        tiny_config(ablation),
-        &mut RandomParams::new(7),
-        Box::new(text),
-        HandModel::load(rig()).unwrap(),
-    )
-    .unwrap()
-}
 
 /// An articulated object with both hands, and a rigid one with the left hand alone.
 fn requests() -> Vec<Request> {

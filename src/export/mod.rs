@@ -3,10 +3,12 @@
 
 mod glb;
 mod hand;
+mod motion;
 mod object;
 
 pub use glb::{AnimationChannel, GlbScene, MeshData, NodeData, SkinData};
 pub use hand::{add_hand, HandExport};
+pub use motion::{add_motion, motion_glb, LEFT_HAND_COLOR, RIGHT_HAND_COLOR};
 pub use object::{add_object, BASE_COLOR, MOVING_COLOR};
 
 use std::fs::{self, OpenOptions};

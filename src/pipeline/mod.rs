@@ -16,11 +16,13 @@
 mod generate;
 mod model;
 mod motion;
+mod motion_file;
 mod request;
 
 pub use generate::{Progress, Stage, SURFACE_POINTS_SEED};
 pub use model::{Model, ModelBackend, ModelFiles, DEFAULT_HAND_RIG, DEFAULT_MODEL_FILE, TEXT_ENCODER_DIR};
 pub use motion::{HandMotion, Motion, MotionObject, ObjectOrigin};
+pub use motion_file::MOTION_FORMAT;
 pub use request::{
     Hands, ObjectSource, Placement, Request, DEFAULT_DDIM_STEPS, DEFAULT_GUIDANCE, MAX_FRAMES, MAX_GUIDANCE,
 };

@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 pub mod synthetic_hand;
+pub mod tiny_model;
 
 use std::sync::OnceLock;
 
