@@ -4,9 +4,14 @@
 use std::io::{self, Write};
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::Arc;
 
 use clap::{Parser, Subcommand, ValueEnum};
+use duethoi::diffusion::Sampler;
 use duethoi::object::{library, summary_table, ArticulatedObject, ObjectSummary};
+use duethoi::pipeline::{
+    Hands, Model, ModelBackend, ModelFiles, ObjectSource, Placement, Progress, Request, Stage,
+};
 use duethoi::text::{MiniLm, TextEncoder};
 use duethoi::{Backend, CpuBackend, Error, GpuBackend, Result, WeightFile};
 
@@ -20,6 +25,10 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Generate bimanual hand–object motion for an object and an instruction, written as a `.glb`
+    /// scene or a `duethoi.motion/1` JSON file. Uses weights/duethoi-small.safetensors (untrained
+    /// seed weights until trained ones ship) unless --model says otherwise.
+    Generate(GenerateArgs),
     /// Inspect a weight file: its config (JSON) and its tensors' names, dtypes, shapes and
     /// parameter counts.
     Info {
@@ -74,10 +83,88 @@ enum Command {
     },
 }
 
+/// `duethoi generate`'s options.
+#[derive(clap::Args)]
+struct GenerateArgs {
+    /// A built-in object (`duethoi objects` lists them).
+    #[arg(long, conflicts_with = "object_file", required_unless_present = "object_file")]
+    object: Option<String>,
+    /// A user object: its JSON spec (`duethoi.object/1`, OBJ per part).
+    #[arg(long, value_name = "SPEC")]
+    object_file: Option<PathBuf>,
+    /// The instruction, e.g. "open the laptop with both hands".
+    #[arg(long)]
+    text: String,
+    /// Which hands take part.
+    #[arg(long, value_enum, default_value_t = HandsChoice::Both)]
+    hands: HandsChoice,
+    /// Frames to generate; the model generates exactly its config's N (64 for duethoi-small).
+    #[arg(long)]
+    frames: Option<usize>,
+    /// Seed of the first sample; sample i uses seed + i.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Reverse-diffusion sampler: DDIM (fast) or DDPM over all T steps (the paper's setting).
+    #[arg(long, value_enum, default_value_t = SamplerChoice::Ddim)]
+    sampler: SamplerChoice,
+    /// DDIM steps (default 50).
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Classifier-free guidance scale (1 = conditional branch only).
+    #[arg(long, default_value_t = duethoi::pipeline::DEFAULT_GUIDANCE)]
+    guidance: f32,
+    /// Initial articulation γ_1 (radians for a hinge, metres for a slide), inside the joint range.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    articulation: f32,
+    /// Decode a sample of ArtPlanner's prior instead of its mean.
+    #[arg(long)]
+    stochastic_art: bool,
+    /// Where the canonical scene's origin goes in the world, metres: X,Y,Z.
+    #[arg(long, value_name = "X,Y,Z", value_delimiter = ',', allow_negative_numbers = true)]
+    place: Option<Vec<f32>>,
+    /// Turn of the placed scene about +Y, degrees.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    yaw: f32,
+    /// Samples to generate; with more than one, outputs are numbered (`out_0.glb`, `out_1.glb`, …).
+    #[arg(long, default_value_t = 1)]
+    samples: usize,
+    /// Where to run the models.
+    #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
+    backend: BackendChoice,
+    /// The weights folder (default: $DUETHOI_WEIGHTS or the checkout's weights/).
+    #[arg(long, value_name = "DIR")]
+    weights: Option<PathBuf>,
+    /// The whole-model weight file (default: duethoi-small.safetensors in the weights folder).
+    #[arg(long, value_name = "FILE")]
+    model: Option<PathBuf>,
+    /// The hand rig, `duethoi.hand/1` (default: hand/duethoi_right.safetensors in the weights folder).
+    #[arg(long, value_name = "FILE")]
+    hand_rig: Option<PathBuf>,
+    /// Output: `.glb` (object and hands, animated) or `.json` (duethoi.motion/1).
+    #[arg(short, long)]
+    out: PathBuf,
+}
+
+/// `--hands`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum HandsChoice {
+    Both,
+    Left,
+    Right,
+}
+
+/// `--sampler`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum SamplerChoice {
+    Ddpm,
+    Ddim,
+}
+
 /// Which backend runs the models.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 enum BackendChoice {
-    /// The GPU if an adapter is found, otherwise the CPU.
+    /// A hardware GPU if one is found, otherwise the CPU (a software adapter such as lavapipe is
+    /// slower than the CPU backend).
     Auto,
     Gpu,
     Cpu,
@@ -96,11 +183,11 @@ macro_rules! with_backend {
                 $body
             }
             BackendChoice::Auto => match GpuBackend::headless() {
-                Ok(gpu) => {
+                Ok(gpu) if !gpu.is_software() => {
                     let $b = &gpu;
                     $body
                 }
-                Err(_) => {
+                _ => {
                     let $b = &CpuBackend::new();
                     $body
                 }
@@ -121,6 +208,11 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Generate(args) => {
+            // Everything the arguments alone decide is checked before a backend starts.
+            let job = GenerateJob::new(&args)?;
+            with_backend!(args.backend, |b| generate(b, &job))
+        }
         Command::Info { file } => print_stdout(&WeightFile::open(&file)?.describe()),
         Command::Embed { text, backend, weights } => {
             let dir = weights.unwrap_or_else(duethoi::weights::default_dir).join("text");
@@ -170,6 +262,182 @@ fn embed<B: Backend>(b: &B, dir: &std::path::Path, text: &str) -> Result<()> {
     let embedding = encoder.embed(b, &[text])?;
     let json = serde_json::json!({"ids": ids, "embedding": embedding.data()});
     print_stdout(&format!("{json}\n"))
+}
+
+/// What `generate` writes, by the output's extension.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum MotionFormat {
+    Glb,
+    Json,
+}
+
+/// A `generate` run, its arguments checked: the requests, the object, the files and outputs.
+struct GenerateJob {
+    format: MotionFormat,
+    outputs: Vec<PathBuf>,
+    object: ArticulatedObject,
+    requests: Vec<Request>,
+    files: ModelFiles,
+}
+
+impl GenerateJob {
+    fn new(args: &GenerateArgs) -> Result<Self> {
+        let invalid = |what: &'static str, message: String| Error::InvalidArgument { what, message };
+        let format =
+            match args.out.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+                Some("glb") => MotionFormat::Glb,
+                Some("json") => MotionFormat::Json,
+                _ => {
+                    return Err(invalid(
+                        "--out",
+                        format!("{}: the file must end in .glb or .json", args.out.display()),
+                    ))
+                }
+            };
+        let folder =
+            args.out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+        if !folder.is_dir() {
+            return Err(invalid("--out", format!("the folder {} does not exist", folder.display())));
+        }
+        if args.samples == 0 {
+            return Err(invalid("--samples", "at least one sample".to_string()));
+        }
+        let sampler = match (args.sampler, args.steps) {
+            (SamplerChoice::Ddpm, None) => Sampler::Ddpm,
+            (SamplerChoice::Ddpm, Some(_)) => {
+                return Err(invalid(
+                    "--steps",
+                    "DDPM runs every step of the schedule; --steps is for --sampler ddim".into(),
+                ))
+            }
+            (SamplerChoice::Ddim, steps) => {
+                Sampler::Ddim { steps: steps.unwrap_or(duethoi::pipeline::DEFAULT_DDIM_STEPS) }
+            }
+        };
+        let (source, object) = match (&args.object, &args.object_file) {
+            (Some(name), _) => (ObjectSource::Builtin(name.clone()), library::builtin(name)?),
+            (None, Some(spec)) => {
+                let object = ArticulatedObject::load(spec)?;
+                (ObjectSource::Object(Arc::new(object.clone())), object)
+            }
+            (None, None) => {
+                return Err(invalid("--object", "give --object NAME or --object-file SPEC".into()))
+            }
+        };
+        let dir = args.weights.clone().unwrap_or_else(duethoi::weights::default_dir);
+        let mut files = ModelFiles::in_dir(&dir);
+        if let Some(model) = &args.model {
+            files.model = model.clone();
+        }
+        match &args.hand_rig {
+            Some(rig) => files.hand_rig = rig.clone(),
+            None if !files.hand_rig.exists() => {
+                return Err(invalid(
+                    "--hand-rig",
+                    format!(
+                        "the shipped hand rig {} is not in this checkout; pass --hand-rig FILE (a \
+                         duethoi.hand/1 rig, such as tests/fixtures/mano_synthetic_right.safetensors or a \
+                         MANO rig converted with tools/mano_to_duethoi.py)",
+                        files.hand_rig.display()
+                    ),
+                ))
+            }
+            None => {}
+        }
+        let position = match args.place.as_deref() {
+            None => glam::Vec3::ZERO,
+            Some(&[x, y, z]) => glam::Vec3::new(x, y, z),
+            Some(other) => {
+                return Err(invalid("--place", format!("{} numbers; give X,Y,Z in metres", other.len())))
+            }
+        };
+        let placement = Placement::on_table(position, args.yaw.to_radians());
+        let requests = (0..args.samples as u64)
+            .map(|i| {
+                let mut r = Request::new(source.clone(), args.text.clone());
+                r.hands = match args.hands {
+                    HandsChoice::Both => Hands::Both,
+                    HandsChoice::Left => Hands::Left,
+                    HandsChoice::Right => Hands::Right,
+                };
+                r.frames = args.frames;
+                r.seed = args.seed.wrapping_add(i);
+                r.sampler = sampler;
+                r.guidance = args.guidance;
+                r.initial_articulation = args.articulation;
+                r.stochastic_art = args.stochastic_art;
+                r.placement = placement;
+                r
+            })
+            .collect();
+        Ok(Self { format, outputs: output_paths(&args.out, args.samples), object, requests, files })
+    }
+}
+
+fn generate<B: ModelBackend>(b: &B, job: &GenerateJob) -> Result<()> {
+    let (files, object, requests) = (&job.files, &job.object, &job.requests);
+    eprintln!("duethoi: loading {} on {}", files.model.display(), b.name());
+    let model = Model::load(b, &files)?;
+    eprintln!(
+        "duethoi: model '{}' ({} frames at {} fps), {} sample(s) of '{}'",
+        model.config().name,
+        model.config().frames,
+        model.config().fps,
+        requests.len(),
+        object.name()
+    );
+    let mut progress = ProgressLine::default();
+    let motions = model.generate_with_progress(b, requests, &mut |p| progress.report(p))?;
+    for (motion, path) in motions.iter().zip(&job.outputs) {
+        match job.format {
+            MotionFormat::Json => motion.write_json(path)?,
+            MotionFormat::Glb => {
+                let bytes = duethoi::export::motion_glb(motion, object, model.hand_model())?;
+                duethoi::export::write_atomically(path, &bytes)?;
+            }
+        }
+        eprintln!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+/// `out` itself for one sample; `stem_0.ext`, `stem_1.ext`, … for several.
+fn output_paths(out: &std::path::Path, samples: usize) -> Vec<PathBuf> {
+    if samples == 1 {
+        return vec![out.to_path_buf()];
+    }
+    let stem = out.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let ext = out.extension().map(|e| e.to_string_lossy().into_owned()).unwrap_or_default();
+    (0..samples).map(|i| out.with_file_name(format!("{stem}_{i}.{ext}"))).collect()
+}
+
+/// Progress on stderr: one line per stage, and the denoising steps in tenths.
+#[derive(Default)]
+struct ProgressLine {
+    last: Option<(usize, Stage)>,
+}
+
+impl ProgressLine {
+    fn report(&mut self, p: Progress) {
+        let what = match p.stage {
+            Stage::Conditioning => "conditioning (text, contact map, articulation plan)".to_string(),
+            Stage::Denoising { step, steps } => {
+                let tenth = |s: usize| s * 10 / steps;
+                let previous = match self.last {
+                    Some((r, Stage::Denoising { step: s, .. })) if r == p.request => Some(tenth(s)),
+                    _ => None,
+                };
+                if previous == Some(tenth(step)) && step != steps {
+                    return;
+                }
+                format!("denoising step {step}/{steps}")
+            }
+            Stage::Refining => "decoding hands, proximity cues, refinement".to_string(),
+            Stage::Done => "done".to_string(),
+        };
+        self.last = Some((p.request, p.stage));
+        eprintln!("duethoi: sample {}/{}: {what}", p.request + 1, p.requests);
+    }
 }
 
 /// The output format an export path asks for, by extension.

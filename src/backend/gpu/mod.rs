@@ -162,6 +162,9 @@ struct Context {
     device: wgpu::Device,
     queue: wgpu::Queue,
     description: String,
+    /// The adapter is a software rasteriser (lavapipe, SwiftShader, WARP): correct, but slower
+    /// than the CPU backend for this engine's work.
+    software: bool,
     modules: Mutex<HashMap<Kernel, wgpu::ShaderModule>>,
     pipelines: Mutex<HashMap<PipelineKey, Arc<CachedPipeline>>>,
     pool: Arc<Mutex<BufferPool>>,
@@ -280,7 +283,8 @@ impl GpuBackend {
             .map_err(|e| Error::GpuUnavailable(format!("could not create the device: {e}")))?;
         let info = adapter.get_info();
         let description = format!("{} ({:?}, {})", info.name, info.backend, info.driver);
-        Ok(Self::with_device(device, queue, description))
+        let software = info.device_type == wgpu::DeviceType::Cpu;
+        Ok(Self::with_device(device, queue, description, software))
     }
 
     /// Borrows a host application's device and queue (the engine records and submits on that
@@ -296,10 +300,10 @@ impl GpuBackend {
         if !required.check_limits(&have) {
             return Err(Error::GpuRequirements(describe_limit_failures(&required, &have)));
         }
-        Ok(Self::with_device(device, queue, "host device".to_string()))
+        Ok(Self::with_device(device, queue, "host device".to_string(), false))
     }
 
-    fn with_device(device: wgpu::Device, queue: wgpu::Queue, description: String) -> Self {
+    fn with_device(device: wgpu::Device, queue: wgpu::Queue, description: String, software: bool) -> Self {
         let dummy = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("duethoi.unused-binding"),
             size: MIN_BUFFER_BYTES,
@@ -311,6 +315,7 @@ impl GpuBackend {
                 device,
                 queue,
                 description,
+                software,
                 modules: Mutex::new(HashMap::new()),
                 pipelines: Mutex::new(HashMap::new()),
                 pool: Arc::new(Mutex::new(BufferPool::default())),
@@ -318,6 +323,12 @@ impl GpuBackend {
                 dummy,
             }),
         }
+    }
+
+    /// Whether [`GpuBackend::headless`] found only a software adapter (the adapter reports
+    /// `DeviceType::Cpu`, as Mesa's lavapipe does); a borrowed host device counts as hardware.
+    pub fn is_software(&self) -> bool {
+        self.ctx.software
     }
 
     /// The device the engine runs on.

@@ -1,0 +1,87 @@
+//! `duethoi generate` end to end on the shipped seed weights: outputs, numbering of samples,
+//! progress on stderr, and clear errors that leave nothing written.
+
+mod common;
+
+use std::process::{Command, Output};
+
+use common::tiny_model::rig;
+use common::{gltf_validation_errors, TempDir};
+use duethoi::pipeline::Motion;
+
+fn duethoi(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_duethoi")).args(args).output().expect("the binary runs")
+}
+
+fn generate_args<'a>(rig: &'a str, out: &'a str) -> Vec<&'a str> {
+    vec!["generate", "--object", "laptop", "--text", "open the laptop", "--backend", "cpu", "--steps", "2"]
+        .into_iter()
+        .chain(["--hand-rig", rig, "-o", out])
+        .collect()
+}
+
+#[test]
+fn generate_writes_numbered_json_samples_and_glb() {
+    let dir = TempDir::new("cli_generate", "outputs");
+    let rig = rig();
+    let rig = rig.to_str().unwrap();
+    let out = dir.file("m.json");
+    let mut args = generate_args(rig, out.to_str().unwrap());
+    args.extend(["--samples", "2", "--seed", "5", "--hands", "right", "--place", "0.2,0.7,0", "--yaw", "90"]);
+    let o = duethoi(&args);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(stderr.contains("sample 2/2: denoising step 2/2"), "no progress on stderr: {stderr}");
+    assert!(stderr.contains("duethoi-small"), "the model is not named: {stderr}");
+    for (i, seed) in [(0, 5), (1, 6)] {
+        let motion = Motion::read_json(&dir.file(&format!("m_{i}.json"))).unwrap();
+        assert_eq!((motion.seed, motion.frames(), motion.object.name.as_str()), (seed, 64, "laptop"));
+        assert!(motion.left.is_none() && motion.right.is_some());
+        assert!((motion.object.placement.translation_m - glam::Vec3::new(0.2, 0.7, 0.0)).length() < 1e-6);
+    }
+    assert!(!out.exists(), "with two samples the outputs are numbered");
+
+    let glb = dir.file("m.glb");
+    let o = duethoi(&generate_args(rig, glb.to_str().unwrap()));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    if let Some(errors) = gltf_validation_errors(&glb) {
+        assert!(errors.is_empty(), "{errors:#?}");
+    }
+}
+
+#[test]
+fn bad_arguments_fail_clearly_and_write_nothing() {
+    let dir = TempDir::new("cli_generate", "errors");
+    let rig = rig();
+    let rig = rig.to_str().unwrap();
+    let json = dir.file("m.json");
+    let json = json.to_str().unwrap();
+    let obj = dir.file("m.obj");
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (generate_args(rig, obj.to_str().unwrap()), "must end in .glb or .json"),
+        ([generate_args(rig, json), vec!["--frames", "10"]].concat(), "exactly 64"),
+        ([generate_args(rig, json), vec!["--sampler", "ddpm"]].concat(), "--steps is for --sampler ddim"),
+        ([generate_args(rig, json), vec!["--guidance", "inf"]].concat(), "guidance"),
+        ([generate_args(rig, json), vec!["--articulation", "9"]].concat(), "joint range"),
+        ([generate_args(rig, json), vec!["--samples", "0"]].concat(), "at least one sample"),
+        ([generate_args(rig, json), vec!["--place", "1,2"]].concat(), "--place"),
+        (
+            generate_args(rig, json)
+                .into_iter()
+                .map(|a| if a == "open the laptop" { "  " } else { a })
+                .collect(),
+            "empty",
+        ),
+        (generate_args("/nonexistent/rig.safetensors", json), "/nonexistent/rig.safetensors"),
+        (generate_args(rig, "/nonexistent/dir/m.json"), "does not exist"),
+    ];
+    for (args, needle) in cases {
+        let o = duethoi(&args);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        assert!(stderr.contains(needle), "{args:?}: {stderr:?} lacks {needle:?}");
+    }
+    let unknown = duethoi(&["generate", "--object", "toaster", "--text", "x", "-o", json, "--hand-rig", rig]);
+    assert!(String::from_utf8_lossy(&unknown.stderr).contains("no built-in object is called 'toaster'"));
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "an error left files behind");
+}
