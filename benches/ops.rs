@@ -20,8 +20,10 @@ use std::time::{Duration, Instant};
 
 use duethoi::geometry::proximity::ProximityScene;
 use duethoi::geometry::TriMesh;
+use duethoi::models::{DualFormer, ModelConfig};
 use duethoi::nn::{DualBlock, RandomParams};
-use duethoi::{Activation, AttentionAxis, Backend, CpuBackend, GpuBackend, HostTensor};
+use duethoi::pointnet::PointCloudOps;
+use duethoi::{Activation, AttentionAxis, Backend, CpuBackend, GpuBackend, HostTensor, WeightFile};
 use glam::Vec3;
 
 /// One benchmark case: a name, the work one call does, and how to run it.
@@ -38,10 +40,31 @@ enum Work {
 }
 
 enum Kind {
-    Linear { rows: usize, inp: usize, out: usize },
-    Attention { shape: [usize; 4], heads: usize, axis: AttentionAxis },
-    Block { batch: usize, frames: usize, slots: usize, dim: usize, heads: usize },
-    Proximity { points: usize, segments: usize },
+    Linear {
+        rows: usize,
+        inp: usize,
+        out: usize,
+    },
+    Attention {
+        shape: [usize; 4],
+        heads: usize,
+        axis: AttentionAxis,
+    },
+    Block {
+        batch: usize,
+        frames: usize,
+        slots: usize,
+        dim: usize,
+        heads: usize,
+    },
+    Proximity {
+        points: usize,
+        segments: usize,
+    },
+    /// One DualFormer denoising step (time embedding + network) of the shipped model's config.
+    DualStep {
+        batch: usize,
+    },
 }
 
 fn cases() -> Vec<Case> {
@@ -67,12 +90,29 @@ fn cases() -> Vec<Case> {
             work: Work::Flops(block_flops(b, n, s, d)),
             kind: Kind::Block { batch: b, frames: n, slots: s, dim: d, heads: h },
         },
+        dual_step("dualformer step b1 (duethoi-small)", 1),
+        dual_step("dualformer step b32 (duethoi-small)", 32),
         Case {
             name: "proximity 21x2x64 joints vs 2k triangles",
             work: Work::Points((21 * 2 * 64) as f64),
             kind: Kind::Proximity { points: 21 * 2 * 64, segments: 32 },
         },
     ]
+}
+
+/// The config of the shipped default model (`weights/duethoi-small.safetensors`).
+fn small_config() -> ModelConfig {
+    WeightFile::open(duethoi::weights::default_dir().join("duethoi-small.safetensors"))
+        .and_then(|f| f.config_as())
+        .expect("the shipped model file carries its config")
+}
+
+/// A DualFormer step case: its FLOPs are those of the blocks (the projections and heads are
+/// small beside them).
+fn dual_step(name: &'static str, batch: usize) -> Case {
+    let c = small_config();
+    let flops = c.dual.blocks as f64 * block_flops(batch, c.frames, 5, c.dual.dim);
+    Case { name, work: Work::Flops(flops), kind: Kind::DualStep { batch } }
 }
 
 /// FLOPs of one DualBlock: adaLN projection, two attentions (qkv, products, output projection)
@@ -168,7 +208,7 @@ impl NearestBench for GpuBackend {
     }
 }
 
-fn run_case<B: Backend + NearestBench>(b: &B, case: &Case) -> f64 {
+fn run_case<B: PointCloudOps + NearestBench>(b: &B, case: &Case) -> f64 {
     match case.kind {
         Kind::Linear { rows, inp, out } => {
             let x = b.upload(&rand(&[rows, inp], 1)).unwrap();
@@ -198,6 +238,20 @@ fn run_case<B: Backend + NearestBench>(b: &B, case: &Case) -> f64 {
             })
         }
         Kind::Proximity { points, segments } => b.time_nearest(&[uv_sphere(segments)], &joints(points)),
+        Kind::DualStep { batch } => {
+            let config = small_config();
+            let dual = DualFormer::load(b, &mut RandomParams::new(3), "dual", &config).unwrap();
+            let frames = config.frames;
+            let text = b.upload(&rand(&[batch, config.text_dim], 10)).unwrap();
+            let object = b.upload(&rand(&[batch, config.pointnet.out_dim()], 11)).unwrap();
+            let cond = dual.condition(b, &text, &object, &rand(&[batch, frames], 12)).unwrap();
+            let x = b.upload(&rand(&[batch, frames, dual.width()], 13)).unwrap();
+            time(|| {
+                let t = b.upload(&HostTensor::full(&[batch], 500.0)).unwrap();
+                dual.forward(b, &x, &t, &cond, None).unwrap();
+                b.sync().unwrap();
+            })
+        }
     }
 }
 
@@ -238,7 +292,12 @@ fn report(backend: &str, case: &Case, secs: f64, torch: Option<f64>) {
         Work::Flops(flops) => format!("{:>8.2} GFLOP/s", flops / secs / 1e9),
         Work::Points(points) => format!("{:>8.2} Mpoint/s", points / secs / 1e6),
     };
-    println!("{:<40} {:<28} {:>9.3} ms {throughput}{ratio}", case.name, backend, secs * 1e3);
+    // A whole generation of the fast sampler is 50 such steps (twice that with guidance).
+    let sequences = match case.kind {
+        Kind::DualStep { batch } => format!("  {:.1} seq/s at DDIM-50", batch as f64 / (50.0 * secs)),
+        _ => String::new(),
+    };
+    println!("{:<40} {:<28} {:>9.3} ms {throughput}{sequences}{ratio}", case.name, backend, secs * 1e3);
 }
 
 fn main() {

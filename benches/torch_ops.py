@@ -7,7 +7,9 @@ temporal attention -> MLP, per-frame modulation), written with torch's fused
 scaled_dot_product_attention.
 """
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import torch
 import torch.nn.functional as F
@@ -82,6 +84,22 @@ def main():
         block = DualBlock(d, h)
         c = torch.rand(b, n, d) - 0.5
         results["dualformer block d128 n64 s5 b32"] = median_time(lambda: block(x, c), args.seconds)
+        # One DualFormer denoising step of the PyTorch reference (train/), duethoi-small config:
+        # the per-step condition (time embedding) and the network, as the engine's bench times it.
+        sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "train"))
+        from duethoi_train.config import ModelConfig
+        from duethoi_train.models import DualFormer as ReferenceDualFormer
+
+        cfg = ModelConfig.small()
+        dual = ReferenceDualFormer(cfg).eval()
+        for batch in (1, 32):
+            x_t = torch.randn(batch, cfg.frames, dual.width)
+            text = torch.rand(batch, cfg.text_dim) - 0.5
+            obj = torch.rand(batch, cfg.pointnet.global_mlp[-1]) - 0.5
+            art = torch.rand(batch, cfg.frames)
+            t = torch.full((batch,), 500.0)
+            step = lambda: dual.denoise(x_t, dual.condition(t, text, obj, art))
+            results[f"dualformer step b{batch} (duethoi-small)"] = median_time(step, args.seconds)
     for name, secs in results.items():
         print(f"{name}\t{secs}")
 
