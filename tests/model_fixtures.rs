@@ -301,3 +301,37 @@ fn proxi_refine_matches_the_reference() {
         refine_matches(g);
     }
 }
+
+#[test]
+fn the_paper_config_loads_and_runs() {
+    use duethoi::models::ArtPlanner;
+    use duethoi::nn::RandomParams;
+    use duethoi::Backend;
+    // `paper` is duethoi-small with 150 frames at 30 fps and a d = 512, 8-block, 8-head DualFormer
+    // (docs/models.md).
+    let file = WeightFile::open(duethoi::weights::default_dir().join("duethoi-small.safetensors")).unwrap();
+    let mut cfg: ModelConfig = file.config_as().unwrap();
+    cfg.name = "paper".into();
+    cfg.frames = 150;
+    cfg.fps = 30.0;
+    cfg.dual.dim = 512;
+    cfg.dual.blocks = 8;
+    cfg.dual.heads = 8;
+    let b = CpuBackend::new();
+    let dual = DualFormer::load(&b, &mut RandomParams::new(1), "dual", &cfg).unwrap();
+    assert_eq!(dual.width(), 48);
+    let points = b.upload(&common::rand_tensor(&[1, cfg.points, 3], 1, 0.15)).unwrap();
+    let contact = b.upload(&HostTensor::full(&[1, cfg.points, 1], 0.5)).unwrap();
+    let object = dual.object_feature(&b, &points, &contact).unwrap();
+    let text = b.upload(&common::rand_tensor(&[1, cfg.text_dim], 2, 0.05)).unwrap();
+    let art = ArtPlanner::load(&b, &mut RandomParams::new(2), "art", &cfg).unwrap();
+    let c_a = art.condition(&b, &points, &contact, &text, &[0.0]).unwrap();
+    let gamma = b.to_host(&art.plan(&b, &c_a, None).unwrap()).unwrap();
+    assert_eq!(gamma.shape(), &[1, 150]);
+    let cond = dual.condition(&b, &text, &object, &gamma).unwrap();
+    let x = b.randn(&[1, 150, 48], 3, INITIAL_NOISE_STREAM).unwrap();
+    let t = b.upload(&HostTensor::full(&[1], 999.0)).unwrap();
+    let x0 = b.to_host(&dual.forward(&b, &x, &t, &cond, None).unwrap()).unwrap();
+    assert_eq!(x0.shape(), &[1, 150, 48]);
+    assert!(x0.data().iter().all(|v| v.is_finite()));
+}
