@@ -85,3 +85,30 @@ fn bad_arguments_fail_clearly_and_write_nothing() {
     assert!(String::from_utf8_lossy(&unknown.stderr).contains("no built-in object is called 'toaster'"));
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "an error left files behind");
 }
+
+#[test]
+fn generate_on_the_gpu_backend_writes_a_valid_glb_and_motion() {
+    if common::gpu().is_none() {
+        return;
+    }
+    let dir = TempDir::new("cli_generate", "gpu");
+    let rig = rig();
+    let rig = rig.to_str().unwrap();
+    for file in ["g.glb", "g.json"] {
+        let out = dir.file(file);
+        let args: Vec<&str> = generate_args(rig, out.to_str().unwrap())
+            .into_iter()
+            .map(|a| if a == "cpu" { "gpu" } else { a })
+            .collect();
+        let o = duethoi(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        if file.ends_with(".glb") {
+            if let Some(errors) = gltf_validation_errors(&out) {
+                assert!(errors.is_empty(), "{errors:#?}");
+            }
+        } else {
+            let motion = Motion::read_json(&out).unwrap();
+            assert_eq!(motion.frames(), 64);
+        }
+    }
+}
