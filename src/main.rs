@@ -28,7 +28,7 @@ enum Command {
     /// Generate bimanual hand–object motion for an object and an instruction, written as a `.glb`
     /// scene or a `duethoi.motion/1` JSON file. Uses weights/duethoi-small.safetensors (untrained
     /// seed weights until trained ones ship) unless --model says otherwise.
-    Generate(GenerateArgs),
+    Generate(Box<GenerateArgs>),
     /// Inspect a weight file: its config (JSON) and its tensors' names, dtypes, shapes and
     /// parameter counts.
     Info {
@@ -377,7 +377,7 @@ impl GenerateJob {
 fn generate<B: ModelBackend>(b: &B, job: &GenerateJob) -> Result<()> {
     let (files, object, requests) = (&job.files, &job.object, &job.requests);
     eprintln!("duethoi: loading {} on {}", files.model.display(), b.name());
-    let model = Model::load(b, &files)?;
+    let model = Model::load(b, files)?;
     eprintln!(
         "duethoi: model '{}' ({} frames at {} fps), {} sample(s) of '{}'",
         model.config().name,

@@ -237,10 +237,10 @@ impl<B: ModelBackend> Model<B> {
                     Side::Left => (0, 2),
                     Side::Right => (1, 3),
                 };
-                let wrist = Vec3::from_slice(slots[r_slot][i]);
+                let r_world = Vec3::from_slice(slots[r_slot][i]);
                 let canonical = |p: Vec3| if side == Side::Left { mirror_point(p) } else { p };
                 z.extend_from_slice(slots[z_slot][i]);
-                r.extend(canonical(wrist).to_array());
+                r.extend(canonical(r_world).to_array());
                 for &(p, part) in &picked {
                     let q = transforms[part.index() as usize].transform_point3(p);
                     posed.extend(canonical(q).to_array());
