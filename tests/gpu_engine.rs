@@ -17,6 +17,14 @@ fn gpu_adapter_is_found_in_ci() {
 }
 
 #[test]
+fn software_adapters_are_reported_as_such() {
+    let Some(g) = gpu() else { return };
+    // Mesa's software Vulkan driver is the one CI runs on; hardware adapters are not software.
+    let lavapipe = g.name().contains("llvmpipe");
+    assert_eq!(g.is_software(), lavapipe, "{}", g.name());
+}
+
+#[test]
 fn pipelines_are_compiled_once_per_variant() {
     let Some(_) = gpu() else { return };
     // A backend of its own, so other tests' pipelines do not count.
