@@ -144,8 +144,9 @@ fn close(a: &Motion, b: &Motion) -> bool {
         out
     };
     let (va, vb) = (v(a), v(b));
-    // Numbers round-trip exactly; rotations are re-orthonormalised on reading (an ulp or two).
-    va.len() == vb.len() && va.iter().zip(&vb).all(|(x, y)| (x - y).abs() <= 1e-6)
+    // Numbers round-trip exactly; rotations are re-orthonormalised on reading, which moves a unit
+    // column by several ulps (1.1e-6 measured), so 4e-6.
+    va.len() == vb.len() && va.iter().zip(&vb).all(|(x, y)| (x - y).abs() <= 4e-6)
 }
 
 #[test]
