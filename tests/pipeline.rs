@@ -268,3 +268,21 @@ fn user_objects_are_accepted_as_loaded() {
     assert_eq!(motion.object.origin, duethoi::pipeline::ObjectOrigin::User);
     assert!(motion.left.is_none() && motion.right.as_ref().unwrap().joints_m.is_none());
 }
+
+#[test]
+fn mismatched_weight_files_are_refused_with_what_is_wrong() {
+    let b = CpuBackend::new();
+    let dir = duethoi::weights::default_dir();
+    // A hand rig where the model file belongs, and a model file whose config says one thing and
+    // whose tensors another (the tiny fixture's DualFormer weights under the small config).
+    let mut files = ModelFiles::in_dir(&dir);
+    files.model = dir.join("hand/duethoi_right.safetensors");
+    let err = Model::load(&b, &files).err().expect("a rig is not a model").to_string();
+    assert!(err.contains("duethoi_right.safetensors"), "{err}");
+    let mut files = ModelFiles::in_dir(&dir);
+    files.model =
+        Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/models/dual.weights.safetensors"))
+            .to_path_buf();
+    let err = Model::load(&b, &files).err().expect("a single module is not the whole model").to_string();
+    assert!(err.contains("dual.weights.safetensors"), "{err}");
+}
