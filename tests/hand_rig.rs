@@ -77,43 +77,16 @@ fn winding_number(mesh: &TriMesh, p: Vec3) -> f32 {
     (total / (4.0 * std::f64::consts::PI)) as f32
 }
 
-/// The closest point to `p` on triangle `[a, b, c]` (Ericson, Real-Time Collision Detection 5.1.5).
-fn closest_on_triangle(p: Vec3, [a, b, c]: [Vec3; 3]) -> Vec3 {
-    let (ab, ac, ap) = (b - a, c - a, p - a);
-    let (d1, d2) = (ab.dot(ap), ac.dot(ap));
-    if d1 <= 0.0 && d2 <= 0.0 {
-        return a;
-    }
-    let bp = p - b;
-    let (d3, d4) = (ab.dot(bp), ac.dot(bp));
-    if d3 >= 0.0 && d4 <= d3 {
-        return b;
-    }
-    let vc = d1 * d4 - d3 * d2;
-    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
-        return a + ab * (d1 / (d1 - d3));
-    }
-    let cp = p - c;
-    let (d5, d6) = (ab.dot(cp), ac.dot(cp));
-    if d6 >= 0.0 && d5 <= d6 {
-        return c;
-    }
-    let vb = d5 * d2 - d1 * d6;
-    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
-        return a + ac * (d2 / (d2 - d6));
-    }
-    let va = d3 * d6 - d5 * d4;
-    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
-        return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)));
-    }
-    let denom = 1.0 / (va + vb + vc);
-    a + ab * (vb * denom) + ac * (vc * denom)
-}
-
 fn distance_to_surface(mesh: &TriMesh, faces: &[usize], p: Vec3) -> f32 {
     faces
         .iter()
-        .map(|&f| (closest_on_triangle(p, mesh.triangle(f)) - p).length())
+        .map(|&f| {
+            ({
+                let [a, b, c] = mesh.triangle(f).map(|v| v.as_dvec3());
+                common::closest_on_triangle(p.as_dvec3(), a, b, c).as_vec3()
+            } - p)
+                .length()
+        })
         .fold(f32::INFINITY, f32::min)
 }
 

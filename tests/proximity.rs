@@ -14,7 +14,7 @@ use common::gpu;
 use duethoi::geometry::proximity::{ProxiCueParams, ProximityScene, SurfacePoint, CUE_WIDTH};
 use duethoi::geometry::TriMesh;
 use duethoi::{Backend, Error, GpuBackend, HostTensor};
-use glam::{Affine3A, DVec3, Quat, Vec3};
+use glam::{Affine3A, Quat, Vec3};
 
 const TOL_M: f32 = 5e-7;
 
@@ -134,48 +134,6 @@ fn the_test_meshes_are_closed_and_face_outward() {
 
 // ---- brute-force reference ----------------------------------------------------------------------
 
-/// Closest point on triangle abc, in f64 (Ericson, Real-Time Collision Detection §5.1.5).
-fn closest_on_triangle(p: DVec3, a: DVec3, b: DVec3, c: DVec3) -> DVec3 {
-    let (ab, ac, ap) = (b - a, c - a, p - a);
-    let (d1, d2) = (ab.dot(ap), ac.dot(ap));
-    if d1 <= 0.0 && d2 <= 0.0 {
-        return a;
-    }
-    let bp = p - b;
-    let (d3, d4) = (ab.dot(bp), ac.dot(bp));
-    if d3 >= 0.0 && d4 <= d3 {
-        return b;
-    }
-    let vc = d1 * d4 - d3 * d2;
-    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
-        return a + ab * (d1 / (d1 - d3));
-    }
-    let cp = p - c;
-    let (d5, d6) = (ab.dot(cp), ac.dot(cp));
-    if d6 >= 0.0 && d5 <= d6 {
-        return c;
-    }
-    let vb = d5 * d2 - d1 * d6;
-    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
-        return a + ac * (d2 / (d2 - d6));
-    }
-    let va = d3 * d6 - d5 * d4;
-    if va <= 0.0 && d4 - d3 >= 0.0 && d5 - d6 >= 0.0 {
-        return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)));
-    }
-    let area2 = va + vb + vc;
-    if area2 > 0.0 {
-        return a + ab * (vb / area2) + ac * (vc / area2);
-    }
-    // No area: the nearest of the three edges.
-    let seg =
-        |a: DVec3, b: DVec3| a + (b - a) * ((p - a).dot(b - a) / (b - a).length_squared()).clamp(0.0, 1.0);
-    [seg(a, b), seg(b, c), seg(a, c)]
-        .into_iter()
-        .min_by(|x, y| x.distance(p).total_cmp(&y.distance(p)))
-        .unwrap()
-}
-
 /// The exact answer for one query point over all triangles of `parts`.
 struct Reference {
     distance: f32,
@@ -197,7 +155,7 @@ fn reference(parts: &[TriMesh], p: Vec3) -> Reference {
     for (pi, part) in parts.iter().enumerate() {
         for (f, face) in part.faces.iter().enumerate() {
             let [a, b, c] = face.map(|v| part.positions[v as usize].as_dvec3());
-            let q = closest_on_triangle(pd, a, b, c);
+            let q = common::closest_on_triangle(pd, a, b, c);
             all.push((q.distance(pd), q, (pi as u32, f as u32)));
         }
     }
@@ -317,7 +275,7 @@ fn cube_distances_to_faces_edges_and_vertices_are_exact() {
             Some(n) => assert_eq!(cube.face_normal(s.face as usize), *n, "{p}: face {}", s.face),
             None => {
                 let [a, b, c] = cube.triangle(s.face as usize).map(|x| x.as_dvec3());
-                let on = closest_on_triangle(q.as_dvec3(), a, b, c).distance(q.as_dvec3());
+                let on = common::closest_on_triangle(q.as_dvec3(), a, b, c).distance(q.as_dvec3());
                 assert!(on < 1e-9, "{p}: the reported face {} does not hold the nearest point", s.face);
             }
         }
