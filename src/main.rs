@@ -265,18 +265,7 @@ fn run(cli: Cli) -> Result<()> {
             let objects = resolve_objects(&objects)?;
             if let Some(folder) = write {
                 // Checked for every object first, so that a bad value writes nothing.
-                if let Some(object) = objects.iter().find(|o| !o.joint_range().contains(articulation)) {
-                    let range = object.joint_range();
-                    return Err(Error::InvalidArgument {
-                        what: "--articulation",
-                        message: format!(
-                            "{articulation} lies outside the joint range [{}, {}] of '{}'",
-                            range.min,
-                            range.max,
-                            object.name()
-                        ),
-                    });
-                }
+                objects.iter().try_for_each(|o| check_articulation(o, articulation))?;
                 std::fs::create_dir_all(&folder)
                     .map_err(|source| Error::Io { path: folder.clone(), source })?;
                 for object in &objects {
@@ -587,21 +576,27 @@ fn export_hand(
     Ok(())
 }
 
+/// `--articulation` must lie inside the object's joint range.
+fn check_articulation(object: &ArticulatedObject, articulation: f32) -> Result<()> {
+    let range = object.joint_range();
+    if range.contains(articulation) {
+        return Ok(());
+    }
+    Err(Error::InvalidArgument {
+        what: "--articulation",
+        message: format!(
+            "{articulation} lies outside the joint range [{}, {}] of '{}'",
+            range.min,
+            range.max,
+            object.name()
+        ),
+    })
+}
+
 fn export_object(name: &str, articulation: f32, out: &std::path::Path) -> Result<()> {
     let format = mesh_format(out)?;
     let object = resolve_objects(&[name.to_string()])?.remove(0);
-    let range = object.joint_range();
-    if !range.contains(articulation) {
-        return Err(Error::InvalidArgument {
-            what: "--articulation",
-            message: format!(
-                "{articulation} lies outside the joint range [{}, {}] of '{}'",
-                range.min,
-                range.max,
-                object.name()
-            ),
-        });
-    }
+    check_articulation(&object, articulation)?;
     let state = object.canonical_state(articulation);
     match format {
         MeshFormat::Glb => {
