@@ -100,6 +100,9 @@ pub struct ProxiCue {
     pub nearest: Vec<SurfacePoint>,
 }
 
+/// The reach of the bounded first search of [`Shell::depth`] (metres).
+const NEAR_SURFACE_M: f32 = 0.01;
+
 /// One closed shell of a part, as its own oriented mesh for the inside test.
 #[derive(Debug)]
 struct Shell {
@@ -115,7 +118,12 @@ impl Shell {
         if !(p.cmpge(self.lo).all() && p.cmple(self.hi).all()) {
             return None;
         }
-        let (proj, _) = self.mesh.project_local_point_and_get_location(p, false);
+        // Most queried points lie near the surface: a search bounded to a short distance prunes
+        // the BVH hard, and only points farther out than that need the unbounded search.
+        let (proj, _) = self
+            .mesh
+            .project_local_point_and_get_location_with_max_dist(p, false, NEAR_SURFACE_M)
+            .unwrap_or_else(|| self.mesh.project_local_point_and_get_location(p, false));
         proj.is_inside.then(|| (p - proj.point).length())
     }
 }
@@ -246,6 +254,29 @@ impl ProximityScene {
                 }
             })
             .collect()
+    }
+
+    /// How deep `point_m` (world frame, metres) lies inside the object: the largest depth below
+    /// the surface of a shell that contains it, 0 outside (points on the surface count as depth 0).
+    /// The cheap half of [`Self::signed_distance`] for penetration checks: a point outside every
+    /// shell's bounding box costs a few comparisons. Fails like [`Self::containing_part`].
+    pub fn depth(&self, point_m: Vec3) -> Result<f32> {
+        self.check_solid()?;
+        check_points(&[point_m])?;
+        Ok(self.depth_unchecked(point_m))
+    }
+
+    /// [`Self::depth`] for a solid scene and a finite point, which the caller has checked.
+    pub(crate) fn depth_unchecked(&self, point_m: Vec3) -> f32 {
+        self.shells.iter().filter_map(|s| s.depth(point_m)).fold(0.0, f32::max)
+    }
+
+    /// The distance from `point_m` (world frame, metres, finite) to the nearest surface point,
+    /// or `None` when it is farther than `max_m`.
+    pub(crate) fn distance_within(&self, point_m: Vec3, max_m: f32) -> Option<f32> {
+        self.surface
+            .project_local_point_and_get_location_with_max_dist(point_m, false, max_m)
+            .map(|(proj, _)| (point_m - proj.point).length())
     }
 
     /// The ProxiRefine cue of `joints_m: [.., 3]` (world frame, metres): `cue [.., CUE_WIDTH]`,

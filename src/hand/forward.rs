@@ -270,6 +270,23 @@ impl HandRig {
         })
     }
 
+    /// The posed positions (world, metres) of the vertices `ids` only, as [`HandRig::pose`] would
+    /// place them, written into `out` (cleared first): the cheap forward for contact searches that
+    /// test a few vertices many times. `shaped` must come from this rig and every id must be below
+    /// [`HandRig::vertex_count`]; both are checked by debug assertions only, since callers derive
+    /// the ids from the rig itself.
+    pub fn pose_vertices(&self, shaped: &ShapedHand, pose: &HandPose, wrist_m: Vec3, ids: &[u32], out: &mut Vec<Vec3>) {
+        debug_assert_eq!(shaped.vertices_m.len(), self.vertex_count());
+        let p = self.parts();
+        let record = SkinningRecord::new(&shaped.rest_joints_m, &pose.rotations, wrist_m);
+        out.clear();
+        out.extend(ids.iter().map(|&v| {
+            let v = v as usize;
+            let dirs = &p.posedirs[v * 3 * NUM_POSE_FEATURES..(v + 1) * 3 * NUM_POSE_FEATURES];
+            record.skin(shaped.vertices_m[v], dirs, &p.weights[v * NUM_JOINTS..(v + 1) * NUM_JOINTS])
+        }));
+    }
+
     /// [`HandRig::shaped`] then [`HandRig::pose`]: one hand with shape `betas`, `pose`, and its
     /// wrist joint at `wrist_m` (world, metres).
     pub fn forward(&self, betas: &[f32; NUM_BETAS], pose: &HandPose, wrist_m: Vec3) -> Result<PosedHand> {
@@ -352,6 +369,8 @@ struct SkinningRecord {
     /// `A_j = [R^G_j | t^G_j − R^G_j J_j]`.
     transforms: [(Mat3, Vec3); NUM_JOINTS],
     features: [f32; NUM_POSE_FEATURES],
+    /// The indices of the non-zero features (joints at rest contribute none).
+    active: Vec<u8>,
     /// `t^G_j`, the posed joints before placement.
     joints: [Vec3; NUM_JOINTS],
     offset: Vec3,
@@ -374,9 +393,11 @@ impl SkinningRecord {
                 *f = r.col(col)[row] - if row == col { 1.0 } else { 0.0 };
             }
         }
+        let active = (0..NUM_POSE_FEATURES).filter(|&k| features[k] != 0.0).map(|k| k as u8).collect();
         Self {
             transforms: std::array::from_fn(|j| (global[j].0, global[j].1 - global[j].0 * rest_joints[j])),
             features,
+            active,
             joints: global.map(|(_, t)| t),
             offset: wrist - rest_joints[0],
         }
@@ -386,13 +407,17 @@ impl SkinningRecord {
     /// and placed (rig space).
     fn skin(&self, rest: Vec3, dirs: &[f32], w: &[f32]) -> Vec3 {
         let mut posed = rest;
-        for (k, &f) in self.features.iter().enumerate() {
+        // A zero feature adds nothing, so only the non-zero ones are summed.
+        for &k in &self.active {
+            let (k, f) = (k as usize, self.features[k as usize]);
             posed += f * Vec3::new(dirs[k], dirs[NUM_POSE_FEATURES + k], dirs[2 * NUM_POSE_FEATURES + k]);
         }
         let (mut r, mut t) = (Mat3::ZERO, Vec3::ZERO);
         for (&wj, (rj, tj)) in w.iter().zip(&self.transforms) {
-            r += *rj * wj;
-            t += *tj * wj;
+            if wj != 0.0 {
+                r += *rj * wj;
+                t += *tj * wj;
+            }
         }
         r * posed + t + self.offset
     }

@@ -1,0 +1,398 @@
+//! Grasps found by search: put the open hand's palm over a surface point, move it in along the
+//! surface normal until it meets the object, then close each finger until its segments meet the
+//! surface (a segment that touches stops its joint and those before it; the joints after it keep
+//! closing, so fingers wrap). Kept grasps penetrate the object and the table by at most
+//! [`MAX_GRASP_DEPTH_M`], touch it with several segments, point the forearm towards the person,
+//! and stay clear of the other part over the whole joint range.
+
+use glam::{Affine3A, Mat3, Vec3};
+
+use super::kinematics::{Flex, HandKinematics, THUMB};
+use super::scene::{Posed, SynthObject};
+use crate::hand::Side;
+use crate::object::{Joint, ObjectState, PartId};
+use crate::rng;
+
+/// The deepest any vertex of a kept grasp may lie inside the object or the table (metres).
+pub const MAX_GRASP_DEPTH_M: f32 = 0.002;
+/// A finger segment stops closing once it is this deep in the surface (metres): a touch.
+const TOUCH_DEPTH_M: f32 = 0.0005;
+/// A palm vertex this close to the surface counts as palm contact (metres).
+const PALM_CONTACT_M: f32 = 0.002;
+/// Steps over a joint's full flexion range while closing.
+const CLOSE_STEPS: f32 = 16.0;
+/// Bisection steps when a segment goes in.
+const BISECT_STEPS: usize = 6;
+/// The approach starts this far out along the normal and gives up this far in (metres).
+const APPROACH_FROM_M: f32 = 0.05;
+const APPROACH_TO_M: f32 = -0.03;
+const APPROACH_STEP_M: f32 = 0.004;
+/// Articulations sampled over the joint range when checking a grasp against the other part.
+const RANGE_SAMPLES: usize = 9;
+
+/// What a hand does with an object.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Role {
+    /// Holds the moving part and moves it.
+    Actuate,
+    /// Holds the base of an articulated object steady.
+    Steady,
+    /// Holds a rigid object.
+    Hold,
+}
+
+impl Role {
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Actuate => "actuate",
+            Role::Steady => "steady",
+            Role::Hold => "hold",
+        }
+    }
+
+    fn part(self) -> PartId {
+        match self {
+            Role::Actuate => PartId::Moving,
+            Role::Steady | Role::Hold => PartId::Base,
+        }
+    }
+}
+
+/// A grasp, in the frame of the part it holds (the part's mesh coordinates).
+#[derive(Clone, Debug)]
+pub struct Grasp {
+    pub side: Side,
+    pub role: Role,
+    pub part: PartId,
+    /// The hand's global orientation and wrist position in the part frame.
+    pub rotation: Mat3,
+    pub wrist: Vec3,
+    /// Finger flexion of the closed grasp.
+    pub flex: Flex,
+    /// The outward surface normal at the grasped point (part frame): the hand comes in against
+    /// it and leaves along it.
+    pub normal: Vec3,
+    /// The grasped point (part frame).
+    pub point: Vec3,
+    /// Finger segments touching the surface, and whether the palm does.
+    pub touching_segments: usize,
+    pub palm_contact: bool,
+    /// The deepest vertex below the object or table surface at the grasp (metres).
+    pub depth_m: f32,
+}
+
+impl Grasp {
+    /// The wrist and orientation in the world for a part placed by `part_to_world`.
+    pub fn placed(&self, part_to_world: &Affine3A) -> (Vec3, Mat3) {
+        (part_to_world.transform_point3(self.wrist), Mat3::from(part_to_world.matrix3) * self.rotation)
+    }
+}
+
+/// The person's shoulder on `side`, relative to the object's centre, for a person standing in
+/// front (+Z) of it, turned by `yaw` about +Y.
+pub(crate) fn shoulder(side: Side, yaw: f32) -> Vec3 {
+    let x = if side == Side::Right { 0.19 } else { -0.19 };
+    Mat3::from_rotation_y(yaw) * Vec3::new(x, 0.38, 0.5)
+}
+
+/// How well the forearm of a hand at `wrist` with fingers along `fingers` points back to the
+/// shoulder (cosine of the angle between the forearm and the wrist-to-shoulder direction).
+pub(crate) fn forearm_alignment(fingers: Vec3, wrist: Vec3, shoulder: Vec3) -> f32 {
+    (-fingers).dot((shoulder - wrist).normalize_or_zero())
+}
+
+/// Why candidates of a search were turned down, for the summary.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SearchStats {
+    pub tried: usize,
+    pub no_site: usize,
+    pub awkward: usize,
+    pub no_touch: usize,
+    pub too_deep: usize,
+    pub loose: usize,
+    pub blocked: usize,
+}
+
+/// Searches up to `tries` candidates for at most `want` grasps of `role` by the hand `kin`,
+/// deterministically from `seed`. The object sits in its canonical state at articulation 0.
+pub(crate) fn search(
+    object: &SynthObject,
+    kin: &HandKinematics<'_>,
+    role: Role,
+    seed: u64,
+    want: usize,
+    tries: usize,
+) -> (Vec<Grasp>, SearchStats) {
+    let mut stats = SearchStats::default();
+    let state = object.object.canonical_state(0.0);
+    let part = role.part();
+    let part_to_world = object.object.part_transform(part, &state);
+    let lever = Lever::of(object, part);
+    let stream = u64::from(role as u8) << 1 | u64::from(kin.side == Side::Right);
+    let mut found = Vec::new();
+    for candidate in 0..tries as u64 {
+        if found.len() == want {
+            break;
+        }
+        stats.tried += 1;
+        let draw = |k: u64| rng::uniform(seed, stream, candidate * 16 + k);
+        let Some(site) = pick_site(object, part, &lever, &draw) else {
+            stats.no_site += 1;
+            continue;
+        };
+        let (point_local, normal_local) = (object.sites.points[site], object.sites.normals[site]);
+        let point = part_to_world.transform_point3(point_local);
+        let normal = part_to_world.transform_vector3(normal_local).normalize();
+        // Fingers in the tangent plane, pointing away from the shoulder give or take 70°, so
+        // the forearm comes from the person.
+        let from_shoulder = point - shoulder(kin.side, 0.0);
+        let Some(away) = (from_shoulder - normal * from_shoulder.dot(normal)).try_normalize() else {
+            stats.awkward += 1;
+            continue;
+        };
+        let turn = (draw(3) * 2.0 - 1.0) * 70f32.to_radians();
+        let fingers = glam::Quat::from_axis_angle(normal, turn) * away;
+        if forearm_alignment(fingers, point, shoulder(kin.side, 0.0)) < 0.25 {
+            stats.awkward += 1;
+            continue;
+        }
+        let rotation = kin.orientation(fingers, -normal);
+        let posed = object.posed(&state, true);
+        let Some(wrist) = approach(kin, &posed, rotation, point, normal) else {
+            stats.no_touch += 1;
+            continue;
+        };
+        let mut flex: Flex = [[0.0; 3]; 5];
+        let mut touching = [[false; 3]; 5];
+        for d in 0..5 {
+            touching[d] = close_digit(kin, &posed, rotation, wrist, &mut flex, d);
+        }
+        let pose = kin.pose(rotation, &flex);
+        let mut vertices = Vec::new();
+        kin.vertices(&pose, wrist, &kin.all, &mut vertices);
+        let depth = posed.max_depth(&vertices);
+        if depth > MAX_GRASP_DEPTH_M {
+            stats.too_deep += 1;
+            continue;
+        }
+        kin.vertices(&pose, wrist, &kin.palm, &mut vertices);
+        let palm_contact = posed.touches(&vertices, PALM_CONTACT_M);
+        let touching_segments = touching.iter().flatten().filter(|&&t| t).count();
+        let thumb = touching[THUMB].iter().any(|&t| t);
+        let holds = match role {
+            Role::Steady => palm_contact || touching_segments >= 4,
+            Role::Actuate | Role::Hold => touching_segments >= 4 && (thumb || palm_contact),
+        };
+        if !holds {
+            stats.loose += 1;
+            continue;
+        }
+        if role != Role::Hold && !clear_over_range(object, kin, part, &part_to_world, &pose, wrist) {
+            stats.blocked += 1;
+            continue;
+        }
+        let to_part = part_to_world.inverse();
+        found.push(Grasp {
+            side: kin.side,
+            role,
+            part,
+            rotation: Mat3::from(to_part.matrix3) * rotation,
+            wrist: to_part.transform_point3(wrist),
+            flex,
+            normal: normal_local,
+            point: point_local,
+            touching_segments,
+            palm_contact,
+            depth_m: depth,
+        });
+    }
+    (found, stats)
+}
+
+/// How far a point of a part is from where the joint holds it: the distance from the hinge axis
+/// (revolute) or how far along the slide it is (prismatic), with the part's largest value.
+struct Lever {
+    joint: Joint,
+    max: f32,
+}
+
+impl Lever {
+    fn of(object: &SynthObject, part: PartId) -> Self {
+        let joint = *object.object.joint();
+        let mut lever = Lever { joint, max: 0.0 };
+        lever.max = (0..object.sites.points.len())
+            .filter(|&i| object.sites.part_ids[i] == part)
+            .map(|i| lever.at(object.sites.points[i]))
+            .fold(f32::NEG_INFINITY, f32::max);
+        lever
+    }
+
+    fn at(&self, p: Vec3) -> f32 {
+        match self.joint {
+            Joint::Revolute { axis, pivot, .. } => {
+                let r = p - pivot;
+                (r - axis * r.dot(axis)).length()
+            }
+            Joint::Prismatic { axis, .. } => p.dot(axis),
+            Joint::Rigid => 0.0,
+        }
+    }
+
+    /// Whether `p` is far enough out to move the part by: the outer quarter of the lever of a hinge,
+    /// the front 4 cm of a slide.
+    fn good(&self, p: Vec3) -> bool {
+        match self.joint {
+            Joint::Revolute { .. } => self.at(p) >= 0.75 * self.max,
+            Joint::Prismatic { .. } => self.at(p) >= self.max - 0.04,
+            Joint::Rigid => true,
+        }
+    }
+}
+
+/// A site on `part` a hand can reach from above or the side (not from below the table), on the
+/// part's lever for the moving part; `None` after a few misses.
+fn pick_site(object: &SynthObject, part: PartId, lever: &Lever, draw: &dyn Fn(u64) -> f32) -> Option<usize> {
+    let sites = &object.sites;
+    (0..3).find_map(|k| {
+        let i = ((draw(k) * sites.points.len() as f32) as usize).min(sites.points.len() - 1);
+        let ok = sites.part_ids[i] == part
+            && sites.normals[i].y > -0.2
+            && (part == PartId::Base || lever.good(sites.points[i]));
+        ok.then_some(i)
+    })
+}
+
+/// The wrist position where the open hand, coming in along `-normal` towards `point`, first
+/// touches: the last clear position before the coarse vertices go deeper than a touch. `None`
+/// when the hand starts inside or meets nothing.
+fn approach(kin: &HandKinematics<'_>, posed: &Posed<'_>, rotation: Mat3, point: Vec3, normal: Vec3) -> Option<Vec3> {
+    let pose = kin.pose(rotation, &[[0.0; 3]; 5]);
+    let mut vertices = Vec::new();
+    let mut inside = |offset: f32| {
+        let wrist = kin.wrist_for_palm_at(rotation, point + normal * offset);
+        kin.vertices(&pose, wrist, &kin.coarse, &mut vertices);
+        posed.max_depth(&vertices) > TOUCH_DEPTH_M
+    };
+    if inside(APPROACH_FROM_M) {
+        return None;
+    }
+    let mut clear = APPROACH_FROM_M;
+    let mut offset = APPROACH_FROM_M - APPROACH_STEP_M;
+    while offset >= APPROACH_TO_M {
+        if inside(offset) {
+            let mut blocked = offset;
+            for _ in 0..BISECT_STEPS {
+                let mid = 0.5 * (clear + blocked);
+                if inside(mid) {
+                    blocked = mid;
+                } else {
+                    clear = mid;
+                }
+            }
+            return Some(kin.wrist_for_palm_at(rotation, point + normal * clear));
+        }
+        clear = offset;
+        offset -= APPROACH_STEP_M;
+    }
+    None
+}
+
+/// Closes digit `d` of the hand at (`rotation`, `wrist`) from `flex[d]` until its segments meet
+/// the obstacles or its joints reach their limits; returns which segments touch.
+fn close_digit(
+    kin: &HandKinematics<'_>,
+    posed: &Posed<'_>,
+    rotation: Mat3,
+    wrist: Vec3,
+    flex: &mut Flex,
+    d: usize,
+) -> [bool; 3] {
+    let digit = &kin.digits[d];
+    let mut frozen = [false; 3];
+    let mut touching = [false; 3];
+    let mut vertices = Vec::new();
+    // The depth of each segment of digit `d` at flexion `angles`.
+    // The depth of each segment of digit `d` at flexion `angles`; segments before the first
+    // joint that moves stay where they were (clear) and are not measured.
+    let mut depths = |flex: &Flex, angles: [f32; 3], first_moving: usize| -> [f32; 3] {
+        let mut trial = *flex;
+        trial[d] = angles;
+        let pose = kin.pose(rotation, &trial);
+        std::array::from_fn(|k| {
+            if k < first_moving {
+                return 0.0;
+            }
+            kin.vertices(&pose, wrist, &kin.segments[d][k], &mut vertices);
+            posed.max_depth(&vertices)
+        })
+    };
+    loop {
+        let current = flex[d];
+        let active: Vec<usize> = (0..3).filter(|&k| !frozen[k] && current[k] < digit.max[k]).collect();
+        if active.is_empty() {
+            break;
+        }
+        let at = |s: f32| -> [f32; 3] {
+            std::array::from_fn(|k| {
+                if active.contains(&k) {
+                    (current[k] + s * digit.max[k] / CLOSE_STEPS).min(digit.max[k])
+                } else {
+                    current[k]
+                }
+            })
+        };
+        let first_moving = active[0];
+        let step = depths(flex, at(1.0), first_moving);
+        if step.iter().all(|&x| x <= TOUCH_DEPTH_M) {
+            flex[d] = at(1.0);
+            continue;
+        }
+        let (mut lo, mut hi, mut hit) = (0.0f32, 1.0f32, step);
+        for _ in 0..BISECT_STEPS {
+            let mid = 0.5 * (lo + hi);
+            let depth = depths(flex, at(mid), first_moving);
+            if depth.iter().all(|&x| x <= TOUCH_DEPTH_M) {
+                lo = mid;
+            } else {
+                hi = mid;
+                hit = depth;
+            }
+        }
+        flex[d] = at(lo);
+        let first = (0..3).find(|&k| hit[k] > TOUCH_DEPTH_M).expect("a segment went in");
+        for (k, t) in touching.iter_mut().enumerate() {
+            *t |= hit[k] > TOUCH_DEPTH_M;
+        }
+        for f in frozen.iter_mut().take(first + 1) {
+            *f = true;
+        }
+    }
+    touching
+}
+
+/// Whether the grasp stays clear of everything but the part it holds over the joint range: a
+/// hand on the moving part moves with it past the base and over the table; a hand on the base
+/// must leave room for the moving part's sweep.
+fn clear_over_range(
+    object: &SynthObject,
+    kin: &HandKinematics<'_>,
+    part: PartId,
+    part_to_world: &Affine3A,
+    pose: &crate::hand::HandPose,
+    wrist: Vec3,
+) -> bool {
+    if !object.articulated() {
+        return true;
+    }
+    let range = object.object.joint_range();
+    let mut vertices = Vec::new();
+    kin.vertices(pose, wrist, &kin.coarse, &mut vertices);
+    let local: Vec<Vec3> = vertices.iter().map(|&v| part_to_world.inverse().transform_point3(v)).collect();
+    (0..RANGE_SAMPLES).all(|i| {
+        let gamma = range.min + range.span() * i as f32 / (RANGE_SAMPLES - 1) as f32;
+        let state: ObjectState = object.object.canonical_state(gamma);
+        let to_world = object.object.part_transform(part, &state);
+        let posed = object.posed(&state, true).without(part);
+        local.iter().all(|&v| posed.depth(to_world.transform_point3(v)) <= MAX_GRASP_DEPTH_M)
+    })
+}

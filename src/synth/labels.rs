@@ -1,0 +1,101 @@
+//! Labels of a scripted sequence: the 21 joints per frame and hand, and the static contact map
+//! (DESIGN.md §5: a label point is in contact when it lies within 1 cm of a hand vertex in any
+//! frame, measured in the frame of the part it belongs to).
+
+use std::collections::HashMap;
+
+use glam::Vec3;
+
+use super::kinematics::HandKinematics;
+use super::scene::SynthObject;
+use super::script::Scripted;
+use crate::error::Result;
+use crate::hand::NUM_OUTPUT_JOINTS;
+
+/// The contact label's radius (metres).
+pub const CONTACT_RADIUS_M: f32 = 0.01;
+
+/// Joints and contact labels of one sequence.
+pub(crate) struct Labels {
+    /// Per hand (left, right), per frame, the 21 joints; empty for an absent hand.
+    pub joints: [Vec<[Vec3; NUM_OUTPUT_JOINTS]>; 2],
+    /// Per label point, whether some hand touched it.
+    pub contact: Vec<bool>,
+}
+
+/// The label points of each part in a grid of [`CONTACT_RADIUS_M`] cells, in the part's frame.
+pub(crate) struct PointGrid {
+    /// Per part (scene order): cell → indices into the object's label points.
+    cells: Vec<HashMap<[i32; 3], Vec<u32>>>,
+}
+
+impl PointGrid {
+    pub fn new(object: &SynthObject) -> Self {
+        let cells = object
+            .parts
+            .iter()
+            .map(|part| {
+                let mut cells: HashMap<[i32; 3], Vec<u32>> = HashMap::new();
+                for (i, (&p, &id)) in object.points.points.iter().zip(&object.points.part_ids).enumerate() {
+                    if id == part.id {
+                        cells.entry(cell(p)).or_default().push(i as u32);
+                    }
+                }
+                cells
+            })
+            .collect();
+        Self { cells }
+    }
+}
+
+fn cell(p: Vec3) -> [i32; 3] {
+    (p / CONTACT_RADIUS_M).floor().as_ivec3().to_array()
+}
+
+/// Runs the hand forward over every frame of `s` and marks the contact map.
+pub(crate) fn label(
+    object: &SynthObject,
+    grid: &PointGrid,
+    kins: &[HandKinematics<'_>; 2],
+    s: &Scripted,
+) -> Result<Labels> {
+    let mut joints: [Vec<[Vec3; NUM_OUTPUT_JOINTS]>; 2] = [Vec::new(), Vec::new()];
+    let mut contact = vec![false; object.points.points.len()];
+    let (lo, hi) = object.object.bounds(0.0);
+    let radius = 0.5 * (hi - lo).length() + 0.25;
+    let r2 = CONTACT_RADIUS_M * CONTACT_RADIUS_M;
+    for (k, hand) in s.hands.iter().enumerate() {
+        let Some((_, frames)) = hand else { continue };
+        let kin = &kins[k];
+        for (f, state) in frames.iter().zip(&s.states) {
+            let posed = kin.rig.pose(&kin.shaped, &f.pose, f.wrist)?;
+            joints[k].push(posed.joints_m);
+            if f.wrist.distance(state.translation) > radius {
+                continue;
+            }
+            for (part, cells) in object.parts.iter().zip(&grid.cells) {
+                let to_part = object.object.part_transform(part.id, state).inverse();
+                for &v in &posed.vertices_m {
+                    let q = to_part.transform_point3(v);
+                    if q.cmplt(part.lo - CONTACT_RADIUS_M).any() || q.cmpgt(part.hi + CONTACT_RADIUS_M).any() {
+                        continue;
+                    }
+                    let [x, y, z] = cell(q);
+                    for dx in -1..=1 {
+                        for dy in -1..=1 {
+                            for dz in -1..=1 {
+                                let Some(ids) = cells.get(&[x + dx, y + dy, z + dz]) else { continue };
+                                for &i in ids {
+                                    if object.points.points[i as usize].distance_squared(q) <= r2 {
+                                        contact[i as usize] = true;
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    Ok(Labels { joints, contact })
+}

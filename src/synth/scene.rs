@@ -1,0 +1,142 @@
+//! An object prepared for the generator: its parts as proximity scenes in their own frames (built
+//! once, queried through the part transforms of any state), the table, and the surface samples
+//! the grasp search and the labels use.
+
+use glam::{Affine3A, Vec3};
+
+use crate::error::{Error, Result};
+use crate::geometry::proximity::ProximityScene;
+use crate::object::{ArticulatedObject, ObjectState, PartId, SurfaceSamples};
+use crate::pipeline::SURFACE_POINTS_SEED;
+
+/// Surface samples the grasp search draws its targets from.
+const SITE_SAMPLES: usize = 2048;
+/// Their seed (any fixed value; not the label points' seed, so sites and labels differ).
+const SITE_SEED: u64 = 0x5349_5445; // "SITE"
+
+/// One part: its proximity scene in the part's own frame (the object frame at articulation 0).
+pub(crate) struct ScenePart {
+    pub id: PartId,
+    pub scene: ProximityScene,
+    /// Bounds in the part's frame.
+    pub lo: Vec3,
+    pub hi: Vec3,
+}
+
+/// An object with everything the generator asks of it.
+pub(crate) struct SynthObject {
+    pub object: ArticulatedObject,
+    /// Where it came from: a built-in name, or the path of a user spec.
+    pub source: String,
+    pub parts: Vec<ScenePart>,
+    /// Candidate grasp sites (object frame at articulation 0, with normals and part ids).
+    pub sites: SurfaceSamples,
+    /// The label points: M surface points at rest, as the pipeline samples them.
+    pub points: SurfaceSamples,
+}
+
+impl SynthObject {
+    pub fn new(object: ArticulatedObject, source: String, label_points: usize) -> Result<Self> {
+        let mut parts = Vec::new();
+        for (id, part) in object.parts() {
+            let scene = ProximityScene::new(std::slice::from_ref(part.mesh()))?;
+            scene.check_solid().map_err(|e| {
+                Error::invalid("synth", format!("object '{}', {} part: {e}", object.name(), id.name()))
+            })?;
+            let (lo, hi) = part.mesh().bounds();
+            parts.push(ScenePart { id, scene, lo, hi });
+        }
+        let sites = object.sample_surface(SITE_SAMPLES, SITE_SEED);
+        let points = object.sample_surface(label_points, SURFACE_POINTS_SEED);
+        Ok(Self { object, source, parts, sites, points })
+    }
+
+    pub fn name(&self) -> &str {
+        self.object.name()
+    }
+
+    pub fn articulated(&self) -> bool {
+        self.object.part(PartId::Moving).is_some()
+    }
+
+    /// The obstacles of the object at `state`, with or without the table top (`y = 0`).
+    pub fn posed(&self, state: &ObjectState, table: bool) -> Posed<'_> {
+        let to_part = self.parts.iter().map(|p| self.object.part_transform(p.id, state).inverse()).collect();
+        Posed { object: self, to_part, table, only: None }
+    }
+}
+
+/// An object's parts at one state, for depth and distance queries of world points.
+pub(crate) struct Posed<'o> {
+    object: &'o SynthObject,
+    /// World → part frame, per part.
+    to_part: Vec<Affine3A>,
+    table: bool,
+    /// Restrict the queries to one part.
+    only: Option<PartId>,
+}
+
+impl Posed<'_> {
+    /// The same state with only part `id` (the others ignored, the table kept).
+    pub fn only(mut self, id: PartId) -> Self {
+        self.only = Some(id);
+        self
+    }
+
+    /// The same state without part `id`.
+    pub fn without(self, id: PartId) -> Self {
+        let other = self.object.parts.iter().map(|p| p.id).find(|&p| p != id);
+        match other {
+            Some(other) => self.only(other),
+            None => {
+                let mut s = self;
+                s.to_part.clear();
+                s
+            }
+        }
+    }
+
+    fn parts(&self) -> impl Iterator<Item = (&ScenePart, &Affine3A)> {
+        self.object.parts.iter().zip(&self.to_part).filter(move |(p, _)| self.only.is_none_or(|o| o == p.id))
+    }
+
+    /// How deep the world point `p` lies inside the object or below the table, metres (0 outside).
+    pub fn depth(&self, p: Vec3) -> f32 {
+        let table = if self.table { (-p.y).max(0.0) } else { 0.0 };
+        self.parts().fold(table, |deepest, (part, to_part)| {
+            let q = to_part.transform_point3(p);
+            if q.cmplt(part.lo).any() || q.cmpgt(part.hi).any() {
+                deepest
+            } else {
+                deepest.max(part.scene.depth_unchecked(q))
+            }
+        })
+    }
+
+    /// The deepest of `points`.
+    pub fn max_depth(&self, points: &[Vec3]) -> f32 {
+        points.iter().fold(0.0, |d, &p| d.max(self.depth(p)))
+    }
+
+    /// Whether some point of `points` is within `within` (metres) of the object's surface (or
+    /// inside it).
+    pub fn touches(&self, points: &[Vec3], within: f32) -> bool {
+        points.iter().any(|&p| self.distance_within(p, within).is_some())
+    }
+
+    /// The distance from `p` to the object's surface when it is within `max` (0 inside).
+    pub fn distance_within(&self, p: Vec3, max: f32) -> Option<f32> {
+        self.parts()
+            .filter_map(|(part, to_part)| {
+                let q = to_part.transform_point3(p);
+                if q.cmplt(part.lo - max).any() || q.cmpgt(part.hi + max).any() {
+                    return None;
+                }
+                if part.scene.depth_unchecked(q) > 0.0 {
+                    return Some(0.0);
+                }
+                part.scene.distance_within(q, max)
+            })
+            .reduce(f32::min)
+    }
+}

@@ -1,0 +1,730 @@
+//! Scripted sequences: who does what (mode, roles, verb), when (reach, hold, release), where
+//! (grasps from the banks, the person's stance, placements), and the checks every frame must pass.
+//!
+//! A hand's life in a sequence: at rest before the person → reach (a cubic Bézier from the rest
+//! pose to the grasp, arriving along the grasp's surface normal, on the minimum-jerk profile; the
+//! hand opens on the way and closes onto the surface at the end) → hold (rigidly attached to the
+//! part it grasps, so it moves exactly with it) → release (fingers open, the hand backs off
+//! along the normal and returns to a rest pose) → rest.
+
+use std::collections::HashMap;
+
+use glam::{Mat3, Vec3};
+use rayon::prelude::*;
+
+use super::grasp::{forearm_alignment, search, shoulder, Grasp, Role, MAX_GRASP_DEPTH_M};
+use super::kinematics::{Flex, HandKinematics};
+use super::language::{ArticulationHands, HandlingHands};
+use super::scene::SynthObject;
+use super::timing::{bezier, min_jerk, progress, window, Pose, Track};
+use crate::hand::{HandPose, Side};
+use crate::object::{ObjectState, PartId};
+use crate::rng;
+
+/// The four modes of the paper.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Mode {
+    SingleArticulated,
+    SingleRigid,
+    BimanualArticulated,
+    BimanualRigid,
+}
+
+impl Mode {
+    pub const ALL: [Mode; 4] =
+        [Mode::SingleArticulated, Mode::SingleRigid, Mode::BimanualArticulated, Mode::BimanualRigid];
+
+    /// The name in the CLI, the index and the report.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::SingleArticulated => "single_articulated",
+            Mode::SingleRigid => "single_rigid",
+            Mode::BimanualArticulated => "bimanual_articulated",
+            Mode::BimanualRigid => "bimanual_rigid",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Mode> {
+        Mode::ALL.into_iter().find(|m| m.name() == name)
+    }
+
+    /// The code stored in the shards (`mode` tensor).
+    pub fn code(self) -> u8 {
+        self as u8
+    }
+
+    pub fn bimanual(self) -> bool {
+        matches!(self, Mode::BimanualArticulated | Mode::BimanualRigid)
+    }
+
+    pub fn articulated(self) -> bool {
+        matches!(self, Mode::SingleArticulated | Mode::BimanualArticulated)
+    }
+}
+
+/// What a hand is doing at a frame (the `hand_phase` codes of the shards).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Phase {
+    /// Absent, or resting before or after its part.
+    Away = 0,
+    Reach = 1,
+    /// Holding its part: the manipulation frames, in contact.
+    Hold = 2,
+    Release = 3,
+}
+
+/// How a rigid object moves for a handling verb.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Handling {
+    /// Up, a little way over, and down at a new place and yaw.
+    Lift,
+    /// Up, tipped over about a horizontal axis and back, down.
+    Tilt,
+    /// Up, turned about the vertical and tipped to look at it, down at the new yaw.
+    Turn,
+    /// Up, shaken up and down, down.
+    Shake,
+    /// One hand lifts it and hands it to the other, which puts it down.
+    Pass,
+}
+
+impl Handling {
+    /// The motion scripted for a handling verb; `None` for verbs the generator cannot show
+    /// (rolling or pushing along the table, opening a screw cap).
+    pub fn of(verb: &str) -> Option<Handling> {
+        Some(match verb {
+            "lift" | "toast with" | "carry" | "pick up" | "move" => Handling::Lift,
+            "pour from" | "drink from" => Handling::Tilt,
+            "inspect" | "turn" | "rotate" => Handling::Turn,
+            "shake" | "hammer with" => Handling::Shake,
+            "pass" => Handling::Pass,
+            _ => return None,
+        })
+    }
+}
+
+/// What a sequence shows, with owned words.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) enum Plan {
+    Articulate { increase: bool, hands: ArticulationHands },
+    Handle { verb: String, hands: HandlingHands },
+}
+
+impl Plan {
+    pub fn action(&self) -> super::language::Action<'_> {
+        match self {
+            Plan::Articulate { increase, hands } => {
+                super::language::Action::Articulate { increase: *increase, hands: *hands }
+            }
+            Plan::Handle { verb, hands } => super::language::Action::Handle { verb, hands: *hands },
+        }
+    }
+
+    /// The verb as the index records it ("open", "close", "pour from").
+    pub fn verb(&self, object: &SynthObject) -> String {
+        match self {
+            Plan::Articulate { increase, .. } => {
+                let words = object.object.info().wording.articulation.as_ref();
+                words.map(|w| if *increase { w.increase.clone() } else { w.decrease.clone() }).unwrap_or_default()
+            }
+            Plan::Handle { verb, .. } => verb.clone(),
+        }
+    }
+}
+
+/// One hand at one frame.
+#[derive(Clone, Debug)]
+pub(crate) struct HandFrame {
+    pub wrist: Vec3,
+    pub pose: HandPose,
+    pub phase: Phase,
+}
+
+/// A scripted sequence, canonical frame (the object starts at its canonical state).
+#[derive(Clone, Debug)]
+pub(crate) struct Scripted {
+    pub object: usize,
+    pub mode: Mode,
+    pub plan: Plan,
+    pub states: Vec<ObjectState>,
+    /// Per hand, left then right: its role and frames, `None` when it takes no part.
+    pub hands: [Option<(Role, Vec<HandFrame>)>; 2],
+    /// How many attempts the script took (failed ones broke a check).
+    pub attempts: u32,
+}
+
+/// The deepest a hand may go into the object or the table in any frame of a kept sequence
+/// (metres): reaching and releasing paths must stay as clear as the grasps.
+pub const MAX_SEQUENCE_DEPTH_M: f32 = 0.003;
+/// The closest two hands may come (metres).
+const MIN_HAND_GAP_M: f32 = 0.004;
+/// Attempts per sequence before it is given up as impossible.
+pub const MAX_ATTEMPTS: u32 = 40;
+/// Grasps per bank, and candidates searched to fill it.
+const BANK_SIZE: usize = 24;
+const BANK_TRIES: usize = 600;
+/// Relaxed flexion of a resting hand (fraction of the limits), fingers and thumb.
+const RELAXED: (f32, f32) = (0.18, 0.1);
+
+/// Index of a side in the per-hand arrays: left 0, right 1.
+pub(crate) fn slot(side: Side) -> usize {
+    usize::from(side == Side::Right)
+}
+
+const SIDES: [Side; 2] = [Side::Left, Side::Right];
+
+/// Grasp banks per (object, side, role), built once.
+pub(crate) struct Banks {
+    map: HashMap<(usize, Side, Role), Vec<Grasp>>,
+}
+
+impl Banks {
+    /// Every bank the objects need for `modes`, searched in parallel; deterministic given `seed`.
+    pub fn build(objects: &[SynthObject], kins: &[HandKinematics<'_>; 2], modes: &[Mode], seed: u64) -> Self {
+        let mut keys = Vec::new();
+        for (o, object) in objects.iter().enumerate() {
+            for side in SIDES {
+                if object.articulated() && modes.iter().any(|m| m.articulated()) {
+                    keys.push((o, side, Role::Actuate));
+                    if modes.contains(&Mode::BimanualArticulated) {
+                        keys.push((o, side, Role::Steady));
+                    }
+                }
+                if modes.iter().any(|m| !m.articulated()) {
+                    keys.push((o, side, Role::Hold));
+                }
+            }
+        }
+        let map = keys
+            .into_par_iter()
+            .map(|(o, side, role)| {
+                let bank_seed = seed ^ rng_key(&[o as u64, slot(side) as u64, role as u64]);
+                let (grasps, _) = search(&objects[o], &kins[slot(side)], role, bank_seed, BANK_SIZE, BANK_TRIES);
+                ((o, side, role), grasps)
+            })
+            .collect();
+        Self { map }
+    }
+
+    pub fn get(&self, object: usize, side: Side, role: Role) -> &[Grasp] {
+        self.map.get(&(object, side, role)).map_or(&[], Vec::as_slice)
+    }
+
+    /// Whether `mode` can be scripted on `object` with these banks and `verbs`.
+    pub fn supports(&self, object: usize, mode: Mode, verbs: &[Handling]) -> bool {
+        let has = |side, role| !self.get(object, side, role).is_empty();
+        match mode {
+            Mode::SingleArticulated => SIDES.iter().any(|&s| has(s, Role::Actuate)),
+            Mode::BimanualArticulated => {
+                SIDES.iter().any(|&s| has(s, Role::Actuate) && has(s.mirrored(), Role::Steady))
+                    || SIDES.iter().all(|&s| has(s, Role::Actuate))
+            }
+            Mode::SingleRigid => {
+                SIDES.iter().any(|&s| has(s, Role::Hold)) && verbs.iter().any(|&h| h != Handling::Pass)
+            }
+            Mode::BimanualRigid => SIDES.iter().all(|&s| has(s, Role::Hold)) && !verbs.is_empty(),
+        }
+    }
+
+    /// How many grasps each bank holds, for the summary.
+    pub fn sizes(&self) -> Vec<((usize, Side, Role), usize)> {
+        let mut sizes: Vec<_> = self.map.iter().map(|(k, v)| (*k, v.len())).collect();
+        sizes.sort_by_key(|((o, s, r), _)| (*o, slot(*s), *r as u8));
+        sizes
+    }
+}
+
+/// A 64-bit key from a few numbers (for seeds and streams).
+pub(crate) fn rng_key(parts: &[u64]) -> u64 {
+    parts.iter().fold(0x9E37_79B9_7F4A_7C15u64, |h, &p| {
+        let mixed = (h ^ p).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        mixed ^ (mixed >> 31)
+    })
+}
+
+/// Uniform numbers for one sequence: Philox under the dataset seed, one stream per sequence.
+pub(crate) struct Draw {
+    seed: u64,
+    stream: u64,
+    counter: u64,
+}
+
+impl Draw {
+    pub fn new(seed: u64, stream: u64) -> Self {
+        Self { seed, stream, counter: 0 }
+    }
+
+    pub fn uniform(&mut self) -> f32 {
+        self.counter += 1;
+        rng::uniform(self.seed, self.stream, self.counter)
+    }
+
+    pub fn range(&mut self, lo: f32, hi: f32) -> f32 {
+        lo + (hi - lo) * self.uniform()
+    }
+
+    pub fn index(&mut self, n: usize) -> usize {
+        ((self.uniform() * n as f32) as usize).min(n.saturating_sub(1))
+    }
+
+    pub fn chance(&mut self, p: f32) -> bool {
+        self.uniform() < p
+    }
+
+    pub fn sign(&mut self) -> f32 {
+        if self.chance(0.5) {
+            1.0
+        } else {
+            -1.0
+        }
+    }
+
+    pub fn side(&mut self, right: f32) -> Side {
+        if self.chance(right) {
+            Side::Right
+        } else {
+            Side::Left
+        }
+    }
+}
+
+/// Scripts sequences on prepared objects with their banks.
+pub(crate) struct Scripter<'a> {
+    pub objects: &'a [SynthObject],
+    pub kins: &'a [HandKinematics<'a>; 2],
+    pub banks: &'a Banks,
+    pub frames: usize,
+    pub fps: f32,
+}
+
+/// When a hand does what, in frames.
+#[derive(Clone, Copy, Debug)]
+struct Times {
+    reach: usize,
+    contact: usize,
+    release: usize,
+    done: usize,
+}
+
+/// One hand's part in a sequence.
+struct HandPlan<'g> {
+    side: Side,
+    grasp: &'g Grasp,
+    times: Times,
+    rest_start: Pose,
+    rest_end: Pose,
+}
+
+impl Scripter<'_> {
+    /// Seconds to frames.
+    fn frames_of(&self, seconds: f32) -> usize {
+        (seconds * self.fps).round().max(1.0) as usize
+    }
+
+    /// Scripts `mode` on object `object` with the handling verbs `verbs` (rigid modes), trying up
+    /// to [`MAX_ATTEMPTS`] draws; `None` if none passes the checks.
+    pub fn script(&self, object: usize, mode: Mode, verbs: &[String], draw: &mut Draw) -> Option<Scripted> {
+        (1..=MAX_ATTEMPTS).find_map(|attempt| {
+            let mut s = self.attempt(object, mode, verbs, draw)?;
+            s.attempts = attempt;
+            Some(s)
+        })
+    }
+
+    fn attempt(&self, o: usize, mode: Mode, verbs: &[String], draw: &mut Draw) -> Option<Scripted> {
+        let yaw = draw.range(-0.5, 0.5);
+        let budget = self.frames as f32 / self.fps * 0.97;
+        match mode {
+            Mode::SingleArticulated | Mode::BimanualArticulated => self.articulated(o, mode, yaw, budget, draw),
+            Mode::SingleRigid | Mode::BimanualRigid => {
+                let usable: Vec<&String> = verbs
+                    .iter()
+                    .filter(|v| match Handling::of(v) {
+                        Some(Handling::Pass) => mode == Mode::BimanualRigid,
+                        Some(_) => true,
+                        None => false,
+                    })
+                    .collect();
+                if usable.is_empty() {
+                    return None;
+                }
+                let verb = usable[draw.index(usable.len())].clone();
+                self.rigid(o, mode, &verb, yaw, budget, draw)
+            }
+        }
+    }
+
+    /// Durations (seconds) scaled to fit `budget`.
+    fn fit(durations: &mut [f32], budget: f32) {
+        let total: f32 = durations.iter().sum();
+        if total > budget {
+            durations.iter_mut().for_each(|d| *d *= budget / total);
+        }
+    }
+
+    fn articulated(&self, o: usize, mode: Mode, yaw: f32, budget: f32, draw: &mut Draw) -> Option<Scripted> {
+        let object = &self.objects[o];
+        let range = object.object.joint_range();
+        let increase = draw.chance(0.6);
+        let both_on_part = mode == Mode::BimanualArticulated
+            && SIDES.iter().all(|&s| !self.banks.get(o, s, Role::Actuate).is_empty())
+            && draw.chance(0.3);
+        let actor = draw.side(0.62);
+        let hands = match mode {
+            Mode::SingleArticulated => ArticulationHands::One(actor),
+            _ if both_on_part => ArticulationHands::BothOnPart,
+            _ => ArticulationHands::ActorAndSteady { actor },
+        };
+        // Articulation: from near one end to somewhere past the middle of the rest of the range.
+        let (closed, open) = (range.min + range.span() * draw.range(0.0, 0.08), range.min + range.span() * draw.range(0.5, 1.0));
+        let (g0, g1) = if increase { (closed, open) } else { (open, closed) };
+
+        let mut d = [draw.range(0.0, 0.3), draw.range(0.75, 1.1), draw.range(1.0, 1.6), draw.range(0.55, 0.8)];
+        Self::fit(&mut d, budget - 0.2);
+        let lead = self.frames_of(d[0]).min(self.frames / 8);
+        let contact = lead + self.frames_of(d[1]);
+        let settle = self.frames_of(0.1);
+        let m0 = contact + settle;
+        let m1 = m0 + self.frames_of(d[2]);
+        let release = m1 + settle;
+        let done = (release + self.frames_of(d[3])).min(self.frames);
+        if release + 2 >= self.frames {
+            return None;
+        }
+        let actor_times = Times { reach: lead, contact, release, done };
+        let gamma = |i: usize| g0 + (g1 - g0) * min_jerk(progress(i, m0, m1));
+        let states: Vec<ObjectState> = (0..self.frames).map(|i| object.object.canonical_state(gamma(i))).collect();
+
+        let mut plans = Vec::new();
+        match hands {
+            ArticulationHands::One(side) | ArticulationHands::ActorAndSteady { actor: side } => {
+                plans.push((side, Role::Actuate, actor_times));
+                if let ArticulationHands::ActorAndSteady { .. } = hands {
+                    // The steadying hand arrives first and leaves last.
+                    let early = self.frames_of(draw.range(0.05, 0.3));
+                    let late = self.frames_of(draw.range(0.05, 0.25));
+                    let reach = lead.saturating_sub(early);
+                    let release = (actor_times.release + late).min(self.frames - 2);
+                    let times = Times {
+                        reach,
+                        contact: (contact.saturating_sub(early)).max(reach + self.frames_of(0.6)).min(m0),
+                        release,
+                        done: (release + self.frames_of(d[3])).min(self.frames),
+                    };
+                    plans.push((side.mirrored(), Role::Steady, times));
+                }
+            }
+            ArticulationHands::BothOnPart => {
+                for side in SIDES {
+                    let shift = self.frames_of(draw.range(0.0, 0.15));
+                    let times = Times { reach: lead.saturating_sub(shift), ..actor_times };
+                    plans.push((side, Role::Actuate, times));
+                }
+            }
+        }
+        let plan = Plan::Articulate { increase, hands };
+        self.finish(o, mode, plan, states, &plans, yaw, draw)
+    }
+
+    fn rigid(&self, o: usize, mode: Mode, verb: &str, yaw: f32, budget: f32, draw: &mut Draw) -> Option<Scripted> {
+        let object = &self.objects[o];
+        let handling = Handling::of(verb)?;
+        let start_state = object.object.canonical_state(0.0);
+        let start = Pose::new(start_state.rotation(), start_state.translation);
+        let facing = Mat3::from_rotation_y(yaw);
+        let lateral = facing * Vec3::X;
+        let towards_person = facing * Vec3::Z;
+        let place = |draw: &mut Draw, side_bias: f32| {
+            let offset = lateral * (side_bias + draw.range(-0.08, 0.08)) + towards_person * draw.range(-0.06, 0.08);
+            let yaw = draw.range(-0.8, 0.8);
+            Pose::new(Mat3::from_rotation_y(yaw), start.translation + Vec3::new(offset.x, 0.0, offset.z))
+        };
+        let raised = |draw: &mut Draw, lo: f32, hi: f32| Pose {
+            translation: start.translation + Vec3::Y * draw.range(lo, hi) + towards_person * draw.range(0.0, 0.08),
+            rotation: start.rotation,
+        };
+
+        if handling == Handling::Pass {
+            if mode != Mode::BimanualRigid {
+                return None;
+            }
+            let from = draw.side(0.5);
+            let to_sign = if from == Side::Right { -1.0 } else { 1.0 };
+            let mut d = [draw.range(0.0, 0.2), draw.range(0.7, 0.9), draw.range(0.6, 0.8), draw.range(0.2, 0.3), draw.range(0.6, 0.8), draw.range(0.4, 0.6)];
+            Self::fit(&mut d, budget - 0.2);
+            let lead = self.frames_of(d[0]);
+            let contact = lead + self.frames_of(d[1]);
+            let lift = contact + self.frames_of(0.1);
+            let handover = lift + self.frames_of(d[2]);
+            let let_go = handover + self.frames_of(d[3]);
+            let placed = let_go + self.frames_of(d[4]);
+            let release_to = placed + self.frames_of(0.05);
+            let done_to = (release_to + self.frames_of(d[5])).min(self.frames);
+            if release_to + 2 >= self.frames {
+                return None;
+            }
+            let mut over = raised(draw, 0.14, 0.22);
+            over.translation += lateral * (to_sign * draw.range(0.03, 0.1));
+            over.rotation = (glam::Quat::from_rotation_y(draw.range(-0.5, 0.5)) * over.rotation).normalize();
+            let track = Track { keys: vec![(lift, start), (handover, over), (let_go, over), (placed, place(draw, to_sign * 0.12))] };
+            let states = rigid_states(&track, self.frames);
+            let plans = vec![
+                (from, Role::Hold, Times { reach: lead, contact, release: let_go, done: (let_go + self.frames_of(d[5])).min(self.frames) }),
+                (from.mirrored(), Role::Hold, Times { reach: handover.saturating_sub(self.frames_of(0.75)), contact: handover, release: release_to, done: done_to }),
+            ];
+            let plan = Plan::Handle { verb: verb.to_owned(), hands: HandlingHands::Pass { from } };
+            return self.finish(o, mode, plan, states, &plans, yaw, draw);
+        }
+
+        let mut d = [draw.range(0.0, 0.3), draw.range(0.75, 1.0), draw.range(1.2, 1.6), draw.range(0.5, 0.7)];
+        Self::fit(&mut d, budget - 0.2);
+        let lead = self.frames_of(d[0]);
+        let contact = lead + self.frames_of(d[1]);
+        let m0 = contact + self.frames_of(0.1);
+        let m1 = m0 + self.frames_of(d[2]);
+        let release = m1 + self.frames_of(0.05);
+        let done = (release + self.frames_of(d[3])).min(self.frames);
+        if release + 2 >= self.frames {
+            return None;
+        }
+        let at = |f: f32| m0 + ((m1 - m0) as f32 * f).round() as usize;
+        let up = raised(draw, 0.12, 0.22);
+        let end = place(draw, 0.0);
+        let keys = match handling {
+            Handling::Lift => vec![(m0, start), (at(0.45), up), (at(0.55), up), (m1, end)],
+            Handling::Tilt => {
+                let axis = if draw.chance(0.5) { towards_person } else { lateral };
+                let mut tipped = raised(draw, 0.18, 0.26);
+                tipped.rotation = (glam::Quat::from_axis_angle(axis, draw.sign() * draw.range(0.9, 1.5)) * tipped.rotation).normalize();
+                let mut upright = tipped;
+                upright.rotation = start.rotation;
+                vec![(m0, start), (at(0.3), upright), (at(0.5), tipped), (at(0.65), tipped), (at(0.82), upright), (m1, end)]
+            }
+            Handling::Turn => {
+                let mut turned = raised(draw, 0.16, 0.24);
+                let turn = glam::Quat::from_rotation_y(draw.sign() * draw.range(0.8, 1.6));
+                let tip = glam::Quat::from_axis_angle(lateral, draw.range(-0.5, 0.5));
+                turned.rotation = (tip * turn * turned.rotation).normalize();
+                let mut landing = end;
+                landing.rotation = (turn * start.rotation).normalize();
+                let mut up2 = turned;
+                up2.rotation = landing.rotation;
+                vec![(m0, start), (at(0.35), up), (at(0.6), turned), (at(0.75), up2), (m1, landing)]
+            }
+            Handling::Shake => {
+                let amp = draw.range(0.03, 0.05);
+                let mut keys = vec![(m0, start), (at(0.3), up)];
+                for (k, f) in [0.4f32, 0.5, 0.6, 0.7].into_iter().enumerate() {
+                    let mut p = up;
+                    p.translation.y += if k % 2 == 0 { amp } else { -amp };
+                    keys.push((at(f), p));
+                }
+                keys.push((at(0.8), up));
+                keys.push((m1, end));
+                keys
+            }
+            Handling::Pass => unreachable!("handled above"),
+        };
+        let mut keys = keys;
+        keys.dedup_by_key(|(f, _)| *f);
+        let states = rigid_states(&Track { keys }, self.frames);
+        let times = Times { reach: lead, contact, release, done };
+        let (plans, hands) = if mode == Mode::BimanualRigid {
+            let shift = self.frames_of(draw.range(0.0, 0.15));
+            let later = Times { reach: lead + shift, ..times };
+            let first = draw.side(0.5);
+            (vec![(first, Role::Hold, times), (first.mirrored(), Role::Hold, later)], HandlingHands::Both)
+        } else {
+            let side = draw.side(0.62);
+            (vec![(side, Role::Hold, times)], HandlingHands::One(side))
+        };
+        let plan = Plan::Handle { verb: verb.to_owned(), hands };
+        self.finish(o, mode, plan, states, &plans, yaw, draw)
+    }
+
+    /// Picks grasps for `plans`, builds the hands' frames and checks the whole sequence.
+    #[allow(clippy::too_many_arguments)]
+    fn finish(
+        &self,
+        o: usize,
+        mode: Mode,
+        plan: Plan,
+        states: Vec<ObjectState>,
+        plans: &[(Side, Role, Times)],
+        yaw: f32,
+        draw: &mut Draw,
+    ) -> Option<Scripted> {
+        let object = &self.objects[o];
+        let mut chosen: Vec<HandPlan<'_>> = Vec::new();
+        for &(side, role, times) in plans {
+            let kin = &self.kins[slot(side)];
+            let state = &states[times.contact.min(self.frames - 1)];
+            let bank = self.banks.get(o, side, role);
+            let fitting: Vec<&Grasp> = bank
+                .iter()
+                .filter(|g| {
+                    let (wrist, rotation) = g.placed(&object.object.part_transform(g.part, state));
+                    let fingers = rotation * kin.finger_dir;
+                    let centre = state.translation;
+                    forearm_alignment(fingers, wrist, centre + shoulder(side, yaw)) > 0.1
+                })
+                .collect();
+            if fitting.is_empty() {
+                return None;
+            }
+            let grasp = fitting[draw.index(fitting.len())];
+            let rest_start = self.rest_pose(o, side, yaw, draw);
+            let rest_end = self.rest_pose(o, side, yaw, draw);
+            chosen.push(HandPlan { side, grasp, times, rest_start, rest_end });
+        }
+        // Two hands on one object sit on their own sides of it.
+        if let [a, b] = chosen.as_slice() {
+            let lateral = Mat3::from_rotation_y(yaw) * Vec3::X;
+            let (l, r) = if a.side == Side::Left { (a, b) } else { (b, a) };
+            let at = |h: &HandPlan<'_>| {
+                object.object.part_transform(h.grasp.part, &states[h.times.contact]).transform_point3(h.grasp.point)
+            };
+            if (at(r) - at(l)).dot(lateral) < 0.02 {
+                return None;
+            }
+        }
+        let mut hands: [Option<(Role, Vec<HandFrame>)>; 2] = [None, None];
+        for (h, &(_, role, _)) in chosen.iter().zip(plans) {
+            hands[slot(h.side)] = Some((role, self.hand_frames(h, &states, o)));
+        }
+        let scripted = Scripted { object: o, mode, plan, states, hands, attempts: 0 };
+        self.check(&scripted).then_some(scripted)
+    }
+
+    /// A resting hand in front of the person on `side`: palm down above the table, fingers
+    /// towards the object, slightly rolled in.
+    fn rest_pose(&self, o: usize, side: Side, yaw: f32, draw: &mut Draw) -> Pose {
+        let object = &self.objects[o];
+        let (lo, hi) = object.object.bounds(0.0);
+        let reach = hi.z.max(0.5 * (hi.x - lo.x)).max(0.05);
+        let s = if side == Side::Right { 1.0 } else { -1.0 };
+        let centre = object.object.canonical_state(0.0).translation;
+        let spot = Mat3::from_rotation_y(yaw + s * draw.range(0.0, 0.3))
+            * Vec3::new(s * draw.range(0.13, 0.22), 0.0, reach + draw.range(0.12, 0.2));
+        let wrist = Vec3::new(centre.x + spot.x, draw.range(0.05, 0.08), centre.z + spot.z);
+        let towards = (Vec3::new(centre.x, wrist.y, centre.z) - wrist).normalize();
+        let fingers = (Mat3::from_rotation_y(-s * draw.range(0.0, 0.35)) * towards).normalize();
+        let kin = &self.kins[slot(side)];
+        let roll = Mat3::from_axis_angle(fingers, s * draw.range(0.1, 0.3));
+        Pose::new(roll * kin.orientation(fingers, -Vec3::Y), wrist)
+    }
+
+    /// One hand's frames for its plan over the object states.
+    fn hand_frames(&self, h: &HandPlan<'_>, states: &[ObjectState], o: usize) -> Vec<HandFrame> {
+        let object = &self.objects[o];
+        let kin = &self.kins[slot(h.side)];
+        let part_at = |i: usize| object.object.part_transform(h.grasp.part, &states[i.min(self.frames - 1)]);
+        let relaxed = kin.flex_fraction(RELAXED.0, RELAXED.1);
+        let open = [[0.0; 3]; 5];
+        let t = h.times;
+        let (gw_in, gr_in) = h.grasp.placed(&part_at(t.contact));
+        let n_in = part_at(t.contact).transform_vector3(h.grasp.normal).normalize();
+        let (gw_out, gr_out) = h.grasp.placed(&part_at(t.release));
+        let n_out = part_at(t.release).transform_vector3(h.grasp.normal).normalize();
+        let rest_wrist = |p: &Pose| p.translation;
+        (0..self.frames)
+            .map(|i| {
+                let (wrist, rotation, flex, phase) = if i < t.reach {
+                    (rest_wrist(&h.rest_start), h.rest_start.matrix(), relaxed, Phase::Away)
+                } else if i < t.contact {
+                    let s = progress(i, t.reach, t.contact);
+                    let p0 = h.rest_start.translation;
+                    let p2 = gw_in + n_in * 0.07;
+                    let p1 = p0 + Vec3::Y * 0.05 + (p2 - p0) * 0.25;
+                    let wrist = bezier(p0, p1, p2, gw_in, min_jerk(s));
+                    let rot = h.rest_start.towards(&Pose::new(gr_in, gw_in), window(s, 0.0, 0.75)).matrix();
+                    let flex = mix(&mix(&relaxed, &open, window(s, 0.0, 0.5)), &h.grasp.flex, window(s, 0.8, 1.0));
+                    (wrist, rot, flex, Phase::Reach)
+                } else if i < t.release {
+                    let (wrist, rot) = h.grasp.placed(&part_at(i));
+                    (wrist, rot, h.grasp.flex, Phase::Hold)
+                } else if i < t.done {
+                    let s = progress(i, t.release, t.done);
+                    let p3 = h.rest_end.translation;
+                    let p1 = gw_out + n_out * 0.07;
+                    let p2 = p3 + Vec3::Y * 0.05 + (p1 - p3) * 0.25;
+                    let wrist = bezier(gw_out, p1, p2, p3, min_jerk(s));
+                    let rot = Pose::new(gr_out, gw_out).towards(&h.rest_end, window(s, 0.25, 1.0)).matrix();
+                    let flex = mix(&mix(&h.grasp.flex, &open, window(s, 0.0, 0.2)), &relaxed, window(s, 0.5, 1.0));
+                    (wrist, rot, flex, Phase::Release)
+                } else {
+                    (rest_wrist(&h.rest_end), h.rest_end.matrix(), relaxed, Phase::Away)
+                };
+                HandFrame { wrist, pose: kin.pose(rotation, &flex), phase }
+            })
+            .collect()
+    }
+
+    /// Every frame: no hand deeper than [`MAX_SEQUENCE_DEPTH_M`] in the object or the table, the
+    /// hands apart, the object above the table.
+    fn check(&self, s: &Scripted) -> bool {
+        let object = &self.objects[s.object];
+        let mut vertices = [Vec::new(), Vec::new()];
+        let object_points: Vec<(PartId, Vec3)> = object
+            .object
+            .parts()
+            .flat_map(|(id, part)| part.mesh().positions.iter().step_by(3).map(move |&p| (id, p)))
+            .collect();
+        for (i, state) in s.states.iter().enumerate() {
+            let posed = object.posed(state, true);
+            for (k, hand) in s.hands.iter().enumerate() {
+                vertices[k].clear();
+                let Some((_, frames)) = hand else { continue };
+                let f = &frames[i];
+                self.kins[k].vertices(&f.pose, f.wrist, &self.kins[k].coarse, &mut vertices[k]);
+                let limit = if f.phase == Phase::Hold { MAX_GRASP_DEPTH_M } else { MAX_SEQUENCE_DEPTH_M };
+                if posed.max_depth(&vertices[k]) > limit {
+                    return false;
+                }
+            }
+            if !vertices[0].is_empty() && !vertices[1].is_empty() && hands_touch(&vertices[0], &vertices[1]) {
+                return false;
+            }
+            if !object.articulated() || s.mode == Mode::BimanualRigid || s.mode == Mode::SingleRigid {
+                let lowest = object_points
+                    .iter()
+                    .map(|&(id, p)| object.object.part_transform(id, state).transform_point3(p).y)
+                    .fold(f32::INFINITY, f32::min);
+                if lowest < -0.001 {
+                    return false;
+                }
+            }
+        }
+        true
+    }
+}
+
+/// The object states of a rigid track (articulation 0).
+fn rigid_states(track: &Track, frames: usize) -> Vec<ObjectState> {
+    (0..frames)
+        .map(|i| {
+            let p = track.at(i);
+            ObjectState::new(p.translation, p.matrix(), 0.0)
+        })
+        .collect()
+}
+
+/// `a` blended towards `b` by `s`.
+fn mix(a: &Flex, b: &Flex, s: f32) -> Flex {
+    std::array::from_fn(|d| std::array::from_fn(|k| a[d][k] + (b[d][k] - a[d][k]) * s))
+}
+
+/// Whether two hands' proxy vertices come closer than [`MIN_HAND_GAP_M`].
+fn hands_touch(a: &[Vec3], b: &[Vec3]) -> bool {
+    let bounds = |v: &[Vec3]| v.iter().fold((Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)), |(lo, hi), &p| (lo.min(p), hi.max(p)));
+    let (alo, ahi) = bounds(a);
+    let (blo, bhi) = bounds(b);
+    if (alo - MIN_HAND_GAP_M).cmpgt(bhi).any() || (blo - MIN_HAND_GAP_M).cmpgt(ahi).any() {
+        return false;
+    }
+    let gap2 = MIN_HAND_GAP_M * MIN_HAND_GAP_M;
+    a.iter()
+        .filter(|p| p.cmpge(blo - MIN_HAND_GAP_M).all() && p.cmple(bhi + MIN_HAND_GAP_M).all())
+        .any(|p| b.iter().any(|q| p.distance_squared(*q) < gap2))
+}
+
