@@ -18,6 +18,7 @@ pub mod pipeline;
 pub mod pointnet;
 pub mod render;
 pub mod rng;
+pub mod synth;
 pub mod tensor;
 pub mod text;
 pub mod weights;

@@ -1,0 +1,3 @@
+//! Synthetic data generator (docs/synth.md).
+
+pub mod language;
