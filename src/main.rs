@@ -29,6 +29,9 @@ enum Command {
     /// scene or a `duethoi.motion/1` JSON file. Uses weights/duethoi-small.safetensors (untrained
     /// seed weights until trained ones ship) unless --model says otherwise.
     Generate(Box<GenerateArgs>),
+    /// Generate a synthetic dataset of scripted hand–object sequences with instructions, or
+    /// (`--report DIR`) measure one and draw a contact sheet. See docs/synth.md.
+    Synth(Box<SynthArgs>),
     /// Inspect a weight file: its config (JSON) and its tensors' names, dtypes, shapes and
     /// parameter counts.
     Info {
@@ -112,6 +115,60 @@ enum Command {
         #[arg(short, long)]
         out: PathBuf,
     },
+}
+
+/// `duethoi synth`'s options.
+#[derive(clap::Args)]
+struct SynthArgs {
+    /// The dataset folder to create (new, or empty).
+    #[arg(long, value_name = "DIR", required_unless_present = "report", conflicts_with = "report")]
+    out: Option<PathBuf>,
+    /// Measure the dataset in DIR instead: penetration, contact and articulation statistics per
+    /// mode and object, and a contact sheet of sampled frames (DIR/contact_sheet.png unless
+    /// --sheet says otherwise).
+    #[arg(long, value_name = "DIR")]
+    report: Option<PathBuf>,
+    /// Where the report writes its contact sheet (PNG).
+    #[arg(long, value_name = "PNG", requires = "report")]
+    sheet: Option<PathBuf>,
+    /// Sequences to generate.
+    #[arg(long, default_value_t = 2000)]
+    sequences: usize,
+    /// The seed: the same seed and options give the same dataset.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Built-in object names and/or object specs (`*.json`), comma-separated; all built-ins if none.
+    #[arg(long, value_delimiter = ',')]
+    objects: Vec<String>,
+    /// Modes, comma-separated: single_articulated, single_rigid, bimanual_articulated,
+    /// bimanual_rigid; all four if none.
+    #[arg(long, value_delimiter = ',')]
+    modes: Vec<String>,
+    /// Frames per sequence (the default model's N).
+    #[arg(long, default_value_t = 64)]
+    frames: usize,
+    /// Frames per second (the default model's).
+    #[arg(long, default_value_t = 20.0)]
+    fps: f32,
+    /// Object surface points per sequence (M).
+    #[arg(long, default_value_t = 1024)]
+    points: usize,
+    /// Sequences per shard file.
+    #[arg(long, default_value_t = 256)]
+    shard_size: usize,
+    /// Fraction of sequences in the validation split.
+    #[arg(long, default_value_t = 0.1)]
+    val: f32,
+    /// Fraction of sequences in the test split.
+    #[arg(long, default_value_t = 0.1)]
+    test: f32,
+    /// The weights folder with the text encoder and the hand rig (default: $DUETHOI_WEIGHTS or
+    /// the checkout's weights/).
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// The hand rig (default: the shipped procedural rig in the weights folder).
+    #[arg(long)]
+    rig: Option<PathBuf>,
 }
 
 /// Which hand.
@@ -251,6 +308,7 @@ fn run(cli: Cli) -> Result<()> {
             let job = GenerateJob::new(&args)?;
             with_backend!(args.backend, |b| generate(b, &job))
         }
+        Command::Synth(args) => synth(&args),
         Command::Info { file } => print_stdout(&WeightFile::open(&file)?.describe()),
         Command::Embed { text, backend, weights } => {
             let dir = weights.unwrap_or_else(duethoi::weights::default_dir).join("text");
@@ -292,6 +350,90 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
     }
+}
+
+fn synth(args: &SynthArgs) -> Result<()> {
+    let weights = args.weights.clone().unwrap_or_else(duethoi::weights::default_dir);
+    let rig_path = args.rig.clone().unwrap_or_else(|| weights.join(duethoi::pipeline::DEFAULT_HAND_RIG));
+    let model = hand::HandModel::load(&rig_path)?;
+    let started = std::time::Instant::now();
+    if let Some(dir) = &args.report {
+        let report = duethoi::synth::report(dir, &model, &mut |done, total| {
+            eprint!("\rmeasuring {done}/{total} sequences");
+        })?;
+        eprintln!();
+        let sheet = args.sheet.clone().unwrap_or_else(|| dir.join("contact_sheet.png"));
+        report.sheet.write_png(&sheet)?;
+        let mut text = report.table();
+        text.push_str(&format!("\ncontact sheet: {} (rows, top to bottom):\n", sheet.display()));
+        for (id, instruction) in &report.sheet_sequences {
+            text.push_str(&format!("  #{id}: {instruction}\n"));
+        }
+        text.push_str(&format!("measured in {:.1} s\n", started.elapsed().as_secs_f32()));
+        return print_stdout(&text);
+    }
+    let out = args.out.clone().expect("clap requires --out without --report");
+    let modes = args
+        .modes
+        .iter()
+        .map(|m| {
+            duethoi::synth::Mode::from_name(m).ok_or_else(|| Error::InvalidArgument {
+                what: "--modes",
+                message: format!(
+                    "unknown mode '{m}'; the modes are {}",
+                    duethoi::synth::Mode::ALL.map(|m| m.name()).join(", ")
+                ),
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let options = duethoi::synth::SynthOptions {
+        out,
+        sequences: args.sequences,
+        seed: args.seed,
+        objects: args.objects.clone(),
+        modes,
+        frames: args.frames,
+        fps: args.fps,
+        points: args.points,
+        shard_size: args.shard_size,
+        val_fraction: args.val,
+        test_fraction: args.test,
+    };
+    let cpu = CpuBackend::new();
+    let encoder = MiniLm::load_dir(&cpu, &weights.join(duethoi::pipeline::TEXT_ENCODER_DIR))?;
+    let embed = |texts: &[&str]| -> Result<Vec<Vec<f32>>> {
+        let e = encoder.embed(&cpu, texts)?;
+        let dim = e.shape()[1];
+        Ok(e.data().chunks_exact(dim).map(<[f32]>::to_vec).collect())
+    };
+    let rig_name = model.right().parts().name.clone();
+    let summary = duethoi::synth::synthesize(
+        &options,
+        &model,
+        &rig_name,
+        &embed,
+        &mut |stage, done, total| match stage {
+            "sequences" => eprint!("\rsequences {done}/{total}"),
+            other => eprintln!("{other}..."),
+        },
+    )?;
+    eprintln!();
+    let index = &summary.index;
+    let mut text = format!(
+        "wrote {} sequences ({} train, {} val, {} test) in {} shards to {} in {:.1} s; {} distinct instructions\n",
+        index.sequences.len(),
+        index.splits["train"],
+        index.splits["val"],
+        index.splits["test"],
+        index.shards.len(),
+        options.out.display(),
+        started.elapsed().as_secs_f32(),
+        summary.unique_texts
+    );
+    for (object, mode) in &summary.unsupported {
+        text.push_str(&format!("note: no grasps for {} on '{object}', left out\n", mode.name()));
+    }
+    print_stdout(&text)
 }
 
 fn embed<B: Backend>(b: &B, dir: &std::path::Path, text: &str) -> Result<()> {

@@ -275,7 +275,14 @@ impl HandRig {
     /// test a few vertices many times. `shaped` must come from this rig and every id must be below
     /// [`HandRig::vertex_count`]; both are checked by debug assertions only, since callers derive
     /// the ids from the rig itself.
-    pub fn pose_vertices(&self, shaped: &ShapedHand, pose: &HandPose, wrist_m: Vec3, ids: &[u32], out: &mut Vec<Vec3>) {
+    pub fn pose_vertices(
+        &self,
+        shaped: &ShapedHand,
+        pose: &HandPose,
+        wrist_m: Vec3,
+        ids: &[u32],
+        out: &mut Vec<Vec3>,
+    ) {
         debug_assert_eq!(shaped.vertices_m.len(), self.vertex_count());
         let p = self.parts();
         let record = SkinningRecord::new(&shaped.rest_joints_m, &pose.rotations, wrist_m);

@@ -20,7 +20,7 @@ const TOUCH_DEPTH_M: f32 = 0.0005;
 /// A palm vertex this close to the surface counts as palm contact (metres).
 const PALM_CONTACT_M: f32 = 0.002;
 /// Steps over a joint's full flexion range while closing.
-const CLOSE_STEPS: f32 = 16.0;
+const CLOSE_STEPS: f32 = 32.0;
 /// Bisection steps when a segment goes in.
 const BISECT_STEPS: usize = 6;
 /// The approach starts this far out along the normal and gives up this far in (metres).
@@ -28,7 +28,7 @@ const APPROACH_FROM_M: f32 = 0.05;
 const APPROACH_TO_M: f32 = -0.03;
 const APPROACH_STEP_M: f32 = 0.004;
 /// Articulations sampled over the joint range when checking a grasp against the other part.
-const RANGE_SAMPLES: usize = 9;
+const RANGE_SAMPLES: usize = 13;
 
 /// What a hand does with an object.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -77,8 +77,13 @@ pub struct Grasp {
     /// Finger segments touching the surface, and whether the palm does.
     pub touching_segments: usize,
     pub palm_contact: bool,
+    /// Thumb and at least two finger segments touch: the grasp holds the object on its own.
+    pub opposed: bool,
     /// The deepest vertex below the object or table surface at the grasp (metres).
     pub depth_m: f32,
+    /// The grasp stays clear of the rest of the object from the closed end of the joint range
+    /// up to this articulation (the whole range for a rigid hold).
+    pub clear_until: f32,
 }
 
 impl Grasp {
@@ -175,19 +180,38 @@ pub(crate) fn search(
             stats.too_deep += 1;
             continue;
         }
+        // Contact counts with the object only: a finger resting on the table holds nothing.
+        let object_only = object.posed(&state, false);
         kin.vertices(&pose, wrist, &kin.palm, &mut vertices);
-        let palm_contact = posed.touches(&vertices, PALM_CONTACT_M);
+        let palm_contact = object_only.touches(&vertices, PALM_CONTACT_M);
+        for (d, digit) in touching.iter_mut().enumerate() {
+            for (k, t) in digit.iter_mut().enumerate() {
+                if *t {
+                    kin.vertices(&pose, wrist, &kin.segments[d][k], &mut vertices);
+                    *t = object_only.touches(&vertices, PALM_CONTACT_M);
+                }
+            }
+        }
         let touching_segments = touching.iter().flatten().filter(|&&t| t).count();
-        let thumb = touching[THUMB].iter().any(|&t| t);
+        let fingers_touching = touching[..THUMB].iter().flatten().filter(|&&t| t).count();
+        let opposed = touching[THUMB].iter().any(|&t| t) && fingers_touching >= 2;
         let holds = match role {
             Role::Steady => palm_contact || touching_segments >= 4,
-            Role::Actuate | Role::Hold => touching_segments >= 4 && (thumb || palm_contact),
+            Role::Actuate => touching_segments >= 4 && (opposed || palm_contact),
+            // A hold either opposes thumb and fingers, or presses the palm on a side face (for
+            // two hands squeezing an object between them).
+            Role::Hold => opposed || (palm_contact && normal.y.abs() < 0.5),
         };
         if !holds {
             stats.loose += 1;
             continue;
         }
-        if role != Role::Hold && !clear_over_range(object, kin, part, &part_to_world, &pose, wrist) {
+        let range = object.object.joint_range();
+        let clear_until = match role {
+            Role::Hold => range.max,
+            Role::Actuate | Role::Steady => clear_over_range(object, kin, part, &part_to_world, &pose, wrist),
+        };
+        if clear_until < range.min + 0.5 * range.span() {
             stats.blocked += 1;
             continue;
         }
@@ -203,7 +227,9 @@ pub(crate) fn search(
             point: point_local,
             touching_segments,
             palm_contact,
+            opposed,
             depth_m: depth,
+            clear_until,
         });
     }
     (found, stats)
@@ -265,7 +291,13 @@ fn pick_site(object: &SynthObject, part: PartId, lever: &Lever, draw: &dyn Fn(u6
 /// The wrist position where the open hand, coming in along `-normal` towards `point`, first
 /// touches: the last clear position before the coarse vertices go deeper than a touch. `None`
 /// when the hand starts inside or meets nothing.
-fn approach(kin: &HandKinematics<'_>, posed: &Posed<'_>, rotation: Mat3, point: Vec3, normal: Vec3) -> Option<Vec3> {
+fn approach(
+    kin: &HandKinematics<'_>,
+    posed: &Posed<'_>,
+    rotation: Mat3,
+    point: Vec3,
+    normal: Vec3,
+) -> Option<Vec3> {
     let pose = kin.pose(rotation, &[[0.0; 3]; 5]);
     let mut vertices = Vec::new();
     let mut inside = |offset: f32| {
@@ -370,9 +402,10 @@ fn close_digit(
     touching
 }
 
-/// Whether the grasp stays clear of everything but the part it holds over the joint range: a
+/// How far up the joint range the grasp stays clear of everything but the part it holds: a
 /// hand on the moving part moves with it past the base and over the table; a hand on the base
-/// must leave room for the moving part's sweep.
+/// must leave room for the moving part's sweep. Returns the largest sampled articulation up to
+/// which every sample is clear.
 fn clear_over_range(
     object: &SynthObject,
     kin: &HandKinematics<'_>,
@@ -380,19 +413,21 @@ fn clear_over_range(
     part_to_world: &Affine3A,
     pose: &crate::hand::HandPose,
     wrist: Vec3,
-) -> bool {
-    if !object.articulated() {
-        return true;
-    }
+) -> f32 {
     let range = object.object.joint_range();
     let mut vertices = Vec::new();
     kin.vertices(pose, wrist, &kin.coarse, &mut vertices);
     let local: Vec<Vec3> = vertices.iter().map(|&v| part_to_world.inverse().transform_point3(v)).collect();
-    (0..RANGE_SAMPLES).all(|i| {
+    let mut clear_until = range.min;
+    for i in 0..RANGE_SAMPLES {
         let gamma = range.min + range.span() * i as f32 / (RANGE_SAMPLES - 1) as f32;
         let state: ObjectState = object.object.canonical_state(gamma);
         let to_world = object.object.part_transform(part, &state);
         let posed = object.posed(&state, true).without(part);
-        local.iter().all(|&v| posed.depth(to_world.transform_point3(v)) <= MAX_GRASP_DEPTH_M)
-    })
+        if local.iter().any(|&v| posed.depth(to_world.transform_point3(v)) > MAX_GRASP_DEPTH_M) {
+            break;
+        }
+        clear_until = gamma;
+    }
+    clear_until
 }

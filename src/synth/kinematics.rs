@@ -9,7 +9,8 @@ use crate::error::{Error, Result};
 use crate::hand::{HandPose, HandRig, ShapedHand, Side, NUM_BETAS, NUM_JOINTS};
 
 /// The digits in MANO order (index, middle, pinky, ring, thumb): their three joints.
-pub(crate) const DIGIT_JOINTS: [[usize; 3]; 5] = [[1, 2, 3], [4, 5, 6], [7, 8, 9], [10, 11, 12], [13, 14, 15]];
+pub(crate) const DIGIT_JOINTS: [[usize; 3]; 5] =
+    [[1, 2, 3], [4, 5, 6], [7, 8, 9], [10, 11, 12], [13, 14, 15]];
 
 /// The thumb's index in [`DIGIT_JOINTS`].
 pub(crate) const THUMB: usize = 4;
@@ -103,7 +104,8 @@ impl<'r> HandKinematics<'r> {
             ));
         }
         let palm_centre = palm.iter().map(|&v| vertices[v as usize]).sum::<Vec3>() / palm.len() as f32;
-        let lift = palm.iter().map(|&v| (vertices[v as usize] - palm_centre).dot(palm_normal)).fold(0.0, f32::max);
+        let lift =
+            palm.iter().map(|&v| (vertices[v as usize] - palm_centre).dot(palm_normal)).fold(0.0, f32::max);
         let palm_origin = palm_centre + palm_normal * lift;
 
         let digits = std::array::from_fn(|d| {
@@ -147,7 +149,8 @@ impl<'r> HandKinematics<'r> {
     /// The rotation taking the rest hand to one whose fingers point along `fingers` with the palm
     /// facing `palm_facing` (both world, unit, orthogonal).
     pub fn orientation(&self, fingers: Vec3, palm_facing: Vec3) -> Mat3 {
-        let rest = Mat3::from_cols(self.finger_dir, self.palm_normal, self.finger_dir.cross(self.palm_normal));
+        let rest =
+            Mat3::from_cols(self.finger_dir, self.palm_normal, self.finger_dir.cross(self.palm_normal));
         let world = Mat3::from_cols(fingers, palm_facing, fingers.cross(palm_facing));
         world * rest.transpose()
     }
@@ -155,11 +158,6 @@ impl<'r> HandKinematics<'r> {
     /// The wrist position that puts the palm origin at `point` for orientation `rotation`.
     pub fn wrist_for_palm_at(&self, rotation: Mat3, point: Vec3) -> Vec3 {
         point - rotation * (self.palm_origin - self.rest_wrist)
-    }
-
-    /// The world position of the palm origin for a wrist at `wrist` and orientation `rotation`.
-    pub fn palm_at(&self, rotation: Mat3, wrist: Vec3) -> Vec3 {
-        wrist + rotation * (self.palm_origin - self.rest_wrist)
     }
 
     /// A pose with global orientation `rotation` and the digits flexed by `flex[d][k]` (radians).

@@ -77,7 +77,8 @@ pub(crate) fn label(
                 let to_part = object.object.part_transform(part.id, state).inverse();
                 for &v in &posed.vertices_m {
                     let q = to_part.transform_point3(v);
-                    if q.cmplt(part.lo - CONTACT_RADIUS_M).any() || q.cmpgt(part.hi + CONTACT_RADIUS_M).any() {
+                    if q.cmplt(part.lo - CONTACT_RADIUS_M).any() || q.cmpgt(part.hi + CONTACT_RADIUS_M).any()
+                    {
                         continue;
                     }
                     let [x, y, z] = cell(q);

@@ -1,10 +1,22 @@
 //! The synthetic data generator (`duethoi synth`, docs/synth.md): scripted, contact-consistent
 //! hand–object sequences with language on the engine's own objects and hand rig.
 
+pub mod dataset;
 pub mod grasp;
 pub(crate) mod kinematics;
-pub(crate) mod scene;
+pub(crate) mod labels;
+pub mod language;
 pub(crate) mod picture;
+pub mod report;
+pub(crate) mod scene;
+pub mod script;
+pub(crate) mod timing;
+
+pub use dataset::{
+    synthesize, DatasetIndex, SequenceEntry, Split, SynthOptions, SynthSummary, INDEX_FILE, SYNTH_FORMAT,
+};
+pub use report::{report, Report, ReportRow};
+pub use script::Mode;
 
 #[cfg(test)]
 mod preview {
@@ -20,12 +32,14 @@ mod preview {
     #[test]
     #[ignore]
     fn grasp_preview() {
-        let model = HandModel::load(crate::weights::default_dir().join("hand/duethoi_right.safetensors")).unwrap();
+        let model =
+            HandModel::load(crate::weights::default_dir().join("hand/duethoi_right.safetensors")).unwrap();
         let names = std::env::var("OBJECTS").unwrap_or("laptop,box,mug,bottle,drawer,microwave".into());
         let mut tiles = Vec::new();
         for name in names.split(',') {
             let object = SynthObject::new(builtin(name).unwrap(), name.into(), 1024).unwrap();
-            let roles: &[Role] = if object.articulated() { &[Role::Actuate, Role::Steady] } else { &[Role::Hold] };
+            let roles: &[Role] =
+                if object.articulated() { &[Role::Actuate, Role::Steady] } else { &[Role::Hold] };
             for &role in roles {
                 for side in [Side::Right, Side::Left] {
                     let kin = HandKinematics::new(model.rig(side)).unwrap();
@@ -44,7 +58,13 @@ mod preview {
                     let state = object.object.canonical_state(0.0);
                     for g in bank.iter().take(3) {
                         let (wrist, rotation) = g.placed(&object.object.part_transform(g.part, &state));
-                        println!("  wrist {wrist:.3} fingers {:.2} palm {:.2} point {:.3} normal {:.2}", rotation * kin.finger_dir, rotation * kin.palm_normal, g.point, g.normal);
+                        println!(
+                            "  wrist {wrist:.3} fingers {:.2} palm {:.2} point {:.3} normal {:.2}",
+                            rotation * kin.finger_dir,
+                            rotation * kin.palm_normal,
+                            g.point,
+                            g.normal
+                        );
                     }
                     for g in bank.iter().take(2) {
                         let (wrist, rotation) = g.placed(&object.object.part_transform(g.part, &state));
@@ -55,6 +75,9 @@ mod preview {
                 }
             }
         }
-        crate::render::contact_sheet(&tiles, 4).unwrap().write_png(std::path::Path::new("/tmp/duethoi-grasps.png")).unwrap();
+        crate::render::contact_sheet(&tiles, 4)
+            .unwrap()
+            .write_png(std::path::Path::new("/tmp/duethoi-grasps.png"))
+            .unwrap();
     }
 }

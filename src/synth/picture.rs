@@ -51,11 +51,11 @@ pub(crate) fn render_frame(
     }
     let centre = (lo + hi) * 0.5;
     let reach = (hi - lo).max_element().max(0.2);
-    let table = crate::geometry::shapes::cuboid(Vec3::new(reach * 1.6, 0.004, reach * 1.6))?.transformed(
-        &glam::Affine3A::from_translation(Vec3::new(centre.x, -0.002, centre.z)),
-    );
+    let table = crate::geometry::shapes::cuboid(Vec3::new(reach * 1.6, 0.004, reach * 1.6))?
+        .transformed(&glam::Affine3A::from_translation(Vec3::new(centre.x, -0.002, centre.z)));
     meshes.push((table, TABLE));
     let camera = Camera::framing(lo, hi, 20f32.to_radians(), 35f32.to_radians());
-    let drawn: Vec<RenderMesh<'_>> = meshes.iter().map(|(mesh, color)| RenderMesh { mesh, color: *color }).collect();
+    let drawn: Vec<RenderMesh<'_>> =
+        meshes.iter().map(|(mesh, color)| RenderMesh { mesh, color: *color }).collect();
     Ok(render(&drawn, &camera, width, height))
 }

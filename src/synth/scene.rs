@@ -39,7 +39,9 @@ impl SynthObject {
     pub fn new(object: ArticulatedObject, source: String, label_points: usize) -> Result<Self> {
         let mut parts = Vec::new();
         for (id, part) in object.parts() {
-            let scene = ProximityScene::new(std::slice::from_ref(part.mesh()))?;
+            // One scene entry per shell: shells of a part may touch (the walls of a box), and each
+            // must stay a closed solid of its own for the inside test.
+            let scene = ProximityScene::new(part.shells())?;
             scene.check_solid().map_err(|e| {
                 Error::invalid("synth", format!("object '{}', {} part: {e}", object.name(), id.name()))
             })?;

@@ -93,9 +93,9 @@ impl Handling {
     /// (rolling or pushing along the table, opening a screw cap).
     pub fn of(verb: &str) -> Option<Handling> {
         Some(match verb {
-            "lift" | "toast with" | "carry" | "pick up" | "move" => Handling::Lift,
-            "pour from" | "drink from" => Handling::Tilt,
-            "inspect" | "turn" | "rotate" => Handling::Turn,
+            "lift" | "toast with" | "carry" | "pick up" | "hold" => Handling::Lift,
+            "pour from" | "pour" | "drink from" => Handling::Tilt,
+            "inspect" | "turn" | "rotate" | "flip" => Handling::Turn,
             "shake" | "hammer with" => Handling::Shake,
             "pass" => Handling::Pass,
             _ => return None,
@@ -125,7 +125,9 @@ impl Plan {
         match self {
             Plan::Articulate { increase, .. } => {
                 let words = object.object.info().wording.articulation.as_ref();
-                words.map(|w| if *increase { w.increase.clone() } else { w.decrease.clone() }).unwrap_or_default()
+                words
+                    .map(|w| if *increase { w.increase.clone() } else { w.decrease.clone() })
+                    .unwrap_or_default()
             }
             Plan::Handle { verb, .. } => verb.clone(),
         }
@@ -199,7 +201,8 @@ impl Banks {
             .into_par_iter()
             .map(|(o, side, role)| {
                 let bank_seed = seed ^ rng_key(&[o as u64, slot(side) as u64, role as u64]);
-                let (grasps, _) = search(&objects[o], &kins[slot(side)], role, bank_seed, BANK_SIZE, BANK_TRIES);
+                let (grasps, _) =
+                    search(&objects[o], &kins[slot(side)], role, bank_seed, BANK_SIZE, BANK_TRIES);
                 ((o, side, role), grasps)
             })
             .collect();
@@ -220,7 +223,8 @@ impl Banks {
                     || SIDES.iter().all(|&s| has(s, Role::Actuate))
             }
             Mode::SingleRigid => {
-                SIDES.iter().any(|&s| has(s, Role::Hold)) && verbs.iter().any(|&h| h != Handling::Pass)
+                let opposed = |side| self.get(object, side, Role::Hold).iter().any(|g| g.opposed);
+                SIDES.iter().any(|&s| opposed(s)) && verbs.iter().any(|&h| h != Handling::Pass)
             }
             Mode::BimanualRigid => SIDES.iter().all(|&s| has(s, Role::Hold)) && !verbs.is_empty(),
         }
@@ -335,7 +339,9 @@ impl Scripter<'_> {
         let yaw = draw.range(-0.5, 0.5);
         let budget = self.frames as f32 / self.fps * 0.97;
         match mode {
-            Mode::SingleArticulated | Mode::BimanualArticulated => self.articulated(o, mode, yaw, budget, draw),
+            Mode::SingleArticulated | Mode::BimanualArticulated => {
+                self.articulated(o, mode, yaw, budget, draw)
+            }
             Mode::SingleRigid | Mode::BimanualRigid => {
                 let usable: Vec<&String> = verbs
                     .iter()
@@ -375,11 +381,31 @@ impl Scripter<'_> {
             _ if both_on_part => ArticulationHands::BothOnPart,
             _ => ArticulationHands::ActorAndSteady { actor },
         };
-        // Articulation: from near one end to somewhere past the middle of the rest of the range.
-        let (closed, open) = (range.min + range.span() * draw.range(0.0, 0.08), range.min + range.span() * draw.range(0.5, 1.0));
+        // Articulation: from near the closed end to somewhere past the middle of the range, no
+        // further than the chosen grasps stay clear.
+        let closed = range.min + range.span() * draw.range(0.0, 0.08);
+        let mut open = range.min + range.span() * draw.range(0.5, 1.0);
+        let closed_state = object.object.canonical_state(closed);
+        let roles: Vec<(Side, Role)> = match hands {
+            ArticulationHands::One(side) => vec![(side, Role::Actuate)],
+            ArticulationHands::ActorAndSteady { actor } => {
+                vec![(actor, Role::Actuate), (actor.mirrored(), Role::Steady)]
+            }
+            ArticulationHands::BothOnPart => SIDES.iter().map(|&s| (s, Role::Actuate)).collect(),
+        };
+        let mut grasps = Vec::new();
+        for &(side, role) in &roles {
+            let g = self.pick(o, side, role, &closed_state, yaw, draw)?;
+            open = open.min(g.clear_until);
+            grasps.push(g);
+        }
+        if open - closed < 0.3 * range.span() {
+            return None;
+        }
         let (g0, g1) = if increase { (closed, open) } else { (open, closed) };
 
-        let mut d = [draw.range(0.0, 0.3), draw.range(0.75, 1.1), draw.range(1.0, 1.6), draw.range(0.55, 0.8)];
+        let mut d =
+            [draw.range(0.0, 0.3), draw.range(0.75, 1.1), draw.range(1.0, 1.6), draw.range(0.55, 0.8)];
         Self::fit(&mut d, budget - 0.2);
         let lead = self.frames_of(d[0]).min(self.frames / 8);
         let contact = lead + self.frames_of(d[1]);
@@ -393,7 +419,8 @@ impl Scripter<'_> {
         }
         let actor_times = Times { reach: lead, contact, release, done };
         let gamma = |i: usize| g0 + (g1 - g0) * min_jerk(progress(i, m0, m1));
-        let states: Vec<ObjectState> = (0..self.frames).map(|i| object.object.canonical_state(gamma(i))).collect();
+        let states: Vec<ObjectState> =
+            (0..self.frames).map(|i| object.object.canonical_state(gamma(i))).collect();
 
         let mut plans = Vec::new();
         match hands {
@@ -423,10 +450,18 @@ impl Scripter<'_> {
             }
         }
         let plan = Plan::Articulate { increase, hands };
-        self.finish(o, mode, plan, states, &plans, yaw, draw)
+        self.finish(o, mode, plan, states, &plans, &grasps, yaw, draw)
     }
 
-    fn rigid(&self, o: usize, mode: Mode, verb: &str, yaw: f32, budget: f32, draw: &mut Draw) -> Option<Scripted> {
+    fn rigid(
+        &self,
+        o: usize,
+        mode: Mode,
+        verb: &str,
+        yaw: f32,
+        budget: f32,
+        draw: &mut Draw,
+    ) -> Option<Scripted> {
         let object = &self.objects[o];
         let handling = Handling::of(verb)?;
         let start_state = object.object.canonical_state(0.0);
@@ -435,12 +470,15 @@ impl Scripter<'_> {
         let lateral = facing * Vec3::X;
         let towards_person = facing * Vec3::Z;
         let place = |draw: &mut Draw, side_bias: f32| {
-            let offset = lateral * (side_bias + draw.range(-0.08, 0.08)) + towards_person * draw.range(-0.06, 0.08);
+            let offset =
+                lateral * (side_bias + draw.range(-0.08, 0.08)) + towards_person * draw.range(-0.06, 0.08);
             let yaw = draw.range(-0.8, 0.8);
             Pose::new(Mat3::from_rotation_y(yaw), start.translation + Vec3::new(offset.x, 0.0, offset.z))
         };
         let raised = |draw: &mut Draw, lo: f32, hi: f32| Pose {
-            translation: start.translation + Vec3::Y * draw.range(lo, hi) + towards_person * draw.range(0.0, 0.08),
+            translation: start.translation
+                + Vec3::Y * draw.range(lo, hi)
+                + towards_person * draw.range(0.0, 0.08),
             rotation: start.rotation,
         };
 
@@ -450,7 +488,14 @@ impl Scripter<'_> {
             }
             let from = draw.side(0.5);
             let to_sign = if from == Side::Right { -1.0 } else { 1.0 };
-            let mut d = [draw.range(0.0, 0.2), draw.range(0.7, 0.9), draw.range(0.6, 0.8), draw.range(0.2, 0.3), draw.range(0.6, 0.8), draw.range(0.4, 0.6)];
+            let mut d = [
+                draw.range(0.0, 0.2),
+                draw.range(0.7, 0.9),
+                draw.range(0.6, 0.8),
+                draw.range(0.2, 0.3),
+                draw.range(0.6, 0.8),
+                draw.range(0.4, 0.6),
+            ];
             Self::fit(&mut d, budget - 0.2);
             let lead = self.frames_of(d[0]);
             let contact = lead + self.frames_of(d[1]);
@@ -466,14 +511,39 @@ impl Scripter<'_> {
             let mut over = raised(draw, 0.14, 0.22);
             over.translation += lateral * (to_sign * draw.range(0.03, 0.1));
             over.rotation = (glam::Quat::from_rotation_y(draw.range(-0.5, 0.5)) * over.rotation).normalize();
-            let track = Track { keys: vec![(lift, start), (handover, over), (let_go, over), (placed, place(draw, to_sign * 0.12))] };
+            let track = Track {
+                keys: vec![
+                    (lift, start),
+                    (handover, over),
+                    (let_go, over),
+                    (placed, place(draw, to_sign * 0.12)),
+                ],
+            };
             let states = rigid_states(&track, self.frames);
             let plans = vec![
-                (from, Role::Hold, Times { reach: lead, contact, release: let_go, done: (let_go + self.frames_of(d[5])).min(self.frames) }),
-                (from.mirrored(), Role::Hold, Times { reach: handover.saturating_sub(self.frames_of(0.75)), contact: handover, release: release_to, done: done_to }),
+                (
+                    from,
+                    Role::Hold,
+                    Times {
+                        reach: lead,
+                        contact,
+                        release: let_go,
+                        done: (let_go + self.frames_of(d[5])).min(self.frames),
+                    },
+                ),
+                (
+                    from.mirrored(),
+                    Role::Hold,
+                    Times {
+                        reach: handover.saturating_sub(self.frames_of(0.75)),
+                        contact: handover,
+                        release: release_to,
+                        done: done_to,
+                    },
+                ),
             ];
             let plan = Plan::Handle { verb: verb.to_owned(), hands: HandlingHands::Pass { from } };
-            return self.finish(o, mode, plan, states, &plans, yaw, draw);
+            return self.finish(o, mode, plan, states, &plans, &[], yaw, draw);
         }
 
         let mut d = [draw.range(0.0, 0.3), draw.range(0.75, 1.0), draw.range(1.2, 1.6), draw.range(0.5, 0.7)];
@@ -495,10 +565,19 @@ impl Scripter<'_> {
             Handling::Tilt => {
                 let axis = if draw.chance(0.5) { towards_person } else { lateral };
                 let mut tipped = raised(draw, 0.18, 0.26);
-                tipped.rotation = (glam::Quat::from_axis_angle(axis, draw.sign() * draw.range(0.9, 1.5)) * tipped.rotation).normalize();
+                tipped.rotation = (glam::Quat::from_axis_angle(axis, draw.sign() * draw.range(0.9, 1.5))
+                    * tipped.rotation)
+                    .normalize();
                 let mut upright = tipped;
                 upright.rotation = start.rotation;
-                vec![(m0, start), (at(0.3), upright), (at(0.5), tipped), (at(0.65), tipped), (at(0.82), upright), (m1, end)]
+                vec![
+                    (m0, start),
+                    (at(0.3), upright),
+                    (at(0.5), tipped),
+                    (at(0.65), tipped),
+                    (at(0.82), upright),
+                    (m1, end),
+                ]
             }
             Handling::Turn => {
                 let mut turned = raised(draw, 0.16, 0.24);
@@ -529,17 +608,25 @@ impl Scripter<'_> {
         keys.dedup_by_key(|(f, _)| *f);
         let states = rigid_states(&Track { keys }, self.frames);
         let times = Times { reach: lead, contact, release, done };
+        let mut preset = Vec::new();
         let (plans, hands) = if mode == Mode::BimanualRigid {
             let shift = self.frames_of(draw.range(0.0, 0.15));
             let later = Times { reach: lead + shift, ..times };
             let first = draw.side(0.5);
+            // Two hands may also squeeze the object between their palms, on opposite faces.
+            let at = &states[contact];
+            let a = self.pick_where(o, first, Role::Hold, at, yaw, draw, |_| true)?;
+            let b = self.pick_where(o, first.mirrored(), Role::Hold, at, yaw, draw, |g| {
+                (a.opposed && g.opposed) || g.normal.dot(a.normal) < -0.7
+            })?;
+            preset.extend([a, b]);
             (vec![(first, Role::Hold, times), (first.mirrored(), Role::Hold, later)], HandlingHands::Both)
         } else {
             let side = draw.side(0.62);
             (vec![(side, Role::Hold, times)], HandlingHands::One(side))
         };
         let plan = Plan::Handle { verb: verb.to_owned(), hands };
-        self.finish(o, mode, plan, states, &plans, yaw, draw)
+        self.finish(o, mode, plan, states, &plans, &preset, yaw, draw)
     }
 
     /// Picks grasps for `plans`, builds the hands' frames and checks the whole sequence.
@@ -551,28 +638,17 @@ impl Scripter<'_> {
         plan: Plan,
         states: Vec<ObjectState>,
         plans: &[(Side, Role, Times)],
+        preset: &[&Grasp],
         yaw: f32,
         draw: &mut Draw,
     ) -> Option<Scripted> {
         let object = &self.objects[o];
         let mut chosen: Vec<HandPlan<'_>> = Vec::new();
-        for &(side, role, times) in plans {
-            let kin = &self.kins[slot(side)];
-            let state = &states[times.contact.min(self.frames - 1)];
-            let bank = self.banks.get(o, side, role);
-            let fitting: Vec<&Grasp> = bank
-                .iter()
-                .filter(|g| {
-                    let (wrist, rotation) = g.placed(&object.object.part_transform(g.part, state));
-                    let fingers = rotation * kin.finger_dir;
-                    let centre = state.translation;
-                    forearm_alignment(fingers, wrist, centre + shoulder(side, yaw)) > 0.1
-                })
-                .collect();
-            if fitting.is_empty() {
-                return None;
-            }
-            let grasp = fitting[draw.index(fitting.len())];
+        for (k, &(side, role, times)) in plans.iter().enumerate() {
+            let grasp = match preset.get(k) {
+                Some(g) => *g,
+                None => self.pick(o, side, role, &states[times.contact.min(self.frames - 1)], yaw, draw)?,
+            };
             let rest_start = self.rest_pose(o, side, yaw, draw);
             let rest_end = self.rest_pose(o, side, yaw, draw);
             chosen.push(HandPlan { side, grasp, times, rest_start, rest_end });
@@ -582,7 +658,10 @@ impl Scripter<'_> {
             let lateral = Mat3::from_rotation_y(yaw) * Vec3::X;
             let (l, r) = if a.side == Side::Left { (a, b) } else { (b, a) };
             let at = |h: &HandPlan<'_>| {
-                object.object.part_transform(h.grasp.part, &states[h.times.contact]).transform_point3(h.grasp.point)
+                object
+                    .object
+                    .part_transform(h.grasp.part, &states[h.times.contact])
+                    .transform_point3(h.grasp.point)
             };
             if (at(r) - at(l)).dot(lateral) < 0.02 {
                 return None;
@@ -594,6 +673,48 @@ impl Scripter<'_> {
         }
         let scripted = Scripted { object: o, mode, plan, states, hands, attempts: 0 };
         self.check(&scripted).then_some(scripted)
+    }
+
+    /// A grasp from the bank of (`o`, `side`, `role`) whose forearm comes from the person's
+    /// shoulder with the object at `state`.
+    fn pick(
+        &self,
+        o: usize,
+        side: Side,
+        role: Role,
+        state: &ObjectState,
+        yaw: f32,
+        draw: &mut Draw,
+    ) -> Option<&Grasp> {
+        self.pick_where(o, side, role, state, yaw, draw, |g| role != Role::Hold || g.opposed)
+    }
+
+    /// [`Self::pick`] among the grasps that pass `keep`.
+    #[allow(clippy::too_many_arguments)]
+    fn pick_where(
+        &self,
+        o: usize,
+        side: Side,
+        role: Role,
+        state: &ObjectState,
+        yaw: f32,
+        draw: &mut Draw,
+        keep: impl Fn(&Grasp) -> bool,
+    ) -> Option<&Grasp> {
+        let object = &self.objects[o];
+        let kin = &self.kins[slot(side)];
+        let fitting: Vec<&Grasp> = self
+            .banks
+            .get(o, side, role)
+            .iter()
+            .filter(|g| keep(g))
+            .filter(|g| {
+                let (wrist, rotation) = g.placed(&object.object.part_transform(g.part, state));
+                forearm_alignment(rotation * kin.finger_dir, wrist, state.translation + shoulder(side, yaw))
+                    > 0.1
+            })
+            .collect();
+        (!fitting.is_empty()).then(|| fitting[draw.index(fitting.len())])
     }
 
     /// A resting hand in front of the person on `side`: palm down above the table, fingers
@@ -638,7 +759,8 @@ impl Scripter<'_> {
                     let p1 = p0 + Vec3::Y * 0.05 + (p2 - p0) * 0.25;
                     let wrist = bezier(p0, p1, p2, gw_in, min_jerk(s));
                     let rot = h.rest_start.towards(&Pose::new(gr_in, gw_in), window(s, 0.0, 0.75)).matrix();
-                    let flex = mix(&mix(&relaxed, &open, window(s, 0.0, 0.5)), &h.grasp.flex, window(s, 0.8, 1.0));
+                    let flex =
+                        mix(&mix(&relaxed, &open, window(s, 0.0, 0.5)), &h.grasp.flex, window(s, 0.8, 1.0));
                     (wrist, rot, flex, Phase::Reach)
                 } else if i < t.release {
                     let (wrist, rot) = h.grasp.placed(&part_at(i));
@@ -650,7 +772,8 @@ impl Scripter<'_> {
                     let p2 = p3 + Vec3::Y * 0.05 + (p1 - p3) * 0.25;
                     let wrist = bezier(gw_out, p1, p2, p3, min_jerk(s));
                     let rot = Pose::new(gr_out, gw_out).towards(&h.rest_end, window(s, 0.25, 1.0)).matrix();
-                    let flex = mix(&mix(&h.grasp.flex, &open, window(s, 0.0, 0.2)), &relaxed, window(s, 0.5, 1.0));
+                    let flex =
+                        mix(&mix(&h.grasp.flex, &open, window(s, 0.0, 0.2)), &relaxed, window(s, 0.5, 1.0));
                     (wrist, rot, flex, Phase::Release)
                 } else {
                     (rest_wrist(&h.rest_end), h.rest_end.matrix(), relaxed, Phase::Away)
@@ -676,7 +799,7 @@ impl Scripter<'_> {
                 vertices[k].clear();
                 let Some((_, frames)) = hand else { continue };
                 let f = &frames[i];
-                self.kins[k].vertices(&f.pose, f.wrist, &self.kins[k].coarse, &mut vertices[k]);
+                self.kins[k].vertices(&f.pose, f.wrist, &self.kins[k].all, &mut vertices[k]);
                 let limit = if f.phase == Phase::Hold { MAX_GRASP_DEPTH_M } else { MAX_SEQUENCE_DEPTH_M };
                 if posed.max_depth(&vertices[k]) > limit {
                     return false;
@@ -716,7 +839,11 @@ fn mix(a: &Flex, b: &Flex, s: f32) -> Flex {
 
 /// Whether two hands' proxy vertices come closer than [`MIN_HAND_GAP_M`].
 fn hands_touch(a: &[Vec3], b: &[Vec3]) -> bool {
-    let bounds = |v: &[Vec3]| v.iter().fold((Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)), |(lo, hi), &p| (lo.min(p), hi.max(p)));
+    let bounds = |v: &[Vec3]| {
+        v.iter().fold((Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)), |(lo, hi), &p| {
+            (lo.min(p), hi.max(p))
+        })
+    };
     let (alo, ahi) = bounds(a);
     let (blo, bhi) = bounds(b);
     if (alo - MIN_HAND_GAP_M).cmpgt(bhi).any() || (blo - MIN_HAND_GAP_M).cmpgt(ahi).any() {
@@ -727,4 +854,3 @@ fn hands_touch(a: &[Vec3], b: &[Vec3]) -> bool {
         .filter(|p| p.cmpge(blo - MIN_HAND_GAP_M).all() && p.cmple(bhi + MIN_HAND_GAP_M).all())
         .any(|p| b.iter().any(|q| p.distance_squared(*q) < gap2))
 }
-

@@ -39,7 +39,10 @@ impl Pose {
 
     /// The pose a fraction `s` (already shaped) of the way to `to`.
     pub fn towards(&self, to: &Pose, s: f32) -> Pose {
-        Pose { rotation: self.rotation.slerp(to.rotation, s).normalize(), translation: self.translation.lerp(to.translation, s) }
+        Pose {
+            rotation: self.rotation.slerp(to.rotation, s).normalize(),
+            translation: self.translation.lerp(to.translation, s),
+        }
     }
 
     pub fn matrix(&self) -> Mat3 {

@@ -1,0 +1,593 @@
+//! The dataset: generating N sequences (in parallel, deterministic given the seed), splitting
+//! them, embedding their instructions, and writing shards of safetensors with a JSON index
+//! (`docs/synth.md` has the format). The dataset is written into a staging folder beside `out`
+//! and moved into place at the end, so a failed or interrupted run leaves no half-written dataset.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::grasp::Role;
+use super::kinematics::HandKinematics;
+use super::labels::{label, PointGrid};
+use super::language::{instruction, template_ids};
+use super::scene::SynthObject;
+use super::script::{rng_key, slot, Banks, Draw, Handling, Mode, Scripted, Scripter};
+use crate::error::{Error, Result};
+use crate::hand::{HandModel, Side, NUM_OUTPUT_JOINTS, POSE_ROT6D_LEN};
+use crate::object::{library, ArticulatedObject, PartId};
+
+/// The dataset format's name, in the index and each shard's metadata.
+pub const SYNTH_FORMAT: &str = "duethoi.synth/1";
+/// The index file in a dataset folder.
+pub const INDEX_FILE: &str = "index.json";
+
+/// Streams of the dataset seed's random numbers.
+const SPLIT_STREAM: u64 = 1;
+const SEQUENCE_STREAM: u64 = 2;
+
+/// What to generate.
+#[derive(Clone, Debug)]
+pub struct SynthOptions {
+    /// The dataset folder to create (must not exist, or be empty).
+    pub out: PathBuf,
+    pub sequences: usize,
+    pub seed: u64,
+    /// Built-in object names or paths of user object specs (`*.json`); empty = the whole library.
+    pub objects: Vec<String>,
+    /// Modes to generate; empty = all four.
+    pub modes: Vec<Mode>,
+    pub frames: usize,
+    pub fps: f32,
+    /// Label points per object (M).
+    pub points: usize,
+    /// Sequences per shard.
+    pub shard_size: usize,
+    /// Fractions of sequences in the validation and test splits (the rest train).
+    pub val_fraction: f32,
+    pub test_fraction: f32,
+}
+
+/// The data split of a sequence.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    Train,
+    Val,
+    Test,
+}
+
+impl Split {
+    pub const ALL: [Split; 3] = [Split::Train, Split::Val, Split::Test];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::Val => "val",
+            Split::Test => "test",
+        }
+    }
+}
+
+/// One sequence's entry in the index.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SequenceEntry {
+    pub id: usize,
+    pub split: Split,
+    pub shard: usize,
+    pub row: usize,
+    pub object: String,
+    /// `builtin`, or the path of the user spec the object was loaded from.
+    pub source: String,
+    pub category: String,
+    pub unseen: bool,
+    pub mode: String,
+    /// What each hand does: `actuate`, `steady`, `hold`, or absent.
+    pub left: Option<String>,
+    pub right: Option<String>,
+    pub verb: String,
+    pub text: String,
+    pub template: String,
+    pub held_out_phrasing: bool,
+    /// The articulation at the first and last frame.
+    pub articulation: [f32; 2],
+    /// Label points in contact.
+    pub contact_points: usize,
+    pub attempts: u32,
+}
+
+/// One shard's entry in the index.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ShardEntry {
+    pub file: String,
+    pub first: usize,
+    pub sequences: usize,
+}
+
+/// The dataset index (`index.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DatasetIndex {
+    pub format: String,
+    pub generator: String,
+    pub seed: u64,
+    pub fps: f32,
+    pub frames: usize,
+    pub points: usize,
+    pub text_dim: usize,
+    pub hand_rig: String,
+    pub objects: Vec<String>,
+    pub modes: Vec<String>,
+    pub splits: BTreeMap<String, usize>,
+    /// Template ids kept out of training.
+    pub held_out_templates: Vec<String>,
+    /// Grasps found per object, hand and role.
+    pub grasp_banks: Vec<BankEntry>,
+    pub shards: Vec<ShardEntry>,
+    pub sequences: Vec<SequenceEntry>,
+}
+
+/// How many grasps a bank holds.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BankEntry {
+    pub object: String,
+    pub hand: String,
+    pub role: String,
+    pub grasps: usize,
+}
+
+impl DatasetIndex {
+    /// Reads `dir/index.json`, checking its format.
+    pub fn read(dir: &Path) -> Result<Self> {
+        let path = dir.join(INDEX_FILE);
+        let text = fs::read_to_string(&path).map_err(|source| Error::Io { path: path.clone(), source })?;
+        let index: DatasetIndex = serde_json::from_str(&text).map_err(|e| {
+            Error::invalid("synth dataset", format!("{}: not a dataset index: {e}", path.display()))
+        })?;
+        if index.format != SYNTH_FORMAT {
+            return Err(Error::invalid(
+                "synth dataset",
+                format!("{}: format is '{}', expected '{SYNTH_FORMAT}'", path.display(), index.format),
+            ));
+        }
+        Ok(index)
+    }
+}
+
+/// Loads the objects named in `names` (all built-ins when empty) for the generator.
+pub(crate) fn load_objects(names: &[String], points: usize) -> Result<Vec<SynthObject>> {
+    let named: Vec<(ArticulatedObject, String)> = if names.is_empty() {
+        library::library()?.into_iter().map(|o| (o, "builtin".to_owned())).collect()
+    } else {
+        names
+            .iter()
+            .map(|name| {
+                if name.ends_with(".json") {
+                    Ok((ArticulatedObject::load(Path::new(name))?, name.clone()))
+                } else {
+                    Ok((library::builtin(name)?, "builtin".to_owned()))
+                }
+            })
+            .collect::<Result<_>>()?
+    };
+    let mut seen = std::collections::HashSet::new();
+    for (object, _) in &named {
+        if !seen.insert(object.name().to_owned()) {
+            return Err(Error::invalid("synth", format!("object '{}' is named twice", object.name())));
+        }
+    }
+    named.into_par_iter().map(|(object, source)| SynthObject::new(object, source, points)).collect()
+}
+
+/// The handling verbs of an object that the generator can script.
+pub(crate) fn scriptable_verbs(object: &SynthObject) -> Vec<String> {
+    object.object.info().wording.handling.iter().filter(|v| Handling::of(v).is_some()).cloned().collect()
+}
+
+/// What a run did, for the CLI.
+#[derive(Clone, Debug)]
+pub struct SynthSummary {
+    pub index: DatasetIndex,
+    /// (object, mode) pairs no grasp bank could serve.
+    pub unsupported: Vec<(String, Mode)>,
+    pub unique_texts: usize,
+}
+
+/// One generated, labelled sequence before it is written.
+struct Sample {
+    entry: SequenceEntry,
+    scripted: Scripted,
+    joints: [Vec<[glam::Vec3; NUM_OUTPUT_JOINTS]>; 2],
+    contact: Vec<bool>,
+}
+
+/// Generates the dataset of `options` with the hand `model`; `embed` turns instructions into
+/// embeddings (`[texts][dim]`), `progress(done, total)` is called as sequences finish.
+pub fn synthesize(
+    options: &SynthOptions,
+    model: &HandModel,
+    hand_rig_name: &str,
+    embed: &dyn Fn(&[&str]) -> Result<Vec<Vec<f32>>>,
+    progress: &mut dyn FnMut(&str, usize, usize),
+) -> Result<SynthSummary> {
+    check_options(options)?;
+    let staging = prepare_out(&options.out)?;
+    let result = synthesize_into(options, model, hand_rig_name, embed, progress, &staging);
+    match result {
+        Ok(summary) => {
+            if options.out.exists() {
+                fs::remove_dir(&options.out)
+                    .map_err(|source| Error::Io { path: options.out.clone(), source })?;
+            }
+            fs::rename(&staging, &options.out)
+                .map_err(|source| Error::Io { path: options.out.clone(), source })?;
+            Ok(summary)
+        }
+        Err(e) => {
+            let _ = fs::remove_dir_all(&staging);
+            Err(e)
+        }
+    }
+}
+
+fn check_options(o: &SynthOptions) -> Result<()> {
+    let bad = |m: String| Err(Error::invalid("synth", m));
+    if o.sequences == 0 {
+        return bad("--sequences must be at least 1".into());
+    }
+    if o.frames < 16 {
+        return bad(format!(
+            "--frames must be at least 16 to reach, grasp, move and release, got {}",
+            o.frames
+        ));
+    }
+    if !(o.fps.is_finite() && o.fps >= 5.0 && o.fps <= 240.0) {
+        return bad(format!("--fps must be between 5 and 240, got {}", o.fps));
+    }
+    let seconds = o.frames as f32 / o.fps;
+    if seconds < 2.0 {
+        return bad(format!(
+            "{} frames at {} fps last {seconds:.2} s; a scripted sequence needs at least 2 s",
+            o.frames, o.fps
+        ));
+    }
+    if o.points == 0 || o.shard_size == 0 {
+        return bad("--points and --shard-size must be at least 1".into());
+    }
+    let (v, t) = (o.val_fraction, o.test_fraction);
+    if !(v.is_finite() && t.is_finite() && v >= 0.0 && t >= 0.0 && v + t < 1.0) {
+        return bad(format!("the val and test fractions must be ≥ 0 and sum below 1, got {v} and {t}"));
+    }
+    Ok(())
+}
+
+/// Checks `out` can take a dataset and makes the staging folder beside it.
+fn prepare_out(out: &Path) -> Result<PathBuf> {
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| Error::Io { path, source }
+    };
+    if out.exists() {
+        let mut entries = fs::read_dir(out).map_err(io(out))?;
+        if entries.next().is_some() {
+            return Err(Error::invalid(
+                "synth",
+                format!("{} exists and is not empty; give a new folder (nothing was written)", out.display()),
+            ));
+        }
+    }
+    let name = out
+        .file_name()
+        .ok_or_else(|| Error::invalid("synth", format!("{} is not a folder path", out.display())))?;
+    let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    if !parent.is_dir() {
+        return Err(Error::invalid(
+            "synth",
+            format!("the parent folder {} does not exist", parent.display()),
+        ));
+    }
+    let staging = parent.join(format!(".{}.partial-{}", name.to_string_lossy(), std::process::id()));
+    if staging.exists() {
+        fs::remove_dir_all(&staging).map_err(io(&staging))?;
+    }
+    fs::create_dir(&staging).map_err(io(&staging))?;
+    Ok(staging)
+}
+
+fn synthesize_into(
+    options: &SynthOptions,
+    model: &HandModel,
+    hand_rig_name: &str,
+    embed: &dyn Fn(&[&str]) -> Result<Vec<Vec<f32>>>,
+    progress: &mut dyn FnMut(&str, usize, usize),
+    staging: &Path,
+) -> Result<SynthSummary> {
+    let modes: Vec<Mode> = if options.modes.is_empty() { Mode::ALL.to_vec() } else { options.modes.clone() };
+    progress("objects", 0, 1);
+    let objects = load_objects(&options.objects, options.points)?;
+    let kins = [HandKinematics::new(model.rig(Side::Left))?, HandKinematics::new(model.rig(Side::Right))?];
+    progress("grasps", 0, 1);
+    let banks = Banks::build(&objects, &kins, &modes, options.seed);
+    let verbs: Vec<Vec<String>> = objects.iter().map(scriptable_verbs).collect();
+    let handlings: Vec<Vec<Handling>> =
+        verbs.iter().map(|v| v.iter().filter_map(|v| Handling::of(v)).collect()).collect();
+    let mut pairs = Vec::new();
+    let mut unsupported = Vec::new();
+    for (o, object) in objects.iter().enumerate() {
+        for &mode in &modes {
+            if mode.articulated() != object.articulated() && mode.articulated() {
+                continue;
+            }
+            if banks.supports(o, mode, &handlings[o]) {
+                pairs.push((o, mode));
+            } else {
+                unsupported.push((object.name().to_owned(), mode));
+            }
+        }
+    }
+    if pairs.is_empty() {
+        return Err(Error::invalid(
+            "synth",
+            "no object supports any of the requested modes (no grasps found, or no scriptable verbs)"
+                .to_string(),
+        ));
+    }
+    let grids: Vec<PointGrid> = objects.iter().map(PointGrid::new).collect();
+    let scripter =
+        Scripter { objects: &objects, kins: &kins, banks: &banks, frames: options.frames, fps: options.fps };
+
+    let mut entries = Vec::with_capacity(options.sequences);
+    let mut shards = Vec::new();
+    let mut embeddings: HashMap<String, Vec<f32>> = HashMap::new();
+    let mut text_dim = 0;
+    let mut done = 0;
+    for (shard, first) in (0..options.sequences).step_by(options.shard_size).enumerate() {
+        let count = options.shard_size.min(options.sequences - first);
+        let samples: Vec<Sample> = (first..first + count)
+            .into_par_iter()
+            .map(|id| {
+                sample(options, &scripter, &grids, &pairs, &verbs, id).map(|mut s| {
+                    s.entry.shard = shard;
+                    s.entry.row = id - first;
+                    s
+                })
+            })
+            .collect::<Result<_>>()?;
+        let missing: Vec<&str> = {
+            let mut m: Vec<&str> = samples
+                .iter()
+                .map(|s| s.entry.text.as_str())
+                .filter(|t| !embeddings.contains_key(*t))
+                .collect();
+            m.sort_unstable();
+            m.dedup();
+            m
+        };
+        for batch in missing.chunks(32) {
+            for (text, e) in batch.iter().zip(embed(batch)?) {
+                text_dim = e.len();
+                embeddings.insert((*text).to_owned(), e);
+            }
+        }
+        let file = format!("shard-{shard:05}.safetensors");
+        write_shard(&staging.join(&file), &samples, &objects, &embeddings, options, first)?;
+        shards.push(ShardEntry { file, first, sequences: count });
+        entries.extend(samples.into_iter().map(|s| s.entry));
+        done += count;
+        progress("sequences", done, options.sequences);
+    }
+    if text_dim == 0 {
+        text_dim = embeddings.values().next().map_or(0, Vec::len);
+    }
+    let mut splits = BTreeMap::new();
+    for split in Split::ALL {
+        splits.insert(split.name().to_owned(), entries.iter().filter(|e| e.split == split).count());
+    }
+    let grasp_banks = banks
+        .sizes()
+        .into_iter()
+        .map(|((o, side, role), grasps)| BankEntry {
+            object: objects[o].name().to_owned(),
+            hand: side.name().to_owned(),
+            role: role.name().to_owned(),
+            grasps,
+        })
+        .collect();
+    let index = DatasetIndex {
+        format: SYNTH_FORMAT.to_owned(),
+        generator: format!("duethoi {}", env!("CARGO_PKG_VERSION")),
+        seed: options.seed,
+        fps: options.fps,
+        frames: options.frames,
+        points: options.points,
+        text_dim,
+        hand_rig: hand_rig_name.to_owned(),
+        objects: objects.iter().map(|o| o.name().to_owned()).collect(),
+        modes: modes.iter().map(|m| m.name().to_owned()).collect(),
+        splits,
+        held_out_templates: template_ids()
+            .into_iter()
+            .filter(|(_, h)| *h)
+            .map(|(id, _)| id.to_owned())
+            .collect(),
+        grasp_banks,
+        shards,
+        sequences: entries,
+    };
+    let json =
+        serde_json::to_string_pretty(&index).map_err(|e| Error::invalid("synth", format!("index: {e}")))?;
+    crate::export::write_atomically(&staging.join(INDEX_FILE), json.as_bytes())?;
+    Ok(SynthSummary { unique_texts: embeddings.len(), index, unsupported })
+}
+
+/// Scripts and labels sequence `id`.
+fn sample(
+    options: &SynthOptions,
+    scripter: &Scripter<'_>,
+    grids: &[PointGrid],
+    pairs: &[(usize, Mode)],
+    verbs: &[Vec<String>],
+    id: usize,
+) -> Result<Sample> {
+    let objects = scripter.objects;
+    let u = crate::rng::uniform(options.seed, SPLIT_STREAM, id as u64);
+    let mut split = if u < options.test_fraction {
+        Split::Test
+    } else if u < options.test_fraction + options.val_fraction {
+        Split::Val
+    } else {
+        Split::Train
+    };
+    // Unseen objects never train.
+    let mut pool: Vec<(usize, Mode)> = pairs
+        .iter()
+        .copied()
+        .filter(|&(o, _)| split != Split::Train || !objects[o].object.info().unseen)
+        .collect();
+    if pool.is_empty() {
+        split = Split::Test;
+        pool = pairs.to_vec();
+    }
+    let mut draw = Draw::new(options.seed, rng_key(&[SEQUENCE_STREAM, id as u64]));
+    let mut scripted = None;
+    for _ in 0..8 {
+        let (o, mode) = pool[draw.index(pool.len())];
+        if let Some(s) = scripter.script(o, mode, &verbs[o], &mut draw) {
+            scripted = Some(s);
+            break;
+        }
+    }
+    let scripted = scripted.ok_or_else(|| {
+        Error::invalid(
+            "synth",
+            format!("sequence {id}: no scripted attempt passed the contact and penetration checks"),
+        )
+    })?;
+    let object = &objects[scripted.object];
+    let info = object.object.info();
+    let words = instruction(&info.wording, scripted.plan.action(), draw.uniform(), split != Split::Train)?;
+    let labels = label(object, &grids[scripted.object], scripter.kins, &scripted)?;
+    let role = |side: Side| scripted.hands[slot(side)].as_ref().map(|(r, _)| r.name().to_owned());
+    let entry = SequenceEntry {
+        id,
+        split,
+        shard: 0,
+        row: 0,
+        object: object.name().to_owned(),
+        source: object.source.clone(),
+        category: info.category.clone(),
+        unseen: info.unseen,
+        mode: scripted.mode.name().to_owned(),
+        left: role(Side::Left),
+        right: role(Side::Right),
+        verb: scripted.plan.verb(object),
+        text: words.text,
+        template: words.template.to_owned(),
+        held_out_phrasing: words.held_out,
+        articulation: [
+            scripted.states[0].articulation,
+            scripted.states[scripted.states.len() - 1].articulation,
+        ],
+        contact_points: labels.contact.iter().filter(|&&c| c).count(),
+        attempts: scripted.attempts,
+    };
+    Ok(Sample { entry, joints: labels.joints, contact: labels.contact, scripted })
+}
+
+/// Writes one shard (see `docs/synth.md` for its tensors).
+fn write_shard(
+    path: &Path,
+    samples: &[Sample],
+    objects: &[SynthObject],
+    embeddings: &HashMap<String, Vec<f32>>,
+    options: &SynthOptions,
+    first: usize,
+) -> Result<()> {
+    use safetensors::tensor::TensorView;
+    use safetensors::Dtype;
+    let (s, n, m) = (samples.len(), options.frames, options.points);
+    let text_dim = samples.first().and_then(|x| embeddings.get(&x.entry.text)).map_or(0, Vec::len);
+    let mut f32s: Vec<(&str, Vec<usize>, Vec<f32>)> = Vec::new();
+    let mut u8s: Vec<(&str, Vec<usize>, Vec<u8>)> = Vec::new();
+    let mut object_state = Vec::with_capacity(s * n * 10);
+    let mut wrist = Vec::with_capacity(s * n * 2 * 3);
+    let mut pose = Vec::with_capacity(s * n * 2 * POSE_ROT6D_LEN);
+    let mut joints = Vec::with_capacity(s * n * 2 * NUM_OUTPUT_JOINTS * 3);
+    let mut present = Vec::with_capacity(s * 2);
+    let mut phase = Vec::with_capacity(s * n * 2);
+    let mut points = Vec::with_capacity(s * m * 3);
+    let mut parts = Vec::with_capacity(s * m);
+    let mut contact = Vec::with_capacity(s * m);
+    let mut text = Vec::with_capacity(s * text_dim);
+    let mut mode = Vec::with_capacity(s);
+    let identity = crate::hand::HandPose::identity().to_rot6d();
+    for sample in samples {
+        let sc = &sample.scripted;
+        for (i, state) in sc.states.iter().enumerate() {
+            object_state.extend(state.to_array());
+            for k in 0..2 {
+                match &sc.hands[k] {
+                    Some((_, frames)) => {
+                        let f = &frames[i];
+                        wrist.extend(f.wrist.to_array());
+                        pose.extend(f.pose.to_rot6d());
+                        joints.extend(sample.joints[k][i].iter().flat_map(|j| j.to_array()));
+                        phase.push(f.phase as u8);
+                    }
+                    None => {
+                        wrist.extend([0.0; 3]);
+                        pose.extend(identity);
+                        joints.extend([0.0; NUM_OUTPUT_JOINTS * 3]);
+                        phase.push(0);
+                    }
+                }
+            }
+        }
+        present.extend(sc.hands.iter().map(|h| u8::from(h.is_some())));
+        let object = &objects[sc.object];
+        points.extend(object.points.points.iter().flat_map(|p| p.to_array()));
+        parts.extend(object.points.part_ids.iter().map(|&id| u8::from(id == PartId::Moving)));
+        contact.extend(sample.contact.iter().map(|&c| u8::from(c)));
+        let e = embeddings.get(&sample.entry.text).expect("every text was embedded");
+        text.extend_from_slice(e);
+        mode.push(sc.mode.code());
+    }
+    f32s.push(("object_state", vec![s, n, 10], object_state));
+    f32s.push(("hand_wrist", vec![s, n, 2, 3], wrist));
+    f32s.push(("hand_pose", vec![s, n, 2, POSE_ROT6D_LEN], pose));
+    f32s.push(("hand_joints", vec![s, n, 2, NUM_OUTPUT_JOINTS, 3], joints));
+    f32s.push(("hand_betas", vec![s, 2, crate::hand::NUM_BETAS], vec![0.0; s * 2 * crate::hand::NUM_BETAS]));
+    f32s.push(("points", vec![s, m, 3], points));
+    f32s.push(("text_embedding", vec![s, text_dim], text));
+    u8s.push(("hand_present", vec![s, 2], present));
+    u8s.push(("hand_phase", vec![s, n, 2], phase));
+    u8s.push(("point_parts", vec![s, m], parts));
+    u8s.push(("contact", vec![s, m], contact));
+    u8s.push(("mode", vec![s], mode));
+    let bytes: Vec<(&str, Vec<usize>, Dtype, Vec<u8>)> = f32s
+        .into_iter()
+        .map(|(name, shape, v)| (name, shape, Dtype::F32, v.iter().flat_map(|x| x.to_le_bytes()).collect()))
+        .chain(u8s.into_iter().map(|(name, shape, v)| (name, shape, Dtype::U8, v)))
+        .collect();
+    let format_error =
+        |e: safetensors::SafeTensorError| Error::invalid("synth", format!("{}: {e}", path.display()));
+    let views = bytes
+        .iter()
+        .map(|(name, shape, dtype, data)| TensorView::new(*dtype, shape.clone(), data).map(|v| (*name, v)))
+        .collect::<std::result::Result<Vec<_>, _>>()
+        .map_err(format_error)?;
+    let metadata = HashMap::from([
+        ("format".to_owned(), SYNTH_FORMAT.to_owned()),
+        ("first".to_owned(), first.to_string()),
+        ("sequences".to_owned(), s.to_string()),
+    ]);
+    let data = safetensors::serialize(views, Some(metadata)).map_err(format_error)?;
+    crate::export::write_atomically(path, &data)
+}
+
+/// A role's name, for the index (`actuate`, `steady`, `hold`).
+pub fn role_name(role: Role) -> &'static str {
+    role.name()
+}

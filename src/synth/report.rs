@@ -1,0 +1,389 @@
+//! The quality report of a dataset (`duethoi synth --report DIR`): per mode and object, how deep
+//! hands go into objects, whether every manipulation frame is in contact, how large the contact
+//! maps are and how far and fast articulations move, measured from the stored sequences (the
+//! shards, not the generator's own bookkeeping), and a contact sheet of sampled frames.
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::Path;
+
+use glam::Vec3;
+use rayon::prelude::*;
+use safetensors::SafeTensors;
+
+use super::dataset::{load_objects, DatasetIndex, SequenceEntry, SYNTH_FORMAT};
+use super::picture::{render_frame, DrawnHand};
+use super::scene::SynthObject;
+use super::script::Phase;
+use crate::error::{Error, Result};
+use crate::hand::{HandModel, HandPose, Side, NUM_BETAS, POSE_ROT6D_LEN};
+use crate::object::{Joint, ObjectState};
+use crate::render::{contact_sheet, Image};
+
+/// A manipulation frame counts as in contact when some hand vertex is this close to the object
+/// (metres).
+pub const CONTACT_REPORT_M: f32 = 0.005;
+
+/// One shard's tensors, checked against the index.
+pub(crate) struct Shard {
+    pub object_state: Vec<f32>,
+    pub hand_wrist: Vec<f32>,
+    pub hand_pose: Vec<f32>,
+    pub hand_present: Vec<u8>,
+    pub hand_phase: Vec<u8>,
+    pub contact: Vec<u8>,
+}
+
+impl Shard {
+    pub fn read(path: &Path, sequences: usize, frames: usize, points: usize) -> Result<Self> {
+        let bytes = fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+        let bad = |m: String| Error::invalid("synth dataset", format!("{}: {m}", path.display()));
+        let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(format!("not a safetensors file: {e}")))?;
+        let (_, metadata) =
+            SafeTensors::read_metadata(&bytes).map_err(|e| bad(format!("not a safetensors file: {e}")))?;
+        let format = metadata.metadata().as_ref().and_then(|m| m.get("format").cloned());
+        if format.as_deref() != Some(SYNTH_FORMAT) {
+            return Err(bad(format!("metadata format is {format:?}, expected '{SYNTH_FORMAT}'")));
+        }
+        let tensor = |name: &str, shape: &[usize], dtype: safetensors::Dtype| -> Result<Vec<u8>> {
+            let t = st.tensor(name).map_err(|_| bad(format!("missing tensor `{name}`")))?;
+            if t.shape() != shape || t.dtype() != dtype {
+                return Err(bad(format!(
+                    "`{name}` is {:?} {:?}, expected {dtype:?} {shape:?}",
+                    t.dtype(),
+                    t.shape()
+                )));
+            }
+            Ok(t.data().to_vec())
+        };
+        let f32s = |name: &str, shape: &[usize]| -> Result<Vec<f32>> {
+            let data = tensor(name, shape, safetensors::Dtype::F32)?;
+            let values: Vec<f32> =
+                data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+                return Err(bad(format!("`{name}` holds a non-finite value at {i}")));
+            }
+            Ok(values)
+        };
+        let (s, n, m) = (sequences, frames, points);
+        Ok(Self {
+            object_state: f32s("object_state", &[s, n, 10])?,
+            hand_wrist: f32s("hand_wrist", &[s, n, 2, 3])?,
+            hand_pose: f32s("hand_pose", &[s, n, 2, POSE_ROT6D_LEN])?,
+            hand_present: tensor("hand_present", &[s, 2], safetensors::Dtype::U8)?,
+            hand_phase: tensor("hand_phase", &[s, n, 2], safetensors::Dtype::U8)?,
+            contact: tensor("contact", &[s, m], safetensors::Dtype::U8)?,
+        })
+    }
+}
+
+/// One stored sequence, decoded.
+pub(crate) struct Stored {
+    pub states: Vec<ObjectState>,
+    /// Per hand (left, right): per frame wrist, pose and phase; `None` when absent.
+    pub hands: [Option<Vec<(Vec3, HandPose, u8)>>; 2],
+    pub contact_points: usize,
+}
+
+impl Stored {
+    fn from_shard(shard: &Shard, row: usize, frames: usize, points: usize) -> Result<Self> {
+        let states = (0..frames)
+            .map(|i| {
+                let o = (row * frames + i) * 10;
+                let mut a = [0.0; 10];
+                a.copy_from_slice(&shard.object_state[o..o + 10]);
+                ObjectState::from_array(a)
+            })
+            .collect();
+        let mut hands: [Option<Vec<(Vec3, HandPose, u8)>>; 2] = [None, None];
+        for (k, hand) in hands.iter_mut().enumerate() {
+            if shard.hand_present[row * 2 + k] == 0 {
+                continue;
+            }
+            let frames = (0..frames)
+                .map(|i| {
+                    let slot = (row * frames + i) * 2 + k;
+                    let w = &shard.hand_wrist[slot * 3..slot * 3 + 3];
+                    let pose = HandPose::from_rot6d(
+                        &shard.hand_pose[slot * POSE_ROT6D_LEN..(slot + 1) * POSE_ROT6D_LEN],
+                    )?;
+                    Ok((Vec3::from_slice(w), pose, shard.hand_phase[slot]))
+                })
+                .collect::<Result<Vec<_>>>()?;
+            *hand = Some(frames);
+        }
+        let contact_points =
+            shard.contact[row * points..(row + 1) * points].iter().filter(|&&c| c != 0).count();
+        Ok(Self { states, hands, contact_points })
+    }
+}
+
+/// What one sequence measures.
+#[derive(Clone, Debug, Default)]
+struct Measured {
+    /// Per frame with a hand present: the deepest hand vertex inside the object (metres).
+    depths: Vec<f32>,
+    hold_frames: usize,
+    hold_in_contact: usize,
+    contact_points: usize,
+    /// |γ_last − γ_first| and the largest per-frame speed (units per second).
+    travel: f32,
+    speed: f32,
+}
+
+fn measure(object: &SynthObject, model: &HandModel, s: &Stored, fps: f32) -> Result<Measured> {
+    let mut m = Measured { contact_points: s.contact_points, ..Default::default() };
+    for (i, state) in s.states.iter().enumerate() {
+        let posed = object.posed(state, false);
+        let mut deepest: Option<f32> = None;
+        for (k, hand) in s.hands.iter().enumerate() {
+            let Some(frames) = hand else { continue };
+            let (wrist, pose, phase) = &frames[i];
+            let side = if k == 0 { Side::Left } else { Side::Right };
+            let hand = model.rig(side).forward(&[0.0; NUM_BETAS], pose, *wrist)?;
+            let depth = posed.max_depth(&hand.vertices_m);
+            deepest = Some(deepest.map_or(depth, |d: f32| d.max(depth)));
+            if *phase == Phase::Hold as u8 {
+                m.hold_frames += 1;
+                if posed.touches(&hand.vertices_m, CONTACT_REPORT_M) {
+                    m.hold_in_contact += 1;
+                }
+            }
+        }
+        if let Some(d) = deepest {
+            m.depths.push(d);
+        }
+    }
+    let gammas: Vec<f32> = s.states.iter().map(|x| x.articulation).collect();
+    m.travel = (gammas[gammas.len() - 1] - gammas[0]).abs();
+    m.speed = gammas.windows(2).map(|w| (w[1] - w[0]).abs() * fps).fold(0.0, f32::max);
+    Ok(m)
+}
+
+/// A row of the report: one (mode, object) pair.
+#[derive(Clone, Debug, Default)]
+pub struct ReportRow {
+    pub mode: String,
+    pub object: String,
+    pub sequences: usize,
+    pub depth_mean_mm: f32,
+    pub depth_p95_mm: f32,
+    pub depth_max_mm: f32,
+    pub hold_frames: usize,
+    pub hold_in_contact: usize,
+    pub contact_points_mean: f32,
+    pub contact_points_min: usize,
+    pub contact_points_max: usize,
+    /// Mean articulation travel and largest speed, in degrees (revolute) or cm (prismatic).
+    pub travel_mean: f32,
+    pub speed_max: f32,
+    pub units: &'static str,
+}
+
+/// The report: rows per (mode, object), an overall row, and the contact sheet.
+pub struct Report {
+    pub rows: Vec<ReportRow>,
+    pub overall: ReportRow,
+    pub sheet: Image,
+    /// The sequences on the contact sheet, one row each: id and instruction.
+    pub sheet_sequences: Vec<(usize, String)>,
+}
+
+impl Report {
+    /// The report as a text table.
+    pub fn table(&self) -> String {
+        let mut out = format!(
+            "{:<22} {:<17} {:>5} {:>24} {:>16} {:>17} {:>22}\n",
+            "mode",
+            "object",
+            "seqs",
+            "penetration mm mean/p95/max",
+            "hold in contact",
+            "contact pts mean/min/max",
+            "articulation travel / max speed"
+        );
+        for row in self.rows.iter().chain(std::iter::once(&self.overall)) {
+            let contact = if row.hold_frames == 0 {
+                "-".to_owned()
+            } else {
+                format!(
+                    "{}/{} ({:.1}%)",
+                    row.hold_in_contact,
+                    row.hold_frames,
+                    100.0 * row.hold_in_contact as f32 / row.hold_frames as f32
+                )
+            };
+            let art = if row.units.is_empty() {
+                "-".to_owned()
+            } else {
+                format!("{:.1} {u} / {:.1} {u}/s", row.travel_mean, row.speed_max, u = row.units)
+            };
+            out.push_str(&format!(
+                "{:<22} {:<17} {:>5} {:>8.2}/{:>5.2}/{:>5.2} {:>26} {:>8.1}/{:>4}/{:>4} {:>24}\n",
+                row.mode,
+                row.object,
+                row.sequences,
+                row.depth_mean_mm,
+                row.depth_p95_mm,
+                row.depth_max_mm,
+                contact,
+                row.contact_points_mean,
+                row.contact_points_min,
+                row.contact_points_max,
+                art
+            ));
+        }
+        out
+    }
+}
+
+/// Measures the dataset in `dir` with the hand `model` (the rig it was made with).
+pub fn report(dir: &Path, model: &HandModel, progress: &mut dyn FnMut(usize, usize)) -> Result<Report> {
+    let index = DatasetIndex::read(dir)?;
+    let mut names: Vec<String> = Vec::new();
+    for e in &index.sequences {
+        let name = if e.source == "builtin" { e.object.clone() } else { e.source.clone() };
+        if !names.contains(&name) {
+            names.push(name);
+        }
+    }
+    let objects = load_objects(&names, index.points)?;
+    let object_of =
+        |e: &SequenceEntry| objects.iter().position(|o| o.name() == e.object).expect("loaded above");
+    let mut measured: Vec<(usize, Measured)> = Vec::with_capacity(index.sequences.len());
+    for shard_entry in &index.shards {
+        let shard =
+            Shard::read(&dir.join(&shard_entry.file), shard_entry.sequences, index.frames, index.points)?;
+        let rows = index
+            .sequences
+            .get(shard_entry.first..shard_entry.first + shard_entry.sequences)
+            .ok_or_else(|| {
+                Error::invalid(
+                    "synth dataset",
+                    format!("{}: the index lists fewer sequences than its shards", dir.display()),
+                )
+            })?;
+        let results: Vec<(usize, Measured)> = rows
+            .par_iter()
+            .map(|e| {
+                let stored = Stored::from_shard(&shard, e.row, index.frames, index.points)?;
+                Ok((e.id, measure(&objects[object_of(e)], model, &stored, index.fps)?))
+            })
+            .collect::<Result<_>>()?;
+        measured.extend(results);
+        progress(measured.len(), index.sequences.len());
+    }
+    // The contact sheet shows, per mode, the first sequences of two different objects.
+    let mut sampled: Vec<&SequenceEntry> = Vec::new();
+    for mode in &index.modes {
+        for e in index.sequences.iter().filter(|e| &e.mode == mode) {
+            let of_mode = sampled.iter().filter(|s| &s.mode == mode).count();
+            if of_mode < 2 && !sampled.iter().any(|s| s.mode == *mode && s.object == e.object) {
+                sampled.push(e);
+            }
+        }
+    }
+    let mut sheet_rows: Vec<(usize, Stored)> = Vec::new();
+    for e in &sampled {
+        let shard_entry = &index.shards[e.shard];
+        let shard =
+            Shard::read(&dir.join(&shard_entry.file), shard_entry.sequences, index.frames, index.points)?;
+        sheet_rows.push((e.id, Stored::from_shard(&shard, e.row, index.frames, index.points)?));
+    }
+    let mut groups: BTreeMap<(String, String), Vec<&Measured>> = BTreeMap::new();
+    for (id, m) in &measured {
+        let e = &index.sequences[*id];
+        groups.entry((e.mode.clone(), e.object.clone())).or_default().push(m);
+    }
+    let units_of = |name: &str| match objects.iter().find(|o| o.name() == name).map(|o| *o.object.joint()) {
+        Some(Joint::Revolute { .. }) => "deg",
+        Some(Joint::Prismatic { .. }) => "cm",
+        _ => "",
+    };
+    let rows: Vec<ReportRow> = groups
+        .iter()
+        .map(|((mode, object), ms)| {
+            summarise(mode, object, ms, if mode.contains("articulated") { units_of(object) } else { "" })
+        })
+        .collect();
+    let all: Vec<&Measured> = measured.iter().map(|(_, m)| m).collect();
+    let overall = summarise("all", "all", &all, "");
+    let sheet = render_sheet(&index, &objects, model, &sheet_rows)?;
+    let sheet_sequences = sampled.iter().map(|e| (e.id, e.text.clone())).collect();
+    Ok(Report { rows, overall, sheet, sheet_sequences })
+}
+
+fn summarise(mode: &str, object: &str, ms: &[&Measured], units: &'static str) -> ReportRow {
+    let mut depths: Vec<f32> = ms.iter().flat_map(|m| m.depths.iter().copied()).collect();
+    depths.sort_by(f32::total_cmp);
+    let pick =
+        |q: f32| depths.get(((depths.len() as f32 - 1.0) * q).round() as usize).copied().unwrap_or(0.0) * 1e3;
+    let contact: Vec<usize> = ms.iter().map(|m| m.contact_points).collect();
+    let scale = match units {
+        "deg" => 180.0 / std::f32::consts::PI,
+        "cm" => 100.0,
+        _ => 0.0,
+    };
+    ReportRow {
+        mode: mode.to_owned(),
+        object: object.to_owned(),
+        sequences: ms.len(),
+        depth_mean_mm: depths.iter().sum::<f32>() / depths.len().max(1) as f32 * 1e3,
+        depth_p95_mm: pick(0.95),
+        depth_max_mm: pick(1.0),
+        hold_frames: ms.iter().map(|m| m.hold_frames).sum(),
+        hold_in_contact: ms.iter().map(|m| m.hold_in_contact).sum(),
+        contact_points_mean: contact.iter().sum::<usize>() as f32 / contact.len().max(1) as f32,
+        contact_points_min: contact.iter().copied().min().unwrap_or(0),
+        contact_points_max: contact.iter().copied().max().unwrap_or(0),
+        travel_mean: ms.iter().map(|m| m.travel).sum::<f32>() / ms.len().max(1) as f32 * scale,
+        speed_max: ms.iter().map(|m| m.speed).fold(0.0, f32::max) * scale,
+        units,
+    }
+}
+
+/// Four frames of each sampled sequence (mid-reach, the grasp, mid-manipulation, mid-release).
+fn render_sheet(
+    index: &DatasetIndex,
+    objects: &[SynthObject],
+    model: &HandModel,
+    rows: &[(usize, Stored)],
+) -> Result<Image> {
+    let mut tiles = Vec::new();
+    for (id, s) in rows {
+        let e = &index.sequences[*id];
+        let object = objects.iter().find(|o| o.name() == e.object).expect("loaded");
+        let phase_frames = |phase: Phase| -> Vec<usize> {
+            (0..index.frames).filter(|&i| s.hands.iter().flatten().any(|f| f[i].2 == phase as u8)).collect()
+        };
+        let mid = |v: &[usize]| v.get(v.len() / 2).copied();
+        let reach = phase_frames(Phase::Reach);
+        let hold = phase_frames(Phase::Hold);
+        let release = phase_frames(Phase::Release);
+        let picks = [
+            ("reach", mid(&reach)),
+            ("grasp", hold.first().copied()),
+            ("manipulate", hold.get(hold.len() * 3 / 4).copied()),
+            ("release", mid(&release)),
+        ];
+        for (what, frame) in picks {
+            let frame = frame.unwrap_or(0);
+            let hands: Vec<DrawnHand> = s
+                .hands
+                .iter()
+                .enumerate()
+                .filter_map(|(k, h)| {
+                    let (wrist, pose, _) = h.as_ref()?[frame];
+                    Some(DrawnHand { side: if k == 0 { Side::Left } else { Side::Right }, pose, wrist })
+                })
+                .collect();
+            let image = render_frame(&object.object, &s.states[frame], &hands, model, 320, 250)?;
+            let label = format!("#{} {} {} f{frame}", e.id, e.object, what);
+            tiles.push((image, label));
+        }
+    }
+    if tiles.is_empty() {
+        return Err(Error::invalid("synth report", "the dataset has no sequences to draw"));
+    }
+    contact_sheet(&tiles, 4)
+}
