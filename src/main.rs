@@ -431,7 +431,10 @@ fn synth(args: &SynthArgs) -> Result<()> {
         summary.unique_texts
     );
     for (object, mode) in &summary.unsupported {
-        text.push_str(&format!("note: no grasps for {} on '{object}', left out\n", mode.name()));
+        text.push_str(&format!(
+            "note: {} on '{object}' left out: no grasps or scripts passed the checks\n",
+            mode.name()
+        ));
     }
     print_stdout(&text)
 }

@@ -28,6 +28,9 @@ pub const INDEX_FILE: &str = "index.json";
 /// Streams of the dataset seed's random numbers.
 const SPLIT_STREAM: u64 = 1;
 const SEQUENCE_STREAM: u64 = 2;
+const TRIAL_STREAM: u64 = 3;
+/// Trial scripts per (object, mode) pair before a run; a pair none of them can script is left out.
+const TRIAL_SCRIPTS: u64 = 6;
 
 /// What to generate.
 #[derive(Clone, Debug)]
@@ -327,6 +330,28 @@ fn synthesize_into(
             }
         }
     }
+    // A pair whose trial scripts all fail the checks is left out rather than stalling the run.
+    let scripter_trial =
+        Scripter { objects: &objects, kins: &kins, banks: &banks, frames: options.frames, fps: options.fps };
+    let trial_ok: Vec<bool> = pairs
+        .par_iter()
+        .map(|&(o, mode)| {
+            (0..TRIAL_SCRIPTS).any(|t| {
+                let mut draw =
+                    Draw::new(options.seed, rng_key(&[TRIAL_STREAM, o as u64, mode.code() as u64, t]));
+                scripter_trial.script(o, mode, &verbs[o], &mut draw).is_some()
+            })
+        })
+        .collect();
+    let mut kept = Vec::new();
+    for (pair, ok) in pairs.into_iter().zip(trial_ok) {
+        if ok {
+            kept.push(pair);
+        } else {
+            unsupported.push((objects[pair.0].name().to_owned(), pair.1));
+        }
+    }
+    let pairs = kept;
     if pairs.is_empty() {
         return Err(Error::invalid(
             "synth",
@@ -372,7 +397,7 @@ fn synthesize_into(
             }
         }
         let file = format!("shard-{shard:05}.safetensors");
-        write_shard(&staging.join(&file), &samples, &objects, &embeddings, options, first)?;
+        write_shard(&staging.join(&file), &samples, &objects, &embeddings, options)?;
         shards.push(ShardEntry { file, first, sequences: count });
         entries.extend(samples.into_iter().map(|s| s.entry));
         done += count;
@@ -451,15 +476,18 @@ fn sample(
         pool = pairs.to_vec();
     }
     let mut draw = Draw::new(options.seed, rng_key(&[SEQUENCE_STREAM, id as u64]));
-    let mut scripted = None;
-    for _ in 0..8 {
+    // A sequence must touch at least one label point, or ContactVAE learns nothing from it.
+    let mut found = None;
+    for _ in 0..16 {
         let (o, mode) = pool[draw.index(pool.len())];
-        if let Some(s) = scripter.script(o, mode, &verbs[o], &mut draw) {
-            scripted = Some(s);
+        let Some(s) = scripter.script(o, mode, &verbs[o], &mut draw) else { continue };
+        let labels = label(&objects[o], &grids[o], scripter.kins, &s)?;
+        if labels.contact.iter().any(|&c| c) {
+            found = Some((s, labels));
             break;
         }
     }
-    let scripted = scripted.ok_or_else(|| {
+    let (scripted, labels) = found.ok_or_else(|| {
         Error::invalid(
             "synth",
             format!("sequence {id}: no scripted attempt passed the contact and penetration checks"),
@@ -468,7 +496,6 @@ fn sample(
     let object = &objects[scripted.object];
     let info = object.object.info();
     let words = instruction(&info.wording, scripted.plan.action(), draw.uniform(), split != Split::Train)?;
-    let labels = label(object, &grids[scripted.object], scripter.kins, &scripted)?;
     let role = |side: Side| scripted.hands[slot(side)].as_ref().map(|(r, _)| r.name().to_owned());
     let entry = SequenceEntry {
         id,
@@ -503,7 +530,6 @@ fn write_shard(
     objects: &[SynthObject],
     embeddings: &HashMap<String, Vec<f32>>,
     options: &SynthOptions,
-    first: usize,
 ) -> Result<()> {
     use safetensors::tensor::TensorView;
     use safetensors::Dtype;
@@ -578,11 +604,9 @@ fn write_shard(
         .map(|(name, shape, dtype, data)| TensorView::new(*dtype, shape.clone(), data).map(|v| (*name, v)))
         .collect::<std::result::Result<Vec<_>, _>>()
         .map_err(format_error)?;
-    let metadata = HashMap::from([
-        ("format".to_owned(), SYNTH_FORMAT.to_owned()),
-        ("first".to_owned(), first.to_string()),
-        ("sequences".to_owned(), s.to_string()),
-    ]);
+    // One metadata entry: the header writes a map's entries in its (random) iteration order,
+    // and a dataset must be the same bytes for the same seed. The index has the rest.
+    let metadata = HashMap::from([("format".to_owned(), SYNTH_FORMAT.to_owned())]);
     let data = safetensors::serialize(views, Some(metadata)).map_err(format_error)?;
     crate::export::write_atomically(path, &data)
 }

@@ -180,8 +180,9 @@ pub(crate) fn search(
             stats.too_deep += 1;
             continue;
         }
-        // Contact counts with the object only: a finger resting on the table holds nothing.
-        let object_only = object.posed(&state, false);
+        // Contact counts with the grasped part only: a finger resting on the table or on the
+        // other part holds nothing.
+        let object_only = object.posed(&state, false).only(part);
         kin.vertices(&pose, wrist, &kin.palm, &mut vertices);
         let palm_contact = object_only.touches(&vertices, PALM_CONTACT_M);
         for (d, digit) in touching.iter_mut().enumerate() {
@@ -416,7 +417,7 @@ fn clear_over_range(
 ) -> f32 {
     let range = object.object.joint_range();
     let mut vertices = Vec::new();
-    kin.vertices(pose, wrist, &kin.coarse, &mut vertices);
+    kin.vertices(pose, wrist, &kin.all, &mut vertices);
     let local: Vec<Vec3> = vertices.iter().map(|&v| part_to_world.inverse().transform_point3(v)).collect();
     let mut clear_until = range.min;
     for i in 0..RANGE_SAMPLES {

@@ -12,11 +12,11 @@ use std::collections::HashMap;
 use glam::{Mat3, Vec3};
 use rayon::prelude::*;
 
-use super::grasp::{forearm_alignment, search, shoulder, Grasp, Role, MAX_GRASP_DEPTH_M};
+use super::grasp::{forearm_alignment, search, shoulder, Grasp, Role};
 use super::kinematics::{Flex, HandKinematics};
 use super::language::{ArticulationHands, HandlingHands};
 use super::scene::SynthObject;
-use super::timing::{bezier, min_jerk, progress, window, Pose, Track};
+use super::timing::{bezier, min_jerk, progress, retime, window, Pose, Track};
 use crate::hand::{HandPose, Side};
 use crate::object::{ObjectState, PartId};
 use crate::rng;
@@ -354,7 +354,14 @@ impl Scripter<'_> {
                 if usable.is_empty() {
                     return None;
                 }
-                let verb = usable[draw.index(usable.len())].clone();
+                // Small objects go from hand to hand rather than into both hands at once.
+                let (lo, hi) = self.objects[o].object.bounds(0.0);
+                let small = (hi - lo).max_element() < 0.13;
+                let pass = usable.iter().position(|v| Handling::of(v) == Some(Handling::Pass));
+                let verb = match pass {
+                    Some(p) if mode == Mode::BimanualRigid && small && draw.chance(0.8) => usable[p].clone(),
+                    _ => usable[draw.index(usable.len())].clone(),
+                };
                 self.rigid(o, mode, &verb, yaw, budget, draw)
             }
         }
@@ -393,9 +400,19 @@ impl Scripter<'_> {
             }
             ArticulationHands::BothOnPart => SIDES.iter().map(|&s| (s, Role::Actuate)).collect(),
         };
-        let mut grasps = Vec::new();
+        let lateral = Mat3::from_rotation_y(yaw) * Vec3::X;
+        let mut grasps: Vec<&Grasp> = Vec::new();
         for &(side, role) in &roles {
-            let g = self.pick(o, side, role, &closed_state, yaw, draw)?;
+            let at =
+                |g: &Grasp| object.object.part_transform(g.part, &closed_state).transform_point3(g.point);
+            let first = grasps.first().map(|g| (at(g), g.side));
+            // A second hand takes a grasp on its own side of the first one.
+            let g = self.pick_where(o, side, role, &closed_state, yaw, draw, |g| {
+                first.is_none_or(|(p, first_side)| {
+                    let s = if first_side == Side::Right { -1.0 } else { 1.0 };
+                    (at(g) - p).dot(lateral) * s > 0.06
+                })
+            })?;
             open = open.min(g.clear_until);
             grasps.push(g);
         }
@@ -434,7 +451,7 @@ impl Scripter<'_> {
                     let release = (actor_times.release + late).min(self.frames - 2);
                     let times = Times {
                         reach,
-                        contact: (contact.saturating_sub(early)).max(reach + self.frames_of(0.6)).min(m0),
+                        contact: (reach + self.frames_of(0.85)).min(m0),
                         release,
                         done: (release + self.frames_of(d[3])).min(self.frames),
                     };
@@ -511,14 +528,13 @@ impl Scripter<'_> {
             let mut over = raised(draw, 0.14, 0.22);
             over.translation += lateral * (to_sign * draw.range(0.03, 0.1));
             over.rotation = (glam::Quat::from_rotation_y(draw.range(-0.5, 0.5)) * over.rotation).normalize();
-            let track = Track {
-                keys: vec![
-                    (lift, start),
-                    (handover, over),
-                    (let_go, over),
-                    (placed, place(draw, to_sign * 0.12)),
-                ],
-            };
+            let mut keys = vec![(lift, start), (handover, over)];
+            let mut tail = vec![(let_go, over), (placed, place(draw, to_sign * 0.12))];
+            if !retime(&mut keys, self.fps) || !retime(&mut tail, self.fps) {
+                return None;
+            }
+            keys.extend(tail);
+            let track = Track { keys };
             let states = rigid_states(&track, self.frames);
             let plans = vec![
                 (
@@ -605,6 +621,9 @@ impl Scripter<'_> {
             Handling::Pass => unreachable!("handled above"),
         };
         let mut keys = keys;
+        if !retime(&mut keys, self.fps) {
+            return None;
+        }
         keys.dedup_by_key(|(f, _)| *f);
         let states = rigid_states(&Track { keys }, self.frames);
         let times = Times { reach: lead, contact, release, done };
@@ -651,6 +670,19 @@ impl Scripter<'_> {
             };
             let rest_start = self.rest_pose(o, side, yaw, draw);
             let rest_end = self.rest_pose(o, side, yaw, draw);
+            // Reaches and returns take long enough for their distance: the minimum-jerk peak
+            // speed is 1.875 L / D, so D ≥ 1.45 L + 0.15 s keeps it near 1.3 m/s at most.
+            let part_at =
+                |i: usize| object.object.part_transform(grasp.part, &states[i.min(self.frames - 1)]);
+            let needed = |from: Vec3, to: Vec3| self.frames_of(1.45 * from.distance(to) + 0.15);
+            let mut times = times;
+            let reach = needed(rest_start.translation, grasp.placed(&part_at(times.contact)).0);
+            if times.contact - times.reach < reach {
+                times.reach = times.contact.checked_sub(reach)?;
+            }
+            let back = needed(grasp.placed(&part_at(times.release)).0, rest_end.translation);
+            // A return that outlasts the clip is cut by its end, not hurried.
+            times.done = times.done.max(times.release + back);
             chosen.push(HandPlan { side, grasp, times, rest_start, rest_end });
         }
         // Two hands on one object sit on their own sides of it.
@@ -709,9 +741,15 @@ impl Scripter<'_> {
             .iter()
             .filter(|g| keep(g))
             .filter(|g| {
-                let (wrist, rotation) = g.placed(&object.object.part_transform(g.part, state));
+                let to_world = object.object.part_transform(g.part, state);
+                let (wrist, rotation) = g.placed(&to_world);
+                // The hand stays on its own side of the object, not reaching across the body.
+                let lateral = Mat3::from_rotation_y(yaw) * Vec3::X;
+                let s = if side == Side::Right { 1.0 } else { -1.0 };
+                let across = (to_world.transform_point3(g.point) - state.translation).dot(lateral) * s;
                 forearm_alignment(rotation * kin.finger_dir, wrist, state.translation + shoulder(side, yaw))
                     > 0.1
+                    && across > -0.04
             })
             .collect();
         (!fitting.is_empty()).then(|| fitting[draw.index(fitting.len())])
@@ -721,13 +759,15 @@ impl Scripter<'_> {
     /// towards the object, slightly rolled in.
     fn rest_pose(&self, o: usize, side: Side, yaw: f32, draw: &mut Draw) -> Pose {
         let object = &self.objects[o];
-        let (lo, hi) = object.object.bounds(0.0);
-        let reach = hi.z.max(0.5 * (hi.x - lo.x)).max(0.05);
+        // Far enough out that the resting hand's fingers (about 19 cm from the wrist) clear the
+        // object whichever way the person stands.
+        let (lo, hi) = swept_bounds(object);
+        let reach = lo.x.abs().max(hi.x.abs()).max(lo.z.abs()).max(hi.z.abs()) + 0.09;
         let s = if side == Side::Right { 1.0 } else { -1.0 };
         let centre = object.object.canonical_state(0.0).translation;
         let spot = Mat3::from_rotation_y(yaw + s * draw.range(0.0, 0.3))
             * Vec3::new(s * draw.range(0.13, 0.22), 0.0, reach + draw.range(0.12, 0.2));
-        let wrist = Vec3::new(centre.x + spot.x, draw.range(0.05, 0.08), centre.z + spot.z);
+        let wrist = Vec3::new(centre.x + spot.x, draw.range(0.07, 0.1), centre.z + spot.z);
         let towards = (Vec3::new(centre.x, wrist.y, centre.z) - wrist).normalize();
         let fingers = (Mat3::from_rotation_y(-s * draw.range(0.0, 0.35)) * towards).normalize();
         let kin = &self.kins[slot(side)];
@@ -748,6 +788,18 @@ impl Scripter<'_> {
         let (gw_out, gr_out) = h.grasp.placed(&part_at(t.release));
         let n_out = part_at(t.release).transform_vector3(h.grasp.normal).normalize();
         let rest_wrist = |p: &Pose| p.translation;
+        // A hand going around the object passes above it: the top of the object at frame `i`,
+        // plus room for the hand below the wrist.
+        // Whether a hand at `grasp` is on the far side of the object from `rest` (seen from above).
+        let behind = |grasp: Vec3, rest: Vec3, i: usize| {
+            let centre = states[i.min(self.frames - 1)].translation;
+            let flat = |v: Vec3| Vec3::new(v.x - centre.x, 0.0, v.z - centre.z);
+            flat(grasp).dot(flat(rest)) < 0.0
+        };
+        let top = |i: usize| {
+            let state = &states[i.min(self.frames - 1)];
+            object.object.posed_meshes(state).iter().map(|(_, m)| m.bounds().1.y).fold(0.0, f32::max) + 0.06
+        };
         (0..self.frames)
             .map(|i| {
                 let (wrist, rotation, flex, phase) = if i < t.reach {
@@ -755,8 +807,11 @@ impl Scripter<'_> {
                 } else if i < t.contact {
                     let s = progress(i, t.reach, t.contact);
                     let p0 = h.rest_start.translation;
-                    let p2 = gw_in + n_in * 0.07;
-                    let p1 = p0 + Vec3::Y * 0.05 + (p2 - p0) * 0.25;
+                    let p2 = gw_in + n_in * 0.09;
+                    let mut p1 = p0 + Vec3::Y * 0.1 + (p2 - p0) * 0.3;
+                    if behind(gw_in, p0, t.contact) {
+                        p1.y = p1.y.max(top(t.contact));
+                    }
                     let wrist = bezier(p0, p1, p2, gw_in, min_jerk(s));
                     let rot = h.rest_start.towards(&Pose::new(gr_in, gw_in), window(s, 0.0, 0.75)).matrix();
                     let flex =
@@ -768,8 +823,12 @@ impl Scripter<'_> {
                 } else if i < t.done {
                     let s = progress(i, t.release, t.done);
                     let p3 = h.rest_end.translation;
-                    let p1 = gw_out + n_out * 0.07;
-                    let p2 = p3 + Vec3::Y * 0.05 + (p1 - p3) * 0.25;
+                    let mut p1 = gw_out + n_out * 0.09;
+                    let mut p2 = p3 + Vec3::Y * 0.1 + (p1 - p3) * 0.3;
+                    if behind(gw_out, p3, t.release) {
+                        p1.y = p1.y.max(top(t.release).min(gw_out.y + 0.15));
+                        p2.y = p2.y.max(top(t.release));
+                    }
                     let wrist = bezier(gw_out, p1, p2, p3, min_jerk(s));
                     let rot = Pose::new(gr_out, gw_out).towards(&h.rest_end, window(s, 0.25, 1.0)).matrix();
                     let flex =
@@ -800,8 +859,7 @@ impl Scripter<'_> {
                 let Some((_, frames)) = hand else { continue };
                 let f = &frames[i];
                 self.kins[k].vertices(&f.pose, f.wrist, &self.kins[k].all, &mut vertices[k]);
-                let limit = if f.phase == Phase::Hold { MAX_GRASP_DEPTH_M } else { MAX_SEQUENCE_DEPTH_M };
-                if posed.max_depth(&vertices[k]) > limit {
+                if posed.max_depth(&vertices[k]) > MAX_SEQUENCE_DEPTH_M {
                     return false;
                 }
             }
@@ -820,6 +878,15 @@ impl Scripter<'_> {
         }
         true
     }
+}
+
+/// The object's bounds (its own frame) over the whole joint range: what a resting hand must clear.
+fn swept_bounds(object: &SynthObject) -> (Vec3, Vec3) {
+    let range = object.object.joint_range();
+    let (a, b) = object.object.bounds(range.min);
+    let (c, d) = object.object.bounds(range.max);
+    let (e, f) = object.object.bounds(0.5 * (range.min + range.max));
+    (a.min(c).min(e), b.max(d).max(f))
 }
 
 /// The object states of a rigid track (articulation 0).

@@ -72,6 +72,51 @@ impl Track {
     }
 }
 
+/// Seconds a minimum-jerk move over `distance` metres and `angle` radians needs to keep its peak
+/// speed (1.875 × the mean) near 1.3 m/s and 3 rad/s.
+pub(crate) fn move_seconds(distance: f32, angle: f32) -> f32 {
+    (1.45 * distance).max(0.6 * angle) + 0.15
+}
+
+/// Moves the inner keys of `keys` (frame order, the first at `start`, the last at `end`) so each
+/// segment that moves gets at least [`move_seconds`] at `fps`, sharing the spare frames out in
+/// proportion to the segments' original lengths. `false` when `end − start` is too short.
+pub(crate) fn retime(keys: &mut [(usize, Pose)], fps: f32) -> bool {
+    if keys.len() < 2 {
+        return true;
+    }
+    let (start, end) = (keys[0].0, keys[keys.len() - 1].0);
+    let needed: Vec<f32> = keys
+        .windows(2)
+        .map(|w| {
+            let (a, b) = (w[0].1, w[1].1);
+            let angle = a.rotation.angle_between(b.rotation);
+            let distance = a.translation.distance(b.translation);
+            if distance < 1e-6 && angle < 1e-6 {
+                0.0
+            } else {
+                move_seconds(distance, angle) * fps
+            }
+        })
+        .collect();
+    let total = (end - start) as f32;
+    let need: f32 = needed.iter().sum();
+    if need > total {
+        return false;
+    }
+    let spare = total - need;
+    let original: Vec<f32> = keys.windows(2).map(|w| (w[1].0 - w[0].0) as f32).collect();
+    let weight: f32 = original.iter().sum::<f32>().max(1.0);
+    let mut at = start as f32;
+    for (k, (n, o)) in needed.iter().zip(&original).enumerate() {
+        at += n + spare * o / weight;
+        if k + 2 < keys.len() {
+            keys[k + 1].0 = at.round() as usize;
+        }
+    }
+    true
+}
+
 /// A cubic Bézier curve through `p0` and `p3` with the inner control points `p1`, `p2`.
 pub(crate) fn bezier(p0: Vec3, p1: Vec3, p2: Vec3, p3: Vec3, s: f32) -> Vec3 {
     let t = 1.0 - s;

@@ -1,0 +1,368 @@
+//! The synthetic data generator end to end: a small dataset is generated through the library API
+//! (the same path as `duethoi synth`), read back from its shards and checked the way a trainer
+//! and a person would check it; bad options and broken datasets get clear errors.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::OnceLock;
+
+use common::TempDir;
+use duethoi::hand::{HandModel, HandPose, Side, NUM_BETAS};
+use duethoi::object::library::builtin;
+use duethoi::object::{ObjectState, PartId};
+use duethoi::pipeline::{DEFAULT_HAND_RIG, TEXT_ENCODER_DIR};
+use duethoi::synth::{report, synthesize, DatasetIndex, Split, SynthOptions, SYNTH_FORMAT};
+use duethoi::text::{MiniLm, TextEncoder};
+use duethoi::CpuBackend;
+use safetensors::SafeTensors;
+
+const OBJECTS: [&str; 5] = ["laptop", "box", "mug", "bottle", "oven"];
+const SEQUENCES: usize = 40;
+
+fn hands() -> &'static HandModel {
+    static MODEL: OnceLock<HandModel> = OnceLock::new();
+    MODEL.get_or_init(|| HandModel::load(duethoi::weights::default_dir().join(DEFAULT_HAND_RIG)).unwrap())
+}
+
+fn options(out: &Path, seed: u64) -> SynthOptions {
+    SynthOptions {
+        out: out.to_path_buf(),
+        sequences: SEQUENCES,
+        seed,
+        objects: OBJECTS.map(String::from).to_vec(),
+        modes: Vec::new(),
+        frames: 64,
+        fps: 20.0,
+        points: 256,
+        shard_size: 16,
+        val_fraction: 0.15,
+        test_fraction: 0.15,
+    }
+}
+
+fn generate(options: &SynthOptions) -> duethoi::Result<DatasetIndex> {
+    let cpu = CpuBackend::new();
+    let encoder = MiniLm::load_dir(&cpu, &duethoi::weights::default_dir().join(TEXT_ENCODER_DIR))?;
+    let embed = |texts: &[&str]| -> duethoi::Result<Vec<Vec<f32>>> {
+        let e = encoder.embed(&cpu, texts)?;
+        Ok(e.data().chunks_exact(e.shape()[1]).map(<[f32]>::to_vec).collect())
+    };
+    Ok(synthesize(options, hands(), "rig", &embed, &mut |_, _, _| {})?.index)
+}
+
+/// One dataset shared by the tests that only read it.
+fn dataset() -> &'static (TempDir, DatasetIndex) {
+    static DATA: OnceLock<(TempDir, DatasetIndex)> = OnceLock::new();
+    DATA.get_or_init(|| {
+        let dir = TempDir::new("synth", "shared");
+        let out = dir.file("data");
+        let index = generate(&options(&out, 11)).unwrap();
+        (dir, index)
+    })
+}
+
+fn data_dir() -> std::path::PathBuf {
+    dataset().0.file("data")
+}
+
+fn f32s(st: &SafeTensors<'_>, name: &str) -> (Vec<usize>, Vec<f32>) {
+    let t = st.tensor(name).unwrap();
+    assert_eq!(t.dtype(), safetensors::Dtype::F32, "{name}");
+    (
+        t.shape().to_vec(),
+        t.data().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect(),
+    )
+}
+
+fn u8s(st: &SafeTensors<'_>, name: &str) -> (Vec<usize>, Vec<u8>) {
+    let t = st.tensor(name).unwrap();
+    assert_eq!(t.dtype(), safetensors::Dtype::U8, "{name}");
+    (t.shape().to_vec(), t.data().to_vec())
+}
+
+#[test]
+fn the_index_lists_every_sequence_with_its_split_text_and_shard() {
+    let (_, index) = dataset();
+    assert_eq!(index.format, SYNTH_FORMAT);
+    assert_eq!(index.sequences.len(), SEQUENCES);
+    assert_eq!(index.splits.values().sum::<usize>(), SEQUENCES);
+    assert_eq!(index.shards.iter().map(|s| s.sequences).sum::<usize>(), SEQUENCES);
+    for (i, e) in index.sequences.iter().enumerate() {
+        assert_eq!(e.id, i);
+        assert_eq!(index.shards[e.shard].first + e.row, i);
+        assert!(
+            !e.text.is_empty() && e.text.contains(&builtin(&e.object).unwrap().info().wording.noun),
+            "{e:?}"
+        );
+        let bimanual = e.mode.starts_with("bimanual");
+        assert_eq!(e.left.is_some() && e.right.is_some(), bimanual, "{e:?}");
+        assert!(e.left.is_some() || e.right.is_some());
+        assert!(e.contact_points > 0, "sequence {i} touches no label point: {e:?}");
+    }
+    // Every mode appears in 40 sequences over these objects.
+    for mode in ["single_articulated", "single_rigid", "bimanual_articulated", "bimanual_rigid"] {
+        assert!(index.sequences.iter().any(|e| e.mode == mode), "no {mode} sequence");
+    }
+}
+
+#[test]
+fn the_unseen_oven_and_held_out_phrasings_never_train() {
+    let (_, index) = dataset();
+    let held: Vec<&String> = index.held_out_templates.iter().collect();
+    assert!(!held.is_empty());
+    for e in &index.sequences {
+        if e.split == Split::Train {
+            assert_ne!(e.object, "oven", "{e:?}");
+            assert!(!e.held_out_phrasing && !held.contains(&&e.template), "{e:?}");
+        }
+        assert_eq!(e.held_out_phrasing, held.contains(&&e.template));
+    }
+    assert!(index.sequences.iter().any(|e| e.split == Split::Train));
+    assert!(index.sequences.iter().any(|e| e.split != Split::Train));
+}
+
+#[test]
+fn shards_hold_consistent_labels() {
+    let (_, index) = dataset();
+    let dir = data_dir();
+    for shard in &index.shards {
+        let bytes = std::fs::read(dir.join(&shard.file)).unwrap();
+        let st = SafeTensors::deserialize(&bytes).unwrap();
+        let s = shard.sequences;
+        let (shape, states) = f32s(&st, "object_state");
+        assert_eq!(shape, [s, 64, 10]);
+        let (shape, wrist) = f32s(&st, "hand_wrist");
+        assert_eq!(shape, [s, 64, 2, 3]);
+        let (shape, pose) = f32s(&st, "hand_pose");
+        assert_eq!(shape, [s, 64, 2, 96]);
+        let (shape, joints) = f32s(&st, "hand_joints");
+        assert_eq!(shape, [s, 64, 2, 21, 3]);
+        let (shape, text) = f32s(&st, "text_embedding");
+        assert_eq!(shape, [s, 384]);
+        let (_, present) = u8s(&st, "hand_present");
+        let (_, phase) = u8s(&st, "hand_phase");
+        let (shape, contact) = u8s(&st, "contact");
+        assert_eq!(shape, [s, 256]);
+        let (_, parts) = u8s(&st, "point_parts");
+        let (_, modes) = u8s(&st, "mode");
+        for row in 0..s {
+            let e = &index.sequences[shard.first + row];
+            assert_eq!(present[row * 2] == 1, e.left.is_some());
+            assert_eq!(present[row * 2 + 1] == 1, e.right.is_some());
+            assert_eq!(
+                ["single_articulated", "single_rigid", "bimanual_articulated", "bimanual_rigid"]
+                    [modes[row] as usize],
+                e.mode
+            );
+            let norm: f32 = text[row * 384..(row + 1) * 384].iter().map(|x| x * x).sum();
+            assert!((norm - 1.0).abs() < 1e-4, "embeddings are unit length");
+            assert_eq!(
+                contact[row * 256..(row + 1) * 256].iter().filter(|&&c| c == 1).count(),
+                e.contact_points
+            );
+            // The object starts canonical: x = z = 0, no yaw.
+            let first = ObjectState::from_array(states[row * 640..row * 640 + 10].try_into().unwrap());
+            assert!(first.translation.x.abs() < 1e-6 && first.translation.z.abs() < 1e-6);
+            assert!((first.rotation() - glam::Mat3::IDENTITY).abs_diff_eq(glam::Mat3::ZERO, 1e-6));
+            let object = builtin(&e.object).unwrap();
+            let moving_points = parts[row * 256..(row + 1) * 256].iter().filter(|&&p| p == 1).count();
+            assert_eq!(moving_points > 0, object.part(PartId::Moving).is_some());
+            for k in 0..2 {
+                if present[row * 2 + k] == 0 {
+                    continue;
+                }
+                let phases: Vec<u8> = (0..64).map(|i| phase[(row * 64 + i) * 2 + k]).collect();
+                // Away → reach → hold → release → away, each phase once, in order.
+                let mut runs: Vec<u8> = phases.clone();
+                runs.dedup();
+                let order: Vec<u8> = runs.iter().copied().filter(|&p| p != 0).collect();
+                assert_eq!(order, [1, 2, 3], "sequence {} hand {k}: phases {phases:?}", e.id);
+                for i in 0..64 {
+                    let slot = (row * 64 + i) * 2 + k;
+                    let p = HandPose::from_rot6d(&pose[slot * 96..slot * 96 + 96]).unwrap();
+                    let w = glam::Vec3::from_slice(&wrist[slot * 3..slot * 3 + 3]);
+                    // Joint 0 of the stored joints sits on T, and they are what the rig gives.
+                    let side = if k == 0 { Side::Left } else { Side::Right };
+                    let posed = hands().rig(side).forward(&[0.0; NUM_BETAS], &p, w).unwrap();
+                    for j in 0..21 {
+                        let stored =
+                            glam::Vec3::from_slice(&joints[(slot * 21 + j) * 3..(slot * 21 + j) * 3 + 3]);
+                        assert!(
+                            stored.distance(posed.joints_m[j]) < 1e-5,
+                            "sequence {} frame {i} joint {j}",
+                            e.id
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn holding_hands_move_rigidly_with_their_part_and_trajectories_are_smooth() {
+    let (_, index) = dataset();
+    let dir = data_dir();
+    for shard in &index.shards {
+        let bytes = std::fs::read(dir.join(&shard.file)).unwrap();
+        let st = SafeTensors::deserialize(&bytes).unwrap();
+        let (_, states) = f32s(&st, "object_state");
+        let (_, wrist) = f32s(&st, "hand_wrist");
+        let (_, phase) = u8s(&st, "hand_phase");
+        let (_, present) = u8s(&st, "hand_present");
+        for row in 0..shard.sequences {
+            let e = &index.sequences[shard.first + row];
+            let object = builtin(&e.object).unwrap();
+            for k in 0..2 {
+                if present[row * 2 + k] == 0 {
+                    continue;
+                }
+                let role = if k == 0 { &e.left } else { &e.right };
+                let part = if role.as_deref() == Some("actuate") { PartId::Moving } else { PartId::Base };
+                let mut local: Option<glam::Vec3> = None;
+                let mut last: Option<glam::Vec3> = None;
+                for i in 0..64 {
+                    let slot = (row * 64 + i) * 2 + k;
+                    let w = glam::Vec3::from_slice(&wrist[slot * 3..slot * 3 + 3]);
+                    // No teleporting: at most 8 cm per frame (1.6 m/s at 20 fps, a fast human reach).
+                    if let Some(prev) = last {
+                        assert!(
+                            w.distance(prev) < 0.08,
+                            "sequence {} hand {k} jumps {} m at frame {i}",
+                            e.id,
+                            w.distance(prev)
+                        );
+                    }
+                    last = Some(w);
+                    if phase[slot] != 2 {
+                        continue;
+                    }
+                    let state = ObjectState::from_array(
+                        states[(row * 64 + i) * 10..(row * 64 + i) * 10 + 10].try_into().unwrap(),
+                    );
+                    let here = object.part_transform(part, &state).inverse().transform_point3(w);
+                    match local {
+                        None => local = Some(here),
+                        Some(l) => {
+                            assert!(l.distance(here) < 1e-4, "sequence {} hand {k} slides on its part", e.id)
+                        }
+                    }
+                }
+                assert!(local.is_some(), "sequence {} hand {k} never holds", e.id);
+            }
+        }
+    }
+}
+
+#[test]
+fn the_report_finds_shallow_contact_and_hands_in_contact_while_holding() {
+    let report = report(&data_dir(), hands(), &mut |_, _| {}).unwrap();
+    let all = &report.overall;
+    assert_eq!(all.sequences, SEQUENCES);
+    assert!(all.depth_max_mm <= 3.0 + 1e-3, "deepest penetration {} mm", all.depth_max_mm);
+    assert!(all.hold_frames > 0);
+    assert_eq!(all.hold_in_contact, all.hold_frames, "every manipulation frame is in contact");
+    assert!(all.contact_points_min > 0);
+    let art: Vec<_> =
+        report.rows.iter().filter(|r| r.mode.ends_with("articulated") && !r.mode.contains("rigid")).collect();
+    assert!(art.iter().all(|r| r.travel_mean > 10.0), "articulations move: {art:?}");
+    assert!(report.sheet.width > 0 && !report.sheet_sequences.is_empty());
+    let table = report.table();
+    assert!(table.contains(&dataset().1.sequences[0].object) && table.contains("all"));
+}
+
+#[test]
+fn the_same_seed_gives_the_same_dataset_and_another_seed_another() {
+    let dir = TempDir::new("synth", "determinism");
+    let mut small = options(&dir.file("a"), 5);
+    small.objects = vec!["mug".into(), "laptop".into()];
+    small.sequences = 6;
+    let a = generate(&small).unwrap();
+    small.out = dir.file("b");
+    let b = generate(&small).unwrap();
+    assert_eq!(a.sequences, b.sequences);
+    let read = |d: &str| std::fs::read(dir.file(d).join("shard-00000.safetensors")).unwrap();
+    assert_eq!(read("a"), read("b"), "shards are byte for byte the same");
+    small.out = dir.file("c");
+    small.seed = 6;
+    let c = generate(&small).unwrap();
+    assert_ne!(read("a"), read("c"));
+    assert_ne!(a.sequences, c.sequences);
+}
+
+#[test]
+fn bad_options_are_refused_before_anything_is_written() {
+    let dir = TempDir::new("synth", "bad_options");
+    let out = dir.file("data");
+    let check = |mutate: &dyn Fn(&mut SynthOptions), says: &str| {
+        let mut o = options(&out, 1);
+        mutate(&mut o);
+        let err = generate(&o).unwrap_err().to_string();
+        assert!(err.contains(says), "expected '{says}' in: {err}");
+        assert!(!out.exists(), "nothing is written for: {err}");
+    };
+    check(&|o| o.sequences = 0, "--sequences");
+    check(&|o| o.frames = 8, "--frames");
+    check(&|o| o.fps = 0.0, "--fps");
+    check(&|o| o.frames = 30, "at least 2 s");
+    check(&|o| o.val_fraction = 0.9, "fractions");
+    check(&|o| o.test_fraction = -0.1, "fractions");
+    check(&|o| o.objects = vec!["teacup".into()], "teacup");
+    check(&|o| o.objects = vec!["mug".into(), "mug".into()], "twice");
+    check(&|o| o.objects = vec!["missing.json".into()], "missing.json");
+    check(&|o| o.out = dir.file("no/such/parent/data"), "does not exist");
+    // A folder with something in it is left alone.
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(out.join("keep.txt"), "mine").unwrap();
+    let err = generate(&options(&out, 1)).unwrap_err().to_string();
+    assert!(err.contains("not empty"), "{err}");
+    assert_eq!(std::fs::read_to_string(out.join("keep.txt")).unwrap(), "mine");
+    assert_eq!(std::fs::read_dir(&out).unwrap().count(), 1);
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "no staging folder is left behind");
+}
+
+#[test]
+fn the_report_names_what_is_wrong_with_a_broken_dataset() {
+    let dir = TempDir::new("synth", "broken");
+    let src = data_dir();
+    let copy = |name: &str| {
+        let to = dir.file(name);
+        std::fs::create_dir_all(&to).unwrap();
+        for f in std::fs::read_dir(&src).unwrap() {
+            let f = f.unwrap();
+            std::fs::copy(f.path(), to.join(f.file_name())).unwrap();
+        }
+        to
+    };
+    let err =
+        |d: &Path| report(d, hands(), &mut |_, _| {}).err().expect("a broken dataset fails").to_string();
+    assert!(err(&dir.file("nothing")).contains("index.json"));
+    let d = copy("truncated");
+    let shard = d.join("shard-00000.safetensors");
+    let bytes = std::fs::read(&shard).unwrap();
+    std::fs::write(&shard, &bytes[..bytes.len() / 2]).unwrap();
+    let e = err(&d);
+    assert!(e.contains("shard-00000.safetensors") && e.contains("safetensors"), "{e}");
+    let d = copy("missing_shard");
+    std::fs::remove_file(d.join("shard-00001.safetensors")).unwrap();
+    assert!(err(&d).contains("shard-00001.safetensors"));
+    let d = copy("bad_index");
+    std::fs::write(d.join("index.json"), "{\"format\": \"duethoi.synth/1\"").unwrap();
+    assert!(err(&d).contains("not a dataset index"));
+    let d = copy("other_format");
+    let text = std::fs::read_to_string(d.join("index.json")).unwrap().replace("duethoi.synth/1", "other/2");
+    std::fs::write(d.join("index.json"), text).unwrap();
+    assert!(err(&d).contains("other/2"));
+}
+
+#[test]
+fn instructions_vary_with_paraphrases() {
+    let (_, index) = dataset();
+    let mut per_template: BTreeMap<&str, usize> = BTreeMap::new();
+    for e in &index.sequences {
+        *per_template.entry(e.template.as_str()).or_default() += 1;
+    }
+    assert!(per_template.len() >= 15, "only {} templates in {SEQUENCES} sequences", per_template.len());
+}
