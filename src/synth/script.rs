@@ -16,7 +16,7 @@ use super::grasp::{forearm_alignment, search, shoulder, Grasp, Role};
 use super::kinematics::{Flex, HandKinematics};
 use super::language::{ArticulationHands, HandlingHands};
 use super::scene::SynthObject;
-use super::timing::{bezier, min_jerk, progress, retime, window, Pose, Track};
+use super::timing::{bezier, min_jerk, move_seconds, progress, retime, window, Pose, Track};
 use crate::hand::{HandPose, Side};
 use crate::object::{ObjectState, PartId};
 use crate::rng;
@@ -379,10 +379,12 @@ impl Scripter<'_> {
         let object = &self.objects[o];
         let range = object.object.joint_range();
         let increase = draw.chance(0.6);
+        let actor = draw.side(0.62);
+        // Both hands on the part now and then, and always where the base offers no grasp.
+        let no_steady = self.banks.get(o, actor.mirrored(), Role::Steady).is_empty();
         let both_on_part = mode == Mode::BimanualArticulated
             && SIDES.iter().all(|&s| !self.banks.get(o, s, Role::Actuate).is_empty())
-            && draw.chance(0.3);
-        let actor = draw.side(0.62);
+            && (no_steady || draw.chance(0.3));
         let hands = match mode {
             Mode::SingleArticulated => ArticulationHands::One(actor),
             _ if both_on_part => ArticulationHands::BothOnPart,
@@ -414,6 +416,21 @@ impl Scripter<'_> {
                 })
             })?;
             open = open.min(g.clear_until);
+            if role == Role::Actuate {
+                // The hand comes and goes from the person's side: no further open than the
+                // grasped face still looks up or towards the person (a closed lid's top becomes
+                // the back of an open screen, which only a reach around it could get to).
+                let towards_person = Mat3::from_rotation_y(yaw) * Vec3::Z;
+                let faces_person = |gamma: f32| {
+                    let to_world =
+                        object.object.part_transform(g.part, &object.object.canonical_state(gamma));
+                    let n = to_world.transform_vector3(g.normal).normalize();
+                    n.y > 0.2 || n.dot(towards_person) > 0.2
+                };
+                while open > closed && !faces_person(open) {
+                    open -= 0.02 * range.span();
+                }
+            }
             grasps.push(g);
         }
         if open - closed < 0.3 * range.span() {
@@ -670,11 +687,11 @@ impl Scripter<'_> {
             };
             let rest_start = self.rest_pose(o, side, yaw, draw);
             let rest_end = self.rest_pose(o, side, yaw, draw);
-            // Reaches and returns take long enough for their distance: the minimum-jerk peak
-            // speed is 1.875 L / D, so D ≥ 1.45 L + 0.15 s keeps it near 1.3 m/s at most.
+            // Reaches and returns take long enough for their distance (see `move_seconds`).
             let part_at =
                 |i: usize| object.object.part_transform(grasp.part, &states[i.min(self.frames - 1)]);
-            let needed = |from: Vec3, to: Vec3| self.frames_of(1.45 * from.distance(to) + 0.15);
+            // The curved path runs up to about a third longer than the straight line.
+            let needed = |from: Vec3, to: Vec3| self.frames_of(move_seconds(1.35 * from.distance(to), 0.0));
             let mut times = times;
             let reach = needed(rest_start.translation, grasp.placed(&part_at(times.contact)).0);
             if times.contact - times.reach < reach {
@@ -762,11 +779,11 @@ impl Scripter<'_> {
         // Far enough out that the resting hand's fingers (about 19 cm from the wrist) clear the
         // object whichever way the person stands.
         let (lo, hi) = swept_bounds(object);
-        let reach = lo.x.abs().max(hi.x.abs()).max(lo.z.abs()).max(hi.z.abs()) + 0.09;
+        let reach = lo.x.abs().max(hi.x.abs()).max(lo.z.abs()).max(hi.z.abs()) + 0.05;
         let s = if side == Side::Right { 1.0 } else { -1.0 };
         let centre = object.object.canonical_state(0.0).translation;
         let spot = Mat3::from_rotation_y(yaw + s * draw.range(0.0, 0.3))
-            * Vec3::new(s * draw.range(0.13, 0.22), 0.0, reach + draw.range(0.12, 0.2));
+            * Vec3::new(s * draw.range(0.13, 0.22), 0.0, reach + draw.range(0.1, 0.16));
         let wrist = Vec3::new(centre.x + spot.x, draw.range(0.07, 0.1), centre.z + spot.z);
         let towards = (Vec3::new(centre.x, wrist.y, centre.z) - wrist).normalize();
         let fingers = (Mat3::from_rotation_y(-s * draw.range(0.0, 0.35)) * towards).normalize();

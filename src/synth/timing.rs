@@ -73,9 +73,9 @@ impl Track {
 }
 
 /// Seconds a minimum-jerk move over `distance` metres and `angle` radians needs to keep its peak
-/// speed (1.875 × the mean) near 1.3 m/s and 3 rad/s.
+/// speed (1.875 × the mean) below 1.5 m/s and 3 rad/s, a brisk human reach.
 pub(crate) fn move_seconds(distance: f32, angle: f32) -> f32 {
-    (1.45 * distance).max(0.6 * angle) + 0.15
+    (1.25 * distance).max(0.6 * angle) + 0.1
 }
 
 /// Moves the inner keys of `keys` (frame order, the first at `start`, the last at `end`) so each
