@@ -378,7 +378,7 @@ fn render_sheet(
                 })
                 .collect();
             let image = render_frame(&object.object, &s.states[frame], &hands, model, 320, 250)?;
-            let label = format!("#{} {} {} f{frame}", e.id, e.object, what);
+            let label = format!("{} {} {} f{frame}", e.id, e.object, what);
             tiles.push((image, label));
         }
     }
