@@ -366,3 +366,43 @@ fn instructions_vary_with_paraphrases() {
     }
     assert!(per_template.len() >= 15, "only {} templates in {SEQUENCES} sequences", per_template.len());
 }
+
+#[test]
+fn the_cli_generates_reports_and_refuses_bad_arguments() {
+    let dir = TempDir::new("synth", "cli");
+    let run = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_duethoi")).args(args).output().unwrap()
+    };
+    let out = dir.file("mugs");
+    let out_s = out.to_str().unwrap();
+    let made = run(&[
+        "synth",
+        "--out",
+        out_s,
+        "--sequences",
+        "5",
+        "--objects",
+        "mug",
+        "--points",
+        "128",
+        "--seed",
+        "2",
+    ]);
+    let stdout = String::from_utf8_lossy(&made.stdout);
+    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    assert!(stdout.contains("wrote 5 sequences"), "{stdout}");
+    let sheet = dir.file("sheet.png");
+    let report = run(&["synth", "--report", out_s, "--sheet", sheet.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&report.stdout);
+    assert!(report.status.success(), "{}", String::from_utf8_lossy(&report.stderr));
+    assert!(text.contains("mug") && text.contains("hold in contact"), "{text}");
+    assert_eq!(&std::fs::read(&sheet).unwrap()[..8], b"\x89PNG\r\n\x1a\n");
+    let bad = run(&["synth", "--out", dir.file("x").to_str().unwrap(), "--modes", "juggling"]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown mode 'juggling'"));
+    let again = run(&["synth", "--out", out_s, "--sequences", "2", "--objects", "mug"]);
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("not empty"));
+    let neither = run(&["synth"]);
+    assert!(!neither.status.success());
+}

@@ -189,6 +189,9 @@ pub(crate) fn scriptable_verbs(object: &SynthObject) -> Vec<String> {
     object.object.info().wording.handling.iter().filter(|v| Handling::of(v).is_some()).cloned().collect()
 }
 
+/// Turns instructions into embeddings, `[texts][dim]` (the CLI passes the MiniLM text encoder).
+pub type Embedder<'a> = dyn Fn(&[&str]) -> Result<Vec<Vec<f32>>> + 'a;
+
 /// What a run did, for the CLI.
 #[derive(Clone, Debug)]
 pub struct SynthSummary {
@@ -212,7 +215,7 @@ pub fn synthesize(
     options: &SynthOptions,
     model: &HandModel,
     hand_rig_name: &str,
-    embed: &dyn Fn(&[&str]) -> Result<Vec<Vec<f32>>>,
+    embed: &Embedder<'_>,
     progress: &mut dyn FnMut(&str, usize, usize),
 ) -> Result<SynthSummary> {
     check_options(options)?;
@@ -303,7 +306,7 @@ fn synthesize_into(
     options: &SynthOptions,
     model: &HandModel,
     hand_rig_name: &str,
-    embed: &dyn Fn(&[&str]) -> Result<Vec<Vec<f32>>>,
+    embed: &Embedder<'_>,
     progress: &mut dyn FnMut(&str, usize, usize),
     staging: &Path,
 ) -> Result<SynthSummary> {

@@ -168,9 +168,9 @@ pub(crate) fn search(
             continue;
         };
         let mut flex: Flex = [[0.0; 3]; 5];
-        let mut touching = [[false; 3]; 5];
-        for d in 0..5 {
-            touching[d] = close_digit(kin, &posed, rotation, wrist, &mut flex, d);
+        let mut touching: [[bool; 3]; 5] = std::array::from_fn(|_| [false; 3]);
+        for (d, t) in touching.iter_mut().enumerate() {
+            *t = close_digit(kin, &posed, rotation, wrist, &mut flex, d);
         }
         let pose = kin.pose(rotation, &flex);
         let mut vertices = Vec::new();
