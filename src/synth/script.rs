@@ -407,12 +407,14 @@ impl Scripter<'_> {
         for &(side, role) in &roles {
             let at =
                 |g: &Grasp| object.object.part_transform(g.part, &closed_state).transform_point3(g.point);
-            let first = grasps.first().map(|g| (at(g), g.side));
-            // A second hand takes a grasp on its own side of the first one.
+            let first = grasps.first().map(|g| (at(g), g.side, g.role));
+            // A second hand takes a grasp on its own side of the first one, a hand's width away
+            // when both hold the same part.
             let g = self.pick_where(o, side, role, &closed_state, yaw, draw, |g| {
-                first.is_none_or(|(p, first_side)| {
+                first.is_none_or(|(p, first_side, first_role)| {
                     let s = if first_side == Side::Right { -1.0 } else { 1.0 };
-                    (at(g) - p).dot(lateral) * s > 0.06
+                    let gap = if first_role == role { 0.15 } else { 0.06 };
+                    (at(g) - p).dot(lateral) * s > gap
                 })
             })?;
             open = open.min(g.clear_until);
@@ -425,7 +427,7 @@ impl Scripter<'_> {
                     let to_world =
                         object.object.part_transform(g.part, &object.object.canonical_state(gamma));
                     let n = to_world.transform_vector3(g.normal).normalize();
-                    n.y > 0.2 || n.dot(towards_person) > 0.2
+                    n.y > 0.45 || n.dot(towards_person) > 0.45
                 };
                 while open > closed && !faces_person(open) {
                     open -= 0.02 * range.span();
