@@ -10,7 +10,6 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::grasp::Role;
 use super::kinematics::HandKinematics;
 use super::labels::{label, PointGrid};
 use super::language::{instruction, template_ids};
@@ -333,16 +332,16 @@ fn synthesize_into(
             }
         }
     }
-    // A pair whose trial scripts all fail the checks is left out rather than stalling the run.
-    let scripter_trial =
+    let scripter =
         Scripter { objects: &objects, kins: &kins, banks: &banks, frames: options.frames, fps: options.fps };
+    // A pair whose trial scripts all fail the checks is left out rather than stalling the run.
     let trial_ok: Vec<bool> = pairs
         .par_iter()
         .map(|&(o, mode)| {
             (0..TRIAL_SCRIPTS).any(|t| {
                 let mut draw =
                     Draw::new(options.seed, rng_key(&[TRIAL_STREAM, o as u64, mode.code() as u64, t]));
-                scripter_trial.script(o, mode, &verbs[o], &mut draw).is_some()
+                scripter.script(o, mode, &verbs[o], &mut draw).is_some()
             })
         })
         .collect();
@@ -363,8 +362,6 @@ fn synthesize_into(
         ));
     }
     let grids: Vec<PointGrid> = objects.iter().map(PointGrid::new).collect();
-    let scripter =
-        Scripter { objects: &objects, kins: &kins, banks: &banks, frames: options.frames, fps: options.fps };
 
     let mut entries = Vec::with_capacity(options.sequences);
     let mut shards = Vec::new();
@@ -612,9 +609,4 @@ fn write_shard(
     let metadata = HashMap::from([("format".to_owned(), SYNTH_FORMAT.to_owned())]);
     let data = safetensors::serialize(views, Some(metadata)).map_err(format_error)?;
     crate::export::write_atomically(path, &data)
-}
-
-/// A role's name, for the index (`actuate`, `steady`, `hold`).
-pub fn role_name(role: Role) -> &'static str {
-    role.name()
 }

@@ -418,7 +418,8 @@ fn clear_over_range(
     let range = object.object.joint_range();
     let mut vertices = Vec::new();
     kin.vertices(pose, wrist, &kin.all, &mut vertices);
-    let local: Vec<Vec3> = vertices.iter().map(|&v| part_to_world.inverse().transform_point3(v)).collect();
+    let to_part = part_to_world.inverse();
+    let local: Vec<Vec3> = vertices.iter().map(|&v| to_part.transform_point3(v)).collect();
     let mut clear_until = range.min;
     for i in 0..RANGE_SAMPLES {
         let gamma = range.min + range.span() * i as f32 / (RANGE_SAMPLES - 1) as f32;

@@ -33,6 +33,9 @@ pub(crate) struct SynthObject {
     pub sites: SurfaceSamples,
     /// The label points: M surface points at rest, as the pipeline samples them.
     pub points: SurfaceSamples,
+    /// Every third mesh vertex of each part (part frame), for the check that the object stays
+    /// above the table.
+    pub hull: Vec<(PartId, Vec<Vec3>)>,
 }
 
 impl SynthObject {
@@ -50,7 +53,11 @@ impl SynthObject {
         }
         let sites = object.sample_surface(SITE_SAMPLES, SITE_SEED);
         let points = object.sample_surface(label_points, SURFACE_POINTS_SEED);
-        Ok(Self { object, source, parts, sites, points })
+        let hull = object
+            .parts()
+            .map(|(id, part)| (id, part.mesh().positions.iter().step_by(3).copied().collect()))
+            .collect();
+        Ok(Self { object, source, parts, sites, points, hull })
     }
 
     pub fn name(&self) -> &str {

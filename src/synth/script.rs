@@ -18,7 +18,7 @@ use super::language::{ArticulationHands, HandlingHands};
 use super::scene::SynthObject;
 use super::timing::{bezier, min_jerk, move_seconds, progress, retime, window, Pose, Track};
 use crate::hand::{HandPose, Side};
-use crate::object::{ObjectState, PartId};
+use crate::object::ObjectState;
 use crate::rng;
 
 /// The four modes of the paper.
@@ -866,11 +866,6 @@ impl Scripter<'_> {
     fn check(&self, s: &Scripted) -> bool {
         let object = &self.objects[s.object];
         let mut vertices = [Vec::new(), Vec::new()];
-        let object_points: Vec<(PartId, Vec3)> = object
-            .object
-            .parts()
-            .flat_map(|(id, part)| part.mesh().positions.iter().step_by(3).map(move |&p| (id, p)))
-            .collect();
         for (i, state) in s.states.iter().enumerate() {
             let posed = object.posed(state, true);
             for (k, hand) in s.hands.iter().enumerate() {
@@ -885,10 +880,15 @@ impl Scripter<'_> {
             if !vertices[0].is_empty() && !vertices[1].is_empty() && hands_touch(&vertices[0], &vertices[1]) {
                 return false;
             }
-            if !object.articulated() || s.mode == Mode::BimanualRigid || s.mode == Mode::SingleRigid {
-                let lowest = object_points
+            // Only rigid handling moves the object off its canonical place on the table.
+            if !s.mode.articulated() {
+                let lowest = object
+                    .hull
                     .iter()
-                    .map(|&(id, p)| object.object.part_transform(id, state).transform_point3(p).y)
+                    .flat_map(|(id, points)| {
+                        let to_world = object.object.part_transform(*id, state);
+                        points.iter().map(move |&p| to_world.transform_point3(p).y)
+                    })
                     .fold(f32::INFINITY, f32::min);
                 if lowest < -0.001 {
                     return false;

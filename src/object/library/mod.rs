@@ -116,11 +116,28 @@ fn open_box(lo: Vec3, hi: Vec3, wall: f32, side: OpenSide) -> Result<Vec<TriMesh
     Ok(walls)
 }
 
-/// Metadata of an articulated built-in.
+/// Metadata of an articulated built-in: its moving part's noun and the verbs for opening and
+/// closing it.
 fn articulated_info(
     name: &str,
     description: &str,
     (part, increase, decrease): (&str, &str, &str),
+    handling: &[&str],
+) -> ObjectInfo {
+    let words = ArticulationWords { part: part.into(), increase: increase.into(), decrease: decrease.into() };
+    object_info(name, description, Some(words), handling)
+}
+
+/// Metadata of a rigid built-in.
+fn rigid_info(name: &str, description: &str, handling: &[&str]) -> ObjectInfo {
+    object_info(name, description, None, handling)
+}
+
+/// Metadata of a built-in: category and noun from the name, seen in training.
+fn object_info(
+    name: &str,
+    description: &str,
+    articulation: Option<ArticulationWords>,
     handling: &[&str],
 ) -> ObjectInfo {
     ObjectInfo {
@@ -129,26 +146,7 @@ fn articulated_info(
         description: description.into(),
         wording: Wording {
             noun: name.replace('_', " "),
-            articulation: Some(ArticulationWords {
-                part: part.into(),
-                increase: increase.into(),
-                decrease: decrease.into(),
-            }),
-            handling: handling.iter().map(|v| v.to_string()).collect(),
-        },
-        unseen: false,
-    }
-}
-
-/// Metadata of a rigid built-in.
-fn rigid_info(name: &str, description: &str, handling: &[&str]) -> ObjectInfo {
-    ObjectInfo {
-        name: name.into(),
-        category: name.replace('_', " "),
-        description: description.into(),
-        wording: Wording {
-            noun: name.replace('_', " "),
-            articulation: None,
+            articulation,
             handling: handling.iter().map(|v| v.to_string()).collect(),
         },
         unseen: false,
