@@ -298,3 +298,6 @@ fn ops_reject_mismatched_shapes_with_errors() {
     let msg = c.linear(&t(&[3, 4]), &t(&[5, 3]), None, Activation::None).unwrap_err().to_string();
     assert!(msg.contains("linear") && msg.contains("[5, 3]"), "{msg}");
 }
+
+// The suite again under DUETHOI_CPU_SIMD=avx2 and =baseline (tests/common: on_every_cpu_simd_level).
+crate::on_every_cpu_simd_level!();

@@ -92,3 +92,6 @@ fn bad_step_arguments_are_refused() {
     assert!(c.diffusion_step(&x, &x, &table, 5, 0).is_err());
     assert!(c.diffusion_step(&x, &x, &x, 0, 0).is_err());
 }
+
+// The suite again under DUETHOI_CPU_SIMD=avx2 and =baseline (tests/common: on_every_cpu_simd_level).
+crate::on_every_cpu_simd_level!();

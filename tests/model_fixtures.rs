@@ -335,3 +335,6 @@ fn the_paper_config_loads_and_runs() {
     assert_eq!(x0.shape(), &[1, 150, 48]);
     assert!(x0.data().iter().all(|v| v.is_finite()));
 }
+
+// The suite again under DUETHOI_CPU_SIMD=avx2 and =baseline (tests/common: on_every_cpu_simd_level).
+crate::on_every_cpu_simd_level!();

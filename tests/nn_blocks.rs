@@ -138,3 +138,6 @@ fn dual_block_loads_from_a_weight_file_and_reports_what_is_missing() {
     assert!(err.contains("blocks.0.mlp.fc2.bias"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+// The suite again under DUETHOI_CPU_SIMD=avx2 and =baseline (tests/common: on_every_cpu_simd_level).
+crate::on_every_cpu_simd_level!();

@@ -286,3 +286,6 @@ fn mismatched_weight_files_are_refused_with_what_is_wrong() {
     let err = Model::load(&b, &files).err().expect("a single module is not the whole model").to_string();
     assert!(err.contains("dual.weights.safetensors"), "{err}");
 }
+
+// The suite again under DUETHOI_CPU_SIMD=avx2 and =baseline (tests/common: on_every_cpu_simd_level).
+crate::on_every_cpu_simd_level!();

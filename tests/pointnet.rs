@@ -116,3 +116,6 @@ fn pointnet2_matches_cpu_on_gpu() {
     // Identical sampling and grouping (exact), then three small MLPs: linear-layer tolerance.
     common::assert_close("PointNet2", &on_gpu, &on_cpu, 2e-5, 1e-4);
 }
+
+// The suite again under DUETHOI_CPU_SIMD=avx2 and =baseline (tests/common: on_every_cpu_simd_level).
+crate::on_every_cpu_simd_level!();

@@ -98,3 +98,6 @@ fn bad_text_gives_clear_errors() {
     assert_eq!(enc.embed(&c, &[]).unwrap().shape(), &[0, 384]);
     assert!(matches!(MiniLm::load_dir(&c, Path::new("/nonexistent")), Err(Error::Io { .. })));
 }
+
+// The suite again under DUETHOI_CPU_SIMD=avx2 and =baseline (tests/common: on_every_cpu_simd_level).
+crate::on_every_cpu_simd_level!();

@@ -127,7 +127,7 @@ impl Backend for CpuBackend {
     type Tensor = CpuTensor;
 
     fn name(&self) -> String {
-        format!("cpu ({} threads)", rayon::current_num_threads())
+        format!("cpu ({} threads, {})", rayon::current_num_threads(), simd::level().name())
     }
 
     fn upload(&self, t: &HostTensor) -> Result<CpuTensor> {

@@ -7,12 +7,17 @@ pub mod tiny_model;
 
 use std::sync::OnceLock;
 
-use duethoi::{GpuBackend, HostTensor};
+use duethoi::{Backend, CpuBackend, GpuBackend, HostTensor};
 
 /// The GPU backend for tests. In CI (`CI` set) a missing adapter fails the test; elsewhere the
 /// test is skipped with a message on stderr.
+/// In the re-runs of [`rerun_on_narrower_simd_levels`] it is `None`: those runs repeat the CPU
+/// paths, and the GPU tests have run once already in the run that started them.
 pub fn gpu() -> Option<&'static GpuBackend> {
     static GPU: OnceLock<Option<GpuBackend>> = OnceLock::new();
+    if std::env::var_os(SIMD_RERUN).is_some() {
+        return None;
+    }
     GPU.get_or_init(|| match GpuBackend::headless() {
         Ok(g) => {
             eprintln!("GPU tests run on {g:?}");
@@ -179,4 +184,79 @@ pub fn closest_on_triangle(p: glam::DVec3, a: glam::DVec3, b: glam::DVec3, c: gl
         .into_iter()
         .min_by(|x, y| x.distance(p).total_cmp(&y.distance(p)))
         .unwrap()
+}
+
+// ---- every CPU SIMD path ---------------------------------------------------------------------
+
+/// Set in the re-runs of [`rerun_on_narrower_simd_levels`].
+pub const SIMD_RERUN: &str = "DUETHOI_TEST_SIMD_RERUN";
+
+/// The CPU backend's SIMD levels (`DUETHOI_CPU_SIMD`), narrowest first.
+const SIMD_LEVELS: [&str; 3] = ["baseline", "avx2", "avx512"];
+
+/// Runs this test binary again, all but `this_test`, under `DUETHOI_CPU_SIMD=avx2` and
+/// `=baseline`, and fails with the child's output if either fails. The CPU backend picks its
+/// kernels once per process, so a machine with AVX-512 would otherwise never run the AVX2 or
+/// plain copies that an AVX2-only EPYC or another CPU runs. Inside a re-run (or when the
+/// variable is already set) there is nothing to repeat.
+pub fn rerun_on_narrower_simd_levels(this_test: &str) {
+    if std::env::var_os(SIMD_RERUN).is_some() || std::env::var_os("DUETHOI_CPU_SIMD").is_some() {
+        return;
+    }
+    let exe = std::env::current_exe().expect("the test binary's path");
+    for level in ["avx2", "baseline"] {
+        let out = std::process::Command::new(&exe)
+            .args(["--skip", this_test])
+            .env("DUETHOI_CPU_SIMD", level)
+            .env(SIMD_RERUN, "1")
+            .output()
+            .expect("re-running the test binary");
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "the suite fails with DUETHOI_CPU_SIMD={level}:\n{stdout}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let result = stdout.lines().find(|l| l.starts_with("test result")).unwrap_or("no result line");
+        eprintln!("DUETHOI_CPU_SIMD={level}: {result}");
+    }
+}
+
+/// Checks that the CPU backend runs the level `DUETHOI_CPU_SIMD` asks for: exactly that level
+/// where the CPU has it, a narrower one where it does not.
+pub fn check_cpu_simd_level() {
+    let name = CpuBackend::new().name();
+    let running = SIMD_LEVELS
+        .iter()
+        .position(|l| name.ends_with(&format!(", {l})")))
+        .unwrap_or_else(|| panic!("the CPU backend's name {name:?} names no SIMD level"));
+    let Ok(asked) = std::env::var("DUETHOI_CPU_SIMD") else { return };
+    let asked = SIMD_LEVELS.iter().position(|l| *l == asked).expect("DUETHOI_CPU_SIMD is a level");
+    assert!(running <= asked, "{name} runs wider than DUETHOI_CPU_SIMD={}", SIMD_LEVELS[asked]);
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::is_x86_feature_detected as has;
+        let avx2 = has!("avx2") && has!("fma") && has!("bmi1") && has!("bmi2") && has!("lzcnt");
+        if asked == 0 || (asked == 1 && avx2) {
+            assert_eq!(running, asked, "{name} under DUETHOI_CPU_SIMD={}", SIMD_LEVELS[asked]);
+        }
+    }
+}
+
+/// The two tests that make a suite cover every CPU SIMD path: [`rerun_on_narrower_simd_levels`]
+/// and [`check_cpu_simd_level`]. Invoke once in each suite whose results go through the CPU
+/// backend's vectorised kernels.
+#[macro_export]
+macro_rules! on_every_cpu_simd_level {
+    () => {
+        #[test]
+        fn simd_rerun_under_avx2_and_baseline() {
+            common::rerun_on_narrower_simd_levels("simd_rerun_under_avx2_and_baseline");
+        }
+
+        #[test]
+        fn the_cpu_backend_runs_the_simd_level_asked_for() {
+            common::check_cpu_simd_level();
+        }
+    };
 }

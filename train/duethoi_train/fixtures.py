@@ -11,6 +11,14 @@ weights and inputs stored in the files, so they carry no float32 rounding of the
 decisions (FPS, ball query) are made on float32 distances as in the engine, and the point clouds
 are drawn so that no distance lies within 1e-4 (relative) of a decision boundary.
 
+The files must come out the same on every CPU (AVX-512, AVX2, or neither): torch's vectorised
+float32 kernels (``exp``, norms, ``randn``'s Box–Muller, ``linspace``) round differently per SIMD
+path. So the only draws are torch's uniform ``rand`` (a scalar Mersenne Twister, identical
+everywhere), and every value derived from them (normals, unit vectors, rotations, cues, ranges,
+affine maps) is computed in float64 and rounded once to float32 (:func:`_f32`). A float64 result
+that differs in its last bit between CPUs then moves the float32 value only when it lies within
+2^-29 of a rounding boundary, and by one ulp: :data:`INPUT_RTOL` allows that.
+
 The file layout is written to ``README.md`` beside the files, from the same case list.
 """
 from __future__ import annotations
@@ -60,6 +68,9 @@ DDPM_SCHEDULE_STEPS = 3
 DDPM_GUIDANCE = 1.5
 DDPM_SEED = 7
 ART_SEED = 11
+#: Tolerance (relative, one float32 ulp) for comparing regenerated inputs and weights with the
+#: committed ones: their float64 derivations can differ in the last float64 bit between CPUs.
+INPUT_RTOL = 2.0**-23
 
 
 @dataclass
@@ -83,7 +94,7 @@ def randomize_(module: nn.Module, gen: torch.Generator) -> nn.Module:
 
     def uniform(t, lo, hi):
         with torch.no_grad():
-            t.copy_(torch.rand(t.shape, generator=gen) * (hi - lo) + lo)
+            t.copy_(_f32(rand64(gen, t.shape) * (hi - lo) + lo))
 
     touched = set()
     for sub in module.modules():
@@ -113,6 +124,23 @@ def _f64(x):
     return x.to(torch.float64) if torch.is_tensor(x) and x.is_floating_point() else x
 
 
+def _f32(x: torch.Tensor) -> torch.Tensor:
+    """A float64 value rounded once to float32."""
+    return x.to(torch.float32)
+
+
+def rand64(gen: torch.Generator, *shape) -> torch.Tensor:
+    """Uniform ``[0, 1)`` draws (torch's float32 ``rand``, exact on every CPU) widened to float64."""
+    return torch.rand(*shape, generator=gen).to(torch.float64)
+
+
+def randn64(gen: torch.Generator, *shape) -> torch.Tensor:
+    """Standard normals in float64 by Box–Muller from two uniform draws per value
+    (``sqrt(−2 ln(1 − u1))·cos(2π u2)``), instead of torch's SIMD-dependent ``randn``."""
+    u1, u2 = rand64(gen, *shape), rand64(gen, *shape)
+    return torch.sqrt(-2.0 * torch.log1p(-u1)) * torch.cos(2.0 * math.pi * u2)
+
+
 def reference(module: nn.Module, method: str, *args, **kwargs):
     """``module.method(*args)`` in float64 (a copy of the module and the arguments)."""
     m64 = copy.deepcopy(module).double()
@@ -121,8 +149,8 @@ def reference(module: nn.Module, method: str, *args, **kwargs):
 
 def unit_text(gen: torch.Generator, dim: int) -> torch.Tensor:
     """``[BATCH, dim]`` random unit vectors standing in for text embeddings."""
-    t = torch.randn(BATCH, dim, generator=gen)
-    return t / t.norm(dim=-1, keepdim=True)
+    t = randn64(gen, BATCH, dim)
+    return _f32(t / t.norm(dim=-1, keepdim=True))
 
 
 def _margins_ok(points: torch.Tensor, config: ModelConfig) -> bool:
@@ -154,26 +182,27 @@ def _margins_ok(points: torch.Tensor, config: ModelConfig) -> bool:
 def object_points(gen: torch.Generator, config: ModelConfig) -> torch.Tensor:
     """``[BATCH, M, 3]`` points in a 20 cm cube whose PointNet++ decisions have clear margins."""
     for _ in range(100):
-        pts = (torch.rand(BATCH, config.points, 3, generator=gen) * 2 - 1) * OBJECT_HALF_SIZE
+        pts = _f32((rand64(gen, BATCH, config.points, 3) * 2 - 1) * OBJECT_HALF_SIZE)
         if _margins_ok(pts, config):
             return pts
     raise RuntimeError("no well-separated point cloud found in 100 draws")
 
 
 def random_rot6d(gen: torch.Generator, shape, max_angle: float) -> torch.Tensor:
-    """rot6d of random rotations ``[*shape, 6]`` with angles up to ``max_angle`` radians."""
-    axis = torch.randn(*shape, 3, generator=gen)
+    """rot6d of random rotations ``[*shape, 6]`` with angles up to ``max_angle`` radians (float64;
+    round with :func:`_f32`)."""
+    axis = randn64(gen, *shape, 3)
     axis = axis / axis.norm(dim=-1, keepdim=True)
-    angle = torch.rand(*shape, 1, generator=gen) * max_angle
+    angle = rand64(gen, *shape, 1) * max_angle
     return matrix_to_rot6d(axis_angle_to_matrix(axis * angle))
 
 
 def object_states(gen: torch.Generator, frames: int) -> torch.Tensor:
     """``[BATCH, N, 10]`` object states: translation within 30 cm, a rotation, γ in [0, 1.5] rad."""
-    alpha = (torch.rand(BATCH, frames, 3, generator=gen) * 2 - 1) * 0.3
+    alpha = (rand64(gen, BATCH, frames, 3) * 2 - 1) * 0.3
     beta = random_rot6d(gen, (BATCH, frames), math.pi)
-    gamma = torch.rand(BATCH, frames, 1, generator=gen) * 1.5
-    return torch.cat([alpha, beta, gamma], dim=-1)
+    gamma = rand64(gen, BATCH, frames, 1) * 1.5
+    return _f32(torch.cat([alpha, beta, gamma], dim=-1))
 
 
 def pointnet_case(gen, config):
@@ -208,7 +237,7 @@ def contact_case(gen, config):
     points = object_points(gen, config)
     labels = (torch.rand(BATCH, config.points, generator=gen) < 0.2).float()
     text = unit_text(gen, config.text_dim)
-    z = torch.randn(BATCH, config.contact.latent, generator=gen)
+    z = _f32(randn64(gen, BATCH, config.contact.latent))
     mu, logvar = reference(module.encoder, "forward", points, labels, text)
     logits = reference(module.decoder, "forward", points, z, text)
     case = Case(
@@ -237,9 +266,9 @@ def art_case(gen, config):
     points = object_points(gen, config)
     prob = torch.rand(BATCH, config.points, generator=gen)
     text = unit_text(gen, config.text_dim)
-    ramp = torch.linspace(0, 1, config.frames)
-    gamma = torch.rand(BATCH, 1, generator=gen) * 0.5 + ramp * torch.rand(BATCH, 1, generator=gen) * 1.5
-    z = torch.randn(BATCH, config.art.latent, generator=gen)
+    ramp = torch.arange(config.frames, dtype=torch.float64) / max(config.frames - 1, 1)
+    gamma = _f32(rand64(gen, BATCH, 1) * 0.5 + ramp * rand64(gen, BATCH, 1) * 1.5)
+    z = _f32(randn64(gen, BATCH, config.art.latent))
     eps = rng.randn((BATCH, config.art.latent), ART_SEED, rng.ART_STREAM)
     c = reference(module, "condition", points, prob, text, gamma[:, 0])
     prior = reference(module, "prior_params", c)
@@ -279,10 +308,10 @@ def mani_case(gen, config):
     """Random ManiVAE on 5 (frame, hand) samples: object feature, posterior, decode of a given z."""
     module = randomize_(ManiVAE(config), gen)
     samples, k = 5, config.mani.points
-    pose = random_rot6d(gen, (samples, POSE_DIM // 6), 1.0).reshape(samples, POSE_DIM)
-    r = (torch.rand(samples, 3, generator=gen) * 2 - 1) * 0.15
-    points = (torch.rand(samples, k, 3, generator=gen) * 2 - 1) * OBJECT_HALF_SIZE
-    z = torch.randn(samples, config.mani.latent, generator=gen)
+    pose = _f32(random_rot6d(gen, (samples, POSE_DIM // 6), 1.0).reshape(samples, POSE_DIM))
+    r = _f32((rand64(gen, samples, 3) * 2 - 1) * 0.15)
+    points = _f32((rand64(gen, samples, k, 3) * 2 - 1) * OBJECT_HALF_SIZE)
+    z = _f32(randn64(gen, samples, config.mani.latent))
     mu, logvar = reference(module, "encode", pose, r, points)
     case = Case(
         "mani",
@@ -334,7 +363,7 @@ def dual_inputs(gen, config) -> DualInputs:
         unit_text(gen, config.text_dim),
         object_points(gen, config),
         torch.rand(BATCH, config.points, generator=gen),
-        torch.rand(BATCH, config.frames, generator=gen) * 1.5,
+        _f32(rand64(gen, BATCH, config.frames) * 1.5),
         key_mask,
     )
 
@@ -344,9 +373,9 @@ def dual_forward_case(gen, config, name, weights, description):
     of ``x_t`` set to large values."""
     module = randomize_(DualFormer(config), gen)
     inp = dual_inputs(gen, config)
-    x_t = torch.randn(BATCH, config.frames, module.width, generator=gen)
+    x_t = randn64(gen, BATCH, config.frames, module.width)
     absent = ~module.stream_mask(inp.key_mask)
-    x_t = torch.where(absent, ABSENT_VALUE_SCALE * torch.randn(x_t.shape, generator=gen), x_t)
+    x_t = _f32(torch.where(absent, ABSENT_VALUE_SCALE * randn64(gen, *x_t.shape), x_t))
     t = torch.tensor([999.0, 371.0])
     obj = reference(module, "encode_object", inp.points, inp.contact_prob)
     cond = reference(module, "condition", t, inp.text, obj, inp.art_ref)
@@ -402,11 +431,11 @@ def refine_case(gen, config):
     right hand."""
     module = randomize_(ProxiRefine(config), gen)
     n = config.frames
-    r = (torch.rand(BATCH, n, 2, 3, generator=gen) * 2 - 1) * 0.15
-    pose = random_rot6d(gen, (BATCH, n, 2, POSE_DIM // 6), 1.0).reshape(BATCH, n, 2, POSE_DIM)
-    joints = (torch.rand(BATCH, n, 2, 21, 3, generator=gen) * 2 - 1) * 0.1
-    nearest = joints + torch.randn(BATCH, n, 2, 21, 3, generator=gen) * 0.02
-    cue, _ = proximity_cues(joints, nearest, config.refine.eta, config.refine.mask_distance)
+    r = _f32((rand64(gen, BATCH, n, 2, 3) * 2 - 1) * 0.15)
+    pose = _f32(random_rot6d(gen, (BATCH, n, 2, POSE_DIM // 6), 1.0).reshape(BATCH, n, 2, POSE_DIM))
+    joints = (rand64(gen, BATCH, n, 2, 21, 3) * 2 - 1) * 0.1
+    nearest = joints + randn64(gen, BATCH, n, 2, 21, 3) * 0.02
+    cue = _f32(proximity_cues(joints, nearest, config.refine.eta, config.refine.mask_distance)[0])
     obj = object_states(gen, n)
     presence = torch.ones(BATCH, n, 2)
     presence[1, :, 1] = 0
@@ -499,6 +528,11 @@ def readme(weights, cases) -> str:
         "- Expected outputs are computed in float64 from the stored float32 weights and inputs, so a "
         "float32 engine differs only by its own rounding. FPS and ball-query decisions have margins of "
         f"at least {DECISION_MARGIN:g} relative.",
+        "- The files come out the same on every CPU: the only random draws are torch's uniform `rand` "
+        "(identical everywhere), and every value derived from them (normals by Box–Muller, unit vectors, "
+        "rotations, cues) is computed in float64 and rounded once to float32, so torch's SIMD paths "
+        "(AVX-512, AVX2, none) agree to one float32 ulp at most (`train/tests/test_fixtures.py` "
+        "regenerates them under each).",
         "- B = 2 (ManiVAE: S = 5 samples). The weights config is `duethoi-tiny` (`ModelConfig.tiny()`, "
         "below), or its ablation variant for `dual_flattened` and `dual_slot_heads`.",
         "- Sampling runs: step i evaluates the model at `out.timesteps[i]` (a float) on the state before "

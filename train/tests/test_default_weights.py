@@ -1,22 +1,40 @@
 """The shipped default weights: what default_weights.py writes, seed-initialised, float16, complete."""
-import hashlib
-
 import torch
 from safetensors import safe_open
 
 from duethoi_train import default_weights
 from duethoi_train.config import ModelConfig
-from duethoi_train.export import load_module
+from duethoi_train.export import load_module, load_tensor_file
 from duethoi_train.models import DuetHOI
 
 COMMITTED = default_weights.DEFAULT_OUT
 
 
+#: How far a regenerated float16 value may lie from the committed one: one float16 ulp (relative
+#: 2^-10, absolute 2^-24 for subnormals). torch's ``uniform_`` (the ``nn.Linear`` init) computes
+#: ``u·(hi − lo) + lo`` with a fused multiply-add in its AVX2 and AVX-512 builds and without one in
+#: its plain build, so the float32 values differ in their last bit between CPUs and a few in 10^4
+#: round to the neighbouring float16 (measured with ATEN_CPU_CAPABILITY=default on an AVX-512 Xeon:
+#: at most 103 of 230 144 entries per tensor, each by one ulp).
+F16_ULP = dict(rtol=2.0**-10, atol=2.0**-24)
+
+
+def header(path):
+    """A safetensors file's JSON header (names, dtypes, shapes, offsets, metadata)."""
+    data = path.read_bytes()
+    n = int.from_bytes(data[:8], "little")
+    return data[8 : 8 + n]
+
+
 def test_committed_file_is_what_the_script_writes(tmp_path):
     out = tmp_path / "duethoi-small.safetensors"
     default_weights.write(out, ModelConfig.small())
-    digest = lambda p: hashlib.sha256(p.read_bytes()).hexdigest()
-    assert digest(out) == digest(COMMITTED), "run: cd train && python3 -m duethoi_train.default_weights"
+    hint = "run: cd train && python3 -m duethoi_train.default_weights"
+    assert header(out) == header(COMMITTED), hint
+    new, _ = load_tensor_file(out)
+    old, _ = load_tensor_file(COMMITTED)
+    for k in old:
+        torch.testing.assert_close(new[k].float(), old[k].float(), **F16_ULP, msg=f"{k}: {hint}")
 
 
 def test_file_is_a_float16_whole_model_with_every_contract_name():
@@ -40,7 +58,7 @@ def test_zero_initialised_parts_and_stats_are_as_the_contract_says():
     # Everything else is initialised (not left zero), within float16 rounding of the reference.
     reference = default_weights.build(ModelConfig.small()).state_dict()
     for k, v in state.items():
-        torch.testing.assert_close(v, reference[k].half().float(), rtol=0, atol=0, msg=k)
+        torch.testing.assert_close(v, reference[k].half().float(), **F16_ULP, msg=k)
         if k not in zero and "stats" not in k and not k.endswith("bias"):
             assert torch.count_nonzero(v) > 0, k
 

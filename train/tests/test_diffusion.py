@@ -12,8 +12,12 @@ def bits(values):
 
 def test_cosine_schedule_matches_the_engine():
     ab = diffusion.cosine_alphas_cumprod(1000)
-    # Printed by the engine's Schedule::cosine(1000) (float64).
-    assert ab[0] == 0.999958715775178 and ab[500] == 0.49228517244880304 and ab[999] == 2.4287669070348567e-9
+    # Printed by the engine's Schedule::cosine(1000) (float64). Both sides call the C library's
+    # cos, whose last bit may differ between its FMA and plain variants (picked per CPU): allow a
+    # few float64 ulps (the float32 plan tables below stay exact).
+    assert ab[0] == pytest.approx(0.999958715775178, rel=1e-15)
+    assert ab[500] == pytest.approx(0.49228517244880304, rel=1e-14)
+    assert ab[999] == pytest.approx(2.4287669070348567e-9, rel=1e-12)
     assert np.all(np.diff(ab) < 0)
     with pytest.raises(ValueError):
         diffusion.cosine_alphas_cumprod(0)

@@ -1,5 +1,10 @@
 """The committed parity fixtures are what fixtures.py writes, small, and self-consistent."""
 import json
+import os
+import platform
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -8,6 +13,7 @@ from duethoi_train import fixtures
 from duethoi_train.export import load_module, load_tensor_file
 
 COMMITTED = fixtures.DEFAULT_OUT
+TRAIN = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -17,7 +23,7 @@ def regenerated(tmp_path_factory):
     return out
 
 
-def test_committed_fixtures_are_current(regenerated):
+def assert_same_as_committed(regenerated):
     names = sorted(p.name for p in regenerated.iterdir())
     assert names == sorted(p.name for p in COMMITTED.iterdir()), "run: python3 -m duethoi_train.fixtures"
     assert (regenerated / "README.md").read_text() == (COMMITTED / "README.md").read_text()
@@ -29,9 +35,41 @@ def test_committed_fixtures_are_current(regenerated):
         assert new_meta == old_meta, name
         assert sorted(new) == sorted(old), name
         for k in new:
-            # Weights and inputs are exact; float64 outputs may differ in the last bit across BLAS builds.
-            tol = dict(rtol=0, atol=0) if not k.startswith("out.") else dict(rtol=1e-6, atol=1e-7)
+            # Weights and inputs are float64 derivations of uniform draws rounded once to float32
+            # (fixtures.py): one ulp apart at most, and only where a float64 transcendental or sum
+            # that differs in its last bit between CPUs sits on a float32 rounding boundary.
+            # Outputs are float64 model runs rounded to float32, whose BLAS and vectorised kernels
+            # (AVX-512, AVX2, none) round differently: 1e-6 relative covers a float64 difference
+            # amplified through the modules, far below the engine tests' 1e-5.
+            # Indices, masks and labels are small integers, so both tolerances keep them exact.
+            if k.startswith("out."):
+                tol = dict(rtol=1e-6, atol=1e-7)
+            else:
+                tol = dict(rtol=fixtures.INPUT_RTOL, atol=0)
             torch.testing.assert_close(new[k], old[k], **tol, msg=f"{name}: {k}")
+
+
+def test_committed_fixtures_are_current(regenerated):
+    assert_same_as_committed(regenerated)
+
+
+@pytest.mark.parametrize("capability", ["default", "avx2"])
+def test_fixtures_come_out_the_same_on_narrower_simd_paths(tmp_path, capability):
+    """torch picks its vectorised kernels per CPU (AVX-512, AVX2, none); ``ATEN_CPU_CAPABILITY``
+    caps the choice, so this machine also writes what an AVX2-only or a plain CPU would."""
+    script = (
+        "import sys, torch; from pathlib import Path; from duethoi_train import fixtures; "
+        "fixtures.write_fixtures(Path(sys.argv[1])); print(torch.backends.cpu.get_cpu_capability())"
+    )
+    env = {**os.environ, "ATEN_CPU_CAPABILITY": capability, "PYTHONPATH": str(TRAIN)}
+    run = subprocess.run([sys.executable, "-c", script, str(tmp_path)], env=env, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    used = run.stdout.split()[-1].lower()
+    if platform.machine() in ("x86_64", "AMD64"):
+        # The asked path ran, or the plain one on an x86 CPU without AVX2 (other CPUs run their
+        # own kernels whatever is asked).
+        assert used in (capability, "default"), used
+    assert_same_as_committed(tmp_path)
 
 
 def test_fixtures_are_small():

@@ -21,6 +21,17 @@ pub(crate) enum Level {
     Avx512,
 }
 
+impl Level {
+    /// The name `DUETHOI_CPU_SIMD` takes for this level.
+    pub(crate) fn name(self) -> &'static str {
+        match self {
+            Level::Baseline => "baseline",
+            Level::Avx2 => "avx2",
+            Level::Avx512 => "avx512",
+        }
+    }
+}
+
 /// The widest [`Level`] this CPU supports, capped by the environment variable
 /// `DUETHOI_CPU_SIMD` (`avx512`, `avx2` or `baseline`) for debugging and for measuring the
 /// narrower copies. Decided once per process.
