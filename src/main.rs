@@ -32,6 +32,10 @@ enum Command {
     /// Generate a synthetic dataset of scripted hand–object sequences with instructions, or
     /// (`--report DIR`) measure one and draw a contact sheet. See docs/synth.md.
     Synth(Box<SynthArgs>),
+    /// Draw a motion (`duethoi.motion/1` JSON, as `generate -o X.json` writes) as a contact sheet
+    /// PNG: evenly spaced frames under one camera, with frame numbers and the instruction; and
+    /// optionally every frame as an animated PNG.
+    Preview(Box<PreviewArgs>),
     /// Inspect a weight file: its config (JSON) and its tensors' names, dtypes, shapes and
     /// parameter counts.
     Info {
@@ -115,6 +119,37 @@ enum Command {
         #[arg(short, long)]
         out: PathBuf,
     },
+}
+
+/// `duethoi preview`'s options.
+#[derive(clap::Args)]
+struct PreviewArgs {
+    /// The motion file (`duethoi.motion/1` JSON).
+    motion: PathBuf,
+    /// The contact sheet to write (`.png`).
+    #[arg(short, long)]
+    out: PathBuf,
+    /// Frames on the sheet, evenly spaced from the first to the last.
+    #[arg(long, default_value_t = 8)]
+    frames: usize,
+    /// Frames per row.
+    #[arg(long, default_value_t = 4)]
+    columns: usize,
+    /// Size of one frame's picture, WIDTHxHEIGHT in pixels.
+    #[arg(long, default_value = "320x240")]
+    size: String,
+    /// Also write every frame as an animated PNG (APNG, looping at the motion's frame rate).
+    #[arg(long, value_name = "PNG")]
+    animation: Option<PathBuf>,
+    /// The object spec (`*.json`) of a motion of a user object (`object.source` = `user`).
+    #[arg(long)]
+    object_file: Option<PathBuf>,
+    /// The hand rig (default: the shipped procedural rig in the weights folder).
+    #[arg(long)]
+    hand_rig: Option<PathBuf>,
+    /// The weights folder (default: $DUETHOI_WEIGHTS or the checkout's weights/).
+    #[arg(long)]
+    weights: Option<PathBuf>,
 }
 
 /// `duethoi synth`'s options.
@@ -309,6 +344,7 @@ fn run(cli: Cli) -> Result<()> {
             with_backend!(args.backend, |b| generate(b, &job))
         }
         Command::Synth(args) => synth(&args),
+        Command::Preview(args) => preview(&args),
         Command::Info { file } => print_stdout(&WeightFile::open(&file)?.describe()),
         Command::Embed { text, backend, weights } => {
             let dir = weights.unwrap_or_else(duethoi::weights::default_dir).join("text");
@@ -437,6 +473,58 @@ fn synth(args: &SynthArgs) -> Result<()> {
         ));
     }
     print_stdout(&text)
+}
+
+fn preview(args: &PreviewArgs) -> Result<()> {
+    let invalid = |what: &'static str, message: String| Error::InvalidArgument { what, message };
+    let png = |path: &std::path::Path| path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+    for (what, path) in [("--out", Some(&args.out)), ("--animation", args.animation.as_ref())] {
+        if let Some(path) = path.filter(|p| png(p).as_deref() != Some("png")) {
+            return Err(invalid(what, format!("{}: the file must end in .png", path.display())));
+        }
+    }
+    let (width, height) = match args.size.split_once('x').map(|(w, h)| (w.trim().parse(), h.trim().parse())) {
+        Some((Ok(w), Ok(h))) => (w, h),
+        _ => return Err(invalid("--size", format!("{:?}: give WIDTHxHEIGHT in pixels, e.g. 320x240", args.size))),
+    };
+    let options =
+        duethoi::render::PreviewOptions { tiles: args.frames, columns: args.columns, tile_width: width, tile_height: height };
+    options.check()?;
+    if png(&args.motion).as_deref() == Some("glb") {
+        return Err(invalid(
+            "MOTION",
+            format!(
+                "{}: preview reads duethoi.motion/1 JSON; write one with `duethoi generate ... -o NAME.json`",
+                args.motion.display()
+            ),
+        ));
+    }
+    let motion = duethoi::pipeline::Motion::read_json(&args.motion)?;
+    let object = match (motion.object.origin, &args.object_file) {
+        (_, Some(spec)) => ArticulatedObject::load(spec)?,
+        (duethoi::pipeline::ObjectOrigin::Builtin, None) => library::builtin(&motion.object.name)?,
+        (duethoi::pipeline::ObjectOrigin::User, None) => {
+            return Err(invalid(
+                "--object-file",
+                format!(
+                    "{} is a motion of the user object {:?}: pass its spec with --object-file SPEC.json",
+                    args.motion.display(),
+                    motion.object.name
+                ),
+            ))
+        }
+    };
+    let weights = args.weights.clone().unwrap_or_else(duethoi::weights::default_dir);
+    let rig = args.hand_rig.clone().unwrap_or_else(|| weights.join(duethoi::pipeline::DEFAULT_HAND_RIG));
+    let model = hand::HandModel::load(&rig)?;
+    duethoi::render::motion_sheet(&motion, &object, &model, &options)?.write_png(&args.out)?;
+    eprintln!("wrote {}", args.out.display());
+    if let Some(path) = &args.animation {
+        let bytes = duethoi::render::motion_animation_png(&motion, &object, &model, width, height)?;
+        duethoi::export::write_atomically(path, &bytes)?;
+        eprintln!("wrote {} ({} frames at {} fps)", path.display(), motion.frames(), motion.fps);
+    }
+    Ok(())
 }
 
 fn embed<B: Backend>(b: &B, dir: &std::path::Path, text: &str) -> Result<()> {

@@ -1,11 +1,14 @@
 //! A small software rasteriser for looking at geometry headless: renders triangle meshes with a
 //! z-buffer, Lambert shading and 2× supersampling into an RGB image, lays images out as a labelled
 //! contact sheet, and writes PNG. Used for the pictures in the docs (objects, hand poses, sampled
-//! frames of generated motion), not for anything the models compute.
+//! frames of generated motion, `duethoi preview`), not for anything the models compute.
 
 mod font;
+pub mod motion;
 mod raster;
+pub mod scene;
 
+pub use motion::{motion_animation_png, motion_sheet, PreviewOptions};
 pub use raster::{render, Camera, Image, RenderMesh};
 
 use std::path::Path;

@@ -1,0 +1,161 @@
+//! `duethoi preview`: a motion file drawn as a contact sheet and an animated PNG, read back and
+//! checked; bad input refused with what is wrong, and nothing written.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use common::TempDir;
+use duethoi::hand::{HandPose, NUM_BETAS};
+use duethoi::object::{library, ObjectState};
+use duethoi::pipeline::{HandMotion, Motion, MotionObject, ObjectOrigin, Placement};
+use glam::{Mat3, Vec3};
+
+const FRAMES: usize = 20;
+
+/// The laptop opening from shut to 1.5 rad over [`FRAMES`] frames at 10 fps, with the hands
+/// `hands` gives (left, right) hovering over its front corners.
+fn laptop_motion(hands: (bool, bool)) -> Motion {
+    let hand = |x: f32| HandMotion {
+        betas: [0.0; NUM_BETAS],
+        wrist_m: (0..FRAMES).map(|i| Vec3::new(x, 0.08 + 0.002 * i as f32, 0.12)).collect(),
+        poses: vec![HandPose::identity(); FRAMES],
+        joints_m: None,
+    };
+    Motion {
+        fps: 10.0,
+        text: "open the laptop with both hands".into(),
+        model: "test".into(),
+        seed: 1,
+        object: MotionObject {
+            name: "laptop".into(),
+            origin: ObjectOrigin::Builtin,
+            placement: Placement::on_table(Vec3::ZERO, 0.0),
+        },
+        object_states: (0..FRAMES)
+            .map(|i| ObjectState::new(Vec3::ZERO, Mat3::IDENTITY, 1.5 * i as f32 / (FRAMES - 1) as f32))
+            .collect(),
+        left: hands.0.then(|| hand(-0.12)),
+        right: hands.1.then(|| hand(0.12)),
+    }
+}
+
+fn duethoi(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_duethoi")).args(args).output().expect("the duethoi binary runs")
+}
+
+fn write(dir: &TempDir, name: &str, motion: &Motion) -> PathBuf {
+    let path = dir.file(name);
+    motion.write_json(&path).unwrap();
+    path
+}
+
+fn decode(path: &Path) -> (png::OutputInfo, Vec<u8>, Option<u32>) {
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+    let mut reader = decoder.read_info().unwrap();
+    let frames = reader.info().animation_control.map(|a| a.num_frames);
+    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    buf.truncate(info.buffer_size());
+    (info, buf, frames)
+}
+
+fn differing_pixels(a: &[u8], b: &[u8]) -> usize {
+    a.chunks(3).zip(b.chunks(3)).filter(|(x, y)| x != y).count()
+}
+
+#[test]
+fn a_motion_becomes_a_sheet_of_its_frames_and_an_animation() {
+    let dir = TempDir::new("preview", "sheet");
+    let both = write(&dir, "both.json", &laptop_motion((true, true)));
+    let none = write(&dir, "none.json", &laptop_motion((false, false)));
+    let (sheet, anim) = (dir.file("both.png"), dir.file("both_anim.png"));
+    let out = duethoi(&[
+        "preview",
+        both.to_str().unwrap(),
+        "-o",
+        sheet.to_str().unwrap(),
+        "--frames",
+        "6",
+        "--columns",
+        "3",
+        "--size",
+        "160x120",
+        "--animation",
+        anim.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (info, rgb, frames) = decode(&sheet);
+    assert_eq!(frames, None, "the sheet is a still picture");
+    // 3 × 2 tiles of 160 × 120, each with a label strip, under a title strip.
+    assert_eq!(info.width, 480);
+    let (label, title) = (7 * 2 + 8, 7 * 2 + 12);
+    assert_eq!(info.height, title + 2 * (120 + label));
+
+    // The hands are drawn: the same motion without them differs over many pixels.
+    let bare = dir.file("none.png");
+    let out = duethoi(&["preview", none.to_str().unwrap(), "-o", bare.to_str().unwrap(), "--frames", "6", "--columns", "3", "--size", "160x120"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (_, bare_rgb, _) = decode(&bare);
+    assert!(differing_pixels(&rgb, &bare_rgb) > 1000, "the hands change {} pixels", differing_pixels(&rgb, &bare_rgb));
+
+    // One camera for every tile, and the lid opens: the first and last tiles differ, and the
+    // table's far corner stays where it is.
+    let tile = |img: &[u8], col: u32, row: u32| -> Vec<u8> {
+        let mut t = Vec::new();
+        for y in 0..120 {
+            let start = (((title + row * (120 + label) + y) * 480 + col * 160) * 3) as usize;
+            t.extend_from_slice(&img[start..start + 160 * 3]);
+        }
+        t
+    };
+    let (first, last) = (tile(&bare_rgb, 0, 0), tile(&bare_rgb, 2, 1));
+    assert!(differing_pixels(&first, &last) > 500, "the lid moves between the first and last frame");
+
+    let (anim_info, anim_rgb, anim_frames) = decode(&anim);
+    assert_eq!(anim_frames, Some(FRAMES as u32), "one animation frame per motion frame");
+    assert_eq!((anim_info.width, anim_info.height), (160, 120));
+    assert_eq!(anim_rgb.len(), 160 * 120 * 3);
+}
+
+#[test]
+fn bad_input_is_refused_with_the_reason_and_writes_nothing() {
+    let dir = TempDir::new("preview", "bad");
+    let laptop = write(&dir, "laptop.json", &laptop_motion((true, false)));
+    let mut user = laptop_motion((false, true));
+    user.object.origin = ObjectOrigin::User;
+    let user = write(&dir, "user.json", &user);
+    let mug_spec = library::builtin("mug").unwrap().save(dir.path(), 0.0).unwrap();
+    std::fs::write(dir.file("broken.json"), "{\"format\": \"duethoi.motion/1\"").unwrap();
+    std::fs::write(dir.file("scene.glb"), b"glTF").unwrap();
+    let out_png = dir.file("out.png");
+    let o = out_png.to_str().unwrap();
+    let path = |name: &str| dir.file(name).to_str().unwrap().to_string();
+    let laptop = laptop.to_str().unwrap();
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (vec![laptop.into(), "-o".into(), path("out.jpg")], "must end in .png"),
+        (vec![laptop.into(), "-o".into(), o.into(), "--size".into(), "320".into()], "WIDTHxHEIGHT"),
+        (vec![laptop.into(), "-o".into(), o.into(), "--size".into(), "8x8".into()], "outside 16 to"),
+        (vec![laptop.into(), "-o".into(), o.into(), "--frames".into(), "0".into()], "--frames"),
+        (vec![laptop.into(), "-o".into(), o.into(), "--animation".into(), path("a.gif")], "--animation"),
+        (vec![path("scene.glb"), "-o".into(), o.into()], "reads duethoi.motion/1 JSON"),
+        (vec![path("broken.json"), "-o".into(), o.into()], "broken.json"),
+        (vec![path("missing.json"), "-o".into(), o.into()], "missing.json"),
+        (vec![user.to_str().unwrap().into(), "-o".into(), o.into()], "--object-file"),
+        (
+            vec![laptop.into(), "-o".into(), o.into(), "--object-file".into(), mug_spec.to_str().unwrap().into()],
+            "the motion is of \"laptop\"",
+        ),
+        (vec![laptop.into(), "-o".into(), o.into(), "--hand-rig".into(), path("no_rig.safetensors")], "no_rig"),
+    ];
+    for (args, says) in cases {
+        let mut all = vec!["preview".to_string()];
+        all.extend(args.iter().cloned());
+        let out = duethoi(&all.iter().map(String::as_str).collect::<Vec<_>>());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        assert!(err.contains(says), "{args:?}: {err}");
+        assert!(!out_png.exists() && !dir.file("a.gif").exists(), "{args:?} wrote a file");
+    }
+}
