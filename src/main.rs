@@ -485,10 +485,19 @@ fn preview(args: &PreviewArgs) -> Result<()> {
     }
     let (width, height) = match args.size.split_once('x').map(|(w, h)| (w.trim().parse(), h.trim().parse())) {
         Some((Ok(w), Ok(h))) => (w, h),
-        _ => return Err(invalid("--size", format!("{:?}: give WIDTHxHEIGHT in pixels, e.g. 320x240", args.size))),
+        _ => {
+            return Err(invalid(
+                "--size",
+                format!("{:?}: give WIDTHxHEIGHT in pixels, e.g. 320x240", args.size),
+            ))
+        }
     };
-    let options =
-        duethoi::render::PreviewOptions { tiles: args.frames, columns: args.columns, tile_width: width, tile_height: height };
+    let options = duethoi::render::PreviewOptions {
+        tiles: args.frames,
+        columns: args.columns,
+        tile_width: width,
+        tile_height: height,
+    };
     options.check()?;
     if png(&args.motion).as_deref() == Some("glb") {
         return Err(invalid(

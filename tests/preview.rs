@@ -95,10 +95,25 @@ fn a_motion_becomes_a_sheet_of_its_frames_and_an_animation() {
 
     // The hands are drawn: the same motion without them differs over many pixels.
     let bare = dir.file("none.png");
-    let out = duethoi(&["preview", none.to_str().unwrap(), "-o", bare.to_str().unwrap(), "--frames", "6", "--columns", "3", "--size", "160x120"]);
+    let out = duethoi(&[
+        "preview",
+        none.to_str().unwrap(),
+        "-o",
+        bare.to_str().unwrap(),
+        "--frames",
+        "6",
+        "--columns",
+        "3",
+        "--size",
+        "160x120",
+    ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let (_, bare_rgb, _) = decode(&bare);
-    assert!(differing_pixels(&rgb, &bare_rgb) > 1000, "the hands change {} pixels", differing_pixels(&rgb, &bare_rgb));
+    assert!(
+        differing_pixels(&rgb, &bare_rgb) > 1000,
+        "the hands change {} pixels",
+        differing_pixels(&rgb, &bare_rgb)
+    );
 
     // One camera for every tile, and the lid opens: the first and last tiles differ, and the
     // table's far corner stays where it is.
@@ -144,10 +159,19 @@ fn bad_input_is_refused_with_the_reason_and_writes_nothing() {
         (vec![path("missing.json"), "-o".into(), o.into()], "missing.json"),
         (vec![user.to_str().unwrap().into(), "-o".into(), o.into()], "--object-file"),
         (
-            vec![laptop.into(), "-o".into(), o.into(), "--object-file".into(), mug_spec.to_str().unwrap().into()],
+            vec![
+                laptop.into(),
+                "-o".into(),
+                o.into(),
+                "--object-file".into(),
+                mug_spec.to_str().unwrap().into(),
+            ],
             "the motion is of \"laptop\"",
         ),
-        (vec![laptop.into(), "-o".into(), o.into(), "--hand-rig".into(), path("no_rig.safetensors")], "no_rig"),
+        (
+            vec![laptop.into(), "-o".into(), o.into(), "--hand-rig".into(), path("no_rig.safetensors")],
+            "no_rig",
+        ),
     ];
     for (args, says) in cases {
         let mut all = vec!["preview".to_string()];

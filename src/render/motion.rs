@@ -40,14 +40,20 @@ impl PreviewOptions {
     /// Checks the numbers (each error names the option).
     pub fn check(&self) -> Result<()> {
         if !(1..=MAX_TILES).contains(&self.tiles) {
-            return Err(Error::invalid("--frames", format!("{} frames; a sheet shows 1 to {MAX_TILES}", self.tiles)));
+            return Err(Error::invalid(
+                "--frames",
+                format!("{} frames; a sheet shows 1 to {MAX_TILES}", self.tiles),
+            ));
         }
         if self.columns == 0 {
             return Err(Error::invalid("--columns", "a sheet needs at least one column"));
         }
         for (what, px) in [("tile width", self.tile_width), ("tile height", self.tile_height)] {
             if !(16..=MAX_TILE_PX).contains(&px) {
-                return Err(Error::invalid("--size", format!("{what} {px} px is outside 16 to {MAX_TILE_PX}")));
+                return Err(Error::invalid(
+                    "--size",
+                    format!("{what} {px} px is outside 16 to {MAX_TILE_PX}"),
+                ));
             }
         }
         Ok(())
@@ -66,7 +72,8 @@ pub fn sheet_frames(frames: usize, tiles: usize) -> Vec<usize> {
     if tiles == 1 {
         return vec![0];
     }
-    let mut out: Vec<usize> = (0..tiles).map(|i| (i * (frames - 1) + (tiles - 1) / 2) / (tiles - 1)).collect();
+    let mut out: Vec<usize> =
+        (0..tiles).map(|i| (i * (frames - 1) + (tiles - 1) / 2) / (tiles - 1)).collect();
     out.dedup();
     out
 }
@@ -131,11 +138,14 @@ fn render_frames(
     width: u32,
     height: u32,
 ) -> Result<Vec<Image>> {
-    let meshes: Vec<_> = frames.iter().map(|&f| motion_frame(motion, object, model, f)).collect::<Result<_>>()?;
-    let (lo, hi) = meshes.iter().map(|m| bounds(m)).fold(
-        (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
-        |(lo, hi), (a, b)| (lo.min(a), hi.max(b)),
-    );
+    let meshes: Vec<_> =
+        frames.iter().map(|&f| motion_frame(motion, object, model, f)).collect::<Result<_>>()?;
+    let (lo, hi) = meshes
+        .iter()
+        .map(|m| bounds(m))
+        .fold((Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)), |(lo, hi), (a, b)| {
+            (lo.min(a), hi.max(b))
+        });
     meshes.iter().map(|m| render_meshes(m, lo, hi, width, height)).collect()
 }
 
@@ -166,7 +176,8 @@ pub fn with_title(image: &Image, title: &str) -> Image {
     let strip = font::GLYPH_HEIGHT * font::SCALE + 12;
     let mut out = Image::filled(image.width, image.height + strip, [255, 255, 255]);
     out.blit(image, 0, strip);
-    let mut text: String = title.chars().map(|c| if c.is_ascii_graphic() || c == ' ' { c } else { ' ' }).collect();
+    let mut text: String =
+        title.chars().map(|c| if c.is_ascii_graphic() || c == ' ' { c } else { ' ' }).collect();
     while !text.is_empty() && font::text_width(&text) + 12 > image.width {
         text.pop();
     }

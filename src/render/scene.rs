@@ -63,7 +63,13 @@ pub fn bounds(meshes: &[(TriMesh, [f32; 3])]) -> (Vec3, Vec3) {
 
 /// Renders `meshes` over a table top, `width × height`, with the camera framing the box
 /// `[lo, hi]` (pass one box for every frame of a motion so that the view holds still).
-pub fn render_meshes(meshes: &[(TriMesh, [f32; 3])], lo: Vec3, hi: Vec3, width: u32, height: u32) -> Result<Image> {
+pub fn render_meshes(
+    meshes: &[(TriMesh, [f32; 3])],
+    lo: Vec3,
+    hi: Vec3,
+    width: u32,
+    height: u32,
+) -> Result<Image> {
     let centre = (lo + hi) * 0.5;
     let reach = (hi - lo).max_element().max(MIN_REACH_M);
     let table = shapes::cuboid(Vec3::new(reach * 1.6, 0.004, reach * 1.6))?

@@ -1,0 +1,265 @@
+//! Measures of a motion against its object, computed the same way for generated motion and for
+//! ground-truth sequences: which frames the object moves in, whether a hand touches it then, how
+//! deep hands go into it while touching, how far the articulation travels, and which hands take
+//! part. [`Checks`] aggregates them over a set of prompts into the provisional pass/fail checks
+//! of the model card (docs/metrics.md gives every definition with its units).
+//!
+//! Geometry: per frame the object's parts are posed at the frame's state (world frame) and put
+//! into a [`ProximityScene`]; each present hand is run through the hand forward with its own β,
+//! and its vertices are measured with the scene's signed distance (negative inside).
+
+use serde::Serialize;
+
+use crate::error::{Error, Result};
+use crate::geometry::proximity::ProximityScene;
+use crate::hand::{HandModel, Side};
+use crate::object::{ArticulatedObject, Joint, ObjectState};
+use crate::pipeline::Motion;
+
+/// A hand touches the object in a frame when one of its vertices is this close (metres; 5 mm,
+/// the contact threshold of DiffH2O's contact ratio).
+pub const CONTACT_M: f32 = 0.005;
+/// An object that moves with no hand vertex this close is unsupported (metres).
+pub const SUPPORT_M: f32 = 0.01;
+/// The object moves between two frames when its frame translates more than this (metres)...
+pub const MOVE_TRANSLATION_M: f32 = 0.001;
+/// ... or turns more than this (radians, 0.5°) ...
+pub const MOVE_ROTATION_RAD: f32 = 0.5 * std::f32::consts::PI / 180.0;
+/// ... or its articulation changes by more than this (radians for a hinge; a slide uses
+/// [`MOVE_TRANSLATION_M`]).
+pub const MOVE_ARTICULATION_RAD: f32 = MOVE_ROTATION_RAD;
+
+/// What one motion measures.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct MotionMeasure {
+    /// Frames of the motion.
+    pub frames: usize,
+    /// Frames `i ≥ 1` in which the object moved since frame `i − 1` (rigidly or in its joint).
+    pub moving_frames: usize,
+    /// Moving frames in which some present hand is within [`CONTACT_M`] of the object.
+    pub moving_in_contact: usize,
+    /// Moving frames in which no present hand is within [`SUPPORT_M`] of the object.
+    pub moving_unsupported: usize,
+    /// For every (frame, hand) in contact: how deep the hand's deepest vertex is inside the
+    /// object, metres (0 when none is inside).
+    pub contact_depths_m: Vec<f32>,
+    /// The deepest any hand vertex goes into the object over the motion, metres (0 when none
+    /// goes in).
+    pub max_depth_m: f32,
+    /// The articulation's travel `γ_last − γ_first` (radians or metres; 0 for a rigid object).
+    pub travel: f32,
+    /// Which hands (left, right) take part.
+    pub hands: [bool; 2],
+}
+
+/// Whether the object moved between `a` and `b`.
+fn moved(joint: &Joint, a: &ObjectState, b: &ObjectState) -> bool {
+    let turn = (a.rotation().transpose() * b.rotation()).to_cols_array();
+    // The rotation angle from the trace of the relative rotation.
+    let cos = ((turn[0] + turn[4] + turn[8] - 1.0) * 0.5).clamp(-1.0, 1.0);
+    let articulation_step = match joint {
+        Joint::Prismatic { .. } => MOVE_TRANSLATION_M,
+        _ => MOVE_ARTICULATION_RAD,
+    };
+    (b.translation - a.translation).length() > MOVE_TRANSLATION_M
+        || cos.acos() > MOVE_ROTATION_RAD
+        || (b.articulation - a.articulation).abs() > articulation_step
+}
+
+/// Measures `motion` with `object` (the object it shows) and the hand `model`.
+pub fn measure_motion(
+    motion: &Motion,
+    object: &ArticulatedObject,
+    model: &HandModel,
+) -> Result<MotionMeasure> {
+    let frames = motion.frames();
+    if frames == 0 {
+        return Err(Error::invalid("motion", "it has no frames"));
+    }
+    let mut m = MotionMeasure {
+        frames,
+        travel: motion.object_states[frames - 1].articulation - motion.object_states[0].articulation,
+        hands: [motion.left.is_some(), motion.right.is_some()],
+        ..Default::default()
+    };
+    let hands: Vec<_> = [Side::Left, Side::Right]
+        .into_iter()
+        .filter_map(|side| motion.hand(side).map(|h| (side, h)))
+        .collect();
+    for (i, state) in motion.object_states.iter().enumerate() {
+        let parts: Vec<_> = object.posed_meshes(state).into_iter().map(|(_, mesh)| mesh).collect();
+        let scene = ProximityScene::new(&parts)?;
+        // Per present hand: the smallest signed distance of its vertices (negative inside).
+        let mut nearest = Vec::with_capacity(hands.len());
+        for (side, hand) in &hands {
+            let posed = model.rig(*side).forward(&hand.betas, &hand.poses[i], hand.wrist_m[i])?;
+            let sd = scene.signed_distance(&posed.vertices_m)?;
+            nearest.push(sd.into_iter().fold(f32::INFINITY, f32::min));
+        }
+        for &d in &nearest {
+            m.max_depth_m = m.max_depth_m.max(-d);
+            if d < CONTACT_M {
+                m.contact_depths_m.push((-d).max(0.0));
+            }
+        }
+        if i > 0 && moved(object.joint(), &motion.object_states[i - 1], state) {
+            m.moving_frames += 1;
+            let closest = nearest.iter().copied().fold(f32::INFINITY, f32::min);
+            m.moving_in_contact += usize::from(closest < CONTACT_M);
+            m.moving_unsupported += usize::from(closest >= SUPPORT_M);
+        }
+    }
+    Ok(m)
+}
+
+/// The provisional checks' thresholds (the model card's).
+pub const CONTACT_WHILE_MOVING_MIN: f64 = 0.90;
+/// Hold-phase (in-contact) penetration, 95th percentile, at most this (metres).
+pub const CONTACT_DEPTH_P95_MAX_M: f64 = 0.005;
+/// A ground-truth articulation travel below this (radians, or metres for a slide, each ×0.1)
+/// asks for no articulation, and is not checked.
+pub const TRAVEL_ASKED_MIN_RAD: f32 = 0.1;
+/// The generated travel must be at least this fraction of the ground truth's, in its direction...
+pub const TRAVEL_FRACTION_MIN: f32 = 0.5;
+/// ... in at least this fraction of the prompts that ask for articulation.
+pub const TRAVEL_PROMPTS_MIN: f64 = 0.90;
+
+/// One prompt of an evaluation: what was generated, its ground truth, and the hands asked for.
+#[derive(Clone, Debug, Serialize)]
+pub struct Evaluated {
+    pub generated: MotionMeasure,
+    pub truth: MotionMeasure,
+    /// Whether the articulation is prismatic (travel in metres).
+    pub prismatic: bool,
+}
+
+/// One check: its name, the measured value, the bound, and whether it passes.
+#[derive(Clone, Debug, Serialize)]
+pub struct Check {
+    pub name: &'static str,
+    pub value: f64,
+    pub bound: String,
+    pub pass: bool,
+}
+
+/// The `q`-quantile (0 ≤ q ≤ 1) of `values` by linear interpolation between order statistics;
+/// 0 for no values.
+pub fn quantile(values: &[f32], q: f64) -> f64 {
+    if values.is_empty() {
+        return 0.0;
+    }
+    let mut v: Vec<f64> = values.iter().map(|&x| f64::from(x)).collect();
+    v.sort_by(f64::total_cmp);
+    let at = q.clamp(0.0, 1.0) * (v.len() - 1) as f64;
+    let (lo, hi) = (at.floor() as usize, at.ceil() as usize);
+    v[lo] + (v[hi] - v[lo]) * (at - lo as f64)
+}
+
+/// Whether a generated travel meets the ground truth's: the same direction and at least
+/// [`TRAVEL_FRACTION_MIN`] of its size. `None` when the ground truth asks for none.
+pub fn travel_met(e: &Evaluated) -> Option<bool> {
+    let asked_min = if e.prismatic { TRAVEL_ASKED_MIN_RAD * 0.1 } else { TRAVEL_ASKED_MIN_RAD };
+    let truth = e.truth.travel;
+    if truth.abs() < asked_min {
+        return None;
+    }
+    Some(e.generated.travel * truth.signum() >= TRAVEL_FRACTION_MIN * truth.abs())
+}
+
+/// The provisional checks over `prompts` (generated motion measured, with its ground truth):
+/// contact while the object moves, in-contact penetration p95, articulation travel, the hands
+/// taking part, and unsupported object motion.
+pub fn checks(prompts: &[Evaluated]) -> Vec<Check> {
+    let sum = |f: &dyn Fn(&MotionMeasure) -> usize| prompts.iter().map(|e| f(&e.generated)).sum::<usize>();
+    let moving = sum(&|m| m.moving_frames);
+    let contact = if moving == 0 { 1.0 } else { sum(&|m| m.moving_in_contact) as f64 / moving as f64 };
+    let depths: Vec<f32> =
+        prompts.iter().flat_map(|e| e.generated.contact_depths_m.iter().copied()).collect();
+    let p95 = quantile(&depths, 0.95);
+    let travels: Vec<bool> = prompts.iter().filter_map(travel_met).collect();
+    let travel = if travels.is_empty() {
+        1.0
+    } else {
+        travels.iter().filter(|&&t| t).count() as f64 / travels.len() as f64
+    };
+    let hands_wrong = prompts.iter().filter(|e| e.generated.hands != e.truth.hands).count();
+    let unsupported = sum(&|m| m.moving_unsupported);
+    vec![
+        Check {
+            name: "contact while the object moves",
+            value: contact,
+            bound: format!(">= {CONTACT_WHILE_MOVING_MIN} of {moving} moving frames"),
+            pass: contact >= CONTACT_WHILE_MOVING_MIN,
+        },
+        Check {
+            name: "in-contact penetration p95 (mm)",
+            value: p95 * 1e3,
+            bound: format!("<= {} mm over {} hand-frames", CONTACT_DEPTH_P95_MAX_M * 1e3, depths.len()),
+            pass: p95 <= CONTACT_DEPTH_P95_MAX_M,
+        },
+        Check {
+            name: "articulation travel",
+            value: travel,
+            bound: format!(
+                ">= {TRAVEL_PROMPTS_MIN} of {} articulating prompts reach {TRAVEL_FRACTION_MIN} of the truth's travel, same direction",
+                travels.len()
+            ),
+            pass: travel >= TRAVEL_PROMPTS_MIN,
+        },
+        Check {
+            name: "prompts with other hands than asked",
+            value: hands_wrong as f64,
+            bound: format!("0 of {}", prompts.len()),
+            pass: hands_wrong == 0,
+        },
+        Check {
+            name: "moving frames with no hand within 1 cm",
+            value: unsupported as f64,
+            bound: "0".into(),
+            pass: unsupported == 0,
+        },
+    ]
+}
+
+/// The checks as a text table.
+pub fn checks_table(checks: &[Check]) -> String {
+    let mut out = String::from("check                                      value      bound\n");
+    for c in checks {
+        out += &format!(
+            "{:<42} {:>9.3}  {}  {}\n",
+            c.name,
+            c.value,
+            if c.pass { "PASS" } else { "FAIL" },
+            c.bound
+        );
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_interpolate_between_order_statistics() {
+        assert_eq!(quantile(&[], 0.95), 0.0);
+        assert_eq!(quantile(&[3.0], 0.5), 3.0);
+        assert!((quantile(&[4.0, 1.0, 3.0, 2.0], 0.5) - 2.5).abs() < 1e-12);
+        assert!((quantile(&[0.0, 10.0], 0.95) - 9.5).abs() < 1e-12);
+        assert_eq!(quantile(&[1.0, 2.0, 3.0], 1.0), 3.0);
+    }
+
+    #[test]
+    fn travel_is_checked_only_where_the_truth_articulates() {
+        let with = |gen: f32, truth: f32| Evaluated {
+            generated: MotionMeasure { travel: gen, ..Default::default() },
+            truth: MotionMeasure { travel: truth, ..Default::default() },
+            prismatic: false,
+        };
+        assert_eq!(travel_met(&with(0.0, 0.05)), None);
+        assert_eq!(travel_met(&with(0.6, 1.0)), Some(true));
+        assert_eq!(travel_met(&with(0.4, 1.0)), Some(false));
+        assert_eq!(travel_met(&with(-0.8, 1.0)), Some(false), "the wrong direction");
+        assert_eq!(travel_met(&with(-0.8, -1.0)), Some(true), "closing");
+    }
+}
