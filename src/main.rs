@@ -32,9 +32,9 @@ enum Command {
     /// Generate a synthetic dataset of scripted hand–object sequences with instructions, or
     /// (`--report DIR`) measure one and draw a contact sheet. See docs/synth.md.
     Synth(Box<SynthArgs>),
-    /// Draw a motion (`duethoi.motion/1` JSON, as `generate -o X.json` writes) as a contact sheet
-    /// PNG: evenly spaced frames under one camera, with frame numbers and the instruction; and
-    /// optionally every frame as an animated PNG.
+    /// Draw a motion (`duethoi.motion/1` JSON or a `.glb` scene, as `generate` writes either) as a
+    /// contact sheet PNG: evenly spaced frames under one camera, with frame numbers and the
+    /// instruction (a .glb: its file name); and optionally every frame as an animated PNG.
     Preview(Box<PreviewArgs>),
     /// Inspect a weight file: its config (JSON) and its tensors' names, dtypes, shapes and
     /// parameter counts.
@@ -124,7 +124,7 @@ enum Command {
 /// `duethoi preview`'s options.
 #[derive(clap::Args)]
 struct PreviewArgs {
-    /// The motion file (`duethoi.motion/1` JSON).
+    /// The motion file: `duethoi.motion/1` JSON, or a glTF binary scene (`.glb`).
     motion: PathBuf,
     /// The contact sheet to write (`.png`).
     #[arg(short, long)]
@@ -499,14 +499,27 @@ fn preview(args: &PreviewArgs) -> Result<()> {
         tile_height: height,
     };
     options.check()?;
+    let write_animation = |source: &dyn duethoi::render::motion::FrameSource| -> Result<()> {
+        if let Some(path) = &args.animation {
+            let bytes = duethoi::render::animation_png(source, width, height)?;
+            duethoi::export::write_atomically(path, &bytes)?;
+            eprintln!("wrote {} ({} frames)", path.display(), source.frame_count());
+        }
+        Ok(())
+    };
     if png(&args.motion).as_deref() == Some("glb") {
-        return Err(invalid(
-            "MOTION",
-            format!(
-                "{}: preview reads duethoi.motion/1 JSON; write one with `duethoi generate ... -o NAME.json`",
-                args.motion.display()
-            ),
-        ));
+        if args.object_file.is_some() {
+            return Err(invalid(
+                "--object-file",
+                "a .glb carries its own meshes; --object-file is for motion JSON".into(),
+            ));
+        }
+        let scene = duethoi::render::GltfScene::read(&args.motion)?;
+        let source = duethoi::render::SceneFrames::new(&scene);
+        let title = args.motion.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        duethoi::render::sheet(&source, &title, &options)?.write_png(&args.out)?;
+        eprintln!("wrote {}", args.out.display());
+        return write_animation(&source);
     }
     let motion = duethoi::pipeline::Motion::read_json(&args.motion)?;
     let object = match (motion.object.origin, &args.object_file) {
@@ -526,14 +539,11 @@ fn preview(args: &PreviewArgs) -> Result<()> {
     let weights = args.weights.clone().unwrap_or_else(duethoi::weights::default_dir);
     let rig = args.hand_rig.clone().unwrap_or_else(|| weights.join(duethoi::pipeline::DEFAULT_HAND_RIG));
     let model = hand::HandModel::load(&rig)?;
-    duethoi::render::motion_sheet(&motion, &object, &model, &options)?.write_png(&args.out)?;
+    let source = duethoi::render::MotionFrames::new(&motion, &object, &model)?;
+    let title = format!("{}  ({})", motion.text, motion.object.name);
+    duethoi::render::sheet(&source, &title, &options)?.write_png(&args.out)?;
     eprintln!("wrote {}", args.out.display());
-    if let Some(path) = &args.animation {
-        let bytes = duethoi::render::motion_animation_png(&motion, &object, &model, width, height)?;
-        duethoi::export::write_atomically(path, &bytes)?;
-        eprintln!("wrote {} ({} frames at {} fps)", path.display(), motion.frames(), motion.fps);
-    }
-    Ok(())
+    write_animation(&source)
 }
 
 fn embed<B: Backend>(b: &B, dir: &std::path::Path, text: &str) -> Result<()> {

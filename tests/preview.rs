@@ -154,7 +154,11 @@ fn bad_input_is_refused_with_the_reason_and_writes_nothing() {
         (vec![laptop.into(), "-o".into(), o.into(), "--size".into(), "8x8".into()], "outside 16 to"),
         (vec![laptop.into(), "-o".into(), o.into(), "--frames".into(), "0".into()], "--frames"),
         (vec![laptop.into(), "-o".into(), o.into(), "--animation".into(), path("a.gif")], "--animation"),
-        (vec![path("scene.glb"), "-o".into(), o.into()], "reads duethoi.motion/1 JSON"),
+        (vec![path("scene.glb"), "-o".into(), o.into()], "scene.glb: the file ends at byte 4"),
+        (
+            vec![path("scene.glb"), "-o".into(), o.into(), "--object-file".into(), "x.json".into()],
+            "carries its own meshes",
+        ),
         (vec![path("broken.json"), "-o".into(), o.into()], "broken.json"),
         (vec![path("missing.json"), "-o".into(), o.into()], "missing.json"),
         (vec![user.to_str().unwrap().into(), "-o".into(), o.into()], "--object-file"),
@@ -182,4 +186,53 @@ fn bad_input_is_refused_with_the_reason_and_writes_nothing() {
         assert!(err.contains(says), "{args:?}: {err}");
         assert!(!out_png.exists() && !dir.file("a.gif").exists(), "{args:?} wrote a file");
     }
+}
+
+#[test]
+fn a_glb_scene_previews_like_its_motion() {
+    let dir = TempDir::new("preview", "glb");
+    let motion = laptop_motion((true, true));
+    let model = duethoi::hand::HandModel::load(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/weights/hand/duethoi_right.safetensors"
+    ))
+    .unwrap();
+    let laptop = library::builtin("laptop").unwrap();
+    let glb = dir.file("laptop.glb");
+    std::fs::write(&glb, duethoi::export::motion_glb(&motion, &laptop, &model).unwrap()).unwrap();
+    let json = write(&dir, "laptop.json", &motion);
+    let (from_glb, from_json, anim) = (dir.file("glb.png"), dir.file("json.png"), dir.file("anim.png"));
+    let common = ["--frames", "4", "--size", "200x150"];
+    for (input, out) in [(&glb, &from_glb), (&json, &from_json)] {
+        let mut args = vec!["preview", input.to_str().unwrap(), "-o", out.to_str().unwrap()];
+        args.extend(common);
+        if input == &glb {
+            args.extend(["--animation", anim.to_str().unwrap()]);
+        }
+        let run = duethoi(&args);
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    }
+    let ((gi, g, _), (ji, j, _)) = (decode(&from_glb), decode(&from_json));
+    assert_eq!((gi.width, gi.height), (ji.width, ji.height));
+    // The same frames at the same times under the same camera, drawn in the exporter's colours:
+    // compare what is covered. The two commonest colours of the JSON sheet are the empty ones
+    // (background and table, flat-shaded); everything else is object or hand. The silhouettes
+    // differ only where glTF's skinning leaves out the rig's pose correctives.
+    let title = (7 * 2 + 12) * gi.width as usize * 3;
+    let (g, j) = (&g[title..], &j[title..]);
+    let mut counts = std::collections::HashMap::new();
+    for px in j.chunks(3) {
+        *counts.entry(px).or_insert(0usize) += 1;
+    }
+    let mut common: Vec<_> = counts.into_iter().collect();
+    common.sort_by_key(|(_, n)| std::cmp::Reverse(*n));
+    let empty: Vec<&[u8]> = common.iter().take(2).map(|(c, _)| *c).collect();
+    let covered = |img: &[u8]| -> Vec<bool> { img.chunks(3).map(|px| !empty.contains(&px)).collect() };
+    let (cg, cj) = (covered(g), covered(j));
+    let differ = cg.iter().zip(&cj).filter(|(a, b)| a != b).count();
+    let drawn = cj.iter().filter(|&&c| c).count();
+    assert!(drawn > 5000, "the JSON sheet covers {drawn} pixels");
+    assert!(differ * 50 < drawn, "{differ} pixels are covered in one sheet and not the other, of {drawn}");
+    let (_, _, frames) = decode(&anim);
+    assert_eq!(frames, Some(FRAMES as u32));
 }

@@ -4,11 +4,15 @@
 //! frames of generated motion, `duethoi preview`), not for anything the models compute.
 
 mod font;
+pub mod gltf;
 pub mod motion;
 mod raster;
 pub mod scene;
 
-pub use motion::{motion_animation_png, motion_sheet, PreviewOptions};
+pub use gltf::GltfScene;
+pub use motion::{
+    animation_png, motion_animation_png, motion_sheet, sheet, MotionFrames, PreviewOptions, SceneFrames,
+};
 pub use raster::{render, Camera, Image, RenderMesh};
 
 use std::path::Path;

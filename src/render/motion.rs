@@ -1,9 +1,10 @@
-//! Pictures of a whole motion (`duethoi preview`): a contact sheet of evenly spaced frames under
-//! one fixed camera, labelled with frame numbers and times below and the instruction on top, and
-//! an animated PNG of every frame at the motion's frame rate.
+//! Pictures of a whole motion (`duethoi preview`), from a motion file or a glTF scene: a contact
+//! sheet of evenly spaced frames under one fixed camera, labelled with frame numbers and times
+//! below and a title on top, and an animated PNG of every frame at the motion's frame rate.
 
 use glam::Vec3;
 
+use super::gltf::GltfScene;
 use super::scene::{bounds, frame_meshes, render_meshes, SceneHand};
 use super::{contact_sheet, font, Image};
 use crate::error::{Error, Result};
@@ -101,7 +102,7 @@ fn motion_frame(
 
 /// Checks that `object` is the one `motion` was made with, as far as a motion file can tell: the
 /// articulation stays inside the object's joint range.
-fn check_object(motion: &Motion, object: &ArticulatedObject) -> Result<()> {
+pub fn check_object(motion: &Motion, object: &ArticulatedObject) -> Result<()> {
     if motion.frames() == 0 {
         return Err(Error::invalid("motion", "it has no frames"));
     }
@@ -129,46 +130,117 @@ fn check_object(motion: &Motion, object: &ArticulatedObject) -> Result<()> {
     Ok(())
 }
 
-/// Frames `frames` of `motion`, rendered under one camera that frames all of them.
-fn render_frames(
-    motion: &Motion,
-    object: &ArticulatedObject,
-    model: &HandModel,
-    frames: &[usize],
-    width: u32,
-    height: u32,
-) -> Result<Vec<Image>> {
-    let meshes: Vec<_> =
-        frames.iter().map(|&f| motion_frame(motion, object, model, f)).collect::<Result<_>>()?;
+/// Something with frames to draw: a motion with its object and hands, or a glTF scene.
+pub trait FrameSource {
+    /// How many frames there are.
+    fn frame_count(&self) -> usize;
+    /// The time of `frame`, seconds.
+    fn time(&self, frame: usize) -> f32;
+    /// The world-space meshes of `frame` with their colours.
+    fn meshes(&self, frame: usize) -> Result<Vec<(TriMesh, [f32; 3])>>;
+}
+
+/// A motion with the object it shows and the hand model, checked to belong together.
+pub struct MotionFrames<'a> {
+    motion: &'a Motion,
+    object: &'a ArticulatedObject,
+    model: &'a HandModel,
+}
+
+impl<'a> MotionFrames<'a> {
+    /// Fails unless `object` can be `motion`'s (see [`check_object`]) and the motion has frames
+    /// at a positive frame rate.
+    pub fn new(motion: &'a Motion, object: &'a ArticulatedObject, model: &'a HandModel) -> Result<Self> {
+        check_object(motion, object)?;
+        if !(motion.fps.is_finite() && motion.fps > 0.0) {
+            return Err(Error::invalid("motion", format!("fps {} is not a positive number", motion.fps)));
+        }
+        Ok(Self { motion, object, model })
+    }
+}
+
+impl FrameSource for MotionFrames<'_> {
+    fn frame_count(&self) -> usize {
+        self.motion.frames()
+    }
+
+    fn time(&self, frame: usize) -> f32 {
+        frame as f32 / self.motion.fps
+    }
+
+    fn meshes(&self, frame: usize) -> Result<Vec<(TriMesh, [f32; 3])>> {
+        motion_frame(self.motion, self.object, self.model, frame)
+    }
+}
+
+/// A glTF scene's animation, one frame per key time of its longest channel (one frame for a
+/// still scene).
+pub struct SceneFrames<'a> {
+    scene: &'a GltfScene,
+    times: Vec<f32>,
+}
+
+impl<'a> SceneFrames<'a> {
+    pub fn new(scene: &'a GltfScene) -> Self {
+        let times = scene.key_times();
+        Self { scene, times: if times.is_empty() { vec![0.0] } else { times } }
+    }
+}
+
+impl FrameSource for SceneFrames<'_> {
+    fn frame_count(&self) -> usize {
+        self.times.len()
+    }
+
+    fn time(&self, frame: usize) -> f32 {
+        self.times[frame]
+    }
+
+    fn meshes(&self, frame: usize) -> Result<Vec<(TriMesh, [f32; 3])>> {
+        self.scene.meshes_at(self.times[frame])
+    }
+}
+
+/// Frames `frames` of `source`, rendered under one camera that frames all of them.
+fn render_frames(source: &dyn FrameSource, frames: &[usize], width: u32, height: u32) -> Result<Vec<Image>> {
+    let meshes: Vec<_> = frames.iter().map(|&f| source.meshes(f)).collect::<Result<_>>()?;
     let (lo, hi) = meshes
         .iter()
         .map(|m| bounds(m))
         .fold((Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)), |(lo, hi), (a, b)| {
             (lo.min(a), hi.max(b))
         });
+    if !(lo.is_finite() && hi.is_finite()) {
+        return Err(Error::invalid("preview", "there is nothing to draw: no triangle meshes"));
+    }
     meshes.iter().map(|m| render_meshes(m, lo, hi, width, height)).collect()
 }
 
-/// A contact sheet of `motion` with `object` (the one it was made with) and the hand `model`:
-/// evenly spaced frames under one camera, each labelled with its frame number and time, and the
-/// instruction written across the top.
+/// A contact sheet of `source`: evenly spaced frames under one camera, each labelled with its
+/// frame number and time, and `title` written across the top.
+pub fn sheet(source: &dyn FrameSource, title: &str, options: &PreviewOptions) -> Result<Image> {
+    options.check()?;
+    let frames = sheet_frames(source.frame_count(), options.tiles);
+    let images = render_frames(source, &frames, options.tile_width, options.tile_height)?;
+    let tiles: Vec<(Image, String)> = images
+        .into_iter()
+        .zip(&frames)
+        .map(|(img, &f)| (img, format!("frame {f}  {:.2} s", source.time(f))))
+        .collect();
+    let sheet = contact_sheet(&tiles, options.columns.min(tiles.len()))?;
+    Ok(with_title(&sheet, title))
+}
+
+/// A contact sheet of `motion` with `object` (the one it was made with) and the hand `model`
+/// ([`sheet`]), titled with the instruction and the object.
 pub fn motion_sheet(
     motion: &Motion,
     object: &ArticulatedObject,
     model: &HandModel,
     options: &PreviewOptions,
 ) -> Result<Image> {
-    options.check()?;
-    check_object(motion, object)?;
-    let frames = sheet_frames(motion.frames(), options.tiles);
-    let images = render_frames(motion, object, model, &frames, options.tile_width, options.tile_height)?;
-    let tiles: Vec<(Image, String)> = images
-        .into_iter()
-        .zip(&frames)
-        .map(|(img, &f)| (img, format!("frame {f}  {:.2} s", f as f32 / motion.fps)))
-        .collect();
-    let sheet = contact_sheet(&tiles, options.columns.min(tiles.len()))?;
-    Ok(with_title(&sheet, &format!("{}  ({})", motion.text, motion.object.name)))
+    let source = MotionFrames::new(motion, object, model)?;
+    sheet(&source, &format!("{}  ({})", motion.text, motion.object.name), options)
 }
 
 /// `image` with `title` written on a white strip above it (cut to fit the width).
@@ -185,8 +257,41 @@ pub fn with_title(image: &Image, title: &str) -> Image {
     out
 }
 
-/// Every frame of `motion` as an animated PNG (APNG, looping, one frame per motion frame at its
-/// frame rate), `width × height`, under one camera. Viewers without APNG show the first frame.
+/// Every frame of `source` as an animated PNG (APNG, looping, each frame shown until the next
+/// one's time), `width × height`, under one camera. Viewers without APNG show the first frame.
+pub fn animation_png(source: &dyn FrameSource, width: u32, height: u32) -> Result<Vec<u8>> {
+    PreviewOptions { tile_width: width, tile_height: height, ..PreviewOptions::default() }.check()?;
+    let n = source.frame_count();
+    let frames: Vec<usize> = (0..n).collect();
+    let images = render_frames(source, &frames, width, height)?;
+    let png_err = |e: png::EncodingError| Error::invalid("animated PNG", e.to_string());
+    // A frame's delay in milliseconds: until the next frame, the last one as long as the one before.
+    let delay = |i: usize| -> u16 {
+        let dt = match (i + 1 < n, i > 0) {
+            (true, _) => source.time(i + 1) - source.time(i),
+            (false, true) => source.time(i) - source.time(i - 1),
+            (false, false) => 0.1,
+        };
+        (dt * 1000.0).round().clamp(1.0, f32::from(u16::MAX)) as u16
+    };
+    let mut bytes = Vec::new();
+    {
+        let mut encoder = png::Encoder::new(&mut bytes, width, height);
+        encoder.set_color(png::ColorType::Rgb);
+        encoder.set_depth(png::BitDepth::Eight);
+        encoder.set_animated(images.len() as u32, 0).map_err(png_err)?;
+        encoder.set_frame_delay(delay(0), 1000).map_err(png_err)?;
+        let mut writer = encoder.write_header().map_err(png_err)?;
+        for (i, image) in images.iter().enumerate() {
+            writer.set_frame_delay(delay(i), 1000).map_err(png_err)?;
+            writer.write_image_data(&image.rgb).map_err(png_err)?;
+        }
+        writer.finish().map_err(png_err)?;
+    }
+    Ok(bytes)
+}
+
+/// Every frame of `motion` as an animated PNG ([`animation_png`]) at its frame rate.
 pub fn motion_animation_png(
     motion: &Motion,
     object: &ArticulatedObject,
@@ -194,30 +299,7 @@ pub fn motion_animation_png(
     width: u32,
     height: u32,
 ) -> Result<Vec<u8>> {
-    PreviewOptions { tile_width: width, tile_height: height, ..PreviewOptions::default() }.check()?;
-    check_object(motion, object)?;
-    if !(motion.fps.is_finite() && motion.fps > 0.0) {
-        return Err(Error::invalid("motion", format!("fps {} is not a positive number", motion.fps)));
-    }
-    let frames: Vec<usize> = (0..motion.frames()).collect();
-    let images = render_frames(motion, object, model, &frames, width, height)?;
-    let png_err = |e: png::EncodingError| Error::invalid("animated PNG", e.to_string());
-    let mut bytes = Vec::new();
-    {
-        let mut encoder = png::Encoder::new(&mut bytes, width, height);
-        encoder.set_color(png::ColorType::Rgb);
-        encoder.set_depth(png::BitDepth::Eight);
-        encoder.set_animated(images.len() as u32, 0).map_err(png_err)?;
-        // The delay as a fraction of a second: 1000 / (fps · 1000), exact for integer rates.
-        let millis = (1000.0 / motion.fps).round().clamp(1.0, u16::MAX as f32) as u16;
-        encoder.set_frame_delay(millis, 1000).map_err(png_err)?;
-        let mut writer = encoder.write_header().map_err(png_err)?;
-        for image in &images {
-            writer.write_image_data(&image.rgb).map_err(png_err)?;
-        }
-        writer.finish().map_err(png_err)?;
-    }
-    Ok(bytes)
+    animation_png(&MotionFrames::new(motion, object, model)?, width, height)
 }
 
 #[cfg(test)]
