@@ -36,6 +36,11 @@ enum Command {
     /// contact sheet PNG: evenly spaced frames under one camera, with frame numbers and the
     /// instruction (a .glb: its file name); and optionally every frame as an animated PNG.
     Preview(Box<PreviewArgs>),
+    /// Evaluate a model on a dataset split's prompts (`duethoi synth` data): generate each
+    /// sequence's instruction for its object, hands and first articulation, measure contact,
+    /// penetration, articulation and support next to the ground truth, and print the provisional
+    /// checks per mode (docs/metrics.md).
+    Eval(Box<EvalArgs>),
     /// Inspect a weight file: its config (JSON) and its tensors' names, dtypes, shapes and
     /// parameter counts.
     Info {
@@ -119,6 +124,60 @@ enum Command {
         #[arg(short, long)]
         out: PathBuf,
     },
+}
+
+/// `duethoi eval`'s options.
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// The dataset folder (`duethoi synth --out DIR`).
+    data: PathBuf,
+    /// The split whose prompts are generated.
+    #[arg(long, value_enum, default_value_t = SplitChoice::Test)]
+    split: SplitChoice,
+    /// At most this many prompts (the split's first, in index order).
+    #[arg(long)]
+    limit: Option<usize>,
+    /// Reverse-diffusion sampler.
+    #[arg(long, value_enum, default_value_t = SamplerChoice::Ddim)]
+    sampler: SamplerChoice,
+    /// DDIM steps (default 50).
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Classifier-free guidance scale (1 = conditional branch only).
+    #[arg(long, default_value_t = duethoi::pipeline::DEFAULT_GUIDANCE)]
+    guidance: f32,
+    /// Prompt of sequence `id` is generated with seed + id.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Prompts generated together in one batch.
+    #[arg(long, default_value_t = 8)]
+    batch: usize,
+    /// Also write every prompt's measures and the checks as JSON here.
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+    /// Also draw the first N generated motions as contact sheets into --sheets-dir.
+    #[arg(long, default_value_t = 0, requires = "sheets_dir")]
+    sheets: usize,
+    /// The folder for --sheets (created if missing).
+    #[arg(long, value_name = "DIR")]
+    sheets_dir: Option<PathBuf>,
+    /// Where to run the models.
+    #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
+    backend: BackendChoice,
+    /// The weights folder (default: $DUETHOI_WEIGHTS or the checkout's weights/).
+    #[arg(long, value_name = "DIR")]
+    weights: Option<PathBuf>,
+    /// The whole-model weight file (default: duethoi-small.safetensors in the weights folder).
+    #[arg(long, value_name = "FILE")]
+    model: Option<PathBuf>,
+}
+
+/// `--split`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum SplitChoice {
+    Train,
+    Val,
+    Test,
 }
 
 /// `duethoi preview`'s options.
@@ -345,6 +404,22 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Synth(args) => synth(&args),
         Command::Preview(args) => preview(&args),
+        Command::Eval(args) => {
+            let sampler = match (args.sampler, args.steps) {
+                (SamplerChoice::Ddpm, None) => Sampler::Ddpm,
+                (SamplerChoice::Ddpm, Some(_)) => {
+                    return Err(Error::InvalidArgument {
+                        what: "--steps",
+                        message: "DDPM runs every step of the schedule; --steps is for --sampler ddim".into(),
+                    })
+                }
+                (SamplerChoice::Ddim, steps) => {
+                    Sampler::Ddim { steps: steps.unwrap_or(duethoi::pipeline::DEFAULT_DDIM_STEPS) }
+                }
+            };
+            let mut reader = duethoi::synth::SequenceReader::open(&args.data)?;
+            with_backend!(args.backend, |b| eval(b, &args, sampler, &mut reader))
+        }
         Command::Info { file } => print_stdout(&WeightFile::open(&file)?.describe()),
         Command::Embed { text, backend, weights } => {
             let dir = weights.unwrap_or_else(duethoi::weights::default_dir).join("text");
@@ -473,6 +548,82 @@ fn synth(args: &SynthArgs) -> Result<()> {
         ));
     }
     print_stdout(&text)
+}
+
+fn eval<B: ModelBackend>(
+    b: &B,
+    args: &EvalArgs,
+    sampler: Sampler,
+    reader: &mut duethoi::synth::SequenceReader,
+) -> Result<()> {
+    use duethoi::metrics::eval::{checks_by_mode, evaluate, EvalOptions};
+    let dir = args.weights.clone().unwrap_or_else(duethoi::weights::default_dir);
+    let mut files = ModelFiles::in_dir(&dir);
+    if let Some(model) = &args.model {
+        files.model = model.clone();
+    }
+    eprintln!("duethoi: loading {} on {}", files.model.display(), b.name());
+    let model = Model::load(b, &files)?;
+    let split = match args.split {
+        SplitChoice::Train => duethoi::synth::Split::Train,
+        SplitChoice::Val => duethoi::synth::Split::Val,
+        SplitChoice::Test => duethoi::synth::Split::Test,
+    };
+    let options = EvalOptions {
+        split,
+        limit: args.limit,
+        sampler,
+        guidance: args.guidance,
+        seed: args.seed,
+        batch: args.batch,
+    };
+    let started = std::time::Instant::now();
+    let results = evaluate(b, &model, reader, &options, &mut |done, total| {
+        let secs = started.elapsed().as_secs_f32();
+        eprintln!(
+            "duethoi: prompt {done}/{total} ({secs:.0} s, ETA {:.0} s)",
+            secs / done as f32 * (total - done) as f32
+        );
+    })?;
+    let by_mode = checks_by_mode(&results);
+    let mut text = format!(
+        "{} prompts of the {} split of {}, {:?}, guidance {}, seed {}\n",
+        results.len(),
+        split.name(),
+        args.data.display(),
+        sampler,
+        args.guidance,
+        args.seed
+    );
+    for (mode, n, checks, truth) in &by_mode {
+        text += &format!("\n{mode} ({n} prompts)\n{}", duethoi::metrics::checks_table(checks, truth));
+    }
+    print_stdout(&text)?;
+    if let Some(path) = &args.json {
+        let report = serde_json::json!({
+            "data": args.data, "split": split.name(), "sampler": format!("{sampler:?}"),
+            "guidance": args.guidance, "seed": args.seed,
+            "checks": by_mode.iter().map(|(m, n, c, t)| serde_json::json!({"mode": m, "prompts": n, "checks": c, "truth": t})).collect::<Vec<_>>(),
+            "prompts": results,
+        });
+        let text = serde_json::to_string_pretty(&report)
+            .map_err(|e| Error::Io { path: path.clone(), source: e.into() })?;
+        duethoi::export::write_atomically(path, text.as_bytes())?;
+        eprintln!("wrote {}", path.display());
+    }
+    if let Some(folder) = &args.sheets_dir {
+        std::fs::create_dir_all(folder).map_err(|source| Error::Io { path: folder.clone(), source })?;
+        for r in results.iter().take(args.sheets) {
+            let motion = r.motion.as_ref().expect("evaluate keeps the motions");
+            let object = reader.object(&reader.index().sequences[r.id].clone())?;
+            let sheet =
+                duethoi::render::motion_sheet(motion, &object, model.hand_model(), &Default::default())?;
+            let path = folder.join(format!("{:05}_{}_{}.png", r.id, r.object, r.mode));
+            sheet.write_png(&path)?;
+        }
+        eprintln!("wrote {} sheets into {}", results.len().min(args.sheets), folder.display());
+    }
+    Ok(())
 }
 
 fn preview(args: &PreviewArgs) -> Result<()> {

@@ -109,4 +109,8 @@ fn a_carried_object_with_the_hand_on_it_is_supported() {
     assert!((by("articulation").value - 0.5).abs() < 1e-9 && !by("articulation").pass, "one of two opens");
     assert_eq!(by("moving frames with no hand").value, 11.0);
     assert!(by("prompts with other hands").pass);
+    assert!(
+        (by("object moves").value - 2.0 / 3.0).abs() < 1e-9 && !by("object moves").pass,
+        "the still laptop"
+    );
 }

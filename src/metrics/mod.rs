@@ -4,17 +4,20 @@
 //! part. [`Checks`] aggregates them over a set of prompts into the provisional pass/fail checks
 //! of the model card (docs/metrics.md gives every definition with its units).
 //!
-//! Geometry: per frame the object's parts are posed at the frame's state (world frame) and put
-//! into a [`ProximityScene`]; each present hand is run through the hand forward with its own β,
-//! and its vertices are measured with the scene's signed distance (negative inside).
+//! Geometry: each part's solid (its closed shells, in the part's own frame) is queried through
+//! the frame's part transform, as the synthetic data report measures datasets; each present hand
+//! is run through the hand forward with its own β, and its vertices' depth inside the object and
+//! distance to its surface are measured.
+
+pub mod eval;
 
 use serde::Serialize;
 
 use crate::error::{Error, Result};
-use crate::geometry::proximity::ProximityScene;
 use crate::hand::{HandModel, Side};
 use crate::object::{ArticulatedObject, Joint, ObjectState};
 use crate::pipeline::Motion;
+use crate::synth::scene::SynthObject;
 
 /// A hand touches the object in a frame when one of its vertices is this close (metres; 5 mm,
 /// the contact threshold of DiffH2O's contact ratio).
@@ -36,9 +39,9 @@ pub struct MotionMeasure {
     pub frames: usize,
     /// Frames `i ≥ 1` in which the object moved since frame `i − 1` (rigidly or in its joint).
     pub moving_frames: usize,
-    /// Moving frames in which some present hand is within [`CONTACT_M`] of the object.
+    /// Moving frames in which some present hand is within [`CONTACT_M`] of the object (or in it).
     pub moving_in_contact: usize,
-    /// Moving frames in which no present hand is within [`SUPPORT_M`] of the object.
+    /// Moving frames in which no present hand comes closer than [`SUPPORT_M`] to the object.
     pub moving_unsupported: usize,
     /// For every (frame, hand) in contact: how deep the hand's deepest vertex is inside the
     /// object, metres (0 when none is inside).
@@ -86,32 +89,39 @@ pub fn measure_motion(
         .into_iter()
         .filter_map(|side| motion.hand(side).map(|h| (side, h)))
         .collect();
+    // The parts' solids in their own frames, queried through each frame's part transforms: the
+    // same depth and distance the synthetic data report measures datasets with.
+    let solids = SynthObject::new(object.clone(), String::new(), 1)?;
     for (i, state) in motion.object_states.iter().enumerate() {
-        let parts: Vec<_> = object.posed_meshes(state).into_iter().map(|(_, mesh)| mesh).collect();
-        let scene = ProximityScene::new(&parts)?;
-        // Per present hand: the smallest signed distance of its vertices (negative inside).
-        let mut nearest = Vec::with_capacity(hands.len());
+        let posed = solids.posed(state, false);
+        // Per present hand: the distance of its nearest vertex (0 inside; None beyond
+        // SUPPORT_M) and the depth of its deepest one.
+        let mut nearest: Vec<Option<f32>> = Vec::with_capacity(hands.len());
         for (side, hand) in &hands {
-            let posed = model.rig(*side).forward(&hand.betas, &hand.poses[i], hand.wrist_m[i])?;
-            let sd = scene.signed_distance(&posed.vertices_m)?;
-            nearest.push(sd.into_iter().fold(f32::INFINITY, f32::min));
-        }
-        for &d in &nearest {
-            m.max_depth_m = m.max_depth_m.max(-d);
-            if d < CONTACT_M {
-                m.contact_depths_m.push((-d).max(0.0));
+            let posed_hand = model.rig(*side).forward(&hand.betas, &hand.poses[i], hand.wrist_m[i])?;
+            let vertices = &posed_hand.vertices_m;
+            let depth = posed.max_depth(vertices);
+            m.max_depth_m = m.max_depth_m.max(depth);
+            let near = vertices.iter().filter_map(|&p| posed.distance_within(p, SUPPORT_M)).reduce(f32::min);
+            if near.is_some_and(|d| d <= CONTACT_M) {
+                m.contact_depths_m.push(depth);
             }
+            nearest.push(near);
         }
         if i > 0 && moved(object.joint(), &motion.object_states[i - 1], state) {
             m.moving_frames += 1;
-            let closest = nearest.iter().copied().fold(f32::INFINITY, f32::min);
-            m.moving_in_contact += usize::from(closest < CONTACT_M);
-            m.moving_unsupported += usize::from(closest >= SUPPORT_M);
+            let closest = nearest.iter().flatten().copied().reduce(f32::min);
+            m.moving_in_contact += usize::from(closest.is_some_and(|d| d <= CONTACT_M));
+            m.moving_unsupported += usize::from(closest.is_none());
         }
     }
     Ok(m)
 }
 
+/// Of the prompts whose ground truth moves the object, at least this fraction must move it in
+/// at least half as many frames (without it, a model that never moves anything would pass the
+/// contact and support checks).
+pub const OBJECT_MOVES_PROMPTS_MIN: f64 = 0.90;
 /// The provisional checks' thresholds (the model card's).
 pub const CONTACT_WHILE_MOVING_MIN: f64 = 0.90;
 /// Hold-phase (in-contact) penetration, 95th percentile, at most this (metres).
@@ -183,8 +193,21 @@ pub fn checks(prompts: &[Evaluated]) -> Vec<Check> {
         travels.iter().filter(|&&t| t).count() as f64 / travels.len() as f64
     };
     let hands_wrong = prompts.iter().filter(|e| e.generated.hands != e.truth.hands).count();
+    let asked_to_move: Vec<&Evaluated> = prompts.iter().filter(|e| e.truth.moving_frames > 0).collect();
+    let moves =
+        asked_to_move.iter().filter(|e| 2 * e.generated.moving_frames >= e.truth.moving_frames).count();
+    let moves_frac = if asked_to_move.is_empty() { 1.0 } else { moves as f64 / asked_to_move.len() as f64 };
     let unsupported = sum(&|m| m.moving_unsupported);
     vec![
+        Check {
+            name: "object moves where the truth's does",
+            value: moves_frac,
+            bound: format!(
+                ">= {OBJECT_MOVES_PROMPTS_MIN} of {} prompts move it in at least half as many frames",
+                asked_to_move.len()
+            ),
+            pass: moves_frac >= OBJECT_MOVES_PROMPTS_MIN,
+        },
         Check {
             name: "contact while the object moves",
             value: contact,
@@ -221,19 +244,28 @@ pub fn checks(prompts: &[Evaluated]) -> Vec<Check> {
     ]
 }
 
-/// The checks as a text table.
-pub fn checks_table(checks: &[Check]) -> String {
-    let mut out = String::from("check                                      value      bound\n");
-    for c in checks {
+/// The checks of `generated` as a text table, with the same checks of the ground truth
+/// (`truth`, from [`checks`] on the prompts with the truth in place of the generated motion)
+/// beside them for reference.
+pub fn checks_table(generated: &[Check], truth: &[Check]) -> String {
+    let mut out = format!("{:<40} {:>9}      {:>9}  {}\n", "check", "generated", "truth", "bound");
+    for (c, t) in generated.iter().zip(truth) {
         out += &format!(
-            "{:<42} {:>9.3}  {}  {}\n",
+            "{:<40} {:>9.3} {}  {:>9.3}  {}\n",
             c.name,
             c.value,
             if c.pass { "PASS" } else { "FAIL" },
+            t.value,
             c.bound
         );
     }
     out
+}
+
+/// The prompts with their ground truth as the generated motion, for the truth column of
+/// [`checks_table`].
+pub fn truth_as_generated(prompts: &[Evaluated]) -> Vec<Evaluated> {
+    prompts.iter().map(|e| Evaluated { generated: e.truth.clone(), ..e.clone() }).collect()
 }
 
 #[cfg(test)]

@@ -10,6 +10,7 @@ pub(crate) mod picture;
 pub mod report;
 pub(crate) mod scene;
 pub mod script;
+pub mod sequence;
 pub(crate) mod timing;
 
 pub use dataset::{
@@ -18,3 +19,4 @@ pub use dataset::{
 };
 pub use report::{report, Report, ReportRow};
 pub use script::Mode;
+pub use sequence::SequenceReader;

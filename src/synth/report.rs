@@ -86,7 +86,7 @@ pub(crate) struct Stored {
 }
 
 impl Stored {
-    fn from_shard(shard: &Shard, row: usize, frames: usize, points: usize) -> Result<Self> {
+    pub(crate) fn from_shard(shard: &Shard, row: usize, frames: usize, points: usize) -> Result<Self> {
         let states = (0..frames)
             .map(|i| {
                 let o = (row * frames + i) * 10;
