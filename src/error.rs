@@ -72,6 +72,14 @@ pub enum Error {
     /// An object built in code that is not valid (its name, then what is wrong).
     #[error("object '{object}': {problem}")]
     InvalidObject { object: String, problem: crate::object::ObjectProblem },
+
+    /// A size above one of the engine's resource limits ([`crate::limits`]): what was given
+    /// (a config field, an option, a file), its value, the limit and the constant that sets it.
+    #[error(
+        "{what} = {value} is above the limit of {max} (duethoi::limits::{limit} in src/limits.rs; \
+         raise it there if you need more)"
+    )]
+    Limit { what: String, value: String, max: String, limit: &'static str },
 }
 
 impl Error {

@@ -76,6 +76,7 @@ impl WeightFile {
     /// bytes). A missing or malformed config is reported later, by [`WeightFile::config`].
     pub fn open(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref().to_path_buf();
+        crate::limits::check_file_size(&path)?;
         match fs::read(&path) {
             Ok(bytes) => Self::parse(path, bytes),
             Err(source) => Err(Error::Io { path, source }),
@@ -379,12 +380,39 @@ pub struct WeightLoader<'f> {
     /// Names taken so far, including ones that had problems, so they are not also "unexpected".
     taken: HashSet<&'f str>,
     problems: Vec<String>,
+    /// Bytes of the placeholders handed out so far for missing or misshapen tensors.
+    placeholder_bytes: usize,
 }
 
 impl<'f> WeightLoader<'f> {
     /// A loader over `file` that has taken nothing yet.
     pub fn new(file: &'f WeightFile) -> Self {
-        Self { file, taken: HashSet::new(), problems: Vec::new() }
+        Self { file, taken: HashSet::new(), problems: Vec::new(), placeholder_bytes: 0 }
+    }
+
+    /// Like [`WeightLoader::take`], but bounded: a tensor the file lacks or holds in another
+    /// shape would come back as zeros of `shape`, and once such placeholders would pass
+    /// [`crate::limits::MAX_PLACEHOLDER_BYTES`] (a config that does not describe this file, such
+    /// as a tampered `dim`), it stops with the [`Error::WeightMismatch`] of the problems so far
+    /// instead of allocating them. What [`crate::nn::ParamSource`] uses.
+    pub fn try_take(&mut self, name: &str, shape: &[usize]) -> Result<HostTensor> {
+        let sound = self.file.tensors.get(name).is_some_and(|info| info.shape == shape);
+        if !sound {
+            let bytes = shape.iter().try_fold(4usize, |n, &d| n.checked_mul(d)).unwrap_or(usize::MAX);
+            self.placeholder_bytes = self.placeholder_bytes.saturating_add(bytes);
+            if self.placeholder_bytes > crate::limits::MAX_PLACEHOLDER_BYTES {
+                let found = self.file.tensors.get(name).map_or("absent".to_owned(), |i| format!("{:?}", i.shape));
+                let mut problems = self.problems.clone();
+                problems.push(format!(
+                    "stopped at `{name}`: expected shape {shape:?}, found {found}; the config asks for more \
+                     than {} MiB of tensors the file does not hold (duethoi::limits::MAX_PLACEHOLDER_BYTES), \
+                     so it does not describe this file",
+                    crate::limits::MAX_PLACEHOLDER_BYTES >> 20
+                ));
+                return Err(Error::WeightMismatch { path: self.file.path.clone(), problems });
+            }
+        }
+        Ok(self.take(name, shape))
     }
 
     /// The tensor `name` as `f32` with the expected `shape` (PyTorch layout, e.g. `[out, in]` for

@@ -11,12 +11,12 @@ use duethoi::{Backend, CpuBackend, HostTensor};
 struct ZeroAdaLn(RandomParams);
 
 impl ParamSource for ZeroAdaLn {
-    fn param(&mut self, name: &str, shape: &[usize]) -> HostTensor {
-        let t = self.0.param(name, shape);
+    fn param(&mut self, name: &str, shape: &[usize]) -> duethoi::Result<HostTensor> {
+        let t = self.0.param(name, shape)?;
         if name.contains("ada_ln") {
-            HostTensor::zeros(shape)
+            Ok(HostTensor::zeros(shape))
         } else {
-            t
+            Ok(t)
         }
     }
 }

@@ -76,6 +76,9 @@ impl HandRig {
         let [Ok(v), Ok(f)] = [&sizes[0], &sizes[1]].map(Clone::clone) else {
             return Err(mismatch(problems));
         };
+        let path = file.path().display();
+        crate::limits::check(format!("{path}: vertices (v_template)"), v, crate::limits::MAX_HAND_VERTICES, "MAX_HAND_VERTICES")?;
+        crate::limits::check(format!("{path}: faces"), f, crate::limits::MAX_MESH_FACES, "MAX_MESH_FACES")?;
 
         let mut loader = WeightLoader::new(file);
         let v_template = loader.take("v_template", &[v, 3]);

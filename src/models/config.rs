@@ -5,6 +5,8 @@
 use serde::{Deserialize, Serialize};
 
 use super::{DualFormerConfig, PointNet2Config};
+use crate::error::Result;
+use crate::limits::{self, MAX_DIFFUSION_STEPS, MAX_FRAMES, MAX_LAYERS, MAX_MLP_RATIO, MAX_POINTS, MAX_WIDTH};
 
 /// ContactVAE's section.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -87,4 +89,86 @@ pub struct ModelConfig {
     pub diffusion: DiffusionConfig,
     #[serde(default)]
     pub ablation: AblationConfig,
+}
+
+impl ModelConfig {
+    /// Checks every size in the config against the engine's resource limits ([`crate::limits`]),
+    /// before anything it sizes is allocated: a tampered config (`dual.dim = 2^31`,
+    /// `diffusion.steps = 1e11`) is an [`crate::Error::Limit`] naming the field, not an abort.
+    pub fn check_limits(&self) -> Result<()> {
+        let mut sizes: Vec<(String, usize, usize, &'static str)> = vec![
+            ("frames".into(), self.frames, MAX_FRAMES, "MAX_FRAMES"),
+            ("points".into(), self.points, MAX_POINTS, "MAX_POINTS"),
+            ("mani.points".into(), self.mani.points, MAX_POINTS, "MAX_POINTS"),
+            ("diffusion.steps".into(), self.diffusion.steps, MAX_DIFFUSION_STEPS, "MAX_DIFFUSION_STEPS"),
+            ("pointnet.sa (levels)".into(), self.pointnet.sa.len(), MAX_LAYERS, "MAX_LAYERS"),
+            ("pointnet.global_mlp (layers)".into(), self.pointnet.global_mlp.len(), MAX_LAYERS, "MAX_LAYERS"),
+            ("dual.blocks".into(), self.dual.blocks, MAX_LAYERS, "MAX_LAYERS"),
+            ("dual.mlp_ratio".into(), self.dual.mlp_ratio, MAX_MLP_RATIO, "MAX_MLP_RATIO"),
+            ("refine.blocks".into(), self.refine.blocks, MAX_LAYERS, "MAX_LAYERS"),
+            ("refine.mlp_ratio".into(), self.refine.mlp_ratio, MAX_MLP_RATIO, "MAX_MLP_RATIO"),
+        ];
+        let widths = [
+            ("text_dim", self.text_dim),
+            ("contact.latent", self.contact.latent),
+            ("contact.hidden", self.contact.hidden),
+            ("contact.point_hidden", self.contact.point_hidden),
+            ("contact.text_proj", self.contact.text_proj),
+            ("art.latent", self.art.latent),
+            ("art.hidden", self.art.hidden),
+            ("mani.latent", self.mani.latent),
+            ("mani.hidden", self.mani.hidden),
+            ("mani.point_hidden", self.mani.point_hidden),
+            ("mani.point_feat", self.mani.point_feat),
+            ("dual.dim", self.dual.dim),
+            ("dual.heads", self.dual.heads),
+            ("refine.dim", self.refine.dim),
+            ("refine.heads", self.refine.heads),
+        ];
+        sizes.extend(widths.into_iter().map(|(what, v)| (what.to_owned(), v, MAX_WIDTH, "MAX_WIDTH")));
+        for (l, level) in self.pointnet.sa.iter().enumerate() {
+            sizes.push((format!("pointnet.sa[{l}].centres"), level.centres, MAX_POINTS, "MAX_POINTS"));
+            sizes.push((format!("pointnet.sa[{l}].k"), level.k, MAX_WIDTH, "MAX_WIDTH"));
+            sizes.push((format!("pointnet.sa[{l}].widths (layers)"), level.widths.len(), MAX_LAYERS, "MAX_LAYERS"));
+            for (i, &w) in level.widths.iter().enumerate() {
+                sizes.push((format!("pointnet.sa[{l}].widths[{i}]"), w, MAX_WIDTH, "MAX_WIDTH"));
+            }
+        }
+        for (i, &w) in self.pointnet.global_mlp.iter().enumerate() {
+            sizes.push((format!("pointnet.global_mlp[{i}]"), w, MAX_WIDTH, "MAX_WIDTH"));
+        }
+        sizes.into_iter().try_for_each(|(what, value, max, limit)| limits::check(what, value, max, limit))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config() -> ModelConfig {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/weights/duethoi-small.safetensors");
+        crate::weights::WeightFile::open(path).unwrap().config_as().unwrap()
+    }
+
+    #[test]
+    fn the_shipped_config_is_within_the_limits() {
+        config().check_limits().unwrap();
+    }
+
+    #[test]
+    fn each_oversized_field_is_named() {
+        let cases: [(&str, fn(&mut ModelConfig)); 5] = [
+            ("dual.dim", |c| c.dual.dim = 1 << 31),
+            ("diffusion.steps", |c| c.diffusion.steps = 100_000_000_000),
+            ("frames", |c| c.frames = 1_000_000_000),
+            ("points", |c| c.points = 10_000_000_000),
+            ("pointnet.sa[1].widths[0]", |c| c.pointnet.sa[1].widths[0] = 1 << 20),
+        ];
+        for (field, tamper) in cases {
+            let mut c = config();
+            tamper(&mut c);
+            let err = c.check_limits().unwrap_err().to_string();
+            assert!(err.starts_with(&format!("{field} = ")), "{field}: {err}");
+        }
+    }
 }

@@ -113,12 +113,12 @@ impl<B: PointCloudOps> DualFormer<B> {
         let stats = slots
             .clone()
             .map(|(name, w)| {
-                (
-                    src.param(&p(&format!("stats.{name}.mean")), &[w]),
-                    src.param(&p(&format!("stats.{name}.std")), &[w]),
-                )
+                Ok((
+                    src.param(&p(&format!("stats.{name}.mean")), &[w])?,
+                    src.param(&p(&format!("stats.{name}.std")), &[w])?,
+                ))
             })
-            .collect();
+            .collect::<Result<_>>()?;
         let in_proj = slots
             .clone()
             .map(|(name, w)| Linear::load(b, src, &p(&format!("in_proj.{name}")), w, d, true))
@@ -133,7 +133,7 @@ impl<B: PointCloudOps> DualFormer<B> {
             widths,
             stats,
             in_proj,
-            slot_embed: b.upload(&src.param(&p("slot_embed"), &[SLOT_NAMES.len(), d]))?,
+            slot_embed: b.upload(&src.param(&p("slot_embed"), &[SLOT_NAMES.len(), d])?)?,
             text_proj: Linear::load(b, src, &p("text_proj"), text_dim, d, true)?,
             object_proj: Linear::load(b, src, &p("object_proj"), object_dim, d, true)?,
             time_mlp: LinearStack::load(b, src, &p("time_mlp"), &[d, d, d], Activation::Gelu, false)?,

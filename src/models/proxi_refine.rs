@@ -64,7 +64,7 @@ impl<B: Backend> ProxiRefine<B> {
             .collect::<Result<_>>()?;
         Ok(Self {
             in_proj: Linear::load(b, src, &p("in_proj"), 3 + 96 + CUE_WIDTH + 10, d, true)?,
-            role_embed: b.upload(&src.param(&p("role_embed"), &[2, d]))?,
+            role_embed: b.upload(&src.param(&p("role_embed"), &[2, d])?)?,
             blocks,
             head_r: Linear::load(b, src, &p("head_r"), d, 3, true)?,
             head_p: Linear::load(b, src, &p("head_p"), d, 96, true)?,

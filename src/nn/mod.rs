@@ -17,7 +17,9 @@ use crate::tensor::HostTensor;
 pub trait ParamSource {
     /// The tensor `name` of `shape`. Implementations that collect problems (missing, misshapen)
     /// may return a placeholder and report every problem together later.
-    fn param(&mut self, name: &str, shape: &[usize]) -> HostTensor;
+    /// Fails only where the source cannot hand out `shape` at all (a weight file whose config
+    /// asks for far more than it holds, [`crate::WeightLoader::try_take`]).
+    fn param(&mut self, name: &str, shape: &[usize]) -> Result<HostTensor>;
 }
 
 /// PyTorch-style random parameters from the engine's counter-based RNG: weights and biases of a
@@ -37,13 +39,13 @@ impl RandomParams {
 }
 
 impl ParamSource for RandomParams {
-    fn param(&mut self, name: &str, shape: &[usize]) -> HostTensor {
+    fn param(&mut self, name: &str, shape: &[usize]) -> Result<HostTensor> {
         self.counter += 1;
         if name.ends_with("norm.weight") {
-            return HostTensor::full(shape, 1.0);
+            return Ok(HostTensor::full(shape, 1.0));
         }
         if name.ends_with("norm.bias") {
-            return HostTensor::zeros(shape);
+            return Ok(HostTensor::zeros(shape));
         }
         // A weight's fan-in is its last axis; a bias is requested right after its weight and
         // shares that fan-in, as in `nn.Linear`.
@@ -56,7 +58,7 @@ impl ParamSource for RandomParams {
         let data = (0..n as u64)
             .map(|i| (crate::rng::uniform(self.seed, self.counter, i) * 2.0 - 1.0) * bound)
             .collect();
-        HostTensor::new(shape, data).expect("element count matches shape")
+        Ok(HostTensor::new(shape, data).expect("element count matches shape"))
     }
 }
 
@@ -67,12 +69,12 @@ pub(crate) fn upload_param<B: Backend>(
     name: &str,
     shape: &[usize],
 ) -> Result<B::Tensor> {
-    b.upload(&src.param(name, shape))
+    b.upload(&src.param(name, shape)?)
 }
 
 impl ParamSource for crate::weights::WeightLoader<'_> {
-    fn param(&mut self, name: &str, shape: &[usize]) -> HostTensor {
-        self.take(name, shape)
+    fn param(&mut self, name: &str, shape: &[usize]) -> Result<HostTensor> {
+        self.try_take(name, shape)
     }
 }
 
@@ -92,9 +94,9 @@ impl<'a> RecordingParams<'a> {
 }
 
 impl ParamSource for RecordingParams<'_> {
-    fn param(&mut self, name: &str, shape: &[usize]) -> HostTensor {
-        let t = self.inner.param(name, shape);
+    fn param(&mut self, name: &str, shape: &[usize]) -> Result<HostTensor> {
+        let t = self.inner.param(name, shape)?;
         self.recorded.insert(name.to_string(), t.clone());
-        t
+        Ok(t)
     }
 }

@@ -145,6 +145,7 @@ impl ArticulatedObject {
     /// outward.
     pub fn load(spec_path: &Path) -> Result<Self> {
         let spec_error = |problem| Error::ObjectFile { path: spec_path.to_path_buf(), problem };
+        crate::limits::check_file_size(spec_path)?;
         let text = fs::read_to_string(spec_path)
             .map_err(|source| Error::Io { path: spec_path.to_path_buf(), source })?;
         let spec: SpecFile =

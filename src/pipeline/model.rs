@@ -94,11 +94,17 @@ impl<B: ModelBackend> Model<B> {
         }
         let file = WeightFile::open(&files.model)?;
         let config: ModelConfig = file.config_as()?;
+        // Before anything the config sizes is allocated, so that a tampered size is an error.
+        config.check_limits().map_err(|e| Error::Config { path: files.model.clone(), message: e.to_string() })?;
         let text = MiniLm::load_dir(b, &files.text_dir)?;
         let hands = HandModel::load(&files.hand_rig)?;
         let mut loader = WeightLoader::new(&file);
         let built = Self::from_params(b, config, &mut loader, Box::new(text), hands);
-        // The loader's report names every bad tensor; it comes first when both fail.
+        // The loader's report names every bad tensor; it comes first when both fail. A loader
+        // that stopped early (a config far larger than the file) has already made that report.
+        if let Err(stopped @ Error::WeightMismatch { .. }) = built {
+            return Err(stopped);
+        }
         loader.finish()?;
         built
     }
@@ -115,6 +121,7 @@ impl<B: ModelBackend> Model<B> {
         hands: HandModel,
     ) -> Result<Self> {
         let bad = |message: String| Error::invalid("model config", message);
+        config.check_limits()?;
         if text.dim() != config.text_dim {
             return Err(bad(format!(
                 "the text encoder gives {}-wide embeddings but the model reads text_dim = {}",

@@ -173,6 +173,7 @@ impl Motion {
 
     /// Reads a motion file.
     pub fn read_json(path: &Path) -> Result<Motion> {
+        crate::limits::check_file_size(path)?;
         let text =
             std::fs::read_to_string(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
         Self::from_json(&text, path)
@@ -188,8 +189,11 @@ impl MotionFile {
             return Err(format!("fps is {}; it must be positive", self.fps));
         }
         let frames = self.frames;
-        if frames == 0 {
-            return Err("frames is 0; a motion has at least one frame".to_string());
+        if frames == 0 || frames > crate::limits::MAX_FRAMES {
+            return Err(format!(
+                "frames is {frames}; a motion has 1 to {} frames (duethoi::limits::MAX_FRAMES)",
+                crate::limits::MAX_FRAMES
+            ));
         }
         let origin = match self.object.source.as_str() {
             "builtin" => ObjectOrigin::Builtin,

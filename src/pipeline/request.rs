@@ -11,8 +11,8 @@ use crate::hand::{Side, NUM_BETAS};
 use crate::object::{library, ArticulatedObject};
 
 /// The longest sequence any request may ask for, in frames: a guard against absurd sizes before
-/// the model's own frame count is compared.
-pub const MAX_FRAMES: usize = 100_000;
+/// the model's own frame count is compared (the engine's one frame limit).
+pub use crate::limits::MAX_FRAMES;
 
 /// The largest classifier-free guidance scale a request may use. Guidance extrapolates the
 /// conditional prediction away from the unconditional one; beyond this it only amplifies noise.

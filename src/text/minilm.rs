@@ -86,11 +86,11 @@ impl<B: Backend> MiniLm<B> {
         let mut loader = WeightLoader::new(&file);
         let (d, f) = (config.hidden_size, config.intermediate_size);
         let src: &mut dyn ParamSource = &mut loader;
-        let word_embeddings = src.param("embeddings.word_embeddings.weight", &[config.vocab_size, d]);
+        let word_embeddings = src.param("embeddings.word_embeddings.weight", &[config.vocab_size, d])?;
         let position_embeddings =
-            src.param("embeddings.position_embeddings.weight", &[config.max_position_embeddings, d]);
+            src.param("embeddings.position_embeddings.weight", &[config.max_position_embeddings, d])?;
         let token_type_embeddings =
-            src.param("embeddings.token_type_embeddings.weight", &[config.type_vocab_size, d]);
+            src.param("embeddings.token_type_embeddings.weight", &[config.type_vocab_size, d])?;
         let eps = config.layer_norm_eps;
         let embedding_norm = LayerNorm::load(backend, src, "embeddings.LayerNorm", d, eps)?;
         let mut layers = Vec::with_capacity(config.num_hidden_layers);
@@ -168,6 +168,8 @@ impl<B: Backend> TextEncoder<B> for MiniLm<B> {
         if text.trim().is_empty() {
             return Err(Error::invalid("text", "the instruction is empty"));
         }
+        // Tokenising costs time and memory in the text's length, so a huge text stops first.
+        crate::limits::check("text (bytes)", text.len(), crate::limits::MAX_TEXT_BYTES, "MAX_TEXT_BYTES")?;
         let enc = self
             .tokenizer
             .encode(text, true)
