@@ -1,12 +1,14 @@
 //! Inputs that used to crash, exhaust memory or take minutes (docs/reliability.md): tampered
-//! weight configs.
+//! weight configs, huge polygons, extreme coordinates.
 
 mod common;
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use common::TempDir;
+use duethoi::object::{library, ArticulatedObject};
 use duethoi::pipeline::{Model, ModelFiles};
 use duethoi::{CpuBackend, Error};
 use safetensors::tensor::TensorView;
@@ -79,3 +81,65 @@ fn a_config_far_larger_than_its_file_stops_before_allocating_it() {
     assert!(text.contains("stopped at") && text.contains("MAX_PLACEHOLDER_BYTES"), "{text}");
 }
 
+/// A spec beside `base.obj` for a rigid object whose base is `obj`.
+fn rigid_spec(dir: &TempDir, name: &str, obj: &str) -> PathBuf {
+    let folder = dir.file(name);
+    std::fs::create_dir_all(&folder).unwrap();
+    std::fs::write(folder.join("base.obj"), obj).unwrap();
+    let spec = json!({"format": "duethoi.object/1", "name": name, "parts": {"base": "base.obj"}});
+    std::fs::write(folder.join("spec.json"), spec.to_string()).unwrap();
+    folder.join("spec.json")
+}
+
+#[test]
+fn a_polygon_of_a_million_vertices_is_refused_in_well_under_a_second() {
+    let dir = TempDir::new("reliability", "polygon");
+    let n = 1_000_000;
+    let mut obj = String::with_capacity(40 * n);
+    for i in 0..n {
+        let a = i as f32 / n as f32 * std::f32::consts::TAU;
+        obj.push_str(&format!("v {} 0 {}\n", a.cos() * 0.1, a.sin() * 0.1));
+    }
+    obj.push('f');
+    for i in 1..=n {
+        obj.push_str(&format!(" {i}"));
+    }
+    obj.push('\n');
+    let spec = rigid_spec(&dir, "disc", &obj);
+    let started = Instant::now();
+    let err = ArticulatedObject::load(&spec).err().expect("a flat open disc is not a closed part");
+    let seconds = started.elapsed().as_secs_f32();
+    // Linear work takes about 0.5 s here in a release build; the old repeated-vertex check
+    // compared every pair of the polygon's vertices and took 43-60 s.
+    assert!(seconds < 5.0, "took {seconds} s: {err}");
+    assert!(err.to_string().contains("open mesh"), "{err}");
+
+    let mut repeated = (1..=1000).map(|i| format!("v {i} 0 0\n")).collect::<String>();
+    repeated.push_str(&format!("f {} 500\n", (1..=1000).map(|i| i.to_string()).collect::<Vec<_>>().join(" ")));
+    let err = duethoi::geometry::obj::parse_obj(&repeated, Path::new("long.obj")).unwrap_err().to_string();
+    assert!(err.contains("line 1001") && err.contains("uses vertex 500 twice"), "{err}");
+}
+
+/// A closed cube `size` metres on a side, as OBJ text.
+fn cube(size: f32) -> String {
+    let mesh = duethoi::geometry::shapes::cuboid(glam::Vec3::splat(size)).unwrap();
+    duethoi::geometry::obj::obj_text(&mesh, "cube")
+}
+
+#[test]
+fn extreme_coordinates_and_axes_get_the_right_message() {
+    let dir = TempDir::new("reliability", "extremes");
+    ArticulatedObject::load(&rigid_spec(&dir, "unit", &cube(0.1))).expect("the test cube is valid");
+    let err = ArticulatedObject::load(&rigid_spec(&dir, "huge", &cube(2e30))).unwrap_err().to_string();
+    assert!(err.contains("beyond the limit") && !err.contains("NaN"), "{err}");
+
+    // A long axis is a direction like any other, not "zero length".
+    std::fs::create_dir_all(dir.file("laptop")).unwrap();
+    let laptop = library::builtin("laptop").unwrap().save(&dir.file("laptop"), 0.0).unwrap();
+    let mut spec: Value = serde_json::from_str(&std::fs::read_to_string(&laptop).unwrap()).unwrap();
+    spec["joint"]["axis"] = json!([1e20, 1e20, 1e20]);
+    std::fs::write(&laptop, spec.to_string()).unwrap();
+    let object = ArticulatedObject::load(&laptop).unwrap();
+    let duethoi::object::Joint::Revolute { axis, .. } = *object.joint() else { panic!("a hinge") };
+    assert!((axis - glam::Vec3::splat(1.0 / 3f32.sqrt())).length() < 1e-6, "{axis}");
+}

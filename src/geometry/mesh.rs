@@ -94,12 +94,13 @@ impl TriMesh {
     /// the vertex centroid, so a small mesh far from the origin keeps its precision.
     pub fn signed_volume(&self) -> f32 {
         let centre = self.positions.iter().copied().sum::<Vec3>() / self.positions.len().max(1) as f32;
+        // In f64: a triple product of large coordinates overflows f32.
         let volume: f64 = self
             .faces
             .iter()
             .map(|f| {
-                let [a, b, c] = f.map(|v| self.positions[v as usize] - centre);
-                f64::from(a.dot(b.cross(c))) / 6.0
+                let [a, b, c] = f.map(|v| (self.positions[v as usize] - centre).as_dvec3());
+                a.dot(b.cross(c)) / 6.0
             })
             .sum();
         volume as f32

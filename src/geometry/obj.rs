@@ -20,9 +20,11 @@ use glam::Vec3;
 
 use super::TriMesh;
 use crate::error::{Error, Result};
+use crate::limits::{MAX_MESH_FACES, MAX_MESH_VERTICES};
 
 /// Reads the OBJ file at `path` as a triangle mesh (coordinates as written in the file).
 pub fn read_obj(path: &Path) -> Result<TriMesh> {
+    crate::limits::check_file_size(path)?;
     let bytes = fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
     let text = String::from_utf8(bytes).map_err(|e| {
         let valid = &e.as_bytes()[..e.utf8_error().valid_up_to()];
@@ -37,6 +39,7 @@ pub fn parse_obj(text: &str, path: &Path) -> Result<TriMesh> {
     let mut positions: Vec<Vec3> = Vec::new();
     // Faces keep their line for the index check at the end, which allows forward references.
     let mut polygons: Vec<(usize, Vec<i64>)> = Vec::new();
+    let mut triangles = 0usize;
     for (line, statement) in statements(text) {
         let mut tokens = statement.split_whitespace();
         match tokens.next() {
@@ -59,6 +62,9 @@ pub fn parse_obj(text: &str, path: &Path) -> Result<TriMesh> {
                     }
                 }
                 positions.push(Vec3::from_array(p));
+                if positions.len() > MAX_MESH_VERTICES {
+                    return Err(obj_error(path, Some(line), limit_message("vertices", positions.len(), MAX_MESH_VERTICES, "MAX_MESH_VERTICES")));
+                }
             }
             Some("f") => {
                 let refs = tokens
@@ -72,6 +78,10 @@ pub fn parse_obj(text: &str, path: &Path) -> Result<TriMesh> {
                         format!("a face needs at least 3 vertices, got {}", refs.len()),
                     ));
                 }
+                triangles += refs.len() - 2;
+                if triangles > MAX_MESH_FACES {
+                    return Err(obj_error(path, Some(line), limit_message("triangles", triangles, MAX_MESH_FACES, "MAX_MESH_FACES")));
+                }
                 polygons.push((line, refs));
             }
             _ => {}
@@ -80,7 +90,9 @@ pub fn parse_obj(text: &str, path: &Path) -> Result<TriMesh> {
     if polygons.is_empty() {
         return Err(obj_error(path, None, format!("empty mesh: no faces ({} vertices)", positions.len())));
     }
-    let mut faces = Vec::new();
+    let mut faces = Vec::with_capacity(triangles);
+    // Marks the vertices of the polygon at hand, so a repeated one is found in one pass over it.
+    let mut in_polygon = vec![false; positions.len()];
     for (line, refs) in polygons {
         if let Some(&bad) = refs.iter().find(|&&v| v < 0 || v as usize >= positions.len()) {
             return Err(obj_error(
@@ -90,7 +102,9 @@ pub fn parse_obj(text: &str, path: &Path) -> Result<TriMesh> {
             ));
         }
         let refs: Vec<u32> = refs.into_iter().map(|v| v as u32).collect();
-        if let Some(v) = refs.iter().enumerate().find_map(|(i, v)| refs[i + 1..].contains(v).then_some(v)) {
+        let repeated = refs.iter().find(|&&v| std::mem::replace(&mut in_polygon[v as usize], true)).copied();
+        refs.iter().for_each(|&v| in_polygon[v as usize] = false);
+        if let Some(v) = repeated {
             return Err(obj_error(path, Some(line), format!("the face uses vertex {} twice", v + 1)));
         }
         faces.extend((1..refs.len() - 1).map(|i| [refs[0], refs[i], refs[i + 1]]));
@@ -136,6 +150,11 @@ fn vertex_reference(token: &str, defined: usize) -> std::result::Result<i64, Str
             }
         }
     }
+}
+
+/// Why a file's mesh is refused for its size: its count, the limit and where it is set.
+fn limit_message(what: &str, count: usize, max: usize, constant: &str) -> String {
+    format!("more than {max} {what} ({count} so far; duethoi::limits::{constant} in src/limits.rs)")
 }
 
 fn obj_error(path: &Path, line: Option<usize>, message: impl Into<String>) -> Error {

@@ -62,6 +62,11 @@ impl Part {
     /// Checks that `mesh` is closed and outward, and splits it into its shells. The mesh keeps
     /// the vertices its faces use, shell by shell.
     pub(crate) fn new(mesh: &TriMesh) -> std::result::Result<Self, MeshProblem> {
+        // Beyond this, areas and volumes of the part leave f32's range and mean nothing.
+        let far = |p: &Vec3| p.abs().max_element() > crate::limits::MAX_COORDINATE_M;
+        if let Some(vertex) = mesh.positions.iter().position(far) {
+            return Err(MeshProblem::TooFar { vertex: vertex as u32, distance_m: mesh.positions[vertex].as_dvec3().length() as f32 });
+        }
         check_edges(mesh)?;
         let shells = split_shells(mesh)?;
         let merged = shells[1..].iter().fold(shells[0].clone(), |all, shell| all.merged(shell));
@@ -237,7 +242,12 @@ impl Joint {
             if !axis.is_finite() {
                 return Err(ObjectProblem::NonFinite { what: "axis", values: axis.to_array().to_vec() });
             }
-            axis.try_normalize().ok_or(ObjectProblem::ZeroAxis { axis: axis.to_array() })
+            // Scaled to a largest component of 1 first, so that a long axis ([1e20, 1e20, 1e20])
+            // does not overflow on its way to unit length.
+            let largest = axis.abs().max_element();
+            (largest > 0.0)
+                .then(|| (axis / largest).normalize())
+                .ok_or(ObjectProblem::ZeroAxis { axis: axis.to_array() })
         };
         match self {
             Joint::Rigid => Ok(Joint::Rigid),
@@ -247,6 +257,9 @@ impl Joint {
                         what: "pivot",
                         values: pivot.to_array().to_vec(),
                     });
+                }
+                if pivot.abs().max_element() > crate::limits::MAX_COORDINATE_M {
+                    return Err(ObjectProblem::FarPivot { pivot: pivot.to_array() });
                 }
                 Ok(Joint::Revolute { axis: unit_axis(axis)?, pivot, range: validated_range(range)? })
             }

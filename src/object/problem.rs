@@ -36,6 +36,14 @@ pub enum MeshProblem {
         .vertex + 1
     )]
     InsideOut { vertex: u32, volume_m3: f32 },
+
+    /// A vertex farther from the object origin than [`crate::limits::MAX_COORDINATE_M`].
+    #[error(
+        "vertex {} lies {distance_m:e} m from the object origin, beyond the limit of {max_m} m \
+         (duethoi::limits::MAX_COORDINATE_M; is the spec's \"units\" right?)",
+        .vertex + 1, max_m = crate::limits::MAX_COORDINATE_M
+    )]
+    TooFar { vertex: u32, distance_m: f32 },
 }
 
 /// Why a set of parts and a joint do not make an object, or why an object spec cannot be read.
@@ -64,6 +72,13 @@ pub enum ObjectProblem {
     /// A joint axis that cannot be normalised.
     #[error("the joint axis {axis:?} has zero length")]
     ZeroAxis { axis: [f32; 3] },
+
+    /// A joint pivot farther from the object origin than [`crate::limits::MAX_COORDINATE_M`].
+    #[error(
+        "the joint pivot {pivot:?} lies beyond {max_m} m of the object origin \
+         (duethoi::limits::MAX_COORDINATE_M)", max_m = crate::limits::MAX_COORDINATE_M
+    )]
+    FarPivot { pivot: [f32; 3] },
 
     /// A joint value that is NaN or infinite (`what`: "axis", "pivot" or "range").
     #[error("the joint {what} {values:?} is not finite")]
