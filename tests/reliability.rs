@@ -1,5 +1,5 @@
 //! Inputs that used to crash, exhaust memory or take minutes (docs/reliability.md): tampered
-//! weight configs, huge polygons, extreme coordinates.
+//! weight configs, tampered dataset indexes, huge polygons, extreme coordinates.
 
 mod common;
 
@@ -8,8 +8,9 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use common::TempDir;
+use duethoi::hand::HandModel;
 use duethoi::object::{library, ArticulatedObject};
-use duethoi::pipeline::{Model, ModelFiles};
+use duethoi::pipeline::{Model, ModelFiles, DEFAULT_HAND_RIG};
 use duethoi::{CpuBackend, Error};
 use safetensors::tensor::TensorView;
 use safetensors::SafeTensors;
@@ -79,6 +80,61 @@ fn a_config_far_larger_than_its_file_stops_before_allocating_it() {
     let text = err.to_string();
     assert!(matches!(err, Error::WeightMismatch { .. }), "{text}");
     assert!(text.contains("stopped at") && text.contains("MAX_PLACEHOLDER_BYTES"), "{text}");
+}
+
+/// A copy of the fixture dataset (mug, laptop, oven; 10 sequences in 3 shards) with its index
+/// changed by `tamper`.
+fn tampered_dataset(dir: &TempDir, name: &str, tamper: impl FnOnce(&mut Value)) -> PathBuf {
+    let src = repo("tests/fixtures/synth");
+    let to = dir.file(name);
+    std::fs::create_dir_all(&to).unwrap();
+    for f in std::fs::read_dir(&src).unwrap() {
+        let f = f.unwrap();
+        std::fs::copy(f.path(), to.join(f.file_name())).unwrap();
+    }
+    let mut index: Value = serde_json::from_str(&std::fs::read_to_string(to.join("index.json")).unwrap()).unwrap();
+    tamper(&mut index);
+    std::fs::write(to.join("index.json"), index.to_string()).unwrap();
+    to
+}
+
+fn hands() -> HandModel {
+    HandModel::load(duethoi::weights::default_dir().join(DEFAULT_HAND_RIG)).unwrap()
+}
+
+#[test]
+fn a_tampered_dataset_index_is_an_error_naming_the_field() {
+    let dir = TempDir::new("reliability", "index");
+    std::fs::create_dir_all(dir.file("spec")).unwrap();
+    let spec = library::builtin("mug").unwrap().save(&dir.file("spec"), 0.0).unwrap();
+    let spec = spec.to_str().unwrap().to_owned();
+    let cases: Vec<(&str, Box<dyn FnOnce(&mut Value)>, &str)> = vec![
+        ("row", Box::new(|i| i["sequences"][1]["row"] = json!(9)), "sequences[1].row = 9"),
+        ("shard", Box::new(|i| i["sequences"][2]["shard"] = json!(7)), "sequences[2].shard = 7"),
+        ("id", Box::new(|i| i["sequences"][3]["id"] = json!(40)), "sequences[3].id = 40"),
+        (
+            "source",
+            Box::new(move |i| {
+                for e in i["sequences"].as_array_mut().unwrap() {
+                    e["source"] = json!(spec.clone());
+                }
+            }),
+            "is not what its source",
+        ),
+        ("fps", Box::new(|i| i["fps"] = json!(0.0)), "fps = 0"),
+        ("mode", Box::new(|i| i["modes"][0] = json!("juggling")), "unknown mode 'juggling'"),
+        ("splits", Box::new(|i| i["splits"]["train"] = json!(3)), "splits.train"),
+        ("shards", Box::new(|i| i["shards"][1]["first"] = json!(5)), "shards[1]"),
+        ("shard_file", Box::new(|i| i["shards"][0]["file"] = json!("../x")), "shards[0].file"),
+        ("object", Box::new(|i| i["sequences"][0]["object"] = json!("toaster")), "sequences[0].object"),
+    ];
+    let model = hands();
+    for (name, tamper, needle) in cases {
+        let data = tampered_dataset(&dir, name, tamper);
+        let err = duethoi::synth::report(&data, &model, &mut |_, _| {}).err().expect("a tampered index fails");
+        let text = err.to_string();
+        assert!(text.contains("index.json") && text.contains(needle), "{name}: {text}");
+    }
 }
 
 /// A spec beside `base.obj` for a rigid object whose base is `obj`.

@@ -30,6 +30,10 @@ const SEQUENCE_STREAM: u64 = 2;
 const TRIAL_STREAM: u64 = 3;
 /// Trial scripts per (object, mode) pair before a run; a pair none of them can script is left out.
 const TRIAL_SCRIPTS: u64 = 6;
+/// The shortest sequence that can reach, grasp, move and release, in frames.
+const MIN_FRAMES: usize = 16;
+/// The frame rates the generator makes and the reader accepts.
+const FPS_RANGE: std::ops::RangeInclusive<f32> = 5.0..=240.0;
 
 /// What to generate.
 #[derive(Clone, Debug)]
@@ -141,9 +145,14 @@ pub struct BankEntry {
 }
 
 impl DatasetIndex {
-    /// Reads `dir/index.json`, checking its format.
+    /// Reads `dir/index.json` and checks that it describes a dataset: its format, sizes within
+    /// the generator's ranges and the engine's limits, known modes, shards that tile the
+    /// sequences in order, and each sequence's id, shard, row, object, mode and the split counts
+    /// consistent with the rest. A problem is an [`Error::InvalidArgument`] naming the file and
+    /// the field (`sequences[12].row`).
     pub fn read(dir: &Path) -> Result<Self> {
         let path = dir.join(INDEX_FILE);
+        crate::limits::check_file_size(&path)?;
         let text = fs::read_to_string(&path).map_err(|source| Error::Io { path: path.clone(), source })?;
         let index: DatasetIndex = serde_json::from_str(&text).map_err(|e| {
             Error::invalid("synth dataset", format!("{}: not a dataset index: {e}", path.display()))
@@ -154,7 +163,86 @@ impl DatasetIndex {
                 format!("{}: format is '{}', expected '{SYNTH_FORMAT}'", path.display(), index.format),
             ));
         }
+        index.check().map_err(|m| Error::invalid("synth dataset", format!("{}: {m}", path.display())))?;
         Ok(index)
+    }
+
+    /// Everything [`DatasetIndex::read`] checks past the format; the message names the field.
+    fn check(&self) -> std::result::Result<(), String> {
+        use crate::limits::{MAX_FRAMES, MAX_POINTS, MAX_WIDTH};
+        if !FPS_RANGE.contains(&self.fps) {
+            return Err(format!("fps = {} is outside {FPS_RANGE:?}", self.fps));
+        }
+        for (field, value, range) in [
+            ("frames", self.frames, MIN_FRAMES..=MAX_FRAMES),
+            ("points", self.points, 1..=MAX_POINTS),
+            ("text_dim", self.text_dim, 1..=MAX_WIDTH),
+        ] {
+            if !range.contains(&value) {
+                return Err(format!("{field} = {value} is outside {range:?}"));
+            }
+        }
+        if let Some(m) = self.modes.iter().find(|m| Mode::from_name(m).is_none()) {
+            let known = Mode::ALL.map(|m| m.name()).join(", ");
+            return Err(format!("modes: unknown mode '{m}' (the modes are {known})"));
+        }
+        let mut next = 0;
+        for (k, shard) in self.shards.iter().enumerate() {
+            if shard.file.is_empty() || shard.file.contains(['/', '\\']) || shard.file.starts_with('.') {
+                return Err(format!("shards[{k}].file = {:?} is not a file name in the dataset folder", shard.file));
+            }
+            if shard.first != next || shard.sequences == 0 {
+                return Err(format!(
+                    "shards[{k}]: first = {}, sequences = {}; shards must tile the sequences in order \
+                     (this one should start at {next} and hold at least one)",
+                    shard.first, shard.sequences
+                ));
+            }
+            next += shard.sequences;
+        }
+        if next != self.sequences.len() {
+            return Err(format!("the shards hold {next} sequences but the index lists {}", self.sequences.len()));
+        }
+        for (i, e) in self.sequences.iter().enumerate() {
+            let field = |name: &str| format!("sequences[{i}].{name}");
+            if e.id != i {
+                return Err(format!("{} = {}, expected {i} (ids count from 0 in order)", field("id"), e.id));
+            }
+            let Some(shard) = self.shards.get(e.shard) else {
+                return Err(format!("{} = {} but there are {} shards", field("shard"), e.shard, self.shards.len()));
+            };
+            if shard.first + e.row != i {
+                return Err(format!(
+                    "{} = {}: shard {} holds sequences {}..{}, so sequence {i} is its row {}",
+                    field("row"),
+                    e.row,
+                    e.shard,
+                    shard.first,
+                    shard.first + shard.sequences,
+                    i.wrapping_sub(shard.first)
+                ));
+            }
+            if !self.objects.contains(&e.object) {
+                return Err(format!("{} = '{}' is not in the index's objects", field("object"), e.object));
+            }
+            if !self.modes.contains(&e.mode) {
+                return Err(format!("{} = '{}' is not in the index's modes", field("mode"), e.mode));
+            }
+        }
+        for split in Split::ALL {
+            let counted = self.sequences.iter().filter(|e| e.split == split).count();
+            let stated = self.splits.get(split.name()).copied();
+            if stated != Some(counted) {
+                return Err(format!(
+                    "splits.{} = {stated:?} but {counted} sequences are in that split",
+                    split.name()
+                ));
+            }
+        }
+        if let Some(extra) = self.splits.keys().find(|k| Split::ALL.iter().all(|s| s.name() != k.as_str())) {
+            return Err(format!("splits: unknown split '{extra}' (the splits are train, val, test)"));
+        }
+        Ok(())
     }
 }
 
@@ -242,14 +330,19 @@ fn check_options(o: &SynthOptions) -> Result<()> {
     if o.sequences == 0 {
         return bad("--sequences must be at least 1".into());
     }
-    if o.frames < 16 {
+    use crate::limits::{check, MAX_FRAMES, MAX_POINTS, MAX_SEQUENCES, MAX_SHARD_SEQUENCES};
+    check("--sequences", o.sequences, MAX_SEQUENCES, "MAX_SEQUENCES")?;
+    check("--frames", o.frames, MAX_FRAMES, "MAX_FRAMES")?;
+    check("--points", o.points, MAX_POINTS, "MAX_POINTS")?;
+    check("--shard-size", o.shard_size, MAX_SHARD_SEQUENCES, "MAX_SHARD_SEQUENCES")?;
+    if o.frames < MIN_FRAMES {
         return bad(format!(
-            "--frames must be at least 16 to reach, grasp, move and release, got {}",
+            "--frames must be at least {MIN_FRAMES} to reach, grasp, move and release, got {}",
             o.frames
         ));
     }
-    if !(o.fps.is_finite() && o.fps >= 5.0 && o.fps <= 240.0) {
-        return bad(format!("--fps must be between 5 and 240, got {}", o.fps));
+    if !FPS_RANGE.contains(&o.fps) {
+        return bad(format!("--fps must be in {FPS_RANGE:?}, got {}", o.fps));
     }
     let seconds = o.frames as f32 / o.fps;
     if seconds < 2.0 {

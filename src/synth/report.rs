@@ -36,6 +36,7 @@ pub(crate) struct Shard {
 
 impl Shard {
     pub fn read(path: &Path, sequences: usize, frames: usize, points: usize) -> Result<Self> {
+        crate::limits::check_file_size(path)?;
         let bytes = fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
         let bad = |m: String| Error::invalid("synth dataset", format!("{}: {m}", path.display()));
         let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(format!("not a safetensors file: {e}")))?;
@@ -248,8 +249,26 @@ pub fn report(dir: &Path, model: &HandModel, progress: &mut dyn FnMut(usize, usi
         }
     }
     let objects = load_objects(&names, index.points)?;
-    let object_of =
-        |e: &SequenceEntry| objects.iter().position(|o| o.name() == e.object).expect("loaded above");
+    // Each sequence's object, by its position in `objects`; an index whose `source` loads
+    // another object than the entry names is refused here.
+    let object_of: Vec<usize> = index
+        .sequences
+        .iter()
+        .map(|e| {
+            objects.iter().position(|o| o.name() == e.object).ok_or_else(|| {
+                Error::invalid(
+                    "synth dataset",
+                    format!(
+                        "{}: sequences[{}]: object '{}' is not what its source '{}' defines",
+                        dir.join(super::dataset::INDEX_FILE).display(),
+                        e.id,
+                        e.object,
+                        e.source
+                    ),
+                )
+            })
+        })
+        .collect::<Result<_>>()?;
     let mut measured: Vec<(usize, Measured)> = Vec::with_capacity(index.sequences.len());
     for shard_entry in &index.shards {
         let shard =
@@ -267,7 +286,7 @@ pub fn report(dir: &Path, model: &HandModel, progress: &mut dyn FnMut(usize, usi
             .par_iter()
             .map(|e| {
                 let stored = Stored::from_shard(&shard, e.row, index.frames, index.points)?;
-                Ok((e.id, measure(&objects[object_of(e)], model, &stored, index.fps)?))
+                Ok((e.id, measure(&objects[object_of[e.id]], model, &stored, index.fps)?))
             })
             .collect::<Result<_>>()?;
         measured.extend(results);
@@ -308,7 +327,7 @@ pub fn report(dir: &Path, model: &HandModel, progress: &mut dyn FnMut(usize, usi
         .collect();
     let all: Vec<&Measured> = measured.iter().map(|(_, m)| m).collect();
     let overall = summarise("all", "all", &all, "");
-    let sheet = render_sheet(&index, &objects, model, &sheet_rows)?;
+    let sheet = render_sheet(&index, &objects, &object_of, model, &sheet_rows)?;
     let sheet_sequences = sampled.iter().map(|e| (e.id, e.text.clone())).collect();
     Ok(Report { rows, overall, sheet, sheet_sequences })
 }
@@ -346,13 +365,14 @@ fn summarise(mode: &str, object: &str, ms: &[&Measured], units: &'static str) ->
 fn render_sheet(
     index: &DatasetIndex,
     objects: &[SynthObject],
+    object_of: &[usize],
     model: &HandModel,
     rows: &[(usize, Stored)],
 ) -> Result<Image> {
     let mut tiles = Vec::new();
     for (id, s) in rows {
         let e = &index.sequences[*id];
-        let object = objects.iter().find(|o| o.name() == e.object).expect("loaded");
+        let object = &objects[object_of[*id]];
         let phase_frames = |phase: Phase| -> Vec<usize> {
             (0..index.frames).filter(|&i| s.hands.iter().flatten().any(|f| f[i].2 == phase as u8)).collect()
         };
