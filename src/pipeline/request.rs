@@ -54,6 +54,28 @@ impl Hands {
             Hands::Right => "right",
         }
     }
+
+    /// The hands an instruction names, if it names any: `Both` for "both hands", "two hands",
+    /// "each hand" or a left and a right hand; `Left` or `Right` for "left"/"right" followed by
+    /// "hand" or "one" ("with the left hand", "with one hand, the right one"); `None` otherwise.
+    /// `duethoi generate` uses it when `--hands` is not given and warns when they disagree.
+    pub fn named_in(text: &str) -> Option<Hands> {
+        let lower = text.to_lowercase();
+        let words: Vec<&str> = lower.split(|c: char| !c.is_alphanumeric()).filter(|w| !w.is_empty()).collect();
+        let names_hand = |w: &str| matches!(w, "hand" | "hands" | "one");
+        let pairs = || words.windows(2).map(|w| (w[0], w[1]));
+        if pairs().any(|(a, b)| matches!(a, "both" | "two" | "each") && names_hand(b)) {
+            return Some(Hands::Both);
+        }
+        let left = pairs().any(|(a, b)| a == "left" && names_hand(b));
+        let right = pairs().any(|(a, b)| a == "right" && names_hand(b));
+        match (left, right) {
+            (true, true) => Some(Hands::Both),
+            (true, false) => Some(Hands::Left),
+            (false, true) => Some(Hands::Right),
+            (false, false) => None,
+        }
+    }
 }
 
 /// A rigid transform applied to the whole generated scene (object and hands) after generation
@@ -248,5 +270,27 @@ impl Request {
         }
         self.placement.check().map_err(|m| bad("placement", m))?;
         Ok(object)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Hands;
+
+    #[test]
+    fn the_hands_an_instruction_names() {
+        let cases = [
+            ("open the laptop with both hands", Some(Hands::Both)),
+            ("lift the box with two hands", Some(Hands::Both)),
+            ("the left hand holds the mug while the right hand lifts its lid", Some(Hands::Both)),
+            ("open the laptop with the left hand", Some(Hands::Left)),
+            ("rotate the mug with one hand, the right one", Some(Hands::Right)),
+            ("Right hand: open the Box", Some(Hands::Right)),
+            ("open the laptop", None),
+            ("turn the box to the right", None),
+        ];
+        for (text, hands) in cases {
+            assert_eq!(Hands::named_in(text), hands, "{text}");
+        }
     }
 }

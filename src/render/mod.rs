@@ -53,9 +53,41 @@ pub fn contact_sheet(tiles: &[(Image, String)], columns: usize) -> Result<Image>
     for (i, (img, label)) in tiles.iter().enumerate() {
         let (x0, y0) = ((i % columns) as u32 * tw, (i / columns) as u32 * (th + label_h));
         sheet.blit(img, x0, y0);
-        let text_w = font::text_width(label);
-        let tx = x0 + tw.saturating_sub(text_w) / 2;
-        font::draw_text(&mut sheet, label, tx, y0 + th + 4, [30, 30, 30]);
+        let label = fit_label(label, tw.saturating_sub(4));
+        let tx = x0 + tw.saturating_sub(font::text_width(&label)) / 2;
+        font::draw_text(&mut sheet, &label, tx, y0 + th + 4, [30, 30, 30]);
     }
     Ok(sheet)
+}
+
+/// `label`, cut short with ".." where it is wider than `width` pixels, so that captions of
+/// neighbouring tiles do not run into each other.
+fn fit_label(label: &str, width: u32) -> String {
+    if font::text_width(label) <= width {
+        return label.to_owned();
+    }
+    let mut chars: Vec<char> = label.chars().collect();
+    while !chars.is_empty() && font::text_width(&format!("{}..", chars.iter().collect::<String>())) > width {
+        chars.pop();
+    }
+    format!("{}..", chars.into_iter().collect::<String>())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_long_caption_stays_within_its_tile() {
+        let tile = || Image::filled(120, 40, [200, 200, 200]);
+        let long = "1234 espresso_machine_with_a_very_long_name manipulate f63".to_owned();
+        let sheet = contact_sheet(&[(tile(), long), (tile(), String::new())], 2).unwrap();
+        // The second tile has no caption, so its caption strip must stay white.
+        let dark = (120..240)
+            .flat_map(|x| (40..sheet.height).map(move |y| (x, y)))
+            .filter(|&(x, y)| sheet.pixel(x, y) != [255, 255, 255])
+            .count();
+        assert_eq!(dark, 0, "the first caption runs into the second tile");
+        assert!(fit_label("short", 120) == "short");
+    }
 }

@@ -254,11 +254,8 @@ pub(crate) fn load_objects(names: &[String], points: usize) -> Result<Vec<SynthO
         names
             .iter()
             .map(|name| {
-                if name.ends_with(".json") {
-                    Ok((ArticulatedObject::load(Path::new(name))?, name.clone()))
-                } else {
-                    Ok((library::builtin(name)?, "builtin".to_owned()))
-                }
+                let (object, spec) = library::builtin_or_spec(name)?;
+                Ok((object, spec.map_or_else(|| "builtin".to_owned(), |_| name.clone())))
             })
             .collect::<Result<_>>()?
     };

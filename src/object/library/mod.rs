@@ -64,6 +64,27 @@ pub fn builtin(name: &str) -> Result<ArticulatedObject> {
     }
 }
 
+/// A built-in object or a user object's spec, as a user names it on the command line: a
+/// built-in's name is the built-in; any other name that is an existing file, ends in `.json` or
+/// holds a path separator is a spec's path (whatever its extension). Returns the object and its
+/// source: `None` for a built-in, the spec's path for a user object.
+pub fn builtin_or_spec(name: &str) -> Result<(ArticulatedObject, Option<std::path::PathBuf>)> {
+    if BUILTINS.iter().any(|(n, _)| *n == name) {
+        return Ok((builtin(name)?, None));
+    }
+    let path = std::path::Path::new(name);
+    if path.is_file() || name.ends_with(".json") || name.contains(['/', std::path::MAIN_SEPARATOR]) {
+        return Ok((ArticulatedObject::load(path)?, Some(path.to_path_buf())));
+    }
+    Err(Error::invalid(
+        "object",
+        format!(
+            "'{name}' is neither a built-in object nor an object spec file; the library has: {}",
+            builtin_names().join(", ")
+        ),
+    ))
+}
+
 /// All built-in objects, in listing order.
 pub fn library() -> Result<Vec<ArticulatedObject>> {
     BUILTINS.iter().map(|(_, build)| build()).collect()
