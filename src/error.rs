@@ -80,6 +80,11 @@ pub enum Error {
          raise it there if you need more)"
     )]
     Limit { what: String, value: String, max: String, limit: &'static str },
+
+    /// The run was stopped by SIGINT or SIGTERM (Ctrl-C) before it finished; what it had
+    /// written was removed.
+    #[error("interrupted: {0}")]
+    Interrupted(String),
 }
 
 impl Error {

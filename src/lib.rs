@@ -11,6 +11,7 @@ pub mod error;
 pub mod export;
 pub mod geometry;
 pub mod hand;
+pub mod interrupt;
 pub mod limits;
 pub mod models;
 pub mod nn;

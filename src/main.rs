@@ -13,7 +13,7 @@ use duethoi::pipeline::{
     Hands, Model, ModelBackend, ModelFiles, ObjectSource, Placement, Progress, Request, Stage,
 };
 use duethoi::text::{MiniLm, TextEncoder};
-use duethoi::{hand, Backend, CpuBackend, Error, GpuBackend, Result, WeightFile};
+use duethoi::{hand, limits, Backend, CpuBackend, Error, GpuBackend, Result, WeightFile};
 
 /// Bimanual hand–object motion from language (DuetHOI).
 #[derive(Parser)]
@@ -50,9 +50,9 @@ enum Command {
         weights: Option<PathBuf>,
     },
     /// List objects: the built-in library, or the named built-ins and user objects (JSON specs,
-    /// `*.json`), with joint, range, size and mesh counts. Loading a spec checks it.
+    /// any file name), with joint, range, size and mesh counts. Loading a spec checks it.
     Objects {
-        /// Built-in object names and/or paths of object specs (`*.json`); all built-ins if none.
+        /// Built-in object names and/or paths of object specs (JSON, any file name); all built-ins if none.
         objects: Vec<String>,
         /// Print JSON (one array of objects, engine units) instead of a table.
         #[arg(long)]
@@ -66,7 +66,7 @@ enum Command {
     },
     /// Write a built-in or user object, posed at an articulation, to `.glb` or `.obj`.
     ExportObject {
-        /// A built-in object name or the path of an object spec (`*.json`).
+        /// A built-in object name or the path of an object spec (JSON, any file name).
         object: String,
         /// Articulation γ (radians for a hinge, metres for a slide), inside the joint range.
         #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
@@ -137,7 +137,8 @@ struct SynthArgs {
     /// The seed: the same seed and options give the same dataset.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Built-in object names and/or object specs (`*.json`), comma-separated; all built-ins if none.
+    /// Built-in object names and/or paths of object specs (JSON, any file name), comma-separated;
+    /// all built-ins if none.
     #[arg(long, value_delimiter = ',')]
     objects: Vec<String>,
     /// Modes, comma-separated: single_articulated, single_rigid, bimanual_articulated,
@@ -190,25 +191,30 @@ struct GenerateArgs {
     /// The instruction, e.g. "open the laptop with both hands".
     #[arg(long)]
     text: String,
-    /// Which hands take part.
-    #[arg(long, value_enum, default_value_t = HandsChoice::Both)]
-    hands: HandsChoice,
+    /// Which hands take part. Without it, the hands the text names ("with the left hand", "with
+    /// both hands"), or both when it names none; a --hands that disagrees with the text wins,
+    /// with a warning.
+    #[arg(long, value_enum)]
+    hands: Option<HandsChoice>,
     /// Frames to generate; the model generates exactly its config's N (64 for duethoi-small).
     #[arg(long)]
     frames: Option<usize>,
-    /// Seed of the first sample; sample i uses seed + i.
-    #[arg(long, default_value_t = 0)]
+    /// Seed of the first sample (0 to 2^64 − 1); sample i uses seed + i.
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     seed: u64,
     /// Reverse-diffusion sampler: DDIM (fast) or DDPM over all T steps (the paper's setting).
     #[arg(long, value_enum, default_value_t = SamplerChoice::Ddim)]
     sampler: SamplerChoice,
-    /// DDIM steps (default 50).
+    /// DDIM steps (default 50, at most the model's T). DDPM always runs all T steps of the
+    /// model's schedule (1000 for duethoi-small); --steps T is accepted with it, any other number
+    /// refused.
     #[arg(long)]
     steps: Option<usize>,
-    /// Classifier-free guidance scale (1 = conditional branch only).
-    #[arg(long, default_value_t = duethoi::pipeline::DEFAULT_GUIDANCE)]
+    /// Classifier-free guidance scale in [0, 100] (1 = conditional branch only).
+    #[arg(long, default_value_t = duethoi::pipeline::DEFAULT_GUIDANCE, allow_negative_numbers = true)]
     guidance: f32,
-    /// Initial articulation γ_1 (radians for a hinge, metres for a slide), inside the joint range.
+    /// Initial articulation γ_1, inside the joint range: radians for a hinge and metres for a
+    /// slide, whatever units the object's spec was written in.
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     articulation: f32,
     /// Decode a sample of ArtPlanner's prior instead of its mean.
@@ -220,7 +226,9 @@ struct GenerateArgs {
     /// Turn of the placed scene about +Y, degrees.
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     yaw: f32,
-    /// Samples to generate; with more than one, outputs are numbered (`out_0.glb`, `out_1.glb`, …).
+    /// Samples to generate (1 to 10000); with more than one, outputs are numbered (`out_0.glb`,
+    /// `out_1.glb`, …). All of them are written, or none: each goes to a hidden partial file as
+    /// it is done, and all are renamed into place at the end.
     #[arg(long, default_value_t = 1)]
     samples: usize,
     /// Where to run the models.
@@ -292,8 +300,16 @@ macro_rules! with_backend {
 }
 
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
+    let cli = Cli::parse();
+    if let Err(err) = duethoi::interrupt::install_handler() {
+        eprintln!("duethoi: warning: {err}; an interrupted run may leave partial output");
+    }
+    match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
+        Err(err @ Error::Interrupted(_)) => {
+            eprintln!("duethoi: {err}");
+            ExitCode::from(duethoi::interrupt::EXIT_INTERRUPTED)
+        }
         Err(err) => {
             eprintln!("duethoi: {err}");
             ExitCode::FAILURE
@@ -458,6 +474,8 @@ enum MotionFormat {
 struct GenerateJob {
     format: MotionFormat,
     outputs: Vec<PathBuf>,
+    /// `--steps` given with DDPM: checked against the model's T once it is loaded.
+    ddpm_steps: Option<usize>,
     object: ArticulatedObject,
     requests: Vec<Request>,
     files: ModelFiles,
@@ -485,14 +503,9 @@ impl GenerateJob {
         if args.samples == 0 {
             return Err(invalid("--samples", "at least one sample".to_string()));
         }
+        limits::check("--samples", args.samples, limits::MAX_SAMPLES, "MAX_SAMPLES")?;
         let sampler = match (args.sampler, args.steps) {
-            (SamplerChoice::Ddpm, None) => Sampler::Ddpm,
-            (SamplerChoice::Ddpm, Some(_)) => {
-                return Err(invalid(
-                    "--steps",
-                    "DDPM runs every step of the schedule; --steps is for --sampler ddim".into(),
-                ))
-            }
+            (SamplerChoice::Ddpm, _) => Sampler::Ddpm,
             (SamplerChoice::Ddim, steps) => {
                 Sampler::Ddim { steps: steps.unwrap_or(duethoi::pipeline::DEFAULT_DDIM_STEPS) }
             }
@@ -535,14 +548,15 @@ impl GenerateJob {
             }
         };
         let placement = Placement::on_table(position, args.yaw.to_radians());
+        let hands = resolve_hands(args.hands, &args.text);
+        let outputs = output_paths(&args.out, args.samples);
+        if let Some(folder) = outputs.iter().find(|p| p.is_dir()) {
+            return Err(invalid("--out", format!("{} is a folder; it cannot be written", folder.display())));
+        }
         let requests = (0..args.samples as u64)
             .map(|i| {
                 let mut r = Request::new(source.clone(), args.text.clone());
-                r.hands = match args.hands {
-                    HandsChoice::Both => Hands::Both,
-                    HandsChoice::Left => Hands::Left,
-                    HandsChoice::Right => Hands::Right,
-                };
+                r.hands = hands;
                 r.frames = args.frames;
                 r.seed = args.seed.wrapping_add(i);
                 r.sampler = sampler;
@@ -553,8 +567,30 @@ impl GenerateJob {
                 r
             })
             .collect();
-        Ok(Self { format, outputs: output_paths(&args.out, args.samples), object, requests, files })
+        let ddpm_steps = args.steps.filter(|_| args.sampler == SamplerChoice::Ddpm);
+        Ok(Self { format, outputs, ddpm_steps, object, requests, files })
     }
+}
+
+/// `--hands` if given (warning when the text names other hands), else the hands the text
+/// names, else both.
+fn resolve_hands(choice: Option<HandsChoice>, text: &str) -> Hands {
+    let named = Hands::named_in(text);
+    let Some(choice) = choice else { return named.unwrap_or_default() };
+    let chosen = match choice {
+        HandsChoice::Both => Hands::Both,
+        HandsChoice::Left => Hands::Left,
+        HandsChoice::Right => Hands::Right,
+    };
+    if let Some(named) = named.filter(|&n| n != chosen) {
+        eprintln!(
+            "duethoi: warning: the text names {} hand(s) but --hands is {}; generating with --hands {}",
+            named.name(),
+            chosen.name(),
+            chosen.name()
+        );
+    }
+    chosen
 }
 
 fn generate<B: ModelBackend>(b: &B, job: &GenerateJob) -> Result<()> {
@@ -569,19 +605,36 @@ fn generate<B: ModelBackend>(b: &B, job: &GenerateJob) -> Result<()> {
         requests.len(),
         object.name()
     );
+    check_ddpm_steps(job.ddpm_steps, model.config().diffusion.steps)?;
     let mut progress = ProgressLine::default();
-    let motions = model.generate_with_progress(b, requests, &mut |p| progress.report(p))?;
-    for (motion, path) in motions.iter().zip(&job.outputs) {
-        match job.format {
-            MotionFormat::Json => motion.write_json(path)?,
-            MotionFormat::Glb => {
-                let bytes = duethoi::export::motion_glb(motion, object, model.hand_model())?;
-                duethoi::export::write_atomically(path, &bytes)?;
-            }
-        }
+    let mut outputs = duethoi::export::PartialOutputs::new(&job.outputs)?;
+    let written = model.generate_each(b, requests, &mut |p| progress.report(p), &mut |i, motion| {
+        let bytes = match job.format {
+            MotionFormat::Json => motion.to_json().into_bytes(),
+            MotionFormat::Glb => duethoi::export::motion_glb(&motion, object, model.hand_model())?,
+        };
+        outputs.write(i, &bytes)
+    });
+    // All samples or none: the partial files are renamed into place only once every one is done.
+    written.and_then(|()| outputs.commit())?;
+    for path in &job.outputs {
         eprintln!("wrote {}", path.display());
     }
     Ok(())
+}
+
+/// DDPM runs every one of the model's `steps`; `--steps` with it must say that number.
+fn check_ddpm_steps(asked: Option<usize>, steps: usize) -> Result<()> {
+    match asked {
+        Some(k) if k != steps => Err(Error::InvalidArgument {
+            what: "--steps",
+            message: format!(
+                "DDPM runs all {steps} steps of this model's schedule, not {k}; give --steps {steps} \
+                 or leave it out, or use --sampler ddim --steps {k}"
+            ),
+        }),
+        _ => Ok(()),
+    }
 }
 
 /// `out` itself for one sample; `stem_0.ext`, `stem_1.ext`, … for several.
@@ -793,7 +846,7 @@ fn render_objects(open: f32, out: &std::path::Path) -> Result<()> {
     Ok(())
 }
 
-/// The objects named on the command line (`*.json` paths are user specs, other names built-ins),
+/// The objects named on the command line (built-in names, or spec paths: `library::builtin_or_spec`),
 /// or the whole library when none are.
 fn resolve_objects(names: &[String]) -> Result<Vec<ArticulatedObject>> {
     if names.is_empty() {
@@ -802,11 +855,7 @@ fn resolve_objects(names: &[String]) -> Result<Vec<ArticulatedObject>> {
     names
         .iter()
         .map(|name| {
-            if name.ends_with(".json") {
-                ArticulatedObject::load(std::path::Path::new(name))
-            } else {
-                library::builtin(name)
-            }
+            library::builtin_or_spec(name).map(|(object, _)| object)
         })
         .collect()
 }
@@ -826,5 +875,32 @@ mod tests {
     #[test]
     fn cli_definition_is_consistent() {
         super::Cli::command().debug_assert();
+    }
+
+    /// `duethoi generate` with `extra` after a minimal valid command line.
+    fn generate_args(extra: &[&str]) -> std::result::Result<super::Cli, clap::Error> {
+        let base = ["duethoi", "generate", "--object", "laptop", "--text", "open it", "-o", "m.json"];
+        clap::Parser::try_parse_from(base.iter().chain(extra))
+    }
+
+    #[test]
+    fn a_negative_guidance_reaches_the_value_check() {
+        let super::Command::Generate(args) = generate_args(&["--guidance", "-1"]).unwrap().command else {
+            panic!("generate")
+        };
+        assert_eq!(args.guidance, -1.0, "refused later, by the request's guidance check");
+    }
+
+    #[test]
+    fn ddpm_takes_steps_equal_to_the_schedule() {
+        let super::Command::Generate(args) = generate_args(&["--sampler", "ddpm", "--steps", "1000"]).unwrap().command
+        else {
+            panic!("generate")
+        };
+        let job = super::GenerateJob::new(&args).unwrap();
+        assert_eq!(job.ddpm_steps, Some(1000));
+        assert!(super::check_ddpm_steps(job.ddpm_steps, 1000).is_ok());
+        let err = super::check_ddpm_steps(Some(50), 1000).unwrap_err().to_string();
+        assert!(err.contains("DDPM runs all 1000 steps"), "{err}");
     }
 }

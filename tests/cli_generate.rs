@@ -60,8 +60,11 @@ fn bad_arguments_fail_clearly_and_write_nothing() {
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (generate_args(rig, obj.to_str().unwrap()), "must end in .glb or .json"),
         ([generate_args(rig, json), vec!["--frames", "10"]].concat(), "exactly 64"),
-        ([generate_args(rig, json), vec!["--sampler", "ddpm"]].concat(), "--steps is for --sampler ddim"),
+        ([generate_args(rig, json), vec!["--sampler", "ddpm"]].concat(), "DDPM runs all 1000 steps"),
         ([generate_args(rig, json), vec!["--guidance", "inf"]].concat(), "guidance"),
+        ([generate_args(rig, json), vec!["--guidance", "-1"]].concat(), "-1 is not a guidance scale"),
+        ([generate_args(rig, json), vec!["--seed", "-1"]].concat(), "invalid value '-1' for '--seed"),
+        ([generate_args(rig, json), vec!["--samples", "10001"]].concat(), "MAX_SAMPLES"),
         ([generate_args(rig, json), vec!["--articulation", "9"]].concat(), "joint range"),
         ([generate_args(rig, json), vec!["--samples", "0"]].concat(), "at least one sample"),
         ([generate_args(rig, json), vec!["--place", "1,2"]].concat(), "--place"),
@@ -111,4 +114,43 @@ fn generate_on_the_gpu_backend_writes_a_valid_glb_and_motion() {
             assert_eq!(motion.frames(), 64);
         }
     }
+}
+
+#[test]
+fn samples_are_written_all_or_none() {
+    let dir = TempDir::new("cli_generate", "all_or_none");
+    let rig = rig();
+    let out = dir.file("m.glb");
+    std::fs::create_dir(dir.file("m_1.glb")).unwrap();
+    let args = [generate_args(rig.to_str().unwrap(), out.to_str().unwrap()), vec!["--samples", "3"]].concat();
+    let o = duethoi(&args);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && stderr.contains("m_1.glb is a folder"), "{stderr}");
+    let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(left, ["m_1.glb"], "no sample is written when one cannot be");
+}
+
+#[test]
+fn hands_follow_the_text_unless_given_and_a_disagreement_is_said() {
+    let dir = TempDir::new("cli_generate", "hands");
+    let rig = rig();
+    let rig = rig.to_str().unwrap();
+    let out = dir.file("m.json");
+    let text_args = |text: &'static str| -> Vec<&str> {
+        generate_args(rig, out.to_str().unwrap())
+            .into_iter()
+            .map(|a| if a == "open the laptop" { text } else { a })
+            .collect()
+    };
+    let o = duethoi(&text_args("open the laptop with the left hand"));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let motion = Motion::read_json(&out).unwrap();
+    assert!(motion.left.is_some() && motion.right.is_none(), "the text names the left hand");
+
+    let o = duethoi(&[text_args("open the laptop with both hands"), vec!["--hands", "left"]].concat());
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(stderr.contains("the text names both hand(s) but --hands is left"), "{stderr}");
+    let motion = Motion::read_json(&out).unwrap();
+    assert!(motion.left.is_some() && motion.right.is_none(), "--hands wins");
 }

@@ -1,5 +1,6 @@
-//! Inputs that used to crash, exhaust memory or take minutes (docs/reliability.md): tampered
-//! weight configs, tampered dataset indexes, huge polygons, extreme coordinates.
+//! Inputs that used to crash, exhaust memory or take minutes: tampered weight configs, tampered
+//! dataset indexes, huge polygons, extreme coordinates, and the all-or-nothing writer of
+//! partial outputs (docs/reliability.md).
 
 mod common;
 
@@ -8,6 +9,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use common::TempDir;
+use duethoi::export::{partial_path, remove_stale_partials, PartialOutputs};
 use duethoi::hand::HandModel;
 use duethoi::object::{library, ArticulatedObject};
 use duethoi::pipeline::{Model, ModelFiles, DEFAULT_HAND_RIG};
@@ -198,4 +200,59 @@ fn extreme_coordinates_and_axes_get_the_right_message() {
     let object = ArticulatedObject::load(&laptop).unwrap();
     let duethoi::object::Joint::Revolute { axis, .. } = *object.joint() else { panic!("a hinge") };
     assert!((axis - glam::Vec3::splat(1.0 / 3f32.sqrt())).length() < 1e-6, "{axis}");
+}
+
+#[test]
+fn partial_outputs_are_all_renamed_or_all_removed() {
+    let dir = TempDir::new("reliability", "partial_outputs");
+    let finals: Vec<PathBuf> = (0..3).map(|i| dir.file(&format!("m_{i}.json"))).collect();
+    let mut outputs = PartialOutputs::new(&finals).unwrap();
+    outputs.write(0, b"0").unwrap();
+    outputs.write(1, b"1").unwrap();
+    drop(outputs); // an error before the last one
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "a dropped run leaves nothing");
+
+    let mut outputs = PartialOutputs::new(&finals).unwrap();
+    outputs.write(0, b"0").unwrap();
+    outputs.write(1, b"1").unwrap();
+    std::fs::create_dir(&finals[2]).unwrap(); // the last rename cannot replace a folder
+    std::fs::write(dir.file("m_2.json/keep"), b"").unwrap();
+    outputs.write(2, b"2").unwrap();
+    assert!(outputs.commit().is_err());
+    let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(left, ["m_2.json"], "only the folder that was there stays");
+    std::fs::remove_dir_all(&finals[2]).unwrap();
+
+    let mut outputs = PartialOutputs::new(&finals).unwrap();
+    for (i, bytes) in [b"0", b"1", b"2"].iter().enumerate() {
+        outputs.write(i, *bytes).unwrap();
+    }
+    outputs.commit().unwrap();
+    for (i, path) in finals.iter().enumerate() {
+        assert_eq!(std::fs::read(path).unwrap(), i.to_string().as_bytes());
+    }
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 3);
+}
+
+#[test]
+fn partial_outputs_of_dead_processes_are_removed_and_live_ones_kept() {
+    let dir = TempDir::new("reliability", "stale");
+    let out = dir.file("data");
+    let dead = std::process::Command::new("true").spawn().unwrap();
+    let dead_pid = dead.id();
+    let mut dead = dead;
+    dead.wait().unwrap();
+    let stale = dir.file(&format!(".data.partial-{dead_pid}"));
+    std::fs::create_dir(&stale).unwrap();
+    std::fs::write(stale.join("shard-00000.safetensors"), b"half").unwrap();
+    let mine = partial_path(&out);
+    std::fs::create_dir(&mine).unwrap();
+    let other = dir.file(&format!(".other.partial-{dead_pid}"));
+    std::fs::write(&other, b"not ours").unwrap();
+    let removed = remove_stale_partials(&[out]).unwrap();
+    if cfg!(target_os = "linux") {
+        assert_eq!(removed, [stale.clone()]);
+        assert!(!stale.exists());
+    }
+    assert!(mine.exists() && other.exists(), "only stale partials of the named output go");
 }

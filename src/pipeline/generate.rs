@@ -81,22 +81,40 @@ impl<B: ModelBackend> Model<B> {
         requests: &[Request],
         on_progress: &mut dyn FnMut(Progress),
     ) -> Result<Vec<Motion>> {
+        let mut motions = Vec::with_capacity(requests.len());
+        self.generate_each(b, requests, on_progress, &mut |_, motion| {
+            motions.push(motion);
+            Ok(())
+        })?;
+        Ok(motions)
+    }
+
+    /// [`Model::generate_with_progress`] that hands each motion to `on_motion(index, motion)` as
+    /// soon as it is done instead of keeping them all, so a long batch can be written as it goes.
+    /// Every request is checked before any work; an error from `on_motion` stops the run, and so
+    /// does a signal once [`crate::interrupt::install_handler`] ran ([`Error::Interrupted`],
+    /// checked before each request).
+    pub fn generate_each(
+        &self,
+        b: &B,
+        requests: &[Request],
+        on_progress: &mut dyn FnMut(Progress),
+        on_motion: &mut dyn FnMut(usize, Motion) -> Result<()>,
+    ) -> Result<()> {
         let prepared = requests
             .iter()
             .enumerate()
             .map(|(index, request)| self.prepare(index, request))
             .collect::<Result<Vec<_>>>()?;
         let count = requests.len();
-        prepared
-            .iter()
-            .enumerate()
-            .map(|(index, p)| {
-                let mut report = |stage| on_progress(Progress { request: index, requests: count, stage });
-                let motion = self.generate_one(b, p, &mut report)?;
-                report(Stage::Done);
-                Ok(motion)
-            })
-            .collect()
+        for (index, p) in prepared.iter().enumerate() {
+            crate::interrupt::check("generation")?;
+            let mut report = |stage| on_progress(Progress { request: index, requests: count, stage });
+            let motion = self.generate_one(b, p, &mut report)?;
+            report(Stage::Done);
+            on_motion(index, motion)?;
+        }
+        Ok(())
     }
 
     fn prepare<'r>(&self, index: usize, request: &'r Request) -> Result<Prepared<'r>> {

@@ -1,7 +1,8 @@
 //! The dataset: generating N sequences (in parallel, deterministic given the seed), splitting
 //! them, embedding their instructions, and writing shards of safetensors with a JSON index
 //! (`docs/synth.md` has the format). The dataset is written into a staging folder beside `out`
-//! and moved into place at the end, so a failed or interrupted run leaves no half-written dataset.
+//! and moved into place at the end, so a failed or interrupted (SIGINT, SIGTERM) run leaves no
+//! half-written dataset; the staging folder of a killed run is removed by the next run.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs;
@@ -373,9 +374,9 @@ fn prepare_out(out: &Path) -> Result<PathBuf> {
             ));
         }
     }
-    let name = out
-        .file_name()
-        .ok_or_else(|| Error::invalid("synth", format!("{} is not a folder path", out.display())))?;
+    if out.file_name().is_none() {
+        return Err(Error::invalid("synth", format!("{} is not a folder path", out.display())));
+    }
     let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     if !parent.is_dir() {
         return Err(Error::invalid(
@@ -383,7 +384,9 @@ fn prepare_out(out: &Path) -> Result<PathBuf> {
             format!("the parent folder {} does not exist", parent.display()),
         ));
     }
-    let staging = parent.join(format!(".{}.partial-{}", name.to_string_lossy(), std::process::id()));
+    // A killed run could not remove its staging folder; the next run in the same place does.
+    crate::export::remove_stale_partials(&[out.to_path_buf()])?;
+    let staging = crate::export::partial_path(out);
     if staging.exists() {
         fs::remove_dir_all(&staging).map_err(io(&staging))?;
     }
@@ -546,6 +549,7 @@ fn sample(
     verbs: &[Vec<String>],
     id: usize,
 ) -> Result<Sample> {
+    crate::interrupt::check("synth")?;
     let objects = scripter.objects;
     let u = crate::rng::uniform(options.seed, SPLIT_STREAM, id as u64);
     let mut split = if u < options.test_fraction {
