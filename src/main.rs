@@ -300,6 +300,7 @@ macro_rules! with_backend {
 }
 
 fn main() -> ExitCode {
+    quiet_wayland_probe();
     let cli = Cli::parse();
     if let Err(err) = duethoi::interrupt::install_handler() {
         eprintln!("duethoi: warning: {err}; an interrupted run may leave partial output");
@@ -314,6 +315,20 @@ fn main() -> ExitCode {
             eprintln!("duethoi: {err}");
             ExitCode::FAILURE
         }
+    }
+}
+
+/// Mesa's Vulkan drivers look for a Wayland display while wgpu lists adapters. Without
+/// `XDG_RUNTIME_DIR` (a headless machine, CI) libwayland then prints "error: XDG_RUNTIME_DIR is
+/// invalid or not set in the environment." on every look, though nothing is wrong. A display name
+/// that is an absolute path makes libwayland try that path alone and fail quietly. Only where
+/// neither variable is set, so a Wayland session is untouched; called before any thread starts.
+fn quiet_wayland_probe() {
+    if cfg!(target_os = "linux")
+        && std::env::var_os("XDG_RUNTIME_DIR").is_none()
+        && std::env::var_os("WAYLAND_DISPLAY").is_none()
+    {
+        std::env::set_var("WAYLAND_DISPLAY", "/nonexistent/duethoi-headless");
     }
 }
 

@@ -52,3 +52,38 @@ fn exports_validate_and_bad_arguments_write_nothing() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
 }
+
+#[test]
+fn a_headless_gpu_probe_prints_no_wayland_error() {
+    // Where a Vulkan driver (lavapipe in CI) is installed, listing adapters without
+    // XDG_RUNTIME_DIR made libwayland print an error line per probe on every run.
+    let out = Command::new(env!("CARGO_BIN_EXE_duethoi"))
+        .args(["embed", "open the box", "--backend", "auto"])
+        .env_remove("XDG_RUNTIME_DIR")
+        .env_remove("WAYLAND_DISPLAY")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(!stderr.contains("XDG_RUNTIME_DIR"), "{stderr}");
+}
+
+#[test]
+fn an_object_spec_need_not_end_in_json() {
+    let dir = common::TempDir::new("cli", "spec_name");
+    let folder = dir.file("objects");
+    let written = duethoi(&["objects", "--write", folder.to_str().unwrap(), "laptop"]);
+    assert!(written.status.success(), "{}", String::from_utf8_lossy(&written.stderr));
+    let spec = std::fs::read_dir(&folder)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|e| e == "json"))
+        .expect("a spec was written");
+    let renamed = folder.join("laptop.spec");
+    std::fs::rename(&spec, &renamed).unwrap();
+    let listed = duethoi(&["objects", renamed.to_str().unwrap()]);
+    assert!(listed.status.success(), "{}", String::from_utf8_lossy(&listed.stderr));
+    assert!(String::from_utf8_lossy(&listed.stdout).contains("laptop"));
+    let unknown = duethoi(&["objects", "toaster"]);
+    assert!(String::from_utf8_lossy(&unknown.stderr).contains("neither a built-in object nor an object spec"));
+}
