@@ -867,12 +867,7 @@ fn resolve_objects(names: &[String]) -> Result<Vec<ArticulatedObject>> {
     if names.is_empty() {
         return library::library();
     }
-    names
-        .iter()
-        .map(|name| {
-            library::builtin_or_spec(name).map(|(object, _)| object)
-        })
-        .collect()
+    names.iter().map(|name| library::builtin_or_spec(name).map(|(object, _)| object)).collect()
 }
 
 /// Writes to stdout without `print!`'s panic when the reader has gone (`duethoi info f | head`).
@@ -908,7 +903,8 @@ mod tests {
 
     #[test]
     fn ddpm_takes_steps_equal_to_the_schedule() {
-        let super::Command::Generate(args) = generate_args(&["--sampler", "ddpm", "--steps", "1000"]).unwrap().command
+        let super::Command::Generate(args) =
+            generate_args(&["--sampler", "ddpm", "--steps", "1000"]).unwrap().command
         else {
             panic!("generate")
         };

@@ -401,7 +401,8 @@ impl<'f> WeightLoader<'f> {
             let bytes = shape.iter().try_fold(4usize, |n, &d| n.checked_mul(d)).unwrap_or(usize::MAX);
             self.placeholder_bytes = self.placeholder_bytes.saturating_add(bytes);
             if self.placeholder_bytes > crate::limits::MAX_PLACEHOLDER_BYTES {
-                let found = self.file.tensors.get(name).map_or("absent".to_owned(), |i| format!("{:?}", i.shape));
+                let found =
+                    self.file.tensors.get(name).map_or("absent".to_owned(), |i| format!("{:?}", i.shape));
                 let mut problems = self.problems.clone();
                 problems.push(format!(
                     "stopped at `{name}`: expected shape {shape:?}, found {found}; the config asks for more \

@@ -69,22 +69,41 @@ fn runner(default: u32) -> TestRunner {
 /// One byte-level edit; positions are taken modulo the file's length.
 #[derive(Clone, Debug)]
 enum Edit {
-    Flip { at: usize, bit: u8 },
-    Set { at: usize, byte: u8 },
-    Insert { at: usize, bytes: Vec<u8> },
-    Remove { at: usize, len: usize },
-    Truncate { at: usize },
+    Flip {
+        at: usize,
+        bit: u8,
+    },
+    Set {
+        at: usize,
+        byte: u8,
+    },
+    Insert {
+        at: usize,
+        bytes: Vec<u8>,
+    },
+    Remove {
+        at: usize,
+        len: usize,
+    },
+    Truncate {
+        at: usize,
+    },
     /// Writes a number that sizes things (`4294967296`, `-1`, `1e308`, ...) over the bytes at `at`.
-    Number { at: usize, which: usize },
+    Number {
+        at: usize,
+        which: usize,
+    },
 }
 
-const NUMBERS: [&str; 8] = ["0", "-1", "4294967296", "1e308", "18446744073709551616", "2147483648", "1e-45", "65536"];
+const NUMBERS: [&str; 8] =
+    ["0", "-1", "4294967296", "1e308", "18446744073709551616", "2147483648", "1e-45", "65536"];
 
 fn edit() -> impl Strategy<Value = Edit> {
     prop_oneof![
         (any::<usize>(), 0u8..8).prop_map(|(at, bit)| Edit::Flip { at, bit }),
         (any::<usize>(), any::<u8>()).prop_map(|(at, byte)| Edit::Set { at, byte }),
-        (any::<usize>(), prop::collection::vec(any::<u8>(), 1..16)).prop_map(|(at, bytes)| Edit::Insert { at, bytes }),
+        (any::<usize>(), prop::collection::vec(any::<u8>(), 1..16))
+            .prop_map(|(at, bytes)| Edit::Insert { at, bytes }),
         (any::<usize>(), 1usize..64).prop_map(|(at, len)| Edit::Remove { at, len }),
         any::<usize>().prop_map(|at| Edit::Truncate { at }),
         (any::<usize>(), 0..NUMBERS.len()).prop_map(|(at, which)| Edit::Number { at, which }),
@@ -235,7 +254,8 @@ fn read_weights(path: &Path) {
         let _ = config.check_limits();
     }
     let mut loader = WeightLoader::new(&file);
-    let entries: Vec<(String, Vec<usize>)> = file.tensors().map(|e| (e.name.to_owned(), e.shape.to_vec())).collect();
+    let entries: Vec<(String, Vec<usize>)> =
+        file.tensors().map(|e| (e.name.to_owned(), e.shape.to_vec())).collect();
     for (name, shape) in entries {
         let _ = loader.try_take(&name, &shape);
     }
@@ -270,7 +290,8 @@ fn model_configs_never_panic_or_allocate_past_the_limits() {
     let file = WeightFile::open(&tiny).unwrap();
     let tensors: std::collections::BTreeMap<String, duethoi::HostTensor> = {
         let mut loader = WeightLoader::new(&file);
-        let entries: Vec<(String, Vec<usize>)> = file.tensors().map(|e| (e.name.to_owned(), e.shape.to_vec())).collect();
+        let entries: Vec<(String, Vec<usize>)> =
+            file.tensors().map(|e| (e.name.to_owned(), e.shape.to_vec())).collect();
         entries.into_iter().map(|(n, s)| (n.clone(), loader.take(&n, &s))).collect()
     };
     let b = CpuBackend::new();
@@ -375,12 +396,14 @@ fn dataset_copy(dir: &TempDir, name: &str) -> PathBuf {
 #[test]
 fn synth_datasets_never_panic() {
     let dir = TempDir::new("fuzz", "synth");
-    let hands = HandModel::load(duethoi::weights::default_dir().join(duethoi::pipeline::DEFAULT_HAND_RIG)).unwrap();
+    let hands =
+        HandModel::load(duethoi::weights::default_dir().join(duethoi::pipeline::DEFAULT_HAND_RIG)).unwrap();
     let report = |d: &Path| {
         let _ = duethoi::synth::report(d, &hands, &mut |_, _| {});
     };
     let data = dataset_copy(&dir, "index");
-    let index: Value = serde_json::from_str(&std::fs::read_to_string(data.join("index.json")).unwrap()).unwrap();
+    let index: Value =
+        serde_json::from_str(&std::fs::read_to_string(data.join("index.json")).unwrap()).unwrap();
     runner(16)
         .run(&json_edits(), |e| {
             let mut v = index.clone();

@@ -68,14 +68,28 @@ fn signal(child: &Child, name: &str) {
 }
 
 fn entries(dir: &Path) -> Vec<String> {
-    let mut names: Vec<String> =
-        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
     names.sort();
     names
 }
 
 fn synth_args(out: &str) -> Vec<&str> {
-    vec!["synth", "--out", out, "--sequences", "400", "--objects", "mug", "--points", "128", "--shard-size", "4"]
+    vec![
+        "synth",
+        "--out",
+        out,
+        "--sequences",
+        "400",
+        "--objects",
+        "mug",
+        "--points",
+        "128",
+        "--shard-size",
+        "4",
+    ]
 }
 
 #[test]

@@ -94,7 +94,8 @@ fn tampered_dataset(dir: &TempDir, name: &str, tamper: impl FnOnce(&mut Value)) 
         let f = f.unwrap();
         std::fs::copy(f.path(), to.join(f.file_name())).unwrap();
     }
-    let mut index: Value = serde_json::from_str(&std::fs::read_to_string(to.join("index.json")).unwrap()).unwrap();
+    let mut index: Value =
+        serde_json::from_str(&std::fs::read_to_string(to.join("index.json")).unwrap()).unwrap();
     tamper(&mut index);
     std::fs::write(to.join("index.json"), index.to_string()).unwrap();
     to
@@ -110,7 +111,8 @@ fn a_tampered_dataset_index_is_an_error_naming_the_field() {
     std::fs::create_dir_all(dir.file("spec")).unwrap();
     let spec = library::builtin("mug").unwrap().save(&dir.file("spec"), 0.0).unwrap();
     let spec = spec.to_str().unwrap().to_owned();
-    let cases: Vec<(&str, Box<dyn FnOnce(&mut Value)>, &str)> = vec![
+    type Tamper = Box<dyn FnOnce(&mut Value)>;
+    let cases: Vec<(&str, Tamper, &str)> = vec![
         ("row", Box::new(|i| i["sequences"][1]["row"] = json!(9)), "sequences[1].row = 9"),
         ("shard", Box::new(|i| i["sequences"][2]["shard"] = json!(7)), "sequences[2].shard = 7"),
         ("id", Box::new(|i| i["sequences"][3]["id"] = json!(40)), "sequences[3].id = 40"),
@@ -133,7 +135,8 @@ fn a_tampered_dataset_index_is_an_error_naming_the_field() {
     let model = hands();
     for (name, tamper, needle) in cases {
         let data = tampered_dataset(&dir, name, tamper);
-        let err = duethoi::synth::report(&data, &model, &mut |_, _| {}).err().expect("a tampered index fails");
+        let err =
+            duethoi::synth::report(&data, &model, &mut |_, _| {}).err().expect("a tampered index fails");
         let text = err.to_string();
         assert!(text.contains("index.json") && text.contains(needle), "{name}: {text}");
     }
@@ -165,7 +168,7 @@ fn a_polygon_of_a_million_vertices_is_refused_in_well_under_a_second() {
     obj.push('\n');
     let spec = rigid_spec(&dir, "disc", &obj);
     let started = Instant::now();
-    let err = ArticulatedObject::load(&spec).err().expect("a flat open disc is not a closed part");
+    let err = ArticulatedObject::load(&spec).expect_err("a flat open disc is not a closed part");
     let seconds = started.elapsed().as_secs_f32();
     // Linear work takes about 0.5 s here in a release build; the old repeated-vertex check
     // compared every pair of the polygon's vertices and took 43-60 s.
@@ -173,7 +176,8 @@ fn a_polygon_of_a_million_vertices_is_refused_in_well_under_a_second() {
     assert!(err.to_string().contains("open mesh"), "{err}");
 
     let mut repeated = (1..=1000).map(|i| format!("v {i} 0 0\n")).collect::<String>();
-    repeated.push_str(&format!("f {} 500\n", (1..=1000).map(|i| i.to_string()).collect::<Vec<_>>().join(" ")));
+    repeated
+        .push_str(&format!("f {} 500\n", (1..=1000).map(|i| i.to_string()).collect::<Vec<_>>().join(" ")));
     let err = duethoi::geometry::obj::parse_obj(&repeated, Path::new("long.obj")).unwrap_err().to_string();
     assert!(err.contains("line 1001") && err.contains("uses vertex 500 twice"), "{err}");
 }
@@ -251,7 +255,7 @@ fn partial_outputs_of_dead_processes_are_removed_and_live_ones_kept() {
     std::fs::write(&other, b"not ours").unwrap();
     let removed = remove_stale_partials(&[out]).unwrap();
     if cfg!(target_os = "linux") {
-        assert_eq!(removed, [stale.clone()]);
+        assert_eq!(removed, std::slice::from_ref(&stale));
         assert!(!stale.exists());
     }
     assert!(mine.exists() && other.exists(), "only stale partials of the named output go");

@@ -28,7 +28,12 @@ impl Schedule {
         if steps == 0 {
             return Err(Error::invalid("diffusion steps", "the schedule needs at least one step"));
         }
-        crate::limits::check("diffusion steps", steps, crate::limits::MAX_DIFFUSION_STEPS, "MAX_DIFFUSION_STEPS")?;
+        crate::limits::check(
+            "diffusion steps",
+            steps,
+            crate::limits::MAX_DIFFUSION_STEPS,
+            "MAX_DIFFUSION_STEPS",
+        )?;
         let s = 0.008f64;
         let f = |t: f64| (((t / steps as f64) + s) / (1.0 + s) * std::f64::consts::FRAC_PI_2).cos().powi(2);
         let mut alphas_cumprod = Vec::with_capacity(steps);

@@ -44,7 +44,8 @@ pub fn remove_stale_partials(outputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
         let Ok(entries) = fs::read_dir(folder) else { continue };
         for entry in entries.flatten() {
             let file_name = entry.file_name().to_string_lossy().into_owned();
-            let Some((name, pid)) = file_name.strip_prefix('.').and_then(|n| n.rsplit_once(PARTIAL_MARK)) else {
+            let Some((name, pid)) = file_name.strip_prefix('.').and_then(|n| n.rsplit_once(PARTIAL_MARK))
+            else {
                 continue;
             };
             let Ok(pid) = pid.parse::<u32>() else { continue };

@@ -63,7 +63,11 @@ pub fn parse_obj(text: &str, path: &Path) -> Result<TriMesh> {
                 }
                 positions.push(Vec3::from_array(p));
                 if positions.len() > MAX_MESH_VERTICES {
-                    return Err(obj_error(path, Some(line), limit_message("vertices", positions.len(), MAX_MESH_VERTICES, "MAX_MESH_VERTICES")));
+                    return Err(obj_error(
+                        path,
+                        Some(line),
+                        limit_message("vertices", positions.len(), MAX_MESH_VERTICES, "MAX_MESH_VERTICES"),
+                    ));
                 }
             }
             Some("f") => {
@@ -80,7 +84,11 @@ pub fn parse_obj(text: &str, path: &Path) -> Result<TriMesh> {
                 }
                 triangles += refs.len() - 2;
                 if triangles > MAX_MESH_FACES {
-                    return Err(obj_error(path, Some(line), limit_message("triangles", triangles, MAX_MESH_FACES, "MAX_MESH_FACES")));
+                    return Err(obj_error(
+                        path,
+                        Some(line),
+                        limit_message("triangles", triangles, MAX_MESH_FACES, "MAX_MESH_FACES"),
+                    ));
                 }
                 polygons.push((line, refs));
             }

@@ -77,7 +77,12 @@ impl HandRig {
             return Err(mismatch(problems));
         };
         let path = file.path().display();
-        crate::limits::check(format!("{path}: vertices (v_template)"), v, crate::limits::MAX_HAND_VERTICES, "MAX_HAND_VERTICES")?;
+        crate::limits::check(
+            format!("{path}: vertices (v_template)"),
+            v,
+            crate::limits::MAX_HAND_VERTICES,
+            "MAX_HAND_VERTICES",
+        )?;
         crate::limits::check(format!("{path}: faces"), f, crate::limits::MAX_MESH_FACES, "MAX_MESH_FACES")?;
 
         let mut loader = WeightLoader::new(file);

@@ -6,7 +6,9 @@ use serde::{Deserialize, Serialize};
 
 use super::{DualFormerConfig, PointNet2Config};
 use crate::error::Result;
-use crate::limits::{self, MAX_DIFFUSION_STEPS, MAX_FRAMES, MAX_LAYERS, MAX_MLP_RATIO, MAX_POINTS, MAX_WIDTH};
+use crate::limits::{
+    self, MAX_DIFFUSION_STEPS, MAX_FRAMES, MAX_LAYERS, MAX_MLP_RATIO, MAX_POINTS, MAX_WIDTH,
+};
 
 /// ContactVAE's section.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -129,7 +131,12 @@ impl ModelConfig {
         for (l, level) in self.pointnet.sa.iter().enumerate() {
             sizes.push((format!("pointnet.sa[{l}].centres"), level.centres, MAX_POINTS, "MAX_POINTS"));
             sizes.push((format!("pointnet.sa[{l}].k"), level.k, MAX_WIDTH, "MAX_WIDTH"));
-            sizes.push((format!("pointnet.sa[{l}].widths (layers)"), level.widths.len(), MAX_LAYERS, "MAX_LAYERS"));
+            sizes.push((
+                format!("pointnet.sa[{l}].widths (layers)"),
+                level.widths.len(),
+                MAX_LAYERS,
+                "MAX_LAYERS",
+            ));
             for (i, &w) in level.widths.iter().enumerate() {
                 sizes.push((format!("pointnet.sa[{l}].widths[{i}]"), w, MAX_WIDTH, "MAX_WIDTH"));
             }
@@ -157,7 +164,8 @@ mod tests {
 
     #[test]
     fn each_oversized_field_is_named() {
-        let cases: [(&str, fn(&mut ModelConfig)); 5] = [
+        type Tamper = fn(&mut ModelConfig);
+        let cases: [(&str, Tamper); 5] = [
             ("dual.dim", |c| c.dual.dim = 1 << 31),
             ("diffusion.steps", |c| c.diffusion.steps = 100_000_000_000),
             ("frames", |c| c.frames = 1_000_000_000),

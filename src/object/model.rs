@@ -65,7 +65,10 @@ impl Part {
         // Beyond this, areas and volumes of the part leave f32's range and mean nothing.
         let far = |p: &Vec3| p.abs().max_element() > crate::limits::MAX_COORDINATE_M;
         if let Some(vertex) = mesh.positions.iter().position(far) {
-            return Err(MeshProblem::TooFar { vertex: vertex as u32, distance_m: mesh.positions[vertex].as_dvec3().length() as f32 });
+            return Err(MeshProblem::TooFar {
+                vertex: vertex as u32,
+                distance_m: mesh.positions[vertex].as_dvec3().length() as f32,
+            });
         }
         check_edges(mesh)?;
         let shells = split_shells(mesh)?;

@@ -95,7 +95,9 @@ impl<B: ModelBackend> Model<B> {
         let file = WeightFile::open(&files.model)?;
         let config: ModelConfig = file.config_as()?;
         // Before anything the config sizes is allocated, so that a tampered size is an error.
-        config.check_limits().map_err(|e| Error::Config { path: files.model.clone(), message: e.to_string() })?;
+        config
+            .check_limits()
+            .map_err(|e| Error::Config { path: files.model.clone(), message: e.to_string() })?;
         let text = MiniLm::load_dir(b, &files.text_dir)?;
         let hands = HandModel::load(&files.hand_rig)?;
         let mut loader = WeightLoader::new(&file);

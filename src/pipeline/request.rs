@@ -61,7 +61,8 @@ impl Hands {
     /// `duethoi generate` uses it when `--hands` is not given and warns when they disagree.
     pub fn named_in(text: &str) -> Option<Hands> {
         let lower = text.to_lowercase();
-        let words: Vec<&str> = lower.split(|c: char| !c.is_alphanumeric()).filter(|w| !w.is_empty()).collect();
+        let words: Vec<&str> =
+            lower.split(|c: char| !c.is_alphanumeric()).filter(|w| !w.is_empty()).collect();
         let names_hand = |w: &str| matches!(w, "hand" | "hands" | "one");
         let pairs = || words.windows(2).map(|w| (w[0], w[1]));
         if pairs().any(|(a, b)| matches!(a, "both" | "two" | "each") && names_hand(b)) {

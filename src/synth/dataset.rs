@@ -190,7 +190,10 @@ impl DatasetIndex {
         let mut next = 0;
         for (k, shard) in self.shards.iter().enumerate() {
             if shard.file.is_empty() || shard.file.contains(['/', '\\']) || shard.file.starts_with('.') {
-                return Err(format!("shards[{k}].file = {:?} is not a file name in the dataset folder", shard.file));
+                return Err(format!(
+                    "shards[{k}].file = {:?} is not a file name in the dataset folder",
+                    shard.file
+                ));
             }
             if shard.first != next || shard.sequences == 0 {
                 return Err(format!(
@@ -202,7 +205,10 @@ impl DatasetIndex {
             next += shard.sequences;
         }
         if next != self.sequences.len() {
-            return Err(format!("the shards hold {next} sequences but the index lists {}", self.sequences.len()));
+            return Err(format!(
+                "the shards hold {next} sequences but the index lists {}",
+                self.sequences.len()
+            ));
         }
         for (i, e) in self.sequences.iter().enumerate() {
             let field = |name: &str| format!("sequences[{i}].{name}");
@@ -210,7 +216,12 @@ impl DatasetIndex {
                 return Err(format!("{} = {}, expected {i} (ids count from 0 in order)", field("id"), e.id));
             }
             let Some(shard) = self.shards.get(e.shard) else {
-                return Err(format!("{} = {} but there are {} shards", field("shard"), e.shard, self.shards.len()));
+                return Err(format!(
+                    "{} = {} but there are {} shards",
+                    field("shard"),
+                    e.shard,
+                    self.shards.len()
+                ));
             };
             if shard.first + e.row != i {
                 return Err(format!(
