@@ -81,6 +81,10 @@ pub enum Error {
     )]
     Limit { what: String, value: String, max: String, limit: &'static str },
 
+    /// Work that would need more memory than the system has available ([`crate::limits::check_memory`]).
+    #[error("{what} needs about {needed_mib} MiB, but only {available_mib} MiB of memory is available")]
+    OutOfMemory { what: String, needed_mib: u64, available_mib: u64 },
+
     /// The run was stopped by SIGINT or SIGTERM (Ctrl-C) before it finished; what it had
     /// written was removed.
     #[error("interrupted: {0}")]

@@ -79,10 +79,34 @@ pub fn check_u64(what: impl Into<String>, value: u64, max: u64, limit: &'static 
     Err(Error::Limit { what: what.into(), value: value.to_string(), max: max.to_string(), limit })
 }
 
-/// Fails if the file at `path` is larger than [`MAX_FILE_BYTES`], before it is read.
+/// Fails if the file at `path` is larger than [`MAX_FILE_BYTES`] or than the memory available to
+/// hold it ([`check_memory`]), before it is read.
 pub fn check_file_size(path: &std::path::Path) -> Result<()> {
     let len = std::fs::metadata(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?.len();
-    check_u64(path.display().to_string(), len, MAX_FILE_BYTES, "MAX_FILE_BYTES")
+    check_u64(path.display().to_string(), len, MAX_FILE_BYTES, "MAX_FILE_BYTES")?;
+    check_memory(format!("reading {}", path.display()), len)
+}
+
+/// Bytes of memory the system can still give without swapping: Linux's `MemAvailable`; `None`
+/// where it is not known (another system, no `/proc`).
+pub fn available_memory() -> Option<u64> {
+    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = info.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib.saturating_mul(1024))
+}
+
+/// Fails with [`Error::OutOfMemory`] where `bytes` (an estimate of what `what` will hold at
+/// once) exceeds the [`available_memory`]; passes where that is not known.
+pub fn check_memory(what: impl Into<String>, bytes: u64) -> Result<()> {
+    match available_memory() {
+        Some(available) if bytes > available => Err(Error::OutOfMemory {
+            what: what.into(),
+            needed_mib: bytes >> 20,
+            available_mib: available >> 20,
+        }),
+        _ => Ok(()),
+    }
 }
 
 #[cfg(test)]

@@ -260,3 +260,36 @@ fn partial_outputs_of_dead_processes_are_removed_and_live_ones_kept() {
     }
     assert!(mine.exists() && other.exists(), "only stale partials of the named output go");
 }
+
+#[test]
+fn a_synth_shard_larger_than_the_available_memory_is_refused_before_work() {
+    let Some(available) = duethoi::limits::available_memory() else {
+        eprintln!("*** no MemAvailable on this system: nothing to compare against ***");
+        return;
+    };
+    let dir = TempDir::new("reliability", "shard_memory");
+    let options = duethoi::synth::SynthOptions {
+        out: dir.file("data"),
+        sequences: 8192,
+        seed: 0,
+        objects: vec!["mug".into()],
+        modes: Vec::new(),
+        frames: duethoi::limits::MAX_FRAMES,
+        fps: 20.0,
+        points: duethoi::limits::MAX_POINTS,
+        shard_size: duethoi::limits::MAX_SHARD_SEQUENCES,
+        val_fraction: 0.1,
+        test_fraction: 0.1,
+    };
+    // About 150 GB for this shard; a machine with more cannot show the refusal.
+    if available > 150 << 30 {
+        eprintln!("*** {} GiB available: the largest shard fits ***", available >> 30);
+        return;
+    }
+    let embed = |_: &[&str]| -> duethoi::Result<Vec<Vec<f32>>> { unreachable!("refused before any text") };
+    let err = duethoi::synth::synthesize(&options, &hands(), "rig", &embed, &mut |_, _, _| {}).unwrap_err();
+    assert!(matches!(err, Error::OutOfMemory { .. }), "{err}");
+    assert!(err.to_string().contains("memory is available"), "{err}");
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "nothing was written");
+    assert!(duethoi::limits::check_memory("a small shard", 1 << 20).is_ok());
+}

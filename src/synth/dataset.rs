@@ -344,6 +344,10 @@ fn check_options(o: &SynthOptions) -> Result<()> {
     check("--frames", o.frames, MAX_FRAMES, "MAX_FRAMES")?;
     check("--points", o.points, MAX_POINTS, "MAX_POINTS")?;
     check("--shard-size", o.shard_size, MAX_SHARD_SEQUENCES, "MAX_SHARD_SEQUENCES")?;
+    crate::limits::check_memory(
+        format!("a shard of {} sequences at {} frames and {} points", o.shard_size, o.frames, o.points),
+        shard_bytes(o),
+    )?;
     if o.frames < MIN_FRAMES {
         return bad(format!(
             "--frames must be at least {MIN_FRAMES} to reach, grasp, move and release, got {}",
@@ -368,6 +372,15 @@ fn check_options(o: &SynthOptions) -> Result<()> {
         return bad(format!("the val and test fractions must be ≥ 0 and sum below 1, got {v} and {t}"));
     }
     Ok(())
+}
+
+/// About how much memory one shard takes while it is built: its tensors (`write_shard`) for
+/// `shard_size` sequences, three times over (the samples, the tensors, the serialised file).
+fn shard_bytes(o: &SynthOptions) -> u64 {
+    let (n, m) = (o.frames as u64, o.points as u64);
+    let floats = n * (10 + 2 * (3 + POSE_ROT6D_LEN as u64 + 3 * NUM_OUTPUT_JOINTS as u64)) + 3 * m + 404;
+    let bytes = 4 * floats + 2 * n + 2 * m + 3;
+    3 * o.shard_size as u64 * bytes
 }
 
 /// Checks `out` can take a dataset and makes the staging folder beside it.
