@@ -11,6 +11,8 @@ pub mod error;
 pub mod export;
 pub mod geometry;
 pub mod hand;
+pub mod interrupt;
+pub mod limits;
 pub mod metrics;
 pub mod models;
 pub mod nn;
