@@ -74,7 +74,13 @@ class SamplingPlan:
     @staticmethod
     def ddim(alphas_cumprod: np.ndarray, k: int) -> "SamplingPlan":
         """Deterministic DDIM (η = 0) over ``k`` timesteps (:func:`ddim_timesteps`)."""
-        ts = ddim_timesteps(len(alphas_cumprod), k)
+        return SamplingPlan.ddim_over(alphas_cumprod, ddim_timesteps(len(alphas_cumprod), k))
+
+    @staticmethod
+    def ddim_over(alphas_cumprod: np.ndarray, timesteps: list[int]) -> "SamplingPlan":
+        """Deterministic DDIM (η = 0) over the given descending ``timesteps`` (e.g. a partial run
+        from a moderate t down to 0)."""
+        ts = list(timesteps)
         rows = []
         for i in range(len(ts)):
             ab, ab_prev = _alpha_bars(alphas_cumprod, ts, i)
