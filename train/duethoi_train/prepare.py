@@ -145,10 +145,14 @@ def _fps_cached(points: np.ndarray, k: int, cache: dict) -> torch.Tensor:
     return cache[key]
 
 
-def load_split(data: SynthDataset, name: str, library: ObjectLibrary, mani_points: int) -> Split:
-    """Split ``name`` of ``data`` with each sequence's joint from ``library`` and ManiVAE's FPS
-    indices (computed once per distinct point set, as the engine does once per request)."""
+def load_split(data: SynthDataset, name: str, library: ObjectLibrary, mani_points: int,
+               limit: int | None = None) -> Split:
+    """Split ``name`` of ``data`` (its first ``limit`` sequences if given) with each sequence's
+    joint from ``library`` and ManiVAE's FPS indices (computed once per distinct point set, as the
+    engine does once per request)."""
     raw = data.split(name)
+    if limit is not None:
+        raw = {k: v[:limit] for k, v in raw.items()}
     entries = raw["entries"]
     geoms = [library.get(e) for e in entries]
     cache: dict = {}

@@ -108,8 +108,9 @@ def log(msg: str):
     print(msg, file=sys.stderr, flush=True)
 
 
-def write_losses(out: Path, stage: str, history: list[dict]):
-    """``losses/STAGE.csv`` (one row per logged step and split) and ``losses/STAGE.png``."""
+def write_losses(out: Path, stage: str, history: list[dict], plot: bool = True):
+    """``losses/STAGE.csv`` (one row per logged step and split) and, if ``plot``,
+    ``losses/STAGE.png``."""
     folder = out / "losses"
     folder.mkdir(parents=True, exist_ok=True)
     keys = ["step", "split"] + sorted({k for row in history for k in row} - {"step", "split"})
@@ -120,7 +121,8 @@ def write_losses(out: Path, stage: str, history: list[dict]):
         for row in history:
             w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
     os.replace(tmp, folder / f"{stage}.csv")
-    plot_losses(folder / f"{stage}.png", stage, history)
+    if plot:
+        plot_losses(folder / f"{stage}.png", stage, history)
 
 
 def plot_losses(path: Path, stage: str, history: list[dict]):
@@ -251,11 +253,13 @@ class Trainer:
                 rate = run_steps / max(1e-9, time.time() - run_start)
                 log(f"[{name}] step {step}/{s.steps} loss {row['total']:.4f} {rate:.2f} steps/s "
                     f"ETA {fmt_time((s.steps - step) / max(rate, 1e-9))} budget left {fmt_time(self.deadline - time.time())}")
-                if step % s.val_every == 0 or step == s.steps:
+                validating = step % s.val_every == 0 or step == s.steps
+                if validating:
                     validate()
-                write_losses(self.out, name, history)
                 stop = self.stop_after is not None and run_steps >= self.stop_after
-                if step < s.steps and (stop or time.time() >= self.deadline):
+                ending = step < s.steps and (stop or time.time() >= self.deadline)
+                write_losses(self.out, name, history, plot=validating or ending)
+                if ending:
                     checkpoint()
                     log(f"[{name}] budget spent at step {step}/{s.steps}; checkpoint {ckpt} "
                         "(run the same command to resume)")
@@ -283,8 +287,9 @@ def git_commit() -> str:
         return "unknown"
 
 
-def export_model(out: Path, config: ModelConfig, data: SynthDataset, path: Path) -> dict:
+def export_model(out: Path, ctx: Context, data: SynthDataset, path: Path) -> dict:
     """Assembles the finished stages into one whole-model file (float16) with provenance."""
+    config = ctx.config
     model = DuetHOI(config)
     stages = {}
     for name, module in model.named_children():
@@ -296,7 +301,8 @@ def export_model(out: Path, config: ModelConfig, data: SynthDataset, path: Path)
     provenance = {
         "data": {"generator": data.index.get("generator"), "seed": data.index.get("seed"),
                  "sequences": len(data.sequences), "splits": data.index.get("splits"),
-                 "frames": data.frames, "points": data.points},
+                 "frames": data.frames, "points": data.points, "train_sequences_used": len(ctx.train),
+                 "val_sequences_used": len(ctx.val) if ctx.val is not None else 0},
         "stages": stages,
         "training_minutes": round(sum(s.get("minutes", 0) for s in stages.values()), 2),
         "commit": git_commit(),
@@ -340,8 +346,9 @@ def build_context(args, out: Path) -> tuple[Context, SynthDataset]:
     data = SynthDataset(args.data)
     config = model_config(args.config, data)
     library = object_library(args, data, out)
-    train = load_split(data, "train", library, config.mani.points)
-    val = load_split(data, args.val_split, library, config.mani.points) if args.val_split != "none" else None
+    train = load_split(data, "train", library, config.mani.points, args.limit_train)
+    val = load_split(data, args.val_split, library, config.mani.points, args.limit_val) \
+        if args.val_split != "none" else None
     if val is not None and len(val) == 0:
         log(f"note: the {args.val_split} split is empty; no validation")
         val = None
@@ -365,6 +372,8 @@ def parse_args(argv=None):
     p.add_argument("--log-every", type=int)
     p.add_argument("--val-every", type=int)
     p.add_argument("--val-split", default="val", choices=("val", "test", "none"))
+    p.add_argument("--limit-train", type=int, help="use only the first N training sequences (smoke runs)")
+    p.add_argument("--limit-val", type=int, help="use only the first N validation sequences")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1,
                    help="torch.set_num_threads (1: on a shared 2-core machine 2 threads were far slower)")
@@ -405,7 +414,7 @@ def main(argv=None) -> int:
                 return 0
     if args.stage in ("all", "export"):
         path = Path(args.export_path) if args.export_path else out / f"{ctx.config.name}.safetensors"
-        prov = export_model(out, ctx.config, data, path)
+        prov = export_model(out, ctx, data, path)
         log(f"exported {path} (float16): {json.dumps(prov['stages'])}")
     return 0
 
