@@ -61,6 +61,7 @@ class Context:
     cache: Path
     modules: dict  # stage name -> trained module (float32), filled as stages finish
     object_features: str = "frozen"
+    compile: bool = False  # torch.compile DualFormer's denoiser in its training step
 
     def __post_init__(self):
         self.joints_hand = joint_rig(self.hand)
@@ -169,7 +170,7 @@ class ContactStage(Stage):
         """Reconstruction from the posterior mean, and what inference sees: the decoder on a
         prior sample z ~ N(0, I) (``prior_*``: BCE, Dice, and F1 of Ĉ > 0.5)."""
         split, gen = self.ctx.val, torch.Generator().manual_seed(VAL_SEED)
-        rows = []
+        rows, dice = [], []
         for idx in chunks(len(split), 64):
             recon = self._terms(split, idx, torch.zeros(len(idx), self.config.contact.latent))
             z = randn((len(idx), self.config.contact.latent), gen)
@@ -177,9 +178,15 @@ class ContactStage(Stage):
             prior = losses.contact_loss(logits, split.contact[idx], z, torch.zeros_like(z), self.config.loss)
             pred, target = (logits > 0).float(), split.contact[idx]
             f1 = 2 * (pred * target).sum(-1) / (pred.sum(-1) + target.sum(-1)).clamp_min(1)
-            rows.append({"n": len(idx), **{k: v for k, v in recon.items() if k != "kl"}, "kl": recon["kl"],
-                         "prior_bce": prior["bce"], "prior_dice": prior["dice"], "prior_f1": f1.mean()})
-        return mean_terms(rows)
+            dice.append(losses.dice_loss(torch.sigmoid(logits), target, self.config.loss.dice_eps))
+            rows.append({"n": len(idx), **recon, "prior_bce": prior["bce"], "prior_dice": prior["dice"],
+                         "prior_f1": f1.mean()})
+        # Sparse maps (drawer, microwave, oven: a few of M points) make Dice noisy: per object too.
+        dice = torch.cat(dice)
+        per_object = {}
+        for e, d in zip(split.entries, dice.tolist()):
+            per_object.setdefault(e["object"], []).append(d)
+        return mean_terms(rows) | {f"prior_dice:{k}": sum(v) / len(v) for k, v in sorted(per_object.items())}
 
 
 # ---------------------------------------------------------------- ManiVAE
@@ -413,6 +420,7 @@ class DualStage(Stage):
         self.module.object_encoder.requires_grad_(ctx.object_features == "trained")
         self.ema = copy.deepcopy(self.module).requires_grad_(False)
         self.steps_done = 0
+        self.denoise = torch.compile(self.module.denoise) if ctx.compile else self.module.denoise
 
     def items(self):
         return len(self.ctx.train)
@@ -427,7 +435,8 @@ class DualStage(Stage):
         else:
             feature = data["features"][idx, k]
         cond = model.condition(t, text, feature, data["refs"][idx, k])
-        return losses.dual_loss(model, model.denoise(x_t, cond, key_mask), x0, key_mask, self.config.loss)
+        denoise = self.denoise if model is self.module else model.denoise
+        return losses.dual_loss(model, denoise(x_t, cond, key_mask), x0, key_mask, self.config.loss)
 
     def _draw(self, gen, idx, sets):
         b, n = len(idx), self.config.frames

@@ -225,7 +225,7 @@ class Trainer:
             stage.module.train()
             if terms:
                 history.append({"step": step, "split": "val", **terms})
-                log(f"[{name}] step {step} val " + " ".join(f"{k} {v:.4g}" for k, v in terms.items()))
+                log(f"[{name}] step {step} val " + " ".join(f"{k} {v:.4g}" for k, v in terms.items() if ":" not in k))
 
         stage.module.train()
         last_ckpt, run_steps, window, run_start = time.time(), 0, [], time.time()
@@ -353,7 +353,8 @@ def build_context(args, out: Path) -> tuple[Context, SynthDataset]:
         log(f"note: the {args.val_split} split is empty; no validation")
         val = None
     hand = HandLayer.from_file(args.rig)
-    ctx = Context(config, train, val, hand, library, out / "cache", {}, object_features=args.object_features)
+    ctx = Context(config, train, val, hand, library, out / "cache", {}, object_features=args.object_features,
+                  compile=args.compile)
     return ctx, data
 
 
@@ -380,6 +381,7 @@ def parse_args(argv=None):
     p.add_argument("--checkpoint-minutes", type=float, default=3.0)
     p.add_argument("--object-features", default="frozen", choices=("frozen", "trained"),
                    help="DualFormer's PointNet++: ArtPlanner's, frozen and precomputed, or trained in the step")
+    p.add_argument("--compile", action="store_true", help="torch.compile DualFormer's denoiser in the training step")
     p.add_argument("--objects", help="folder of object specs (default: DATA/objects or written by the engine)")
     p.add_argument("--engine", help="the duethoi binary (to write the built-in objects)")
     p.add_argument("--rig", default=str(DEFAULT_RIG), help="hand rig (duethoi.hand/1)")
