@@ -59,8 +59,8 @@ class Settings:
 DEFAULTS = {
     "contact": Settings(steps=1500, batch=32, lr=1e-3),
     "mani": Settings(steps=3000, batch=256, lr=1e-3),
-    "art": Settings(steps=1500, batch=32, lr=1e-3),
-    "dual": Settings(steps=12000, batch=32, lr=3e-4, warmup=500, log_every=25, val_every=500),
+    "art": Settings(steps=750, batch=32, lr=1e-3),
+    "dual": Settings(steps=8000, batch=32, lr=3e-4, warmup=500, log_every=25, val_every=500),
     "refine": Settings(steps=1500, batch=16, lr=3e-4),
 }
 
