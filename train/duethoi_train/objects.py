@@ -243,7 +243,7 @@ class ObjectLibrary:
         """Runs ``engine objects NAMES --write folder`` (articulation 0) and returns the library."""
         Path(folder).mkdir(parents=True, exist_ok=True)
         subprocess.run([str(engine), "objects", *names, "--write", str(folder)], check=True,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                       stdout=subprocess.DEVNULL)
         return ObjectLibrary(folder)
 
     def samples(self, entry: dict):

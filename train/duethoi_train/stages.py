@@ -30,7 +30,7 @@ from torch import nn
 from . import diffusion, losses
 from .config import ModelConfig
 from .hand import HandLayer, HandOutput
-from .models import STREAMS, ArtPlanner, ContactVAE, DualFormer, ManiVAE, ProxiRefine, angle_features, proximity_cues
+from .models import ArtPlanner, ContactVAE, DualFormer, ManiVAE, ProxiRefine, angle_features, proximity_cues
 from .objects import ObjectLibrary, nearest_on_mesh
 from .prepare import LEFT, Split, canonical, hand_forward, joint_rig, masked_stats, mirror_pose, rot6d_of
 from .rotation import rot6d_to_matrix
