@@ -436,20 +436,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::Synth(args) => synth(&args),
         Command::Preview(args) => preview(&args),
         Command::Eval(args) => {
-            let sampler = match (args.sampler, args.steps) {
-                (SamplerChoice::Ddpm, None) => Sampler::Ddpm,
-                (SamplerChoice::Ddpm, Some(_)) => {
-                    return Err(Error::InvalidArgument {
-                        what: "--steps",
-                        message: "DDPM runs every step of the schedule; --steps is for --sampler ddim".into(),
-                    })
-                }
-                (SamplerChoice::Ddim, steps) => {
-                    Sampler::Ddim { steps: steps.unwrap_or(duethoi::pipeline::DEFAULT_DDIM_STEPS) }
-                }
-            };
             let mut reader = duethoi::synth::SequenceReader::open(&args.data)?;
-            with_backend!(args.backend, |b| eval(b, &args, sampler, &mut reader))
+            with_backend!(args.backend, |b| eval(b, &args, &mut reader))
         }
         Command::Info { file } => print_stdout(&WeightFile::open(&file)?.describe()),
         Command::Embed { text, backend, weights } => {
@@ -581,12 +569,7 @@ fn synth(args: &SynthArgs) -> Result<()> {
     print_stdout(&text)
 }
 
-fn eval<B: ModelBackend>(
-    b: &B,
-    args: &EvalArgs,
-    sampler: Sampler,
-    reader: &mut duethoi::synth::SequenceReader,
-) -> Result<()> {
+fn eval<B: ModelBackend>(b: &B, args: &EvalArgs, reader: &mut duethoi::synth::SequenceReader) -> Result<()> {
     use duethoi::metrics::eval::{checks_by_mode, evaluate, EvalOptions};
     let dir = args.weights.clone().unwrap_or_else(duethoi::weights::default_dir);
     let mut files = ModelFiles::in_dir(&dir);
@@ -595,6 +578,8 @@ fn eval<B: ModelBackend>(
     }
     eprintln!("duethoi: loading {} on {}", files.model.display(), b.name());
     let model = Model::load(b, &files)?;
+    let (sampler, ddpm_steps) = sampler_of(args.sampler, args.steps);
+    check_ddpm_steps(ddpm_steps, model.config().diffusion.steps)?;
     let split = match args.split {
         SplitChoice::Train => duethoi::synth::Split::Train,
         SplitChoice::Val => duethoi::synth::Split::Val,
@@ -777,12 +762,7 @@ impl GenerateJob {
             return Err(invalid("--samples", "at least one sample".to_string()));
         }
         limits::check("--samples", args.samples, limits::MAX_SAMPLES, "MAX_SAMPLES")?;
-        let sampler = match (args.sampler, args.steps) {
-            (SamplerChoice::Ddpm, _) => Sampler::Ddpm,
-            (SamplerChoice::Ddim, steps) => {
-                Sampler::Ddim { steps: steps.unwrap_or(duethoi::pipeline::DEFAULT_DDIM_STEPS) }
-            }
-        };
+        let (sampler, ddpm_steps) = sampler_of(args.sampler, args.steps);
         let (source, object) = match (&args.object, &args.object_file) {
             (Some(name), _) => (ObjectSource::Builtin(name.clone()), library::builtin(name)?),
             (None, Some(spec)) => {
@@ -840,7 +820,6 @@ impl GenerateJob {
                 r
             })
             .collect();
-        let ddpm_steps = args.steps.filter(|_| args.sampler == SamplerChoice::Ddpm);
         Ok(Self { format, outputs, ddpm_steps, object, requests, files })
     }
 }
@@ -897,6 +876,17 @@ fn generate<B: ModelBackend>(b: &B, job: &GenerateJob) -> Result<()> {
 }
 
 /// DDPM runs every one of the model's `steps`; `--steps` with it must say that number.
+/// The sampler `--sampler` and `--steps` ask for, and the step count DDPM was given (checked
+/// against the model's schedule by [`check_ddpm_steps`] once it is loaded).
+fn sampler_of(choice: SamplerChoice, steps: Option<usize>) -> (Sampler, Option<usize>) {
+    match choice {
+        SamplerChoice::Ddpm => (Sampler::Ddpm, steps),
+        SamplerChoice::Ddim => {
+            (Sampler::Ddim { steps: steps.unwrap_or(duethoi::pipeline::DEFAULT_DDIM_STEPS) }, None)
+        }
+    }
+}
+
 fn check_ddpm_steps(asked: Option<usize>, steps: usize) -> Result<()> {
     match asked {
         Some(k) if k != steps => Err(Error::InvalidArgument {
