@@ -161,6 +161,13 @@ struct EvalArgs {
     /// The folder for --sheets (created if missing).
     #[arg(long, value_name = "DIR")]
     sheets_dir: Option<PathBuf>,
+    #[command(flatten)]
+    run: ModelArgs,
+}
+
+/// Where a model comes from and runs (`generate`, `eval`).
+#[derive(clap::Args)]
+struct ModelArgs {
     /// Where to run the models.
     #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
     backend: BackendChoice,
@@ -170,6 +177,18 @@ struct EvalArgs {
     /// The whole-model weight file (default: duethoi-small.safetensors in the weights folder).
     #[arg(long, value_name = "FILE")]
     model: Option<PathBuf>,
+}
+
+impl ModelArgs {
+    /// The model's files: the weights folder's, with `--model` in place of its default file.
+    fn files(&self) -> ModelFiles {
+        let dir = self.weights.clone().unwrap_or_else(duethoi::weights::default_dir);
+        let mut files = ModelFiles::in_dir(&dir);
+        if let Some(model) = &self.model {
+            files.model = model.clone();
+        }
+        files
+    }
 }
 
 /// `--split`.
@@ -325,15 +344,8 @@ struct GenerateArgs {
     /// it is done, and all are renamed into place at the end.
     #[arg(long, default_value_t = 1)]
     samples: usize,
-    /// Where to run the models.
-    #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
-    backend: BackendChoice,
-    /// The weights folder (default: $DUETHOI_WEIGHTS or the checkout's weights/).
-    #[arg(long, value_name = "DIR")]
-    weights: Option<PathBuf>,
-    /// The whole-model weight file (default: duethoi-small.safetensors in the weights folder).
-    #[arg(long, value_name = "FILE")]
-    model: Option<PathBuf>,
+    #[command(flatten)]
+    run: ModelArgs,
     /// The hand rig, `duethoi.hand/1` (default: hand/duethoi_right.safetensors in the weights folder).
     #[arg(long, value_name = "FILE")]
     hand_rig: Option<PathBuf>,
@@ -431,13 +443,13 @@ fn run(cli: Cli) -> Result<()> {
         Command::Generate(args) => {
             // Everything the arguments alone decide is checked before a backend starts.
             let job = GenerateJob::new(&args)?;
-            with_backend!(args.backend, |b| generate(b, &job))
+            with_backend!(args.run.backend, |b| generate(b, &job))
         }
         Command::Synth(args) => synth(&args),
         Command::Preview(args) => preview(&args),
         Command::Eval(args) => {
             let mut reader = duethoi::synth::SequenceReader::open(&args.data)?;
-            with_backend!(args.backend, |b| eval(b, &args, &mut reader))
+            with_backend!(args.run.backend, |b| eval(b, &args, &mut reader))
         }
         Command::Info { file } => print_stdout(&WeightFile::open(&file)?.describe()),
         Command::Embed { text, backend, weights } => {
@@ -571,11 +583,7 @@ fn synth(args: &SynthArgs) -> Result<()> {
 
 fn eval<B: ModelBackend>(b: &B, args: &EvalArgs, reader: &mut duethoi::synth::SequenceReader) -> Result<()> {
     use duethoi::metrics::eval::{checks_by_mode, evaluate, EvalOptions};
-    let dir = args.weights.clone().unwrap_or_else(duethoi::weights::default_dir);
-    let mut files = ModelFiles::in_dir(&dir);
-    if let Some(model) = &args.model {
-        files.model = model.clone();
-    }
+    let files = args.run.files();
     eprintln!("duethoi: loading {} on {}", files.model.display(), b.name());
     let model = Model::load(b, &files)?;
     let (sampler, ddpm_steps) = sampler_of(args.sampler, args.steps);
@@ -773,11 +781,7 @@ impl GenerateJob {
                 return Err(invalid("--object", "give --object NAME or --object-file SPEC".into()))
             }
         };
-        let dir = args.weights.clone().unwrap_or_else(duethoi::weights::default_dir);
-        let mut files = ModelFiles::in_dir(&dir);
-        if let Some(model) = &args.model {
-            files.model = model.clone();
-        }
+        let mut files = args.run.files();
         match &args.hand_rig {
             Some(rig) => files.hand_rig = rig.clone(),
             None if !files.hand_rig.exists() => {

@@ -71,20 +71,14 @@ fn a_motion_becomes_a_sheet_of_its_frames_and_an_animation() {
     let both = write(&dir, "both.json", &laptop_motion((true, true)));
     let none = write(&dir, "none.json", &laptop_motion((false, false)));
     let (sheet, anim) = (dir.file("both.png"), dir.file("both_anim.png"));
-    let out = duethoi(&[
-        "preview",
-        both.to_str().unwrap(),
-        "-o",
-        sheet.to_str().unwrap(),
-        "--frames",
-        "6",
-        "--columns",
-        "3",
-        "--size",
-        "160x120",
-        "--animation",
-        anim.to_str().unwrap(),
-    ]);
+    let layout = ["--frames", "6", "--columns", "3", "--size", "160x120"];
+    let preview = |input: &Path, out: &Path, more: &[&str]| {
+        let mut args = vec!["preview", input.to_str().unwrap(), "-o", out.to_str().unwrap()];
+        args.extend(layout);
+        args.extend(more);
+        duethoi(&args)
+    };
+    let out = preview(&both, &sheet, &["--animation", anim.to_str().unwrap()]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let (info, rgb, frames) = decode(&sheet);
     assert_eq!(frames, None, "the sheet is a still picture");
@@ -95,18 +89,7 @@ fn a_motion_becomes_a_sheet_of_its_frames_and_an_animation() {
 
     // The hands are drawn: the same motion without them differs over many pixels.
     let bare = dir.file("none.png");
-    let out = duethoi(&[
-        "preview",
-        none.to_str().unwrap(),
-        "-o",
-        bare.to_str().unwrap(),
-        "--frames",
-        "6",
-        "--columns",
-        "3",
-        "--size",
-        "160x120",
-    ]);
+    let out = preview(&none, &bare, &[]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let (_, bare_rgb, _) = decode(&bare);
     assert!(
