@@ -17,12 +17,15 @@ const GLB_MAGIC: u32 = 0x4654_6C67;
 const CHUNK_JSON: u32 = 0x4E4F_534A;
 const CHUNK_BIN: u32 = 0x004E_4942;
 
+/// Per vertex up to four (joint, weight) pairs: the joints index the node's skin's joint list.
+type SkinWeights = (Vec<[u32; 4]>, Vec<[f32; 4]>);
+
 /// One drawable primitive: positions in its node's frame, triangles, colour and skin weights.
 struct Primitive {
     positions: Vec<Vec3>,
     triangles: Vec<[u32; 3]>,
     color: [f32; 3],
-    skin: Option<(Vec<[u32; 4]>, Vec<[f32; 4]>)>,
+    skin: Option<SkinWeights>,
 }
 
 struct Node {
