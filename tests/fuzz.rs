@@ -425,3 +425,63 @@ fn synth_datasets_never_panic() {
         })
         .unwrap();
 }
+
+/// A glTF binary of `json` with the binary chunk `bin` (both padded to 4 bytes).
+fn pack_glb(json: &Value, bin: &[u8]) -> Vec<u8> {
+    let mut j = json.to_string().into_bytes();
+    while j.len() % 4 != 0 {
+        j.push(b' ');
+    }
+    let mut b = bin.to_vec();
+    while b.len() % 4 != 0 {
+        b.push(0);
+    }
+    let mut out = Vec::new();
+    out.extend_from_slice(b"glTF");
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&((12 + 8 + j.len() + 8 + b.len()) as u32).to_le_bytes());
+    out.extend_from_slice(&(j.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(&j);
+    out.extend_from_slice(&(b.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"BIN\0");
+    out.extend_from_slice(&b);
+    out
+}
+
+/// Reads a scene and poses it at its first and last key time, as `duethoi preview` does.
+fn pose_scene(path: &Path) {
+    if let Ok(scene) = duethoi::render::GltfScene::read(path) {
+        let times = scene.key_times();
+        for t in [times.first().copied().unwrap_or(0.0), times.last().copied().unwrap_or(0.0), -1.0, f32::NAN]
+        {
+            let _ = scene.meshes_at(t);
+        }
+    }
+}
+
+#[test]
+fn glb_scenes_never_panic() {
+    let dir = TempDir::new("fuzz", "glb");
+    let motion = Motion::from_json(&motion_json().to_string(), Path::new("m.json")).unwrap();
+    let hands = HandModel::load(rig()).unwrap();
+    let glb = duethoi::export::motion_glb(&motion, &library::builtin("laptop").unwrap(), &hands).unwrap();
+    fuzz_bytes(48, &dir, "b.glb", &glb, pose_scene);
+    // The JSON chunk with extreme values swapped in (indices, counts, offsets, strides), the
+    // binary chunk kept.
+    let json_len = u32::from_le_bytes(glb[12..16].try_into().unwrap()) as usize;
+    let json: Value = serde_json::from_slice(&glb[20..20 + json_len]).unwrap();
+    let bin = &glb[20 + json_len + 8..];
+    let path = dir.file("j.glb");
+    runner(64)
+        .run(&json_edits(), |e| {
+            let mut v = json.clone();
+            for (node, which) in e {
+                mutate_json(&mut v, node, which);
+            }
+            std::fs::write(&path, pack_glb(&v, bin)).unwrap();
+            pose_scene(&path);
+            Ok::<(), TestCaseError>(())
+        })
+        .unwrap();
+}

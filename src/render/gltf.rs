@@ -130,19 +130,27 @@ fn accessor(doc: &Value, bin: &[u8], index: &Value, width: usize) -> std::result
     if view["buffer"].as_u64().unwrap_or(0) != 0 {
         return Err(format!("buffer view {view_index} uses another buffer than the .glb's own"));
     }
-    let start =
-        view["byteOffset"].as_u64().unwrap_or(0) as usize + acc["byteOffset"].as_u64().unwrap_or(0) as usize;
-    let element = size * components;
-    let stride = view["byteStride"].as_u64().map_or(element, |s| s as usize).max(element);
-    let end = match count {
-        0 => start,
-        n => (n - 1).checked_mul(stride).and_then(|x| x.checked_add(start + element)).ok_or("overflow")?,
+    // Byte ranges in u64 with checked sums, so no value in the file can overflow them.
+    let past = || format!("accessor {i} reads past its buffer view or the binary chunk");
+    let view_offset = view["byteOffset"].as_u64().unwrap_or(0);
+    let view_len =
+        view["byteLength"].as_u64().ok_or(format!("buffer view {view_index} has no byteLength"))?;
+    let view_end = view_offset.checked_add(view_len).filter(|&e| e <= bin.len() as u64).ok_or_else(past)?;
+    let start = view_offset.checked_add(acc["byteOffset"].as_u64().unwrap_or(0)).ok_or_else(past)?;
+    let element = (size * components) as u64;
+    let stride = view["byteStride"].as_u64().map_or(element, |s| s.max(element));
+    let end = match count as u64 {
+        0 => Some(start),
+        n => (n - 1)
+            .checked_mul(stride)
+            .and_then(|x| x.checked_add(start))
+            .and_then(|x| x.checked_add(element)),
     };
-    let view_end = view["byteOffset"].as_u64().unwrap_or(0) as usize
-        + view["byteLength"].as_u64().ok_or(format!("buffer view {view_index} has no byteLength"))? as usize;
-    if end > view_end || view_end > bin.len() {
-        return Err(format!("accessor {i} reads past its buffer view or the binary chunk"));
+    if end.is_none_or(|e| e > view_end) {
+        return Err(past());
     }
+    // Within the chunk, so these fit in usize.
+    let (start, stride) = (start as usize, stride as usize);
     let mut out = Vec::with_capacity(count * components);
     for e in 0..count {
         let base = start + e * stride;
