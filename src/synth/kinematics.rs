@@ -29,7 +29,7 @@ pub(crate) struct Digit {
     pub max: [f32; 3],
 }
 
-/// A rig with β = 0 prepared for scripted posing: the palm frame at rest, the digits, and the
+/// A rig with one hand shape β prepared for scripted posing: the palm frame at rest, the digits, and the
 /// vertex groups used by the contact searches.
 #[derive(Clone, Debug)]
 pub(crate) struct HandKinematics<'r> {
@@ -53,13 +53,24 @@ pub(crate) struct HandKinematics<'r> {
     pub coarse: Vec<u32>,
     /// Every vertex.
     pub all: Vec<u32>,
+    /// Pairs of vertices facing each other across the hand (a vertex and the one straight
+    /// behind it along its inward normal, carried by the same joint): the midpoint of a pair
+    /// lies inside the hand, so a thin part between the two skins is found though neither
+    /// vertex is inside it (see [`super::scene::Posed::hand_depth`]).
+    pub across: Vec<[u32; 2]>,
 }
 
 impl<'r> HandKinematics<'r> {
-    /// The kinematics of `rig` (its side's own rig, as [`crate::hand::HandModel::rig`] gives it).
+    /// The kinematics of `rig` (its side's own rig, as [`crate::hand::HandModel::rig`] gives it)
+    /// with the mean shape β = 0.
     pub fn new(rig: &'r HandRig) -> Result<Self> {
+        Self::shaped(rig, &[0.0; NUM_BETAS])
+    }
+
+    /// The kinematics of `rig` with shape `betas`.
+    pub fn shaped(rig: &'r HandRig, betas: &[f32; NUM_BETAS]) -> Result<Self> {
         let side = rig.side();
-        let shaped = rig.shaped(&[0.0; NUM_BETAS])?;
+        let shaped = rig.shaped(betas)?;
         let joints = *shaped.rest_joints_m();
         let vertices = shaped.vertices_m();
         let tips = rig.tip_vertex_ids();
@@ -125,6 +136,7 @@ impl<'r> HandKinematics<'r> {
             let max = if d == THUMB { THUMB_MAX_DEG } else { FINGER_MAX_DEG }.map(f32::to_radians);
             Digit { joints: js, axes, max }
         });
+        let across = facing_pairs(vertices, &normals, &dominant);
         let mut coarse: Vec<u32> = (0..vertices.len() as u32).step_by(3).collect();
         coarse.extend(&palm);
         coarse.extend(tips);
@@ -142,6 +154,7 @@ impl<'r> HandKinematics<'r> {
             palm,
             coarse,
             all: (0..vertices.len() as u32).collect(),
+            across,
             shaped,
         })
     }
@@ -184,6 +197,28 @@ impl<'r> HandKinematics<'r> {
     pub fn vertices(&self, pose: &HandPose, wrist: Vec3, ids: &[u32], out: &mut Vec<Vec3>) {
         self.rig.pose_vertices(&self.shaped, pose, wrist, ids, out);
     }
+}
+
+/// For every second vertex, the vertex carried by the same joint that lies most nearly straight
+/// behind it along its inward normal (at least 4 mm behind): the hand's thickness there.
+fn facing_pairs(vertices: &[Vec3], normals: &[Vec3], dominant: &dyn Fn(usize) -> usize) -> Vec<[u32; 2]> {
+    let owner: Vec<usize> = (0..vertices.len()).map(dominant).collect();
+    (0..vertices.len())
+        .step_by(2)
+        .filter_map(|v| {
+            let (p, n) = (vertices[v], normals[v]);
+            (0..vertices.len())
+                .filter(|&u| owner[u] == owner[v])
+                .filter_map(|u| {
+                    let d = p - vertices[u];
+                    let behind = d.dot(n);
+                    let lateral = (d - n * behind).length();
+                    (behind > 0.004 && lateral < 0.25 * behind).then_some((u, lateral / behind))
+                })
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .map(|(u, _)| [v as u32, u as u32])
+        })
+        .collect()
 }
 
 /// Flexion angles (radians) per digit and joint, [`DIGIT_JOINTS`] order.

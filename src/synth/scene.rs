@@ -127,6 +127,24 @@ impl Posed<'_> {
         points.iter().fold(0.0, |d, &p| d.max(self.depth(p)))
     }
 
+    /// How deep a hand whose posed vertices are `vertices` is in the object or the table, for
+    /// the hand as a solid: the deepest vertex, or, where the midpoint of a pair of vertices
+    /// facing each other across the hand (`across`) is inside, that midpoint's depth plus half
+    /// the hand's thickness there. A vertex's own depth is at most half the thickness of a thin
+    /// part (3.5 mm in a 7 mm lid) even when a finger passes right through it; the midpoints
+    /// see the part between the two skins.
+    pub fn hand_depth(&self, vertices: &[Vec3], across: &[[u32; 2]]) -> f32 {
+        across.iter().fold(self.max_depth(vertices), |deepest, &[a, b]| {
+            let (a, b) = (vertices[a as usize], vertices[b as usize]);
+            let inside = self.depth(0.5 * (a + b));
+            if inside > 0.0 {
+                deepest.max(inside + 0.5 * a.distance(b))
+            } else {
+                deepest
+            }
+        })
+    }
+
     /// Whether some point of `points` is within `within` (metres) of the object's surface (or
     /// inside it).
     pub fn touches(&self, points: &[Vec3], within: f32) -> bool {
@@ -147,5 +165,52 @@ impl Posed<'_> {
                 part.scene.distance_within(q, max)
             })
             .reduce(f32::min)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use glam::Vec3;
+
+    use super::SynthObject;
+    use crate::hand::HandModel;
+    use crate::object::{library, ArticulatedObject, Joint};
+    use crate::synth::kinematics::HandKinematics;
+
+    /// Fingers pushed flat through the edge of a 7 mm plate: every skin vertex is within 3.5 mm
+    /// of a face, so the deepest vertex reads at most half the plate, though the fingers pass
+    /// right through it; the hand as a solid reads the fingers' half thickness more.
+    #[test]
+    fn fingers_through_a_thin_plate_read_deeper_than_half_its_thickness() {
+        let model =
+            HandModel::load(crate::weights::default_dir().join(crate::pipeline::DEFAULT_HAND_RIG)).unwrap();
+        let kin = HandKinematics::new(model.right()).unwrap();
+        let thickness = 0.007;
+        let plate = crate::geometry::shapes::cuboid(Vec3::new(0.3, thickness, 0.3)).unwrap();
+        let info = library::builtin("cube").unwrap().info().clone();
+        let object = ArticulatedObject::new(info, &plate, None, Joint::Rigid).unwrap();
+        let object = SynthObject::new(object, "test".into(), 64).unwrap();
+        let state = object.object.canonical_state(0.0);
+        let (_, hi) = object.object.bounds(0.0);
+
+        let rotation = kin.orientation(Vec3::NEG_Z, Vec3::NEG_Y);
+        let pose = kin.pose(rotation, &[[0.0; 3]; 5]);
+        let at_origin = kin.rig.pose(&kin.shaped, &pose, Vec3::ZERO).unwrap();
+        // The middle finger's middle joint at the plate's mid-height, its tip 3 cm in from the
+        // plate's front edge.
+        let (pip, tip) = (at_origin.joints_m[5], at_origin.joints_m[17]);
+        let wrist = Vec3::new(-pip.x, 0.5 * thickness - pip.y, hi.z - 0.03 - tip.z);
+        let mut vertices = Vec::new();
+        kin.vertices(&pose, wrist, &kin.all, &mut vertices);
+        let posed = object.posed(&state, false);
+        let vertex_depth = posed.max_depth(&vertices);
+        let hand_depth = posed.hand_depth(&vertices, &kin.across);
+        assert!(vertex_depth <= 0.5 * thickness + 1e-4, "vertex depth {vertex_depth}");
+        assert!(hand_depth > 0.006, "the fingers through the plate read {hand_depth} m");
+        // A hand resting on the plate reads no deeper than its vertices.
+        let resting =
+            Vec3::new(0.0, hi.y - at_origin.vertices_m.iter().map(|v| v.y).fold(f32::MAX, f32::min), 0.0);
+        kin.vertices(&pose, resting, &kin.all, &mut vertices);
+        assert_eq!(posed.hand_depth(&vertices, &kin.across), posed.max_depth(&vertices));
     }
 }
