@@ -430,11 +430,8 @@ fn synth(args: &SynthArgs) -> Result<()> {
         started.elapsed().as_secs_f32(),
         summary.unique_texts
     );
-    for (object, mode) in &summary.unsupported {
-        text.push_str(&format!(
-            "note: {} on '{object}' left out: no grasps or scripts passed the checks\n",
-            mode.name()
-        ));
+    for (object, mode, why) in &summary.unsupported {
+        text.push_str(&format!("note: {} on '{object}' has no sequence: {why}\n", mode.name()));
     }
     print_stdout(&text)
 }

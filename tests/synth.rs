@@ -141,6 +141,7 @@ fn shards_hold_consistent_labels() {
         assert_eq!(shape, [s, 64, 2, 21, 3]);
         let (shape, text) = f32s(&st, "text_embedding");
         assert_eq!(shape, [s, 384]);
+        let (_, betas) = f32s(&st, "hand_betas");
         let (_, present) = u8s(&st, "hand_present");
         let (_, phase) = u8s(&st, "hand_phase");
         let (shape, contact) = u8s(&st, "contact");
@@ -183,9 +184,12 @@ fn shards_hold_consistent_labels() {
                     let slot = (row * 64 + i) * 2 + k;
                     let p = HandPose::from_rot6d(&pose[slot * 96..slot * 96 + 96]).unwrap();
                     let w = glam::Vec3::from_slice(&wrist[slot * 3..slot * 3 + 3]);
-                    // Joint 0 of the stored joints sits on T, and they are what the rig gives.
+                    // Joint 0 of the stored joints sits on T, and they are what the rig gives
+                    // for the hand's stored shape.
                     let side = if k == 0 { Side::Left } else { Side::Right };
-                    let posed = hands().rig(side).forward(&[0.0; NUM_BETAS], &p, w).unwrap();
+                    let beta: [f32; NUM_BETAS] =
+                        betas[(row * 2 + k) * NUM_BETAS..(row * 2 + k + 1) * NUM_BETAS].try_into().unwrap();
+                    let posed = hands().rig(side).forward(&beta, &p, w).unwrap();
                     for j in 0..21 {
                         let stored =
                             glam::Vec3::from_slice(&joints[(slot * 21 + j) * 3..(slot * 21 + j) * 3 + 3]);
@@ -262,6 +266,9 @@ fn the_report_finds_shallow_contact_and_hands_in_contact_while_holding() {
     let all = &report.overall;
     assert_eq!(all.sequences, SEQUENCES);
     assert!(all.depth_max_mm <= 3.0 + 1e-3, "deepest penetration {} mm", all.depth_max_mm);
+    // Holds are shallow contact, well under the 3 mm limit of reaches and releases.
+    assert!(all.hold_depth_max_mm <= 2.0 + 1e-3, "deepest hold {} mm", all.hold_depth_max_mm);
+    assert_eq!(all.away_touching, 0, "a hand at rest touches the object");
     assert!(all.hold_frames > 0);
     assert_eq!(all.hold_in_contact, all.hold_frames, "every manipulation frame is in contact");
     assert!(all.contact_points_min > 0);
@@ -405,4 +412,192 @@ fn the_cli_generates_reports_and_refuses_bad_arguments() {
     assert!(String::from_utf8_lossy(&again.stderr).contains("not empty"));
     let neither = run(&["synth"]);
     assert!(!neither.status.success());
+}
+
+/// The user object of issue 17: a closed cylinder (r 7 cm, h 18 cm) with a flat disc lid on a
+/// revolute hinge, 0–100°, no knob (tests/fixtures/objects/plain_lid_jar).
+fn plain_lid_jar() -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/objects/plain_lid_jar/plain_lid_jar.json")
+        .to_string_lossy()
+        .into_owned()
+}
+
+#[test]
+fn a_plain_lid_without_a_handle_opens_with_one_hand_and_with_two_in_an_all_modes_run() {
+    let dir = TempDir::new("synth", "plain_lid");
+    let mut o = options(&dir.file("data"), 99);
+    o.objects = vec![plain_lid_jar()];
+    o.sequences = 20;
+    let index = generate(&o).unwrap();
+    for mode in ["single_articulated", "bimanual_articulated"] {
+        let opened: Vec<_> = index
+            .sequences
+            .iter()
+            .filter(|e| e.mode == mode && e.articulation[1] > e.articulation[0] + 0.3)
+            .collect();
+        assert!(!opened.is_empty(), "no {mode} opening of the plain lid: {:?}", index.coverage);
+    }
+    // Every pair that makes sense is in the coverage, with sequences or with a reason.
+    assert_eq!(index.coverage.len(), 4, "{:?}", index.coverage);
+    for c in &index.coverage {
+        let counted = index.sequences.iter().filter(|e| e.mode == c.mode).count();
+        assert_eq!(c.sequences, counted, "{c:?}");
+        assert_eq!(c.sequences == 0, c.left_out.is_some(), "{c:?}");
+    }
+}
+
+#[test]
+fn a_mode_that_cannot_script_is_reported_with_its_reason() {
+    // The jar with no handling verbs: the rigid modes have nothing to show.
+    let dir = TempDir::new("synth", "no_verbs");
+    let spec_dir = Path::new(&plain_lid_jar()).parent().unwrap().to_path_buf();
+    let spec = std::fs::read_to_string(plain_lid_jar())
+        .unwrap()
+        .replace(r#""handling": ["lift", "carry"]"#, r#""handling": []"#)
+        .replace("jar.base.obj", spec_dir.join("jar.base.obj").to_str().unwrap())
+        .replace("jar.lid.obj", spec_dir.join("jar.lid.obj").to_str().unwrap());
+    let path = dir.file("mute_jar.json");
+    std::fs::write(&path, spec).unwrap();
+    let mut o = options(&dir.file("data"), 3);
+    o.objects = vec![path.to_string_lossy().into_owned()];
+    o.sequences = 4;
+    o.modes = Vec::new();
+    let index = generate(&o).unwrap();
+    for mode in ["single_rigid", "bimanual_rigid"] {
+        let c = index.coverage.iter().find(|c| c.mode == mode).expect("every mode is in the coverage");
+        assert_eq!(c.sequences, 0);
+        assert!(c.left_out.as_deref().is_some_and(|w| w.contains("no verb")), "{c:?}");
+    }
+}
+
+#[test]
+fn two_hands_open_the_laptop_one_steadying_the_base() {
+    let dir = TempDir::new("synth", "laptop_two_hands");
+    let mut o = options(&dir.file("data"), 7);
+    o.objects = vec!["laptop".into()];
+    o.modes = vec![duethoi::synth::Mode::BimanualArticulated];
+    o.sequences = 12;
+    let index = generate(&o).unwrap();
+    for object in ["laptop"] {
+        let of: Vec<_> = index.sequences.iter().filter(|e| e.object == object).collect();
+        assert!(
+            of.iter().any(|e| e.articulation[1] > e.articulation[0] + 0.3),
+            "no two-hand opening of the {object}: {:?}",
+            index.coverage
+        );
+        assert!(
+            of.iter().any(|e| [&e.left, &e.right].iter().any(|r| r.as_deref() == Some("steady"))),
+            "no steadying hand on the {object}"
+        );
+    }
+}
+
+#[test]
+fn hand_shapes_vary_per_hand_and_sequence_within_the_rigs_range() {
+    let (_, index) = dataset();
+    let dir = data_dir();
+    let mut seen: Vec<[f32; NUM_BETAS]> = Vec::new();
+    for shard in &index.shards {
+        let bytes = std::fs::read(dir.join(&shard.file)).unwrap();
+        let st = SafeTensors::deserialize(&bytes).unwrap();
+        let (shape, betas) = f32s(&st, "hand_betas");
+        assert_eq!(shape, [shard.sequences, 2, NUM_BETAS]);
+        let (_, present) = u8s(&st, "hand_present");
+        for (slot, b) in betas.chunks_exact(NUM_BETAS).enumerate() {
+            let b: [f32; NUM_BETAS] = b.try_into().unwrap();
+            if present[slot] == 0 {
+                assert_eq!(b, [0.0; NUM_BETAS], "an absent hand has the mean shape");
+                continue;
+            }
+            assert!(b.iter().all(|x| x.abs() <= 2.0), "{b:?} outside the rig's ±2");
+            seen.push(b);
+        }
+    }
+    let distinct = seen.iter().filter(|b| **b != [0.0; NUM_BETAS]).count();
+    assert_eq!(distinct, seen.len(), "every present hand has its own shape");
+    let mean_size = seen.iter().map(|b| b[0]).sum::<f32>() / seen.len() as f32;
+    let std_size = (seen.iter().map(|b| (b[0] - mean_size).powi(2)).sum::<f32>() / seen.len() as f32).sqrt();
+    assert!(
+        mean_size.abs() < 0.3 && (0.5..1.1).contains(&std_size),
+        "size β: mean {mean_size}, std {std_size}"
+    );
+}
+
+/// Issue 17, defect 1: rigid objects put down away from their start once left a resting hand
+/// on them (box, bowl; seed 31337). Every away (phase 0) hand-frame stays clear of the object.
+#[test]
+fn resting_hands_stay_off_an_object_put_down_elsewhere() {
+    let dir = TempDir::new("synth", "rest_after_put_down");
+    let mut o = options(&dir.file("data"), 31337);
+    o.objects = vec!["box".into(), "bowl".into()];
+    o.modes = vec![duethoi::synth::Mode::SingleRigid, duethoi::synth::Mode::BimanualRigid];
+    o.sequences = 60;
+    generate(&o).unwrap();
+    let report = report(&dir.file("data"), hands(), &mut |_, _| {}).unwrap();
+    assert_eq!(report.overall.away_touching, 0, "{}", report.table());
+}
+
+/// Issue 17, defect 2: the contact map once skipped frames by a bound from the closed object's
+/// box, missing points on an opened part (mixer). The stored map equals a brute-force one: every
+/// hand vertex of every frame against every label point, in the point's part frame.
+#[test]
+fn contact_maps_match_a_brute_force_labelling_on_opened_parts() {
+    let dir = TempDir::new("synth", "contact_brute_force");
+    let mut o = options(&dir.file("data"), 31337);
+    o.objects = vec!["mixer".into(), "microwave".into()];
+    o.modes = vec![duethoi::synth::Mode::SingleArticulated, duethoi::synth::Mode::BimanualArticulated];
+    o.sequences = 16;
+    let index = generate(&o).unwrap();
+    let data = dir.file("data");
+    for shard in &index.shards {
+        let bytes = std::fs::read(data.join(&shard.file)).unwrap();
+        let st = SafeTensors::deserialize(&bytes).unwrap();
+        let (_, states) = f32s(&st, "object_state");
+        let (_, wrist) = f32s(&st, "hand_wrist");
+        let (_, pose) = f32s(&st, "hand_pose");
+        let (_, betas) = f32s(&st, "hand_betas");
+        let (_, points) = f32s(&st, "points");
+        let (_, present) = u8s(&st, "hand_present");
+        let (_, parts) = u8s(&st, "point_parts");
+        let (_, contact) = u8s(&st, "contact");
+        for row in 0..shard.sequences {
+            let e = &index.sequences[shard.first + row];
+            let object = builtin(&e.object).unwrap();
+            let mut near = vec![f32::INFINITY; 256];
+            for k in 0..2 {
+                if present[row * 2 + k] == 0 {
+                    continue;
+                }
+                let side = if k == 0 { Side::Left } else { Side::Right };
+                let beta: [f32; NUM_BETAS] =
+                    betas[(row * 2 + k) * NUM_BETAS..(row * 2 + k + 1) * NUM_BETAS].try_into().unwrap();
+                for i in 0..64 {
+                    let slot = (row * 64 + i) * 2 + k;
+                    let p = HandPose::from_rot6d(&pose[slot * 96..slot * 96 + 96]).unwrap();
+                    let w = glam::Vec3::from_slice(&wrist[slot * 3..slot * 3 + 3]);
+                    let hand = hands().rig(side).forward(&beta, &p, w).unwrap();
+                    let state = ObjectState::from_array(
+                        states[(row * 64 + i) * 10..(row * 64 + i) * 10 + 10].try_into().unwrap(),
+                    );
+                    for (m, d) in near.iter_mut().enumerate() {
+                        let part = if parts[row * 256 + m] == 1 { PartId::Moving } else { PartId::Base };
+                        let q = glam::Vec3::from_slice(&points[(row * 256 + m) * 3..(row * 256 + m) * 3 + 3]);
+                        let world = object.part_transform(part, &state).transform_point3(q);
+                        for v in &hand.vertices_m {
+                            *d = d.min(v.distance(world));
+                        }
+                    }
+                }
+            }
+            for (m, d) in near.iter().enumerate() {
+                let stored = contact[row * 256 + m] == 1;
+                // Points within 1e-5 m of the 1 cm radius may fall either way (float rounding of
+                // the two frames the distance is measured in).
+                if (d - 0.01).abs() > 1e-5 {
+                    assert_eq!(stored, *d <= 0.01, "sequence {} point {m}: nearest vertex {d} m", e.id);
+                }
+            }
+        }
+    }
 }

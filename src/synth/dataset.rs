@@ -14,9 +14,9 @@ use super::kinematics::HandKinematics;
 use super::labels::{label, PointGrid};
 use super::language::{instruction, template_ids};
 use super::scene::SynthObject;
-use super::script::{rng_key, slot, Banks, Draw, Handling, Mode, Scripted, Scripter};
+use super::script::{rng_key, slot, Banks, Draw, Failure, Handling, Mode, Scripted, Scripter};
 use crate::error::{Error, Result};
-use crate::hand::{HandModel, Side, NUM_OUTPUT_JOINTS, POSE_ROT6D_LEN};
+use crate::hand::{HandModel, Side, NUM_BETAS, NUM_OUTPUT_JOINTS, POSE_ROT6D_LEN};
 use crate::object::{library, ArticulatedObject, PartId};
 
 /// The dataset format's name, in the index and each shard's metadata.
@@ -29,7 +29,7 @@ const SPLIT_STREAM: u64 = 1;
 const SEQUENCE_STREAM: u64 = 2;
 const TRIAL_STREAM: u64 = 3;
 /// Trial scripts per (object, mode) pair before a run; a pair none of them can script is left out.
-const TRIAL_SCRIPTS: u64 = 6;
+const TRIAL_SCRIPTS: u64 = 16;
 
 /// What to generate.
 #[derive(Clone, Debug)]
@@ -127,8 +127,25 @@ pub struct DatasetIndex {
     pub held_out_templates: Vec<String>,
     /// Grasps found per object, hand and role.
     pub grasp_banks: Vec<BankEntry>,
+    /// Per (object, mode) pair asked for: how many sequences it got, and why it got none.
+    #[serde(default)]
+    pub coverage: Vec<CoverageEntry>,
     pub shards: Vec<ShardEntry>,
     pub sequences: Vec<SequenceEntry>,
+}
+
+/// One (object, mode) pair of a run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CoverageEntry {
+    pub object: String,
+    pub mode: String,
+    /// Sequences of the pair in the dataset.
+    pub sequences: usize,
+    /// Times the pair was drawn for a sequence (each draw tries up to 40 scripts).
+    pub drawn: usize,
+    /// Why the pair has no sequence: left out before the run (no grasps, or its trial scripts
+    /// failed) or every draw failed; the most frequent failure. `None` when it has sequences.
+    pub left_out: Option<String>,
 }
 
 /// How many grasps a bank holds.
@@ -195,8 +212,8 @@ pub type Embedder<'a> = dyn Fn(&[&str]) -> Result<Vec<Vec<f32>>> + 'a;
 #[derive(Clone, Debug)]
 pub struct SynthSummary {
     pub index: DatasetIndex,
-    /// (object, mode) pairs no grasp bank could serve.
-    pub unsupported: Vec<(String, Mode)>,
+    /// (object, mode) pairs without a sequence, with the reason.
+    pub unsupported: Vec<(String, Mode, String)>,
     pub unique_texts: usize,
 }
 
@@ -206,6 +223,8 @@ struct Sample {
     scripted: Scripted,
     joints: [Vec<[glam::Vec3; NUM_OUTPUT_JOINTS]>; 2],
     contact: Vec<bool>,
+    /// The (pair index, failure) of every draw this sequence made, the last one successful.
+    draws: Vec<(usize, Option<Failure>)>,
 }
 
 /// Generates the dataset of `options` with the hand `model`; `embed` turns instructions into
@@ -318,52 +337,65 @@ fn synthesize_into(
     let verbs: Vec<Vec<String>> = objects.iter().map(scriptable_verbs).collect();
     let handlings: Vec<Vec<Handling>> =
         verbs.iter().map(|v| v.iter().filter_map(|v| Handling::of(v)).collect()).collect();
+    // Every pair that makes sense (a rigid object has no articulated modes), and why a pair
+    // is left out before the run.
     let mut pairs = Vec::new();
-    let mut unsupported = Vec::new();
+    let mut left_out: Vec<((usize, Mode), String)> = Vec::new();
     for (o, object) in objects.iter().enumerate() {
         for &mode in &modes {
-            if mode.articulated() != object.articulated() && mode.articulated() {
+            if mode.articulated() && !object.articulated() {
                 continue;
             }
             if banks.supports(o, mode, &handlings[o]) {
                 pairs.push((o, mode));
+            } else if handlings[o].is_empty() && !mode.articulated() {
+                left_out.push(((o, mode), Failure::NoVerb.reason().to_owned()));
             } else {
-                unsupported.push((object.name().to_owned(), mode));
+                left_out.push(((o, mode), "no grasp passed the search".to_owned()));
             }
         }
     }
     let scripter =
         Scripter { objects: &objects, kins: &kins, banks: &banks, frames: options.frames, fps: options.fps };
     // A pair whose trial scripts all fail the checks is left out rather than stalling the run.
-    let trial_ok: Vec<bool> = pairs
+    let trials: Vec<std::result::Result<(), Failure>> = pairs
         .par_iter()
         .map(|&(o, mode)| {
-            (0..TRIAL_SCRIPTS).any(|t| {
+            let mut last = Ok(());
+            for t in 0..TRIAL_SCRIPTS {
                 let mut draw =
                     Draw::new(options.seed, rng_key(&[TRIAL_STREAM, o as u64, mode.code() as u64, t]));
-                scripter.script(o, mode, &verbs[o], &mut draw).is_some()
-            })
+                match scripter.script(o, mode, &verbs[o], &mut draw) {
+                    Ok(_) => return Ok(()),
+                    Err(f) => last = Err(f),
+                }
+            }
+            last
         })
         .collect();
     let mut kept = Vec::new();
-    for (pair, ok) in pairs.into_iter().zip(trial_ok) {
-        if ok {
-            kept.push(pair);
-        } else {
-            unsupported.push((objects[pair.0].name().to_owned(), pair.1));
+    for (pair, trial) in pairs.into_iter().zip(trials) {
+        match trial {
+            Ok(()) => kept.push(pair),
+            Err(f) => left_out.push((pair, format!("{TRIAL_SCRIPTS} trial scripts failed: {}", f.reason()))),
         }
     }
     let pairs = kept;
     if pairs.is_empty() {
+        let why: Vec<String> = left_out
+            .iter()
+            .map(|((o, m), why)| format!("{} on '{}': {why}", m.name(), objects[*o].name()))
+            .collect();
         return Err(Error::invalid(
             "synth",
-            "no object supports any of the requested modes (no grasps found, or no scriptable verbs)"
-                .to_string(),
+            format!("no object supports any of the requested modes ({})", why.join("; ")),
         ));
     }
     let grids: Vec<PointGrid> = objects.iter().map(PointGrid::new).collect();
 
     let mut entries = Vec::with_capacity(options.sequences);
+    // Per kept pair: draws, sequences, failures.
+    let mut draws: Vec<(usize, usize, BTreeMap<Failure, usize>)> = vec![Default::default(); pairs.len()];
     let mut shards = Vec::new();
     let mut embeddings: HashMap<String, Vec<f32>> = HashMap::new();
     let mut text_dim = 0;
@@ -399,6 +431,16 @@ fn synthesize_into(
         let file = format!("shard-{shard:05}.safetensors");
         write_shard(&staging.join(&file), &samples, &objects, &embeddings, options)?;
         shards.push(ShardEntry { file, first, sequences: count });
+        for sample in &samples {
+            for &(pair, failure) in &sample.draws {
+                let tally = &mut draws[pair];
+                tally.0 += 1;
+                match failure {
+                    None => tally.1 += 1,
+                    Some(f) => *tally.2.entry(f).or_default() += 1,
+                }
+            }
+        }
         entries.extend(samples.into_iter().map(|s| s.entry));
         done += count;
         progress("sequences", done, options.sequences);
@@ -420,6 +462,32 @@ fn synthesize_into(
             grasps,
         })
         .collect();
+    let mut coverage = Vec::new();
+    for (&(o, mode), (drawn, scripted, failures)) in pairs.iter().zip(&draws) {
+        let why = (*scripted == 0).then(|| {
+            match failures.iter().max_by_key(|(f, n)| (**n, std::cmp::Reverse(**f))) {
+                Some((f, _)) => format!("every draw failed: {}", f.reason()),
+                None => "never drawn".to_owned(),
+            }
+        });
+        coverage.push(((o, mode), *drawn, *scripted, why));
+    }
+    coverage.extend(left_out.into_iter().map(|(pair, why)| (pair, 0, 0, Some(why))));
+    coverage.sort_by_key(|((o, m), ..)| (*o, *m));
+    let unsupported = coverage
+        .iter()
+        .filter_map(|((o, m), _, _, why)| why.clone().map(|w| (objects[*o].name().to_owned(), *m, w)))
+        .collect();
+    let coverage = coverage
+        .into_iter()
+        .map(|((o, mode), drawn, sequences, left_out)| CoverageEntry {
+            object: objects[o].name().to_owned(),
+            mode: mode.name().to_owned(),
+            sequences,
+            drawn,
+            left_out,
+        })
+        .collect();
     let index = DatasetIndex {
         format: SYNTH_FORMAT.to_owned(),
         generator: format!("duethoi {}", env!("CARGO_PKG_VERSION")),
@@ -438,6 +506,7 @@ fn synthesize_into(
             .map(|(id, _)| id.to_owned())
             .collect(),
         grasp_banks,
+        coverage,
         shards,
         sequences: entries,
     };
@@ -478,14 +547,25 @@ fn sample(
     let mut draw = Draw::new(options.seed, rng_key(&[SEQUENCE_STREAM, id as u64]));
     // A sequence must touch at least one label point, or ContactVAE learns nothing from it.
     let mut found = None;
+    let mut draws = Vec::new();
     for _ in 0..16 {
-        let (o, mode) = pool[draw.index(pool.len())];
-        let Some(s) = scripter.script(o, mode, &verbs[o], &mut draw) else { continue };
+        let p = pool[draw.index(pool.len())];
+        let pair = pairs.iter().position(|&q| q == p).expect("the pool holds pairs");
+        let (o, mode) = p;
+        let s = match scripter.script(o, mode, &verbs[o], &mut draw) {
+            Ok(s) => s,
+            Err(f) => {
+                draws.push((pair, Some(f)));
+                continue;
+            }
+        };
         let labels = label(&objects[o], &grids[o], scripter.kins, &s)?;
         if labels.contact.iter().any(|&c| c) {
+            draws.push((pair, None));
             found = Some((s, labels));
             break;
         }
+        draws.push((pair, Some(Failure::NoContact)));
     }
     let (scripted, labels) = found.ok_or_else(|| {
         Error::invalid(
@@ -520,7 +600,7 @@ fn sample(
         contact_points: labels.contact.iter().filter(|&&c| c).count(),
         attempts: scripted.attempts,
     };
-    Ok(Sample { entry, joints: labels.joints, contact: labels.contact, scripted })
+    Ok(Sample { entry, joints: labels.joints, contact: labels.contact, scripted, draws })
 }
 
 /// Writes one shard (see `docs/synth.md` for its tensors).
@@ -542,6 +622,7 @@ fn write_shard(
     let mut pose = Vec::with_capacity(s * n * 2 * POSE_ROT6D_LEN);
     let mut joints = Vec::with_capacity(s * n * 2 * NUM_OUTPUT_JOINTS * 3);
     let mut present = Vec::with_capacity(s * 2);
+    let mut betas = Vec::with_capacity(s * 2 * NUM_BETAS);
     let mut phase = Vec::with_capacity(s * n * 2);
     let mut points = Vec::with_capacity(s * m * 3);
     let mut parts = Vec::with_capacity(s * m);
@@ -572,6 +653,7 @@ fn write_shard(
             }
         }
         present.extend(sc.hands.iter().map(|h| u8::from(h.is_some())));
+        betas.extend(sc.betas.iter().flatten());
         let object = &objects[sc.object];
         points.extend(object.points.points.iter().flat_map(|p| p.to_array()));
         parts.extend(object.points.part_ids.iter().map(|&id| u8::from(id == PartId::Moving)));
@@ -584,7 +666,7 @@ fn write_shard(
     f32s.push(("hand_wrist", vec![s, n, 2, 3], wrist));
     f32s.push(("hand_pose", vec![s, n, 2, POSE_ROT6D_LEN], pose));
     f32s.push(("hand_joints", vec![s, n, 2, NUM_OUTPUT_JOINTS, 3], joints));
-    f32s.push(("hand_betas", vec![s, 2, crate::hand::NUM_BETAS], vec![0.0; s * 2 * crate::hand::NUM_BETAS]));
+    f32s.push(("hand_betas", vec![s, 2, NUM_BETAS], betas));
     f32s.push(("points", vec![s, m, 3], points));
     f32s.push(("text_embedding", vec![s, text_dim], text));
     u8s.push(("hand_present", vec![s, 2], present));

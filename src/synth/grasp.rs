@@ -13,8 +13,10 @@ use crate::hand::Side;
 use crate::object::{Joint, ObjectState, PartId};
 use crate::rng;
 
-/// The deepest any vertex of a kept grasp may lie inside the object or the table (metres).
-pub const MAX_GRASP_DEPTH_M: f32 = 0.002;
+/// The deepest any vertex of a kept grasp may lie inside the object or the table (metres):
+/// below the hold limit of a sequence, which articulation and another hand shape must not
+/// push it past.
+pub const MAX_GRASP_DEPTH_M: f32 = 0.0015;
 /// A finger segment stops closing once it is this deep in the surface (metres): a touch.
 const TOUCH_DEPTH_M: f32 = 0.0005;
 /// A palm vertex this close to the surface counts as palm contact (metres).
@@ -74,6 +76,12 @@ pub struct Grasp {
     pub normal: Vec3,
     /// The grasped point (part frame).
     pub point: Vec3,
+    /// The direction the fingers point along the surface (part frame): with `point` and
+    /// `normal` it fixes the hand's placement, so a grasp can be fitted again for another hand
+    /// shape ([`refit`]).
+    pub fingers: Vec3,
+    /// The articulation the grasp was searched at (the object canonical otherwise).
+    pub searched_at: f32,
     /// Finger segments touching the surface, and whether the palm does.
     pub touching_segments: usize,
     pub palm_contact: bool,
@@ -81,12 +89,18 @@ pub struct Grasp {
     pub opposed: bool,
     /// The deepest vertex below the object or table surface at the grasp (metres).
     pub depth_m: f32,
-    /// The grasp stays clear of the rest of the object from the closed end of the joint range
-    /// up to this articulation (the whole range for a rigid hold).
+    /// The grasp stays clear of the rest of the object for articulations from `clear_from` to
+    /// `clear_until` (an interval around `searched_at`; the whole range for a rigid hold).
+    pub clear_from: f32,
     pub clear_until: f32,
 }
 
 impl Grasp {
+    /// Whether the grasp stays clear while the articulation moves between `a` and `b`.
+    pub fn clear_between(&self, a: f32, b: f32) -> bool {
+        self.clear_from <= a.min(b) && a.max(b) <= self.clear_until
+    }
+
     /// The wrist and orientation in the world for a part placed by `part_to_world`.
     pub fn placed(&self, part_to_world: &Affine3A) -> (Vec3, Mat3) {
         (part_to_world.transform_point3(self.wrist), Mat3::from(part_to_world.matrix3) * self.rotation)
@@ -118,8 +132,20 @@ pub struct SearchStats {
     pub blocked: usize,
 }
 
+/// Why a candidate grasp was turned down.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Reject {
+    NoTouch,
+    TooDeep,
+    Loose,
+    Blocked,
+}
+
 /// Searches up to `tries` candidates for at most `want` grasps of `role` by the hand `kin`,
-/// deterministically from `seed`. The object sits in its canonical state at articulation 0.
+/// deterministically from `seed`. The object sits in its canonical state, closed for a rigid
+/// hold; a hand on an articulated object is searched with the joint closed for half of the
+/// candidates and opened 40–90 % of its range for the others, so that parts a closed lid covers
+/// (a laptop's palm rest) and grasps for closing (a lid grasped where it stands open) are found.
 pub(crate) fn search(
     object: &SynthObject,
     kin: &HandKinematics<'_>,
@@ -129,9 +155,8 @@ pub(crate) fn search(
     tries: usize,
 ) -> (Vec<Grasp>, SearchStats) {
     let mut stats = SearchStats::default();
-    let state = object.object.canonical_state(0.0);
     let part = role.part();
-    let part_to_world = object.object.part_transform(part, &state);
+    let range = object.object.joint_range();
     let lever = Lever::of(object, part);
     let stream = u64::from(role as u8) << 1 | u64::from(kin.side == Side::Right);
     let mut found = Vec::new();
@@ -141,7 +166,14 @@ pub(crate) fn search(
         }
         stats.tried += 1;
         let draw = |k: u64| rng::uniform(seed, stream, candidate * 16 + k);
-        let Some(site) = pick_site(object, part, &lever, &draw) else {
+        let gamma = if role == Role::Hold || draw(5) < 0.5 {
+            range.min
+        } else {
+            range.min + range.span() * (0.4 + 0.5 * draw(6))
+        };
+        let state = object.object.canonical_state(gamma);
+        let part_to_world = object.object.part_transform(part, &state);
+        let Some(site) = pick_site(object, part, &lever, &part_to_world, &draw) else {
             stats.no_site += 1;
             continue;
         };
@@ -161,79 +193,113 @@ pub(crate) fn search(
             stats.awkward += 1;
             continue;
         }
-        let rotation = kin.orientation(fingers, -normal);
-        let posed = object.posed(&state, true);
-        let Some(wrist) = approach(kin, &posed, rotation, point, normal) else {
-            stats.no_touch += 1;
-            continue;
-        };
-        let mut flex: Flex = [[0.0; 3]; 5];
-        let mut touching: [[bool; 3]; 5] = std::array::from_fn(|_| [false; 3]);
-        for (d, t) in touching.iter_mut().enumerate() {
-            *t = close_digit(kin, &posed, rotation, wrist, &mut flex, d);
+        let fingers_local = part_to_world.inverse().transform_vector3(fingers);
+        match fit(object, kin, role, point_local, normal_local, fingers_local, gamma) {
+            Ok(grasp) => found.push(grasp),
+            Err(Reject::NoTouch) => stats.no_touch += 1,
+            Err(Reject::TooDeep) => stats.too_deep += 1,
+            Err(Reject::Loose) => stats.loose += 1,
+            Err(Reject::Blocked) => stats.blocked += 1,
         }
-        let pose = kin.pose(rotation, &flex);
-        let mut vertices = Vec::new();
-        kin.vertices(&pose, wrist, &kin.all, &mut vertices);
-        let depth = posed.max_depth(&vertices);
-        if depth > MAX_GRASP_DEPTH_M {
-            stats.too_deep += 1;
-            continue;
-        }
-        // Contact counts with the grasped part only: a finger resting on the table or on the
-        // other part holds nothing.
-        let object_only = object.posed(&state, false).only(part);
-        kin.vertices(&pose, wrist, &kin.palm, &mut vertices);
-        let palm_contact = object_only.touches(&vertices, PALM_CONTACT_M);
-        for (d, digit) in touching.iter_mut().enumerate() {
-            for (k, t) in digit.iter_mut().enumerate() {
-                if *t {
-                    kin.vertices(&pose, wrist, &kin.segments[d][k], &mut vertices);
-                    *t = object_only.touches(&vertices, PALM_CONTACT_M);
-                }
-            }
-        }
-        let touching_segments = touching.iter().flatten().filter(|&&t| t).count();
-        let fingers_touching = touching[..THUMB].iter().flatten().filter(|&&t| t).count();
-        let opposed = touching[THUMB].iter().any(|&t| t) && fingers_touching >= 2;
-        let holds = match role {
-            Role::Steady => palm_contact || touching_segments >= 4,
-            Role::Actuate => touching_segments >= 4 && (opposed || palm_contact),
-            // A hold either opposes thumb and fingers, or presses the palm on a side face (for
-            // two hands squeezing an object between them).
-            Role::Hold => opposed || (palm_contact && normal.y.abs() < 0.5),
-        };
-        if !holds {
-            stats.loose += 1;
-            continue;
-        }
-        let range = object.object.joint_range();
-        let clear_until = match role {
-            Role::Hold => range.max,
-            Role::Actuate | Role::Steady => clear_over_range(object, kin, part, &part_to_world, &pose, wrist),
-        };
-        if clear_until < range.min + 0.5 * range.span() {
-            stats.blocked += 1;
-            continue;
-        }
-        let to_part = part_to_world.inverse();
-        found.push(Grasp {
-            side: kin.side,
-            role,
-            part,
-            rotation: Mat3::from(to_part.matrix3) * rotation,
-            wrist: to_part.transform_point3(wrist),
-            flex,
-            normal: normal_local,
-            point: point_local,
-            touching_segments,
-            palm_contact,
-            opposed,
-            depth_m: depth,
-            clear_until,
-        });
     }
     (found, stats)
+}
+
+/// `grasp` fitted again for the hand `kin` (another hand shape): the same site, normal and
+/// finger direction, approached and closed anew, under the same acceptance rules.
+pub(crate) fn refit(object: &SynthObject, kin: &HandKinematics<'_>, grasp: &Grasp) -> Result<Grasp, Reject> {
+    fit(object, kin, grasp.role, grasp.point, grasp.normal, grasp.fingers, grasp.searched_at)
+}
+
+/// The grasp of `role` whose palm comes in along `-normal` onto `point` with the fingers along
+/// `fingers` (all in the part's frame) with the object canonical at articulation `gamma`: the
+/// approach, the closing fingers and the acceptance checks.
+fn fit(
+    object: &SynthObject,
+    kin: &HandKinematics<'_>,
+    role: Role,
+    point_local: Vec3,
+    normal_local: Vec3,
+    fingers_local: Vec3,
+    gamma: f32,
+) -> Result<Grasp, Reject> {
+    let part = role.part();
+    let state = object.object.canonical_state(gamma);
+    let part_to_world = object.object.part_transform(part, &state);
+    let point = part_to_world.transform_point3(point_local);
+    let normal = part_to_world.transform_vector3(normal_local).normalize();
+    let fingers = part_to_world.transform_vector3(fingers_local).normalize();
+    let rotation = kin.orientation(fingers, -normal);
+    let posed = object.posed(&state, true);
+    let wrist = approach(kin, &posed, rotation, point, normal).ok_or(Reject::NoTouch)?;
+    let mut flex: Flex = [[0.0; 3]; 5];
+    let mut touching: [[bool; 3]; 5] = std::array::from_fn(|_| [false; 3]);
+    for (d, t) in touching.iter_mut().enumerate() {
+        *t = close_digit(kin, &posed, rotation, wrist, &mut flex, d);
+    }
+    let pose = kin.pose(rotation, &flex);
+    let mut vertices = Vec::new();
+    kin.vertices(&pose, wrist, &kin.all, &mut vertices);
+    let depth = posed.hand_depth(&vertices, &kin.across);
+    if depth > MAX_GRASP_DEPTH_M {
+        return Err(Reject::TooDeep);
+    }
+    // Contact counts with the grasped part only: a finger resting on the table or on the
+    // other part holds nothing.
+    let object_only = object.posed(&state, false).only(part);
+    kin.vertices(&pose, wrist, &kin.palm, &mut vertices);
+    let palm_contact = object_only.touches(&vertices, PALM_CONTACT_M);
+    for (d, digit) in touching.iter_mut().enumerate() {
+        for (k, t) in digit.iter_mut().enumerate() {
+            if *t {
+                kin.vertices(&pose, wrist, &kin.segments[d][k], &mut vertices);
+                *t = object_only.touches(&vertices, PALM_CONTACT_M);
+            }
+        }
+    }
+    let touching_segments = touching.iter().flatten().filter(|&&t| t).count();
+    let fingers_touching = touching[..THUMB].iter().flatten().filter(|&&t| t).count();
+    let opposed = touching[THUMB].iter().any(|&t| t) && fingers_touching >= 2;
+    let holds = match role {
+        Role::Steady => palm_contact || touching_segments >= 4,
+        // A lid without a handle is pinched at its edge: the thumb against two finger segments.
+        Role::Actuate => opposed || (touching_segments >= 4 && palm_contact),
+        // A hold either opposes thumb and fingers, or presses the palm on a side face (for
+        // two hands squeezing an object between them).
+        Role::Hold => opposed || (palm_contact && normal.y.abs() < 0.5),
+    };
+    if !holds {
+        return Err(Reject::Loose);
+    }
+    let range = object.object.joint_range();
+    let (clear_from, clear_until) = match role {
+        Role::Hold => (range.min, range.max),
+        Role::Actuate | Role::Steady => {
+            clear_over_range(object, kin, part, &part_to_world, &pose, wrist, gamma)
+        }
+    };
+    if clear_until - clear_from < 0.4 * range.span() {
+        return Err(Reject::Blocked);
+    }
+    let to_part = part_to_world.inverse();
+    Ok(Grasp {
+        side: kin.side,
+        role,
+        part,
+        rotation: Mat3::from(to_part.matrix3) * rotation,
+        wrist: to_part.transform_point3(wrist),
+        flex,
+        normal: normal_local,
+        point: point_local,
+        fingers: fingers_local,
+        searched_at: gamma,
+        touching_segments,
+        palm_contact,
+        opposed,
+        depth_m: depth,
+        clear_from,
+        clear_until,
+    })
 }
 
 /// How far a point of a part is from where the joint holds it: the distance from the hinge axis
@@ -276,14 +342,21 @@ impl Lever {
     }
 }
 
-/// A site on `part` a hand can reach from above or the side (not from below the table), on the
-/// part's lever for the moving part; `None` after a few misses.
-fn pick_site(object: &SynthObject, part: PartId, lever: &Lever, draw: &dyn Fn(u64) -> f32) -> Option<usize> {
+/// A site on `part` a hand can reach from above or the side (not from below the table) with the
+/// part placed by `part_to_world`, on the part's lever for the moving part; `None` after a few
+/// misses.
+fn pick_site(
+    object: &SynthObject,
+    part: PartId,
+    lever: &Lever,
+    part_to_world: &Affine3A,
+    draw: &dyn Fn(u64) -> f32,
+) -> Option<usize> {
     let sites = &object.sites;
     (0..3).find_map(|k| {
         let i = ((draw(k) * sites.points.len() as f32) as usize).min(sites.points.len() - 1);
         let ok = sites.part_ids[i] == part
-            && sites.normals[i].y > -0.2
+            && part_to_world.transform_vector3(sites.normals[i]).y > -0.2
             && (part == PartId::Base || lever.good(sites.points[i]));
         ok.then_some(i)
     })
@@ -403,10 +476,10 @@ fn close_digit(
     touching
 }
 
-/// How far up the joint range the grasp stays clear of everything but the part it holds: a
-/// hand on the moving part moves with it past the base and over the table; a hand on the base
-/// must leave room for the moving part's sweep. Returns the largest sampled articulation up to
-/// which every sample is clear.
+/// The articulations around `gamma` (where the grasp was found) over which it stays clear of
+/// everything but the part it holds: a hand on the moving part moves with it past the base and
+/// over the table; a hand on the base must leave room for the moving part's sweep. Returns the
+/// lowest and highest sampled articulations such that every sample between them is clear.
 fn clear_over_range(
     object: &SynthObject,
     kin: &HandKinematics<'_>,
@@ -414,22 +487,26 @@ fn clear_over_range(
     part_to_world: &Affine3A,
     pose: &crate::hand::HandPose,
     wrist: Vec3,
-) -> f32 {
+    gamma: f32,
+) -> (f32, f32) {
     let range = object.object.joint_range();
     let mut vertices = Vec::new();
     kin.vertices(pose, wrist, &kin.all, &mut vertices);
     let to_part = part_to_world.inverse();
     let local: Vec<Vec3> = vertices.iter().map(|&v| to_part.transform_point3(v)).collect();
-    let mut clear_until = range.min;
-    for i in 0..RANGE_SAMPLES {
-        let gamma = range.min + range.span() * i as f32 / (RANGE_SAMPLES - 1) as f32;
-        let state: ObjectState = object.object.canonical_state(gamma);
+    let clear = |g: f32| {
+        let state: ObjectState = object.object.canonical_state(g);
         let to_world = object.object.part_transform(part, &state);
         let posed = object.posed(&state, true).without(part);
-        if local.iter().any(|&v| posed.depth(to_world.transform_point3(v)) > MAX_GRASP_DEPTH_M) {
-            break;
-        }
-        clear_until = gamma;
+        local.iter().all(|&v| posed.depth(to_world.transform_point3(v)) <= MAX_GRASP_DEPTH_M)
+    };
+    let step = range.span() / (RANGE_SAMPLES - 1) as f32;
+    let (mut from, mut until) = (gamma, gamma);
+    while from - step >= range.min - 1e-6 && clear((from - step).max(range.min)) {
+        from = (from - step).max(range.min);
     }
-    clear_until
+    while until + step <= range.max + 1e-6 && clear((until + step).min(range.max)) {
+        until = (until + step).min(range.max);
+    }
+    (from, until)
 }

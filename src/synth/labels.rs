@@ -52,7 +52,12 @@ fn cell(p: Vec3) -> [i32; 3] {
     (p / CONTACT_RADIUS_M).floor().as_ivec3().to_array()
 }
 
-/// Runs the hand forward over every frame of `s` and marks the contact map.
+/// How far a hand vertex can be from its wrist (metres): the hand's reach with room for large
+/// hand shapes.
+const HAND_REACH_M: f32 = 0.25;
+
+/// Runs the hand forward (with each hand's shape) over every frame of `s` and marks the contact
+/// map.
 pub(crate) fn label(
     object: &SynthObject,
     grid: &PointGrid,
@@ -61,20 +66,24 @@ pub(crate) fn label(
 ) -> Result<Labels> {
     let mut joints: [Vec<[Vec3; NUM_OUTPUT_JOINTS]>; 2] = [Vec::new(), Vec::new()];
     let mut contact = vec![false; object.points.points.len()];
-    let (lo, hi) = object.object.bounds(0.0);
-    let radius = 0.5 * (hi - lo).length() + 0.25;
     let r2 = CONTACT_RADIUS_M * CONTACT_RADIUS_M;
     for (k, hand) in s.hands.iter().enumerate() {
         let Some((_, frames)) = hand else { continue };
-        let kin = &kins[k];
+        let rig = kins[k].rig;
+        let shaped = rig.shaped(&s.betas[k])?;
         for (f, state) in frames.iter().zip(&s.states) {
-            let posed = kin.rig.pose(&kin.shaped, &f.pose, f.wrist)?;
+            let posed = rig.pose(&shaped, &f.pose, f.wrist)?;
             joints[k].push(posed.joints_m);
-            if f.wrist.distance(state.translation) > radius {
-                continue;
-            }
             for (part, cells) in object.parts.iter().zip(&grid.cells) {
-                let to_part = object.object.part_transform(part.id, state).inverse();
+                let to_world = object.object.part_transform(part.id, state);
+                // Skip a part the hand cannot reach at this frame: its box as posed now (an
+                // opened part reaches beyond the closed object's box).
+                let centre = to_world.transform_point3(0.5 * (part.lo + part.hi));
+                let radius = 0.5 * (part.hi - part.lo).length() + HAND_REACH_M + CONTACT_RADIUS_M;
+                if f.wrist.distance(centre) > radius {
+                    continue;
+                }
+                let to_part = to_world.inverse();
                 for &v in &posed.vertices_m {
                     let q = to_part.transform_point3(v);
                     if q.cmplt(part.lo - CONTACT_RADIUS_M).any() || q.cmpgt(part.hi + CONTACT_RADIUS_M).any()

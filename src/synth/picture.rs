@@ -16,9 +16,10 @@ const PARTS: [[f32; 3]; 2] = [[0.55, 0.62, 0.72], [0.85, 0.72, 0.35]];
 /// The table top, a thin slab under the scene.
 const TABLE: [f32; 3] = [0.80, 0.80, 0.78];
 
-/// One hand to draw: its side, pose and wrist position (world).
+/// One hand to draw: its side, shape, pose and wrist position (world).
 pub(crate) struct DrawnHand {
     pub side: Side,
+    pub betas: [f32; NUM_BETAS],
     pub pose: HandPose,
     pub wrist: Vec3,
 }
@@ -39,7 +40,7 @@ pub(crate) fn render_frame(
         .collect();
     for hand in hands {
         let rig = model.rig(hand.side);
-        let posed = rig.forward(&[0.0; NUM_BETAS], &hand.pose, hand.wrist)?;
+        let posed = rig.forward(&hand.betas, &hand.pose, hand.wrist)?;
         let colour = SKIN[usize::from(hand.side == Side::Right)];
         meshes.push((TriMesh::new("posed hand", posed.vertices_m, rig.faces().to_vec())?, colour));
     }

@@ -11,7 +11,8 @@ use glam::Vec3;
 use rayon::prelude::*;
 use safetensors::SafeTensors;
 
-use super::dataset::{load_objects, DatasetIndex, SequenceEntry, SYNTH_FORMAT};
+use super::dataset::{load_objects, CoverageEntry, DatasetIndex, SequenceEntry, SYNTH_FORMAT};
+use super::kinematics::HandKinematics;
 use super::picture::{render_frame, DrawnHand};
 use super::scene::SynthObject;
 use super::script::Phase;
@@ -29,6 +30,7 @@ pub(crate) struct Shard {
     pub object_state: Vec<f32>,
     pub hand_wrist: Vec<f32>,
     pub hand_pose: Vec<f32>,
+    pub hand_betas: Vec<f32>,
     pub hand_present: Vec<u8>,
     pub hand_phase: Vec<u8>,
     pub contact: Vec<u8>,
@@ -70,6 +72,7 @@ impl Shard {
             object_state: f32s("object_state", &[s, n, 10])?,
             hand_wrist: f32s("hand_wrist", &[s, n, 2, 3])?,
             hand_pose: f32s("hand_pose", &[s, n, 2, POSE_ROT6D_LEN])?,
+            hand_betas: f32s("hand_betas", &[s, 2, NUM_BETAS])?,
             hand_present: tensor("hand_present", &[s, 2], safetensors::Dtype::U8)?,
             hand_phase: tensor("hand_phase", &[s, n, 2], safetensors::Dtype::U8)?,
             contact: tensor("contact", &[s, m], safetensors::Dtype::U8)?,
@@ -82,6 +85,8 @@ pub(crate) struct Stored {
     pub states: Vec<ObjectState>,
     /// Per hand (left, right): per frame wrist, pose and phase; `None` when absent.
     pub hands: [Option<Vec<(Vec3, HandPose, u8)>>; 2],
+    /// Per hand: its shape β.
+    pub betas: [[f32; NUM_BETAS]; 2],
     pub contact_points: usize,
 }
 
@@ -114,7 +119,11 @@ impl Stored {
         }
         let contact_points =
             shard.contact[row * points..(row + 1) * points].iter().filter(|&&c| c != 0).count();
-        Ok(Self { states, hands, contact_points })
+        let betas = std::array::from_fn(|k| {
+            let at = (row * 2 + k) * NUM_BETAS;
+            std::array::from_fn(|b| shard.hand_betas[at + b])
+        });
+        Ok(Self { states, hands, betas, contact_points })
     }
 }
 
@@ -123,6 +132,10 @@ impl Stored {
 struct Measured {
     /// Per frame with a hand present: the deepest hand vertex inside the object (metres).
     depths: Vec<f32>,
+    /// Per (frame, hand) holding: the deepest vertex of the holding hand (metres).
+    hold_depths: Vec<f32>,
+    /// (frame, hand) pairs away (phase 0) with a vertex within [`CONTACT_REPORT_M`] of the object.
+    away_touching: usize,
     hold_frames: usize,
     hold_in_contact: usize,
     contact_points: usize,
@@ -131,7 +144,15 @@ struct Measured {
     speed: f32,
 }
 
-fn measure(object: &SynthObject, model: &HandModel, s: &Stored, fps: f32) -> Result<Measured> {
+/// Measures one stored sequence; `across` are each side's facing vertex pairs
+/// ([`HandKinematics::across`]) for the depth of the hand as a solid.
+fn measure(
+    object: &SynthObject,
+    model: &HandModel,
+    across: &[Vec<[u32; 2]>; 2],
+    s: &Stored,
+    fps: f32,
+) -> Result<Measured> {
     let mut m = Measured { contact_points: s.contact_points, ..Default::default() };
     for (i, state) in s.states.iter().enumerate() {
         let posed = object.posed(state, false);
@@ -140,14 +161,18 @@ fn measure(object: &SynthObject, model: &HandModel, s: &Stored, fps: f32) -> Res
             let Some(frames) = hand else { continue };
             let (wrist, pose, phase) = &frames[i];
             let side = if k == 0 { Side::Left } else { Side::Right };
-            let hand = model.rig(side).forward(&[0.0; NUM_BETAS], pose, *wrist)?;
-            let depth = posed.max_depth(&hand.vertices_m);
+            let hand = model.rig(side).forward(&s.betas[k], pose, *wrist)?;
+            let depth = posed.hand_depth(&hand.vertices_m, &across[k]);
             deepest = Some(deepest.map_or(depth, |d: f32| d.max(depth)));
             if *phase == Phase::Hold as u8 {
                 m.hold_frames += 1;
+                m.hold_depths.push(depth);
                 if posed.touches(&hand.vertices_m, CONTACT_REPORT_M) {
                     m.hold_in_contact += 1;
                 }
+            }
+            if *phase == Phase::Away as u8 && posed.touches(&hand.vertices_m, CONTACT_REPORT_M) {
+                m.away_touching += 1;
             }
         }
         if let Some(d) = deepest {
@@ -169,6 +194,11 @@ pub struct ReportRow {
     pub depth_mean_mm: f32,
     pub depth_p95_mm: f32,
     pub depth_max_mm: f32,
+    /// The deepest vertex of holding hands: 95th percentile and maximum (mm).
+    pub hold_depth_p95_mm: f32,
+    pub hold_depth_max_mm: f32,
+    /// Hand-frames away from the object (phase 0) yet within [`CONTACT_REPORT_M`] of it.
+    pub away_touching: usize,
     pub hold_frames: usize,
     pub hold_in_contact: usize,
     pub contact_points_mean: f32,
@@ -187,17 +217,21 @@ pub struct Report {
     pub sheet: Image,
     /// The sequences on the contact sheet, one row each: id and instruction.
     pub sheet_sequences: Vec<(usize, String)>,
+    /// The run's coverage of (object, mode) pairs, from the index.
+    pub coverage: Vec<CoverageEntry>,
 }
 
 impl Report {
     /// The report as a text table.
     pub fn table(&self) -> String {
         let mut out = format!(
-            "{:<22} {:<17} {:>5} {:>24} {:>16} {:>17} {:>22}\n",
+            "{:<22} {:<17} {:>5} {:>24} {:>14} {:>5} {:>16} {:>17} {:>22}\n",
             "mode",
             "object",
             "seqs",
             "penetration mm mean/p95/max",
+            "hold mm p95/max",
+            "away",
             "hold in contact",
             "contact pts mean/min/max",
             "articulation travel / max speed"
@@ -219,19 +253,43 @@ impl Report {
                 format!("{:.1} {u} / {:.1} {u}/s", row.travel_mean, row.speed_max, u = row.units)
             };
             out.push_str(&format!(
-                "{:<22} {:<17} {:>5} {:>8.2}/{:>5.2}/{:>5.2} {:>26} {:>8.1}/{:>4}/{:>4} {:>24}\n",
+                "{:<22} {:<17} {:>5} {:>8.2}/{:>5.2}/{:>5.2} {:>9.2}/{:>5.2} {:>5} {:>26} {:>8.1}/{:>4}/{:>4} {:>24}\n",
                 row.mode,
                 row.object,
                 row.sequences,
                 row.depth_mean_mm,
                 row.depth_p95_mm,
                 row.depth_max_mm,
+                row.hold_depth_p95_mm,
+                row.hold_depth_max_mm,
+                row.away_touching,
                 contact,
                 row.contact_points_mean,
                 row.contact_points_min,
                 row.contact_points_max,
                 art
             ));
+        }
+        if !self.coverage.is_empty() {
+            let scripted = self.coverage.iter().filter(|c| c.sequences > 0).count();
+            out.push_str(&format!(
+                "\ncoverage: {scripted} of {} (object, mode) pairs have sequences\n{:<22} {:<17} {:>5} {:>6}  left out because\n",
+                self.coverage.len(),
+                "mode",
+                "object",
+                "seqs",
+                "drawn"
+            ));
+            for c in &self.coverage {
+                out.push_str(&format!(
+                    "{:<22} {:<17} {:>5} {:>6}  {}\n",
+                    c.mode,
+                    c.object,
+                    c.sequences,
+                    c.drawn,
+                    c.left_out.as_deref().unwrap_or("")
+                ));
+            }
         }
         out
     }
@@ -250,6 +308,10 @@ pub fn report(dir: &Path, model: &HandModel, progress: &mut dyn FnMut(usize, usi
     let objects = load_objects(&names, index.points)?;
     let object_of =
         |e: &SequenceEntry| objects.iter().position(|o| o.name() == e.object).expect("loaded above");
+    let across = [
+        HandKinematics::new(model.rig(Side::Left))?.across,
+        HandKinematics::new(model.rig(Side::Right))?.across,
+    ];
     let mut measured: Vec<(usize, Measured)> = Vec::with_capacity(index.sequences.len());
     for shard_entry in &index.shards {
         let shard =
@@ -267,7 +329,7 @@ pub fn report(dir: &Path, model: &HandModel, progress: &mut dyn FnMut(usize, usi
             .par_iter()
             .map(|e| {
                 let stored = Stored::from_shard(&shard, e.row, index.frames, index.points)?;
-                Ok((e.id, measure(&objects[object_of(e)], model, &stored, index.fps)?))
+                Ok((e.id, measure(&objects[object_of(e)], model, &across, &stored, index.fps)?))
             })
             .collect::<Result<_>>()?;
         measured.extend(results);
@@ -310,14 +372,22 @@ pub fn report(dir: &Path, model: &HandModel, progress: &mut dyn FnMut(usize, usi
     let overall = summarise("all", "all", &all, "");
     let sheet = render_sheet(&index, &objects, model, &sheet_rows)?;
     let sheet_sequences = sampled.iter().map(|e| (e.id, e.text.clone())).collect();
-    Ok(Report { rows, overall, sheet, sheet_sequences })
+    Ok(Report { rows, overall, sheet, sheet_sequences, coverage: index.coverage.clone() })
+}
+
+/// The quantile `q` of sorted `values`, in mm (0 when empty).
+fn quantile_mm(values: &[f32], q: f32) -> f32 {
+    values.get(((values.len() as f32 - 1.0) * q).round() as usize).copied().unwrap_or(0.0) * 1e3
 }
 
 fn summarise(mode: &str, object: &str, ms: &[&Measured], units: &'static str) -> ReportRow {
-    let mut depths: Vec<f32> = ms.iter().flat_map(|m| m.depths.iter().copied()).collect();
-    depths.sort_by(f32::total_cmp);
-    let pick =
-        |q: f32| depths.get(((depths.len() as f32 - 1.0) * q).round() as usize).copied().unwrap_or(0.0) * 1e3;
+    let sorted = |of: fn(&Measured) -> &Vec<f32>| {
+        let mut v: Vec<f32> = ms.iter().flat_map(|m| of(m).iter().copied()).collect();
+        v.sort_by(f32::total_cmp);
+        v
+    };
+    let depths = sorted(|m| &m.depths);
+    let hold_depths = sorted(|m| &m.hold_depths);
     let contact: Vec<usize> = ms.iter().map(|m| m.contact_points).collect();
     let scale = match units {
         "deg" => 180.0 / std::f32::consts::PI,
@@ -329,8 +399,11 @@ fn summarise(mode: &str, object: &str, ms: &[&Measured], units: &'static str) ->
         object: object.to_owned(),
         sequences: ms.len(),
         depth_mean_mm: depths.iter().sum::<f32>() / depths.len().max(1) as f32 * 1e3,
-        depth_p95_mm: pick(0.95),
-        depth_max_mm: pick(1.0),
+        depth_p95_mm: quantile_mm(&depths, 0.95),
+        depth_max_mm: quantile_mm(&depths, 1.0),
+        hold_depth_p95_mm: quantile_mm(&hold_depths, 0.95),
+        hold_depth_max_mm: quantile_mm(&hold_depths, 1.0),
+        away_touching: ms.iter().map(|m| m.away_touching).sum(),
         hold_frames: ms.iter().map(|m| m.hold_frames).sum(),
         hold_in_contact: ms.iter().map(|m| m.hold_in_contact).sum(),
         contact_points_mean: contact.iter().sum::<usize>() as f32 / contact.len().max(1) as f32,
@@ -374,7 +447,8 @@ fn render_sheet(
                 .enumerate()
                 .filter_map(|(k, h)| {
                     let (wrist, pose, _) = h.as_ref()?[frame];
-                    Some(DrawnHand { side: if k == 0 { Side::Left } else { Side::Right }, pose, wrist })
+                    let side = if k == 0 { Side::Left } else { Side::Right };
+                    Some(DrawnHand { side, betas: s.betas[k], pose, wrist })
                 })
                 .collect();
             let image = render_frame(&object.object, &s.states[frame], &hands, model, 320, 250)?;

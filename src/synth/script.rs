@@ -12,12 +12,12 @@ use std::collections::HashMap;
 use glam::{Mat3, Vec3};
 use rayon::prelude::*;
 
-use super::grasp::{forearm_alignment, search, shoulder, Grasp, Role};
+use super::grasp::{forearm_alignment, refit, search, shoulder, Grasp, Role};
 use super::kinematics::{Flex, HandKinematics};
 use super::language::{ArticulationHands, HandlingHands};
 use super::scene::SynthObject;
 use super::timing::{bezier, min_jerk, move_seconds, progress, retime, window, Pose, Track};
-use crate::hand::{HandPose, Side};
+use crate::hand::{HandPose, Side, NUM_BETAS};
 use crate::object::ObjectState;
 use crate::rng;
 
@@ -151,13 +151,75 @@ pub(crate) struct Scripted {
     pub states: Vec<ObjectState>,
     /// Per hand, left then right: its role and frames, `None` when it takes no part.
     pub hands: [Option<(Role, Vec<HandFrame>)>; 2],
+    /// Per hand, left then right: the hand shape β (zeros for an absent hand).
+    pub betas: [[f32; NUM_BETAS]; 2],
     /// How many attempts the script took (failed ones broke a check).
     pub attempts: u32,
+}
+
+/// Why a scripted attempt failed; counted per (object, mode) pair so that a pair that never
+/// scripts is reported with its reason.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Failure {
+    /// The object has no verb the generator can show in this mode.
+    NoVerb,
+    /// No grasp of the banks fits: none reachable from the person's side, clear of the other
+    /// part over the motion, or on its own side of the other hand.
+    NoGrasp,
+    /// The grasps leave too little of the joint range to move through.
+    ShortTravel,
+    /// The motion does not fit in the clip.
+    NoTime,
+    /// A grasp does not fit the sequence's hand shape.
+    Shape,
+    /// A frame has a hand too deep in the object or the table.
+    Penetration,
+    /// The two hands come too close.
+    HandsTouch,
+    /// A hand away from the object (resting, or absent from the manipulation) touches it.
+    AwayTouching,
+    /// The object goes into the table.
+    BelowTable,
+    /// The sequence touches no label point.
+    NoContact,
+}
+
+impl Failure {
+    /// The reason in words, for the CLI and the coverage table.
+    pub fn reason(self) -> &'static str {
+        match self {
+            Failure::NoVerb => "no verb the generator can show",
+            Failure::NoGrasp => "no grasp fits (reachable, clear of the moving part, hands apart)",
+            Failure::ShortTravel => "the grasps leave under 30 % of the joint range",
+            Failure::NoTime => "the motion does not fit the clip",
+            Failure::Shape => "the grasps do not fit the drawn hand shapes",
+            Failure::Penetration => "hands go deeper than 3 mm into the object or table",
+            Failure::HandsTouch => "the two hands collide",
+            Failure::AwayTouching => "a resting hand touches the object",
+            Failure::BelowTable => "the object goes into the table",
+            Failure::NoContact => "no label point is touched",
+        }
+    }
+}
+
+/// The shape β of a hand in a sequence: each component independently normal with mean 0 and
+/// standard deviation [`BETA_STD`] (the rig's units are about one standard deviation of adult
+/// hands), clamped to ±[`BETA_LIMIT`], the range the shipped rig is checked over.
+pub const BETA_STD: f32 = 0.8;
+pub const BETA_LIMIT: f32 = 2.0;
+
+fn hand_shape(draw: &mut Draw) -> [f32; NUM_BETAS] {
+    std::array::from_fn(|_| (draw.normal() * BETA_STD).clamp(-BETA_LIMIT, BETA_LIMIT))
 }
 
 /// The deepest a hand may go into the object or the table in any frame of a kept sequence
 /// (metres): reaching and releasing paths must stay as clear as the grasps.
 pub const MAX_SEQUENCE_DEPTH_M: f32 = 0.003;
+/// The deepest a holding hand may go (metres): well under the reach and release limit, so
+/// that holds are shallow contact, not pressed to the acceptance limit.
+pub const MAX_HOLD_DEPTH_M: f32 = 0.002;
+/// How far a hand that is away (resting) stays from the object (metres): it must not touch it.
+pub const AWAY_CLEARANCE_M: f32 = 0.01;
 /// The closest two hands may come (metres).
 const MIN_HAND_GAP_M: f32 = 0.004;
 /// Attempts per sequence before it is given up as impossible.
@@ -263,6 +325,11 @@ impl Draw {
         rng::uniform(self.seed, self.stream, self.counter)
     }
 
+    pub fn normal(&mut self) -> f32 {
+        self.counter += 1;
+        rng::normal(self.seed, self.stream, self.counter)
+    }
+
     pub fn range(&mut self, lo: f32, hi: f32) -> f32 {
         lo + (hi - lo) * self.uniform()
     }
@@ -311,9 +378,9 @@ struct Times {
 }
 
 /// One hand's part in a sequence.
-struct HandPlan<'g> {
+struct HandPlan {
     side: Side,
-    grasp: &'g Grasp,
+    grasp: Grasp,
     times: Times,
     rest_start: Pose,
     rest_end: Pose,
@@ -325,17 +392,48 @@ impl Scripter<'_> {
         (seconds * self.fps).round().max(1.0) as usize
     }
 
-    /// Scripts `mode` on object `object` with the handling verbs `verbs` (rigid modes), trying up
-    /// to [`MAX_ATTEMPTS`] draws; `None` if none passes the checks.
-    pub fn script(&self, object: usize, mode: Mode, verbs: &[String], draw: &mut Draw) -> Option<Scripted> {
-        (1..=MAX_ATTEMPTS).find_map(|attempt| {
-            let mut s = self.attempt(object, mode, verbs, draw)?;
-            s.attempts = attempt;
-            Some(s)
-        })
+    /// Scripts `mode` on object `object` with the handling verbs `verbs` (rigid modes) and hand
+    /// shapes drawn for the sequence, trying up to [`MAX_ATTEMPTS`] draws; the most frequent
+    /// failure when none passes the checks.
+    pub fn script(
+        &self,
+        object: usize,
+        mode: Mode,
+        verbs: &[String],
+        draw: &mut Draw,
+    ) -> Result<Scripted, Failure> {
+        let betas = [hand_shape(draw), hand_shape(draw)];
+        let shaped = [
+            HandKinematics::shaped(self.kins[0].rig, &betas[0]).map_err(|_| Failure::Shape)?,
+            HandKinematics::shaped(self.kins[1].rig, &betas[1]).map_err(|_| Failure::Shape)?,
+        ];
+        let sequence = Scripter {
+            objects: self.objects,
+            kins: &shaped,
+            banks: self.banks,
+            frames: self.frames,
+            fps: self.fps,
+        };
+        let mut failures: HashMap<Failure, u32> = HashMap::new();
+        for attempt in 1..=MAX_ATTEMPTS {
+            match sequence.attempt(object, mode, verbs, draw) {
+                Ok(mut s) => {
+                    s.attempts = attempt;
+                    for (k, hand) in s.hands.iter().enumerate() {
+                        s.betas[k] = if hand.is_some() { betas[k] } else { [0.0; NUM_BETAS] };
+                    }
+                    return Ok(s);
+                }
+                Err(f) => *failures.entry(f).or_default() += 1,
+            }
+        }
+        Err(failures
+            .into_iter()
+            .max_by_key(|&(f, n)| (n, std::cmp::Reverse(f)))
+            .map_or(Failure::NoGrasp, |(f, _)| f))
     }
 
-    fn attempt(&self, o: usize, mode: Mode, verbs: &[String], draw: &mut Draw) -> Option<Scripted> {
+    fn attempt(&self, o: usize, mode: Mode, verbs: &[String], draw: &mut Draw) -> Result<Scripted, Failure> {
         let yaw = draw.range(-0.5, 0.5);
         let budget = self.frames as f32 / self.fps * 0.97;
         match mode {
@@ -352,7 +450,7 @@ impl Scripter<'_> {
                     })
                     .collect();
                 if usable.is_empty() {
-                    return None;
+                    return Err(Failure::NoVerb);
                 }
                 // Small objects go from hand to hand rather than into both hands at once.
                 let (lo, hi) = self.objects[o].object.bounds(0.0);
@@ -375,7 +473,14 @@ impl Scripter<'_> {
         }
     }
 
-    fn articulated(&self, o: usize, mode: Mode, yaw: f32, budget: f32, draw: &mut Draw) -> Option<Scripted> {
+    fn articulated(
+        &self,
+        o: usize,
+        mode: Mode,
+        yaw: f32,
+        budget: f32,
+        draw: &mut Draw,
+    ) -> Result<Scripted, Failure> {
         let object = &self.objects[o];
         let range = object.object.joint_range();
         let increase = draw.chance(0.6);
@@ -391,10 +496,12 @@ impl Scripter<'_> {
             _ => ArticulationHands::ActorAndSteady { actor },
         };
         // Articulation: from near the closed end to somewhere past the middle of the range, no
-        // further than the chosen grasps stay clear.
-        let closed = range.min + range.span() * draw.range(0.0, 0.08);
+        // further than the chosen grasps stay clear. A hand on the part grasps it where the
+        // motion starts: closed for opening, open for closing (grasps found at the open state).
+        let mut closed = range.min + range.span() * draw.range(0.0, 0.08);
         let mut open = range.min + range.span() * draw.range(0.5, 1.0);
-        let closed_state = object.object.canonical_state(closed);
+        let start = if increase { closed } else { open };
+        let start_state = object.object.canonical_state(start);
         let roles: Vec<(Side, Role)> = match hands {
             ArticulationHands::One(side) => vec![(side, Role::Actuate)],
             ArticulationHands::ActorAndSteady { actor } => {
@@ -405,20 +512,30 @@ impl Scripter<'_> {
         let lateral = Mat3::from_rotation_y(yaw) * Vec3::X;
         let mut grasps: Vec<&Grasp> = Vec::new();
         for &(side, role) in &roles {
-            let at =
-                |g: &Grasp| object.object.part_transform(g.part, &closed_state).transform_point3(g.point);
+            let at = |g: &Grasp| object.object.part_transform(g.part, &start_state).transform_point3(g.point);
             let first = grasps.first().map(|g| (at(g), g.side, g.role));
+            let (lo, hi) = (closed, open);
             // A second hand takes a grasp on its own side of the first one, a hand's width away
             // when both hold the same part.
-            let g = self.pick_where(o, side, role, &closed_state, yaw, draw, |g| {
-                first.is_none_or(|(p, first_side, first_role)| {
-                    let s = if first_side == Side::Right { -1.0 } else { 1.0 };
-                    let gap = if first_role == role { 0.15 } else { 0.06 };
-                    (at(g) - p).dot(lateral) * s > gap
+            let g = self
+                .pick_where(o, side, role, &start_state, yaw, draw, |g| {
+                    let fits = match role {
+                        Role::Actuate => g.clear_from <= start && start <= g.clear_until,
+                        // A steadying hand may come once the part has moved off the base (a laptop's
+                        // palm rest is under the closed lid) and go before it returns, but it holds
+                        // through at least half of the motion.
+                        _ => g.clear_until >= lo + 0.3 * range.span() && g.clear_from <= 0.5 * (lo + hi),
+                    };
+                    fits && first.is_none_or(|(p, first_side, first_role)| {
+                        let s = if first_side == Side::Right { -1.0 } else { 1.0 };
+                        let gap = if first_role == role { 0.15 } else { 0.06 };
+                        (at(g) - p).dot(lateral) * s > gap
+                    })
                 })
-            })?;
+                .ok_or(Failure::NoGrasp)?;
             open = open.min(g.clear_until);
             if role == Role::Actuate {
+                closed = closed.max(g.clear_from);
                 // The hand comes and goes from the person's side: no further open than the
                 // grasped face still looks up or towards the person (a closed lid's top becomes
                 // the back of an open screen, which only a reach around it could get to).
@@ -436,7 +553,7 @@ impl Scripter<'_> {
             grasps.push(g);
         }
         if open - closed < 0.3 * range.span() {
-            return None;
+            return Err(Failure::ShortTravel);
         }
         let (g0, g1) = if increase { (closed, open) } else { (open, closed) };
 
@@ -451,7 +568,7 @@ impl Scripter<'_> {
         let release = m1 + settle;
         let done = (release + self.frames_of(d[3])).min(self.frames);
         if release + 2 >= self.frames {
-            return None;
+            return Err(Failure::NoTime);
         }
         let actor_times = Times { reach: lead, contact, release, done };
         let gamma = |i: usize| g0 + (g1 - g0) * min_jerk(progress(i, m0, m1));
@@ -463,14 +580,32 @@ impl Scripter<'_> {
             ArticulationHands::One(side) | ArticulationHands::ActorAndSteady { actor: side } => {
                 plans.push((side, Role::Actuate, actor_times));
                 if let ArticulationHands::ActorAndSteady { .. } = hands {
-                    // The steadying hand arrives first and leaves last.
+                    // The steadying hand arrives first and leaves last, unless its grasp needs
+                    // the part off the base: then it arrives once the opening part has cleared
+                    // it, or leaves before the closing part comes back, with a quarter of the
+                    // range to spare for the path from above.
                     let early = self.frames_of(draw.range(0.05, 0.3));
                     let late = self.frames_of(draw.range(0.05, 0.25));
                     let reach = lead.saturating_sub(early);
-                    let release = (actor_times.release + late).min(self.frames - 2);
+                    let mut contact = (reach + self.frames_of(0.85)).min(m0);
+                    let mut release = (actor_times.release + late).min(self.frames - 2);
+                    let needs = grasps[1].clear_from + 0.25 * range.span();
+                    if needs > closed {
+                        let clear: Vec<usize> = (0..self.frames).filter(|&i| gamma(i) >= needs).collect();
+                        let (&first, &last) =
+                            (clear.first().ok_or(Failure::NoGrasp)?, clear.last().ok_or(Failure::NoGrasp)?);
+                        if increase {
+                            contact = contact.max(first);
+                        } else {
+                            release = release.min(last);
+                        }
+                    }
+                    if release < contact + self.frames_of(0.4) {
+                        return Err(Failure::NoGrasp);
+                    }
                     let times = Times {
-                        reach,
-                        contact: (reach + self.frames_of(0.85)).min(m0),
+                        reach: reach.max(contact.saturating_sub(self.frames_of(0.85))),
+                        contact,
                         release,
                         done: (release + self.frames_of(d[3])).min(self.frames),
                     };
@@ -497,9 +632,9 @@ impl Scripter<'_> {
         yaw: f32,
         budget: f32,
         draw: &mut Draw,
-    ) -> Option<Scripted> {
+    ) -> Result<Scripted, Failure> {
         let object = &self.objects[o];
-        let handling = Handling::of(verb)?;
+        let handling = Handling::of(verb).ok_or(Failure::NoVerb)?;
         let start_state = object.object.canonical_state(0.0);
         let start = Pose::new(start_state.rotation(), start_state.translation);
         let facing = Mat3::from_rotation_y(yaw);
@@ -520,7 +655,7 @@ impl Scripter<'_> {
 
         if handling == Handling::Pass {
             if mode != Mode::BimanualRigid {
-                return None;
+                return Err(Failure::NoVerb);
             }
             let from = draw.side(0.5);
             let to_sign = if from == Side::Right { -1.0 } else { 1.0 };
@@ -542,7 +677,7 @@ impl Scripter<'_> {
             let release_to = placed + self.frames_of(0.05);
             let done_to = (release_to + self.frames_of(d[5])).min(self.frames);
             if release_to + 2 >= self.frames {
-                return None;
+                return Err(Failure::NoTime);
             }
             let mut over = raised(draw, 0.14, 0.22);
             over.translation += lateral * (to_sign * draw.range(0.03, 0.1));
@@ -550,7 +685,7 @@ impl Scripter<'_> {
             let mut keys = vec![(lift, start), (handover, over)];
             let mut tail = vec![(let_go, over), (placed, place(draw, to_sign * 0.12))];
             if !retime(&mut keys, self.fps) || !retime(&mut tail, self.fps) {
-                return None;
+                return Err(Failure::NoTime);
             }
             keys.extend(tail);
             let track = Track { keys };
@@ -590,7 +725,7 @@ impl Scripter<'_> {
         let release = m1 + self.frames_of(0.05);
         let done = (release + self.frames_of(d[3])).min(self.frames);
         if release + 2 >= self.frames {
-            return None;
+            return Err(Failure::NoTime);
         }
         let at = |f: f32| m0 + ((m1 - m0) as f32 * f).round() as usize;
         let up = raised(draw, 0.12, 0.22);
@@ -641,7 +776,7 @@ impl Scripter<'_> {
         };
         let mut keys = keys;
         if !retime(&mut keys, self.fps) {
-            return None;
+            return Err(Failure::NoTime);
         }
         keys.dedup_by_key(|(f, _)| *f);
         let states = rigid_states(&Track { keys }, self.frames);
@@ -653,10 +788,12 @@ impl Scripter<'_> {
             let first = draw.side(0.5);
             // Two hands may also squeeze the object between their palms, on opposite faces.
             let at = &states[contact];
-            let a = self.pick_where(o, first, Role::Hold, at, yaw, draw, |_| true)?;
-            let b = self.pick_where(o, first.mirrored(), Role::Hold, at, yaw, draw, |g| {
-                (a.opposed && g.opposed) || g.normal.dot(a.normal) < -0.7
-            })?;
+            let a = self.pick_where(o, first, Role::Hold, at, yaw, draw, |_| true).ok_or(Failure::NoGrasp)?;
+            let b = self
+                .pick_where(o, first.mirrored(), Role::Hold, at, yaw, draw, |g| {
+                    (a.opposed && g.opposed) || g.normal.dot(a.normal) < -0.7
+                })
+                .ok_or(Failure::NoGrasp)?;
             preset.extend([a, b]);
             (vec![(first, Role::Hold, times), (first.mirrored(), Role::Hold, later)], HandlingHands::Both)
         } else {
@@ -679,16 +816,29 @@ impl Scripter<'_> {
         preset: &[&Grasp],
         yaw: f32,
         draw: &mut Draw,
-    ) -> Option<Scripted> {
+    ) -> Result<Scripted, Failure> {
         let object = &self.objects[o];
-        let mut chosen: Vec<HandPlan<'_>> = Vec::new();
+        let last = &states[self.frames - 1];
+        let mut chosen: Vec<HandPlan> = Vec::new();
         for (k, &(side, role, times)) in plans.iter().enumerate() {
-            let grasp = match preset.get(k) {
+            let banked = match preset.get(k) {
                 Some(g) => *g,
-                None => self.pick(o, side, role, &states[times.contact.min(self.frames - 1)], yaw, draw)?,
+                None => self
+                    .pick(o, side, role, &states[times.contact.min(self.frames - 1)], yaw, draw)
+                    .ok_or(Failure::NoGrasp)?,
             };
-            let rest_start = self.rest_pose(o, side, yaw, draw);
-            let rest_end = self.rest_pose(o, side, yaw, draw);
+            // The bank's grasps are the mean hand's; this sequence's hand closes onto the same
+            // site anew, and must stay clear over the articulations it holds the part through.
+            let grasp = refit(object, &self.kins[slot(side)], banked).map_err(|_| Failure::Shape)?;
+            let held = &states[times.contact.min(self.frames - 1)..times.release.min(self.frames)];
+            let (lo, hi) = held.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), s| {
+                (lo.min(s.articulation), hi.max(s.articulation))
+            });
+            if lo <= hi && !grasp.clear_between(lo, hi) {
+                return Err(Failure::Shape);
+            }
+            let rest_start = self.rest_pose(o, side, &states[0], yaw, draw);
+            let rest_end = self.rest_pose(o, side, last, yaw, draw);
             // Reaches and returns take long enough for their distance (see `move_seconds`).
             let part_at =
                 |i: usize| object.object.part_transform(grasp.part, &states[i.min(self.frames - 1)]);
@@ -697,9 +847,21 @@ impl Scripter<'_> {
             let mut times = times;
             let reach = needed(rest_start.translation, grasp.placed(&part_at(times.contact)).0);
             if times.contact - times.reach < reach {
-                times.reach = times.contact.checked_sub(reach)?;
+                times.reach = times.contact.checked_sub(reach).ok_or(Failure::NoTime)?;
             }
-            let back = needed(grasp.placed(&part_at(times.release)).0, rest_end.translation);
+            let out = grasp.placed(&part_at(times.release)).0;
+            let normal = part_at(times.release).transform_vector3(grasp.normal).normalize();
+            let path = self.release_path(
+                o,
+                &states[times.release.min(self.frames - 1)],
+                out,
+                normal,
+                rest_end.translation,
+            );
+            // A path raised over the object is longer than its ends' distance: its control
+            // polygon bounds it.
+            let polygon: f32 = path.windows(2).map(|w| w[0].distance(w[1])).sum();
+            let back = needed(out, rest_end.translation).max(self.frames_of(move_seconds(polygon, 0.0)));
             // A return that outlasts the clip is cut by its end, not hurried.
             times.done = times.done.max(times.release + back);
             chosen.push(HandPlan { side, grasp, times, rest_start, rest_end });
@@ -708,22 +870,24 @@ impl Scripter<'_> {
         if let [a, b] = chosen.as_slice() {
             let lateral = Mat3::from_rotation_y(yaw) * Vec3::X;
             let (l, r) = if a.side == Side::Left { (a, b) } else { (b, a) };
-            let at = |h: &HandPlan<'_>| {
+            let at = |h: &HandPlan| {
                 object
                     .object
                     .part_transform(h.grasp.part, &states[h.times.contact])
                     .transform_point3(h.grasp.point)
             };
             if (at(r) - at(l)).dot(lateral) < 0.02 {
-                return None;
+                return Err(Failure::NoGrasp);
             }
         }
         let mut hands: [Option<(Role, Vec<HandFrame>)>; 2] = [None, None];
         for (h, &(_, role, _)) in chosen.iter().zip(plans) {
             hands[slot(h.side)] = Some((role, self.hand_frames(h, &states, o)));
         }
-        let scripted = Scripted { object: o, mode, plan, states, hands, attempts: 0 };
-        self.check(&scripted).then_some(scripted)
+        let scripted =
+            Scripted { object: o, mode, plan, states, hands, betas: [[0.0; NUM_BETAS]; 2], attempts: 0 };
+        self.check(&scripted)?;
+        Ok(scripted)
     }
 
     /// A grasp from the bank of (`o`, `side`, `role`) whose forearm comes from the person's
@@ -774,16 +938,17 @@ impl Scripter<'_> {
         (!fitting.is_empty()).then(|| fitting[draw.index(fitting.len())])
     }
 
-    /// A resting hand in front of the person on `side`: palm down above the table, fingers
-    /// towards the object, slightly rolled in.
-    fn rest_pose(&self, o: usize, side: Side, yaw: f32, draw: &mut Draw) -> Pose {
+    /// A resting hand in front of the person on `side`, around the object where it is at
+    /// `state` (it may have been put down elsewhere): palm down above the table, fingers towards
+    /// the object, slightly rolled in.
+    fn rest_pose(&self, o: usize, side: Side, state: &ObjectState, yaw: f32, draw: &mut Draw) -> Pose {
         let object = &self.objects[o];
         // Far enough out that the resting hand's fingers (about 19 cm from the wrist) clear the
-        // object whichever way the person stands.
+        // object whichever way it is turned.
         let (lo, hi) = swept_bounds(object);
-        let reach = lo.x.abs().max(hi.x.abs()).max(lo.z.abs()).max(hi.z.abs()) + 0.05;
+        let reach = Vec3::new(lo.x.abs().max(hi.x.abs()), 0.0, lo.z.abs().max(hi.z.abs())).length() + 0.05;
         let s = if side == Side::Right { 1.0 } else { -1.0 };
-        let centre = object.object.canonical_state(0.0).translation;
+        let centre = state.translation;
         let spot = Mat3::from_rotation_y(yaw + s * draw.range(0.0, 0.3))
             * Vec3::new(s * draw.range(0.13, 0.22), 0.0, reach + draw.range(0.1, 0.16));
         let wrist = Vec3::new(centre.x + spot.x, draw.range(0.07, 0.1), centre.z + spot.z);
@@ -794,8 +959,40 @@ impl Scripter<'_> {
         Pose::new(roll * kin.orientation(fingers, -Vec3::Y), wrist)
     }
 
+    /// The height a hand going around the object at `state` passes at: the object's top plus
+    /// room for the hand below the wrist.
+    fn top(&self, o: usize, state: &ObjectState) -> f32 {
+        let object = &self.objects[o];
+        object.object.posed_meshes(state).iter().map(|(_, m)| m.bounds().1.y).fold(0.0, f32::max) + 0.06
+    }
+
+    /// The cubic Bézier a hand returns along from the wrist position `grasp` on a surface with
+    /// normal `normal`, the object at `state`, to its rest position `rest`: out along the normal,
+    /// over the object when the grasp is on its far side, and over the part's top edge when the
+    /// grasped face is turned away from the person (an opened lid's outer face).
+    fn release_path(
+        &self,
+        o: usize,
+        state: &ObjectState,
+        grasp: Vec3,
+        normal: Vec3,
+        rest: Vec3,
+    ) -> [Vec3; 4] {
+        let mut p1 = grasp + normal * 0.09;
+        let mut p2 = rest + Vec3::Y * 0.1 + (p1 - rest) * 0.3;
+        let top = self.top(o, state);
+        if behind(state, grasp, rest) {
+            p1.y = p1.y.max(top.min(grasp.y + 0.15));
+            p2.y = p2.y.max(top);
+        } else if normal.dot(rest - grasp) < 0.0 {
+            p1.y = p1.y.max(top + 0.05);
+            p2.y = p2.y.max(top + 0.1);
+        }
+        [grasp, p1, p2, rest]
+    }
+
     /// One hand's frames for its plan over the object states.
-    fn hand_frames(&self, h: &HandPlan<'_>, states: &[ObjectState], o: usize) -> Vec<HandFrame> {
+    fn hand_frames(&self, h: &HandPlan, states: &[ObjectState], o: usize) -> Vec<HandFrame> {
         let object = &self.objects[o];
         let kin = &self.kins[slot(h.side)];
         let part_at = |i: usize| object.object.part_transform(h.grasp.part, &states[i.min(self.frames - 1)]);
@@ -807,18 +1004,7 @@ impl Scripter<'_> {
         let (gw_out, gr_out) = h.grasp.placed(&part_at(t.release));
         let n_out = part_at(t.release).transform_vector3(h.grasp.normal).normalize();
         let rest_wrist = |p: &Pose| p.translation;
-        // A hand going around the object passes above it: the top of the object at frame `i`,
-        // plus room for the hand below the wrist.
-        // Whether a hand at `grasp` is on the far side of the object from `rest` (seen from above).
-        let behind = |grasp: Vec3, rest: Vec3, i: usize| {
-            let centre = states[i.min(self.frames - 1)].translation;
-            let flat = |v: Vec3| Vec3::new(v.x - centre.x, 0.0, v.z - centre.z);
-            flat(grasp).dot(flat(rest)) < 0.0
-        };
-        let top = |i: usize| {
-            let state = &states[i.min(self.frames - 1)];
-            object.object.posed_meshes(state).iter().map(|(_, m)| m.bounds().1.y).fold(0.0, f32::max) + 0.06
-        };
+        let state_at = |i: usize| &states[i.min(self.frames - 1)];
         (0..self.frames)
             .map(|i| {
                 let (wrist, rotation, flex, phase) = if i < t.reach {
@@ -828,8 +1014,8 @@ impl Scripter<'_> {
                     let p0 = h.rest_start.translation;
                     let p2 = gw_in + n_in * 0.09;
                     let mut p1 = p0 + Vec3::Y * 0.1 + (p2 - p0) * 0.3;
-                    if behind(gw_in, p0, t.contact) {
-                        p1.y = p1.y.max(top(t.contact));
+                    if behind(state_at(t.contact), gw_in, p0) {
+                        p1.y = p1.y.max(self.top(o, state_at(t.contact)));
                     }
                     let wrist = bezier(p0, p1, p2, gw_in, min_jerk(s));
                     let rot = h.rest_start.towards(&Pose::new(gr_in, gw_in), window(s, 0.0, 0.75)).matrix();
@@ -841,14 +1027,9 @@ impl Scripter<'_> {
                     (wrist, rot, h.grasp.flex, Phase::Hold)
                 } else if i < t.done {
                     let s = progress(i, t.release, t.done);
-                    let p3 = h.rest_end.translation;
-                    let mut p1 = gw_out + n_out * 0.09;
-                    let mut p2 = p3 + Vec3::Y * 0.1 + (p1 - p3) * 0.3;
-                    if behind(gw_out, p3, t.release) {
-                        p1.y = p1.y.max(top(t.release).min(gw_out.y + 0.15));
-                        p2.y = p2.y.max(top(t.release));
-                    }
-                    let wrist = bezier(gw_out, p1, p2, p3, min_jerk(s));
+                    let [p0, p1, p2, p3] =
+                        self.release_path(o, state_at(t.release), gw_out, n_out, h.rest_end.translation);
+                    let wrist = bezier(p0, p1, p2, p3, min_jerk(s));
                     let rot = Pose::new(gr_out, gw_out).towards(&h.rest_end, window(s, 0.25, 1.0)).matrix();
                     let flex =
                         mix(&mix(&h.grasp.flex, &open, window(s, 0.0, 0.2)), &relaxed, window(s, 0.5, 1.0));
@@ -861,9 +1042,10 @@ impl Scripter<'_> {
             .collect()
     }
 
-    /// Every frame: no hand deeper than [`MAX_SEQUENCE_DEPTH_M`] in the object or the table, the
-    /// hands apart, the object above the table.
-    fn check(&self, s: &Scripted) -> bool {
+    /// Every frame: no hand deeper than [`MAX_SEQUENCE_DEPTH_M`] in the object or the table
+    /// ([`MAX_HOLD_DEPTH_M`] while holding), no hand that is away within [`AWAY_CLEARANCE_M`] of
+    /// the object, the hands apart, the object above the table.
+    fn check(&self, s: &Scripted) -> Result<(), Failure> {
         let object = &self.objects[s.object];
         let mut vertices = [Vec::new(), Vec::new()];
         for (i, state) in s.states.iter().enumerate() {
@@ -873,12 +1055,18 @@ impl Scripter<'_> {
                 let Some((_, frames)) = hand else { continue };
                 let f = &frames[i];
                 self.kins[k].vertices(&f.pose, f.wrist, &self.kins[k].all, &mut vertices[k]);
-                if posed.max_depth(&vertices[k]) > MAX_SEQUENCE_DEPTH_M {
-                    return false;
+                let limit = if f.phase == Phase::Hold { MAX_HOLD_DEPTH_M } else { MAX_SEQUENCE_DEPTH_M };
+                if posed.hand_depth(&vertices[k], &self.kins[k].across) > limit {
+                    return Err(Failure::Penetration);
+                }
+                if f.phase == Phase::Away
+                    && object.posed(state, false).touches(&vertices[k], AWAY_CLEARANCE_M)
+                {
+                    return Err(Failure::AwayTouching);
                 }
             }
             if !vertices[0].is_empty() && !vertices[1].is_empty() && hands_touch(&vertices[0], &vertices[1]) {
-                return false;
+                return Err(Failure::HandsTouch);
             }
             // Only rigid handling moves the object off its canonical place on the table.
             if !s.mode.articulated() {
@@ -891,11 +1079,11 @@ impl Scripter<'_> {
                     })
                     .fold(f32::INFINITY, f32::min);
                 if lowest < -0.001 {
-                    return false;
+                    return Err(Failure::BelowTable);
                 }
             }
         }
-        true
+        Ok(())
     }
 }
 
@@ -906,6 +1094,13 @@ fn swept_bounds(object: &SynthObject) -> (Vec3, Vec3) {
     let (c, d) = object.object.bounds(range.max);
     let (e, f) = object.object.bounds(0.5 * (range.min + range.max));
     (a.min(c).min(e), b.max(d).max(f))
+}
+
+/// Whether a hand at `grasp` is on the far side of the object at `state` from `rest` (seen from
+/// above).
+fn behind(state: &ObjectState, grasp: Vec3, rest: Vec3) -> bool {
+    let flat = |v: Vec3| Vec3::new(v.x - state.translation.x, 0.0, v.z - state.translation.z);
+    flat(grasp).dot(flat(rest)) < 0.0
 }
 
 /// The object states of a rigid track (articulation 0).
