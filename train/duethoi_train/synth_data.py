@@ -17,6 +17,8 @@ from safetensors.numpy import load_file
 FORMAT = "duethoi.synth/1"
 MODES = ("single_articulated", "single_rigid", "bimanual_articulated", "bimanual_rigid")
 SPLITS = ("train", "val", "test")
+# The generator draws each β component from N(0, 0.8²) clamped to this (docs/synth.md).
+BETA_LIMIT = 2.0
 
 # Tensor name -> (dtype, shape after the sequence axis; N = frames, M = points, D = text dim).
 TENSORS = {
@@ -24,6 +26,7 @@ TENSORS = {
     "hand_wrist": (np.float32, ("N", 2, 3)),
     "hand_pose": (np.float32, ("N", 2, 96)),
     "hand_joints": (np.float32, ("N", 2, 21, 3)),
+    # Shape β per sequence and hand: drawn per hand (docs/synth.md), zeros for an absent hand.
     "hand_betas": (np.float32, (2, 10)),
     "points": (np.float32, ("M", 3)),
     "text_embedding": (np.float32, ("D",)),
@@ -77,6 +80,11 @@ class SynthDataset:
             got = tensors[name]
             if got.dtype != dtype or got.shape != want:
                 raise DatasetError(f"{path}: {name!r} is {got.dtype} {got.shape}, expected {np.dtype(dtype)} {want}")
+        absent = tensors["hand_present"] == 0
+        if np.any(tensors["hand_betas"][absent] != 0):
+            raise DatasetError(f"{path}: 'hand_betas' of an absent hand is not zero")
+        if np.any(np.abs(tensors["hand_betas"]) > BETA_LIMIT):
+            raise DatasetError(f"{path}: 'hand_betas' outside the rig's range ±{BETA_LIMIT}")
         return tensors
 
     def split(self, name):

@@ -69,3 +69,27 @@ def test_broken_datasets_raise_clear_errors(tmp_path):
         SynthDataset(broken)
     with pytest.raises(DatasetError, match="unknown split"):
         SynthDataset(FIXTURE).split("training")
+
+
+def test_hand_shapes_are_per_present_hand_and_within_the_rigs_range():
+    data = SynthDataset(FIXTURE)
+    s = data.split("train")
+    betas, present = s["hand_betas"], s["hand_present"].astype(bool)
+    assert betas.shape == (len(s["entries"]), 2, 10)
+    assert np.all(betas[~present] == 0)
+    drawn = betas[present]
+    assert len(drawn) > 0 and np.all(np.abs(drawn) <= 2.0)
+    assert len(np.unique(drawn, axis=0)) == len(drawn), "every present hand has its own shape"
+
+
+def test_a_beta_outside_the_rigs_range_is_refused(tmp_path):
+    from safetensors.numpy import load_file, save_file
+
+    broken = tmp_path / "broken"
+    shutil.copytree(FIXTURE, broken)
+    shard = broken / "shard-00000.safetensors"
+    tensors = load_file(str(shard))
+    tensors["hand_betas"][0, :, 0] = 5.0
+    save_file(tensors, str(shard), metadata={"format": "duethoi.synth/1"})
+    with pytest.raises(DatasetError, match="hand_betas"):
+        SynthDataset(broken).shard(0)
