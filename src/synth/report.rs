@@ -144,16 +144,16 @@ struct Measured {
     speed: f32,
 }
 
-/// Measures one stored sequence; `across` are each side's facing vertex pairs
-/// ([`HandKinematics::across`]) for the depth of the hand as a solid.
-fn measure(
-    object: &SynthObject,
-    model: &HandModel,
-    across: &[Vec<[u32; 2]>; 2],
-    s: &Stored,
-    fps: f32,
-) -> Result<Measured> {
+/// Measures one stored sequence. The depth of a hand as a solid uses the facing vertex pairs
+/// ([`HandKinematics::across`]) of the hand's stored shape, the pairs the generator checked.
+fn measure(object: &SynthObject, model: &HandModel, s: &Stored, fps: f32) -> Result<Measured> {
     let mut m = Measured { contact_points: s.contact_points, ..Default::default() };
+    let mut across: [Vec<[u32; 2]>; 2] = Default::default();
+    for (k, side) in [Side::Left, Side::Right].into_iter().enumerate() {
+        if s.hands[k].is_some() {
+            across[k] = HandKinematics::shaped(model.rig(side), &s.betas[k])?.across;
+        }
+    }
     for (i, state) in s.states.iter().enumerate() {
         let posed = object.posed(state, false);
         let mut deepest: Option<f32> = None;
@@ -308,10 +308,6 @@ pub fn report(dir: &Path, model: &HandModel, progress: &mut dyn FnMut(usize, usi
     let objects = load_objects(&names, index.points)?;
     let object_of =
         |e: &SequenceEntry| objects.iter().position(|o| o.name() == e.object).expect("loaded above");
-    let across = [
-        HandKinematics::new(model.rig(Side::Left))?.across,
-        HandKinematics::new(model.rig(Side::Right))?.across,
-    ];
     let mut measured: Vec<(usize, Measured)> = Vec::with_capacity(index.sequences.len());
     for shard_entry in &index.shards {
         let shard =
@@ -329,7 +325,7 @@ pub fn report(dir: &Path, model: &HandModel, progress: &mut dyn FnMut(usize, usi
             .par_iter()
             .map(|e| {
                 let stored = Stored::from_shard(&shard, e.row, index.frames, index.points)?;
-                Ok((e.id, measure(&objects[object_of(e)], model, &across, &stored, index.fps)?))
+                Ok((e.id, measure(&objects[object_of(e)], model, &stored, index.fps)?))
             })
             .collect::<Result<_>>()?;
         measured.extend(results);
