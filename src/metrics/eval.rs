@@ -9,6 +9,7 @@ use serde::Serialize;
 use super::{checks, measure_motion, truth_as_generated, Check, Evaluated};
 use crate::diffusion::Sampler;
 use crate::error::{Error, Result};
+use crate::hand::NUM_BETAS;
 use crate::object::Joint;
 use crate::pipeline::{Hands, Model, ModelBackend, Motion, ObjectSource, Request};
 use crate::synth::{SequenceEntry, SequenceReader, Split};
@@ -54,7 +55,7 @@ fn hands_of(entry: &SequenceEntry) -> Result<Hands> {
 
 /// Runs `model` on the prompts of `reader`'s split: per prompt the object, the instruction, the
 /// hands and the first frame's articulation of its sequence (so generation starts where the
-/// truth does), then measures both. `on_prompt(done, total)` reports progress.
+/// truth does) and the truth's hand shapes, then measures both. `on_prompt(done, total)` reports progress.
 pub fn evaluate<B: ModelBackend>(
     b: &B,
     model: &Model<B>,
@@ -85,9 +86,11 @@ pub fn evaluate<B: ModelBackend>(
     let mut results = Vec::with_capacity(entries.len());
     for chunk in entries.chunks(options.batch) {
         let mut objects = Vec::new();
+        let mut truths = Vec::new();
         let mut requests = Vec::new();
         for entry in chunk {
             let object = reader.object(entry)?;
+            let truth = reader.motion(entry)?;
             let mut r = Request::new(
                 if entry.source == "builtin" {
                     ObjectSource::Builtin(entry.object.clone())
@@ -102,14 +105,16 @@ pub fn evaluate<B: ModelBackend>(
             r.guidance = options.guidance;
             r.initial_articulation = entry.articulation[0];
             r.joints = false;
+            // The truth's hand shapes, so both are measured with the same hands.
+            r.betas_left = truth.left.as_ref().map_or([0.0; NUM_BETAS], |h| h.betas);
+            r.betas_right = truth.right.as_ref().map_or([0.0; NUM_BETAS], |h| h.betas);
             requests.push(r);
             objects.push(object);
+            truths.push(truth);
         }
         let motions = model.generate(b, &requests)?;
-        for ((entry, object), (motion, request)) in
-            chunk.iter().zip(&objects).zip(motions.into_iter().zip(&requests))
-        {
-            let truth = reader.motion(entry)?;
+        let prompts = chunk.iter().zip(&objects).zip(truths).zip(motions.into_iter().zip(&requests));
+        for (((entry, object), truth), (motion, request)) in prompts {
             let hands = model.hand_model();
             results.push(PromptResult {
                 id: entry.id,

@@ -6,7 +6,6 @@ use std::path::{Path, PathBuf};
 use super::dataset::{DatasetIndex, SequenceEntry};
 use super::report::{Shard, Stored};
 use crate::error::{Error, Result};
-use crate::hand::NUM_BETAS;
 use crate::object::{library, ArticulatedObject};
 use crate::pipeline::{HandMotion, Motion, MotionObject, ObjectOrigin, Placement};
 
@@ -74,9 +73,9 @@ impl SequenceReader {
         }
         let (_, shard) = self.shard.as_ref().expect("read above");
         let stored = Stored::from_shard(shard, entry.row, frames, points)?;
-        let [left, right] = stored.hands.map(|hand| {
-            hand.map(|frames| HandMotion {
-                betas: [0.0; NUM_BETAS],
+        let [left, right] = [0, 1].map(|k| {
+            stored.hands[k].as_ref().map(|frames| HandMotion {
+                betas: stored.betas[k],
                 wrist_m: frames.iter().map(|(w, _, _)| *w).collect(),
                 poses: frames.iter().map(|(_, p, _)| *p).collect(),
                 joints_m: None,

@@ -188,7 +188,9 @@ def test_export_loads_back_with_every_contract_name(run):
     assert set(tensors) == want
     assert {v.dtype for v in tensors.values()} == {torch.float16}
     prov = json.loads(meta["provenance"])
-    assert prov["data"]["seed"] == 3 and prov["data"]["sequences"] == 10
+    index = json.loads((FIXTURE / "index.json").read_text())
+    assert prov["data"]["seed"] == index["seed"] == 3
+    assert prov["data"]["sequences"] == len(index["sequences"])
     assert {k: v["steps"] for k, v in prov["stages"].items()} == {s: STEPS for s in train.ORDER}
     assert prov["torch"] == torch.__version__ and (len(prov["commit"]) == 40 or prov["commit"] == "unknown")
     # The trained DualFormer's stats are in the file, not the defaults.
