@@ -78,10 +78,26 @@ fn eval_measures_generated_motion_next_to_the_truth() {
 
 #[test]
 fn eval_refuses_a_dataset_the_model_cannot_run() {
-    let fixture = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/synth");
-    let out = duethoi(&["eval", fixture, "--backend", "cpu"]);
+    let dir = TempDir::new("eval", "refuse");
+    let short = dir.file("short");
+    let out = duethoi(&[
+        "synth",
+        "--out",
+        short.to_str().unwrap(),
+        "--sequences",
+        "3",
+        "--frames",
+        "40",
+        "--objects",
+        "mug",
+        "--test",
+        "0.5",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = duethoi(&["eval", short.to_str().unwrap(), "--backend", "cpu"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("40 frames per sequence, the model 64"), "{err}");
+    let fixture = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/synth");
     let out = duethoi(&["eval", "/nonexistent/data", "--backend", "cpu"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("/nonexistent/data/index.json"), "{err}");
