@@ -155,3 +155,21 @@ fn an_interrupted_generate_writes_no_sample() {
         assert!(entries(dir.path()).is_empty(), "SIG{sig} left {:?}", entries(dir.path()));
     }
 }
+
+#[test]
+fn an_interrupt_during_the_grasp_search_stops_within_seconds() {
+    // The whole library's grasp banks take tens of seconds on two cores; a signal must not wait
+    // for all of them (only for the banks being searched when it came).
+    let dir = TempDir::new("interrupt", "synth_grasps");
+    let out = dir.file("data");
+    let (mut child, rx) = start(&["synth", "--out", out.to_str().unwrap(), "--sequences", "50"]);
+    wait_for(&rx, "grasps");
+    std::thread::sleep(Duration::from_millis(500));
+    let signalled = Instant::now();
+    signal(&child, "INT");
+    let status = child.wait().unwrap();
+    let took = signalled.elapsed();
+    assert_eq!(status.code(), Some(130), "{status:?}");
+    assert!(took < Duration::from_secs(10), "stopped {took:?} after the signal");
+    assert!(entries(dir.path()).is_empty(), "left {:?}", entries(dir.path()));
+}

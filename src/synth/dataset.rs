@@ -451,6 +451,7 @@ fn synthesize_into(
     let kins = [HandKinematics::new(model.rig(Side::Left))?, HandKinematics::new(model.rig(Side::Right))?];
     progress("grasps", 0, 1);
     let banks = Banks::build(&objects, &kins, &modes, options.seed);
+    crate::interrupt::check("synth")?;
     let verbs: Vec<Vec<String>> = objects.iter().map(scriptable_verbs).collect();
     let handlings: Vec<Vec<Handling>> =
         verbs.iter().map(|v| v.iter().filter_map(|v| Handling::of(v)).collect()).collect();
@@ -480,6 +481,9 @@ fn synthesize_into(
         .map(|&(o, mode)| {
             let mut last = Ok(());
             for t in 0..TRIAL_SCRIPTS {
+                if crate::interrupt::requested() {
+                    break; // checked below
+                }
                 let mut draw =
                     Draw::new(options.seed, rng_key(&[TRIAL_STREAM, o as u64, mode.code() as u64, t]));
                 match scripter.script(o, mode, &verbs[o], &mut draw) {
@@ -490,6 +494,7 @@ fn synthesize_into(
             last
         })
         .collect();
+    crate::interrupt::check("synth")?;
     let mut kept = Vec::new();
     for (pair, trial) in pairs.into_iter().zip(trials) {
         match trial {

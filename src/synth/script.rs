@@ -244,6 +244,8 @@ pub(crate) struct Banks {
 
 impl Banks {
     /// Every bank the objects need for `modes`, searched in parallel; deterministic given `seed`.
+    /// After an interrupt ([`crate::interrupt::requested`]) the banks not yet begun are left
+    /// empty, so the caller must check for it before using them.
     pub fn build(objects: &[SynthObject], kins: &[HandKinematics<'_>; 2], modes: &[Mode], seed: u64) -> Self {
         let mut keys = Vec::new();
         for (o, object) in objects.iter().enumerate() {
@@ -262,6 +264,10 @@ impl Banks {
         let map = keys
             .into_par_iter()
             .map(|(o, side, role)| {
+                // After a signal the banks still to search stay empty; the caller stops.
+                if crate::interrupt::requested() {
+                    return ((o, side, role), Vec::new());
+                }
                 let bank_seed = seed ^ rng_key(&[o as u64, slot(side) as u64, role as u64]);
                 let (grasps, _) =
                     search(&objects[o], &kins[slot(side)], role, bank_seed, BANK_SIZE, BANK_TRIES);
