@@ -128,7 +128,12 @@ fn a_tampered_dataset_index_is_an_error_naming_the_field() {
         ("fps", Box::new(|i| i["fps"] = json!(0.0)), "fps = 0"),
         ("mode", Box::new(|i| i["modes"][0] = json!("juggling")), "unknown mode 'juggling'"),
         ("splits", Box::new(|i| i["splits"]["train"] = json!(3)), "splits.train"),
-        ("shards", Box::new(|i| i["shards"][1]["first"] = json!(5)), "shards[1]"),
+        (
+            "shards",
+            // One past where the shard starts, so the shards no longer tile the sequences.
+            Box::new(|i| i["shards"][1]["first"] = json!(i["shards"][1]["first"].as_u64().unwrap() + 1)),
+            "shards[1]",
+        ),
         ("shard_file", Box::new(|i| i["shards"][0]["file"] = json!("../x")), "shards[0].file"),
         ("object", Box::new(|i| i["sequences"][0]["object"] = json!("toaster")), "sequences[0].object"),
     ];
