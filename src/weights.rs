@@ -48,6 +48,8 @@ pub struct WeightFile {
     /// The parsed config, or why there is none. A broken config does not fail [`WeightFile::open`]
     /// so that the file can still be inspected (`duethoi info`).
     config: std::result::Result<Value, String>,
+    /// The other metadata entries (`module`, a trained file's `provenance`, …), for `describe`.
+    other_metadata: BTreeMap<String, String>,
 }
 
 /// One tensor as the file's header describes it.
@@ -97,7 +99,17 @@ impl WeightFile {
                 .map_err(|e| format!("the \"{CONFIG_KEY}\" metadata entry is not valid JSON: {e}")),
         };
         let tensors = metadata.tensors().into_iter().map(|(name, info)| (name, info.clone())).collect();
-        Ok(Self { path, bytes, data_start: HEADER_LEN_BYTES + header_len, tensors, config })
+        let other_metadata = metadata
+            .metadata()
+            .as_ref()
+            .map(|m| {
+                m.iter()
+                    .filter(|(k, _)| k.as_str() != CONFIG_KEY)
+                    .map(|(k, v)| (k.clone(), v.clone()))
+                    .collect()
+            })
+            .unwrap_or_default();
+        Ok(Self { path, bytes, data_start: HEADER_LEN_BYTES + header_len, tensors, config, other_metadata })
     }
 
     /// The path the file was opened from (what errors name).
@@ -145,6 +157,16 @@ impl WeightFile {
             Ok(config) => format!("config:\n{config:#}\n\n"),
             Err(message) => format!("config: none ({message})\n\n"),
         };
+        // The other metadata, in key order; JSON objects and arrays (a trained file's
+        // `provenance`) pretty-printed, anything else as it is.
+        for (key, value) in &self.other_metadata {
+            match serde_json::from_str::<Value>(value) {
+                Ok(json @ (Value::Object(_) | Value::Array(_))) => {
+                    out.push_str(&format!("{key}:\n{json:#}\n\n"))
+                }
+                _ => out.push_str(&format!("{key}: {value}\n\n")),
+            }
+        }
         let mut rows = vec![["name".to_owned(), "dtype".to_owned(), "shape".to_owned(), "params".to_owned()]];
         rows.extend(self.tensors().map(|entry| {
             [

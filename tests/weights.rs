@@ -561,6 +561,20 @@ total                          10
 ";
     assert_eq!(file.describe(), expected);
 
+    // A trained file's other metadata comes after the config: JSON pretty-printed, text as it is.
+    let trained = dir.file("trained.safetensors");
+    let views = vec![("w", TensorView::new(Dtype::F32, vec![1], &[0u8, 0, 128, 63]).unwrap())];
+    let metadata = HashMap::from([
+        ("config".to_owned(), json!({"dim": 4}).to_string()),
+        ("module".to_owned(), "duethoi".to_owned()),
+        ("provenance".to_owned(), json!({"data": {"seed": 7}, "torch": "2.15.0"}).to_string()),
+    ]);
+    fs::write(&trained, safetensors::serialize(views, Some(metadata)).unwrap()).unwrap();
+    let shown = WeightFile::open(&trained).unwrap().describe();
+    let at = |s: &str| shown.find(s).unwrap_or_else(|| panic!("{s:?} not in:\n{shown}"));
+    assert!(at("config:") < at("module: duethoi\n") && at("module:") < at("provenance:\n{"));
+    assert!(shown.contains("\"seed\": 7") && shown.contains("\"torch\": \"2.15.0\""), "{shown}");
+
     let bare = dir.file("bare.safetensors");
     write_raw(&bare, &[("w", Dtype::F32, &[1], f32_bytes(&[1.0]))], None);
     assert!(WeightFile::open(&bare)
