@@ -636,7 +636,14 @@ fn eval<B: ModelBackend>(b: &B, args: &EvalArgs, reader: &mut duethoi::synth::Se
         std::fs::create_dir_all(folder).map_err(|source| Error::Io { path: folder.clone(), source })?;
         for r in results.iter().take(args.sheets) {
             let motion = r.motion.as_ref().expect("evaluate keeps the motions");
-            let object = reader.object(&reader.index().sequences[r.id].clone())?;
+            let entry = reader
+                .index()
+                .sequences
+                .iter()
+                .find(|s| s.id == r.id)
+                .expect("evaluated from the index")
+                .clone();
+            let object = reader.object(&entry)?;
             let sheet =
                 duethoi::render::motion_sheet(motion, &object, model.hand_model(), &Default::default())?;
             let path = folder.join(format!("{:05}_{}_{}.png", r.id, r.object, r.mode));

@@ -2,11 +2,13 @@
 //! next to its ground truth with the same code ([`measure_motion`]), and the provisional checks
 //! over them.
 
+use std::collections::HashMap;
+use std::rc::Rc;
 use std::sync::Arc;
 
 use serde::Serialize;
 
-use super::{checks, measure_motion, truth_as_generated, Check, Evaluated};
+use super::{checks, truth_as_generated, Check, Evaluated, Measurer};
 use crate::diffusion::Sampler;
 use crate::error::{Error, Result};
 use crate::hand::NUM_BETAS;
@@ -84,12 +86,23 @@ pub fn evaluate<B: ModelBackend>(
         return Err(Error::invalid("eval", format!("the dataset has no {} sequences", options.split.name())));
     }
     let mut results = Vec::with_capacity(entries.len());
+    // One measurer (the object's solids) per object, shared by its prompts and their truths.
+    let mut measurers: HashMap<(String, String), Rc<Measurer>> = HashMap::new();
     for chunk in entries.chunks(options.batch) {
         let mut objects = Vec::new();
         let mut truths = Vec::new();
         let mut requests = Vec::new();
         for entry in chunk {
-            let object = reader.object(entry)?;
+            let key = (entry.source.clone(), entry.object.clone());
+            let measurer = match measurers.get(&key) {
+                Some(m) => m.clone(),
+                None => {
+                    let m = Rc::new(Measurer::new(&reader.object(entry)?)?);
+                    measurers.insert(key, m.clone());
+                    m
+                }
+            };
+            let object = measurer.object();
             let truth = reader.motion(entry)?;
             let mut r = Request::new(
                 if entry.source == "builtin" {
@@ -109,12 +122,12 @@ pub fn evaluate<B: ModelBackend>(
             r.betas_left = truth.left.as_ref().map_or([0.0; NUM_BETAS], |h| h.betas);
             r.betas_right = truth.right.as_ref().map_or([0.0; NUM_BETAS], |h| h.betas);
             requests.push(r);
-            objects.push(object);
+            objects.push(measurer);
             truths.push(truth);
         }
         let motions = model.generate(b, &requests)?;
         let prompts = chunk.iter().zip(&objects).zip(truths).zip(motions.into_iter().zip(&requests));
-        for (((entry, object), truth), (motion, request)) in prompts {
+        for (((entry, measurer), truth), (motion, request)) in prompts {
             let hands = model.hand_model();
             results.push(PromptResult {
                 id: entry.id,
@@ -123,9 +136,9 @@ pub fn evaluate<B: ModelBackend>(
                 text: entry.text.clone(),
                 seed: request.seed,
                 evaluated: Evaluated {
-                    generated: measure_motion(&motion, object, hands)?,
-                    truth: measure_motion(&truth, object, hands)?,
-                    prismatic: matches!(object.joint(), Joint::Prismatic { .. }),
+                    generated: measurer.measure(&motion, hands)?,
+                    truth: measurer.measure(&truth, hands)?,
+                    prismatic: matches!(measurer.object().joint(), Joint::Prismatic { .. }),
                 },
                 motion: Some(motion),
             });

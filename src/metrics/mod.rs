@@ -6,8 +6,8 @@
 //!
 //! Geometry: each part's solid (its closed shells, in the part's own frame) is queried through
 //! the frame's part transform, as the synthetic data report measures datasets; each present hand
-//! is run through the hand forward with its own β, and its vertices' depth inside the object and
-//! distance to its surface are measured.
+//! is run through the hand forward with its own β, and its depth inside the object (as a solid)
+//! and its vertices' distance to the surface are measured.
 
 pub mod eval;
 
@@ -17,6 +17,7 @@ use crate::error::{Error, Result};
 use crate::hand::{HandModel, Side};
 use crate::object::{ArticulatedObject, Joint, ObjectState};
 use crate::pipeline::Motion;
+use crate::synth::kinematics::HandKinematics;
 use crate::synth::scene::SynthObject;
 
 /// A hand touches the object in a frame when one of its vertices is this close (metres; 5 mm,
@@ -43,11 +44,10 @@ pub struct MotionMeasure {
     pub moving_in_contact: usize,
     /// Moving frames in which no present hand comes closer than [`SUPPORT_M`] to the object.
     pub moving_unsupported: usize,
-    /// For every (frame, hand) in contact: how deep the hand's deepest vertex is inside the
-    /// object, metres (0 when none is inside).
+    /// For every (frame, hand) in contact: how deep the hand, as a solid, is inside the object,
+    /// metres (0 when no part of it is inside).
     pub contact_depths_m: Vec<f32>,
-    /// The deepest any hand vertex goes into the object over the motion, metres (0 when none
-    /// goes in).
+    /// The deepest any hand goes into the object over the motion, metres (0 when none goes in).
     pub max_depth_m: f32,
     /// The articulation's travel `γ_last − γ_first` (radians or metres; 0 for a rigid object).
     pub travel: f32,
@@ -69,12 +69,43 @@ fn moved(joint: &Joint, a: &ObjectState, b: &ObjectState) -> bool {
         || (b.articulation - a.articulation).abs() > articulation_step
 }
 
-/// Measures `motion` with `object` (the object it shows) and the hand `model`.
+/// Measures motions of one object. Its parts' solids (in their own frames, queried through each
+/// frame's part transforms) are built once, and a hand's depth is that of the hand as a solid
+/// ([`crate::synth`]'s `hand_depth`, vertex pairs across the hand): the same geometry and depth
+/// the synthetic data report measures datasets with.
+pub struct Measurer {
+    solids: SynthObject,
+}
+
+impl Measurer {
+    /// Builds `object`'s solids; fails on an object whose parts are not closed shells.
+    pub fn new(object: &ArticulatedObject) -> Result<Self> {
+        Ok(Self { solids: SynthObject::new(object.clone(), String::new(), 1)? })
+    }
+
+    /// The object measured against.
+    pub fn object(&self) -> &ArticulatedObject {
+        &self.solids.object
+    }
+
+    /// Measures `motion` (of this object) with the hand `model`.
+    pub fn measure(&self, motion: &Motion, model: &HandModel) -> Result<MotionMeasure> {
+        measure_with(&self.solids, motion, model)
+    }
+}
+
+/// Measures `motion` with `object` (the object it shows) and the hand `model`; to measure several
+/// motions of one object, build one [`Measurer`].
 pub fn measure_motion(
     motion: &Motion,
     object: &ArticulatedObject,
     model: &HandModel,
 ) -> Result<MotionMeasure> {
+    Measurer::new(object)?.measure(motion, model)
+}
+
+fn measure_with(solids: &SynthObject, motion: &Motion, model: &HandModel) -> Result<MotionMeasure> {
+    let object = &solids.object;
     let frames = motion.frames();
     if frames == 0 {
         return Err(Error::invalid("motion", "it has no frames"));
@@ -85,22 +116,21 @@ pub fn measure_motion(
         hands: [motion.left.is_some(), motion.right.is_some()],
         ..Default::default()
     };
+    // Per present hand: its side, track, and the vertex pairs across it for its shape.
     let hands: Vec<_> = [Side::Left, Side::Right]
         .into_iter()
         .filter_map(|side| motion.hand(side).map(|h| (side, h)))
-        .collect();
-    // The parts' solids in their own frames, queried through each frame's part transforms: the
-    // same depth and distance the synthetic data report measures datasets with.
-    let solids = SynthObject::new(object.clone(), String::new(), 1)?;
+        .map(|(side, h)| Ok((side, h, HandKinematics::shaped(model.rig(side), &h.betas)?.across)))
+        .collect::<Result<_>>()?;
     for (i, state) in motion.object_states.iter().enumerate() {
         let posed = solids.posed(state, false);
         // Per present hand: the distance of its nearest vertex (0 inside; None beyond
         // SUPPORT_M) and the depth of its deepest one.
         let mut nearest: Vec<Option<f32>> = Vec::with_capacity(hands.len());
-        for (side, hand) in &hands {
+        for (side, hand, across) in &hands {
             let posed_hand = model.rig(*side).forward(&hand.betas, &hand.poses[i], hand.wrist_m[i])?;
             let vertices = &posed_hand.vertices_m;
-            let depth = posed.max_depth(vertices);
+            let depth = posed.hand_depth(vertices, across);
             m.max_depth_m = m.max_depth_m.max(depth);
             let near = vertices.iter().filter_map(|&p| posed.distance_within(p, SUPPORT_M)).reduce(f32::min);
             if near.is_some_and(|d| d <= CONTACT_M) {

@@ -10,9 +10,7 @@ mod raster;
 pub mod scene;
 
 pub use gltf::GltfScene;
-pub use motion::{
-    animation_png, motion_animation_png, motion_sheet, sheet, MotionFrames, PreviewOptions, SceneFrames,
-};
+pub use motion::{animation_png, motion_sheet, sheet, MotionFrames, PreviewOptions, SceneFrames};
 pub use raster::{render, Camera, Image, RenderMesh};
 
 use std::path::Path;

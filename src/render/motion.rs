@@ -291,17 +291,6 @@ pub fn animation_png(source: &dyn FrameSource, width: u32, height: u32) -> Resul
     Ok(bytes)
 }
 
-/// Every frame of `motion` as an animated PNG ([`animation_png`]) at its frame rate.
-pub fn motion_animation_png(
-    motion: &Motion,
-    object: &ArticulatedObject,
-    model: &HandModel,
-    width: u32,
-    height: u32,
-) -> Result<Vec<u8>> {
-    animation_png(&MotionFrames::new(motion, object, model)?, width, height)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

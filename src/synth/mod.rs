@@ -6,7 +6,6 @@ pub mod grasp;
 pub(crate) mod kinematics;
 pub(crate) mod labels;
 pub mod language;
-pub(crate) mod picture;
 pub mod report;
 pub(crate) mod scene;
 pub mod script;

@@ -13,12 +13,12 @@ use safetensors::SafeTensors;
 
 use super::dataset::{load_objects, CoverageEntry, DatasetIndex, SequenceEntry, SYNTH_FORMAT};
 use super::kinematics::HandKinematics;
-use super::picture::{render_frame, DrawnHand};
 use super::scene::SynthObject;
 use super::script::Phase;
 use crate::error::{Error, Result};
 use crate::hand::{HandModel, HandPose, Side, NUM_BETAS, POSE_ROT6D_LEN};
 use crate::object::{Joint, ObjectState};
+use crate::render::scene::{render_frame, SceneHand};
 use crate::render::{contact_sheet, Image};
 
 /// A manipulation frame counts as in contact when some hand vertex is this close to the object
@@ -457,14 +457,14 @@ fn render_sheet(
         ];
         for (what, frame) in picks {
             let frame = frame.unwrap_or(0);
-            let hands: Vec<DrawnHand> = s
+            let hands: Vec<SceneHand<'_>> = s
                 .hands
                 .iter()
                 .enumerate()
                 .filter_map(|(k, h)| {
-                    let (wrist, pose, _) = h.as_ref()?[frame];
+                    let (wrist, pose, _) = &h.as_ref()?[frame];
                     let side = if k == 0 { Side::Left } else { Side::Right };
-                    Some(DrawnHand { side, betas: s.betas[k], pose, wrist })
+                    Some(SceneHand { side, betas: &s.betas[k], pose, wrist: *wrist })
                 })
                 .collect();
             let image = render_frame(&object.object, &s.states[frame], &hands, model, 320, 250)?;

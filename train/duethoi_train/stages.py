@@ -19,6 +19,7 @@ error; in metres they would be 1e-4 of them and do nothing.
 """
 from __future__ import annotations
 
+import abc
 import copy
 import hashlib
 from dataclasses import dataclass
@@ -112,8 +113,9 @@ def mean_terms(rows: list[dict]) -> dict:
     return {k: sum(float(r[k]) * r["n"] for r in rows) / total for k in keys}
 
 
-class Stage:
-    """One stage: ``module`` is trained by ``loss(batch_idx, gen)`` over ``items()`` examples."""
+class Stage(abc.ABC):
+    """One stage: ``module`` is trained by ``loss(batch_idx, gen)`` over ``items()`` examples.
+    Each of the five stages below implements ``items`` and ``loss``."""
 
     name: str
     lr: float = 1e-3
@@ -125,11 +127,13 @@ class Stage:
     def setup(self):
         """Precompute inputs from the earlier stages (called once, before any step)."""
 
+    @abc.abstractmethod
     def items(self) -> int:
-        raise NotImplementedError
+        """How many training examples the stage draws batches from."""
 
+    @abc.abstractmethod
     def loss(self, idx: torch.Tensor, gen: torch.Generator) -> dict:
-        raise NotImplementedError
+        """The loss terms (``total`` among them) of the examples ``idx``."""
 
     def validate(self) -> dict | None:
         return None
