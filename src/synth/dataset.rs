@@ -31,6 +31,9 @@ const SEQUENCE_STREAM: u64 = 2;
 const TRIAL_STREAM: u64 = 3;
 /// Trial scripts per (object, mode) pair before a run; a pair none of them can script is left out.
 const TRIAL_SCRIPTS: u64 = 16;
+/// Scripting attempts per sequence, and per drawn (object, mode) pair within them.
+const SEQUENCE_DRAWS: usize = 16;
+const PAIR_ATTEMPTS: usize = 4;
 /// The shortest sequence that can reach, grasp, move and release, in frames.
 const MIN_FRAMES: usize = 16;
 /// The frame rates the generator makes and the reader accepts.
@@ -671,8 +674,14 @@ fn sample(
     // A sequence must touch at least one label point, or ContactVAE learns nothing from it.
     let mut found = None;
     let mut draws = Vec::new();
-    for _ in 0..16 {
-        let p = pool[draw.index(pool.len())];
+    // A drawn pair gets PAIR_ATTEMPTS scripts before another pair is drawn, so that a pair's
+    // share of the data follows the uniform draw rather than how often its scripts pass (the
+    // two-hand laptop opening passes about one draw in four).
+    let mut p = pool[0];
+    for attempt in 0..SEQUENCE_DRAWS {
+        if attempt % PAIR_ATTEMPTS == 0 {
+            p = pool[draw.index(pool.len())];
+        }
         let pair = pairs.iter().position(|&q| q == p).expect("the pool holds pairs");
         let (o, mode) = p;
         let s = match scripter.script(o, mode, &verbs[o], &mut draw) {
