@@ -108,6 +108,38 @@ fn the_index_lists_every_sequence_with_its_split_text_and_shard() {
 }
 
 #[test]
+fn the_dataset_carries_every_objects_joint_and_meshes() {
+    // A reader poses points and meshes from DATA/objects without the engine: the specs there load
+    // back to the objects the run used, joint and meshes alike.
+    let (_, index) = dataset();
+    let folder = data_dir().join(duethoi::synth::OBJECTS_DIR);
+    for name in &index.objects {
+        let spec = folder.join(format!("{name}.json"));
+        let read = duethoi::object::ArticulatedObject::load(&spec).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let original = builtin(name).unwrap();
+        assert_eq!(read.joint(), original.joint(), "{name}");
+        let meshes = |o: &duethoi::object::ArticulatedObject| {
+            o.parts().map(|(id, p)| (id, p.mesh().positions.len(), p.mesh().faces.len())).collect::<Vec<_>>()
+        };
+        assert_eq!(meshes(&read), meshes(&original), "{name}");
+        for ((_, a), (_, b)) in read.parts().zip(original.parts()) {
+            let worst = a
+                .mesh()
+                .positions
+                .iter()
+                .zip(&b.mesh().positions)
+                .map(|(p, q)| (*p - *q).length())
+                .fold(0.0, f32::max);
+            assert!(worst < 1e-6, "{name}: a vertex moved by {worst} m");
+        }
+    }
+    let written = std::fs::read_dir(&folder)
+        .unwrap()
+        .filter(|e| e.as_ref().unwrap().path().extension().is_some_and(|x| x == "json"));
+    assert_eq!(written.count(), index.objects.len());
+}
+
+#[test]
 fn the_unseen_oven_and_held_out_phrasings_never_train() {
     let (_, index) = dataset();
     let held: Vec<&String> = index.held_out_templates.iter().collect();
@@ -337,9 +369,12 @@ fn the_report_names_what_is_wrong_with_a_broken_dataset() {
     let copy = |name: &str| {
         let to = dir.file(name);
         std::fs::create_dir_all(&to).unwrap();
+        // The index and the shards (the report does not read objects/).
         for f in std::fs::read_dir(&src).unwrap() {
             let f = f.unwrap();
-            std::fs::copy(f.path(), to.join(f.file_name())).unwrap();
+            if f.file_type().unwrap().is_file() {
+                std::fs::copy(f.path(), to.join(f.file_name())).unwrap();
+            }
         }
         to
     };

@@ -24,6 +24,8 @@ use crate::object::{library, ArticulatedObject, PartId};
 pub const SYNTH_FORMAT: &str = "duethoi.synth/1";
 /// The index file in a dataset folder.
 pub const INDEX_FILE: &str = "index.json";
+/// The dataset's folder of object specs (`duethoi.object/1` JSON + OBJ part meshes at γ = 0).
+pub const OBJECTS_DIR: &str = "objects";
 
 /// Streams of the dataset seed's random numbers.
 const SPLIT_STREAM: u64 = 1;
@@ -635,6 +637,13 @@ fn synthesize_into(
         shards,
         sequences: entries,
     };
+    // Every object's joint spec and part meshes at γ = 0, so that a reader can pose the label
+    // points and meshes per frame as the engine does, without the engine (docs/synth.md).
+    let folder = staging.join(OBJECTS_DIR);
+    fs::create_dir(&folder).map_err(|source| Error::Io { path: folder.clone(), source })?;
+    for o in objects.iter() {
+        o.object.save(&folder, 0.0)?;
+    }
     let json =
         serde_json::to_string_pretty(&index).map_err(|e| Error::invalid("synth", format!("index: {e}")))?;
     crate::export::write_atomically(&staging.join(INDEX_FILE), json.as_bytes())?;

@@ -14,7 +14,7 @@ pub(crate) mod timing;
 
 pub use dataset::{
     synthesize, DatasetIndex, Embedder, SequenceEntry, Split, SynthOptions, SynthSummary, INDEX_FILE,
-    SYNTH_FORMAT,
+    OBJECTS_DIR, SYNTH_FORMAT,
 };
 pub use report::{report, Report, ReportRow};
 pub use script::Mode;
