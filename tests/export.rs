@@ -105,6 +105,7 @@ fn scene() -> GlbScene {
                 },
             ],
         )),
+        extras: Default::default(),
     }
 }
 
@@ -209,7 +210,8 @@ fn exported_hands_validate_and_their_skeleton_matches_the_hand_forward() {
     let world = world_transforms(&scene);
     for (h, side) in [Side::Right, Side::Left].into_iter().enumerate() {
         let posed = model.rig(side).forward(&[0.0; 10], &poses[0], wrists[0]).unwrap();
-        let first = h * 17;
+        // Per hand: its group node, 16 joints, its mesh node.
+        let first = h * 18 + 1;
         for j in 0..16 {
             let got = world[first + j].transform_point3(Vec3::ZERO);
             assert!(
@@ -272,6 +274,184 @@ fn every_builtin_object_exports_animated_and_validates() {
         }
         let path = dir.file(&format!("{}.glb", object.name()));
         write_atomically(&path, &scene.to_glb().unwrap()).unwrap();
+        if let Some(errors) = common::gltf_validation_errors(&path) {
+            assert!(errors.is_empty(), "{}: validator errors: {errors:#?}", object.name());
+        }
+    }
+}
+
+/// The laptop opening over 12 frames at 10 fps with both hands over its front corners.
+fn laptop_motion() -> duethoi::pipeline::Motion {
+    use duethoi::hand::HandPose;
+    use duethoi::object::ObjectState;
+    use duethoi::pipeline::{HandMotion, Motion, MotionObject, ObjectOrigin, Placement};
+    let frames = 12;
+    let hand = |x: f32| HandMotion {
+        betas: [0.0; 10],
+        wrist_m: (0..frames).map(|i| Vec3::new(x, 0.08 + 0.002 * i as f32, 0.12)).collect(),
+        poses: vec![HandPose::identity(); frames],
+        joints_m: None,
+    };
+    Motion {
+        fps: 10.0,
+        text: "open the laptop with both hands".into(),
+        model: "test".into(),
+        seed: 1,
+        object: MotionObject {
+            name: "laptop".into(),
+            origin: ObjectOrigin::Builtin,
+            placement: Placement::on_table(Vec3::ZERO, 0.0),
+        },
+        object_states: (0..frames)
+            .map(|i| ObjectState::new(Vec3::ZERO, glam::Mat3::IDENTITY, 1.5 * i as f32 / (frames - 1) as f32))
+            .collect(),
+        left: Some(hand(-0.12)),
+        right: Some(hand(0.12)),
+    }
+}
+
+/// Each node's parent in a glTF document, from the nodes' `children`.
+fn parents(doc: &serde_json::Value) -> Vec<Option<usize>> {
+    let nodes = doc["nodes"].as_array().unwrap();
+    let mut parent = vec![None; nodes.len()];
+    for (p, node) in nodes.iter().enumerate() {
+        for c in node["children"].as_array().into_iter().flatten() {
+            parent[c.as_u64().unwrap() as usize] = Some(p);
+        }
+    }
+    parent
+}
+
+#[test]
+fn a_motion_scene_gives_each_hand_its_own_skeleton_root_and_carries_its_frame_rate() {
+    use duethoi::render::GlbFile;
+    let motion = laptop_motion();
+    let object = duethoi::object::library::builtin("laptop").unwrap();
+    let hands = duethoi::hand::HandModel::load(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/weights/hand/duethoi_right.safetensors"
+    ))
+    .unwrap();
+    let dir = common::TempDir::new("export", "motion");
+    let path = dir.file("laptop.glb");
+    write_atomically(&path, &duethoi::export::motion_glb(&motion, &object, &hands).unwrap()).unwrap();
+    if let Some(errors) = common::gltf_validation_errors(&path) {
+        assert!(errors.is_empty(), "validator errors: {errors:#?}");
+    }
+    let file = GlbFile::read(&path).unwrap();
+    let doc = &file.json;
+    let extras = &doc["scenes"][0]["extras"];
+    assert_eq!(extras["fps"], 10.0, "{extras}");
+    assert_eq!(extras["frames"], 12, "{extras}");
+    assert_eq!(extras["text"], motion.text.as_str());
+    assert_eq!(extras["object"], "laptop");
+    let times = file.accessor(doc["animations"][0]["samplers"][0]["input"].as_u64().unwrap() as usize, 1);
+    assert_eq!(times.unwrap().len(), 12);
+
+    let roots: Vec<usize> =
+        doc["scenes"][0]["nodes"].as_array().unwrap().iter().map(|n| n.as_u64().unwrap() as usize).collect();
+    let parent = parents(doc);
+    let name = |n: usize| doc["nodes"][n]["name"].as_str().unwrap().to_string();
+    let skins = doc["skins"].as_array().unwrap();
+    assert_eq!(skins.len(), 2);
+    let mut groups = Vec::new();
+    for skin in skins {
+        let joints: Vec<usize> =
+            skin["joints"].as_array().unwrap().iter().map(|j| j.as_u64().unwrap() as usize).collect();
+        assert_eq!(joints.len(), 16);
+        // The skeleton's root joint hangs under a node of its own, which is a scene root.
+        let wrist = joints[0];
+        assert!(!roots.contains(&wrist), "{} is at the scene root", name(wrist));
+        let group = parent[wrist].expect("the wrist has a parent");
+        assert!(roots.contains(&group), "{}'s parent {} is not a scene root", name(wrist), name(group));
+        assert_eq!(skin["skeleton"].as_u64(), Some(wrist as u64));
+        // Under that node are this hand's joints and nothing else.
+        let under = |mut n: usize| loop {
+            match parent[n] {
+                Some(p) if p == group => return true,
+                Some(p) => n = p,
+                None => return false,
+            }
+        };
+        let held: Vec<usize> = (0..parent.len()).filter(|&n| under(n)).collect();
+        let mut sorted = joints.clone();
+        sorted.sort_unstable();
+        assert_eq!(held, sorted, "{} holds more than its joints", name(group));
+        assert!(doc["nodes"][group].get("mesh").is_none());
+        groups.push(name(group));
+        // The skinned mesh node is a scene root with no transform of its own.
+        let skin_index = skins.iter().position(|s| s == skin).unwrap();
+        let mesh_node = (0..parent.len()).find(|&n| doc["nodes"][n]["skin"] == skin_index).unwrap();
+        assert!(roots.contains(&mesh_node), "{}", name(mesh_node));
+        assert!(doc["nodes"][mesh_node].get("translation").is_none());
+    }
+    groups.sort();
+    assert_eq!(groups, ["left_hand", "right_hand"]);
+    // The object's base is a root too, with its moving part its only child.
+    let base = (0..parent.len()).find(|&n| name(n) == "laptop_base").unwrap();
+    assert!(roots.contains(&base));
+    assert_eq!(doc["nodes"][base]["children"].as_array().unwrap().len(), 1);
+}
+
+#[test]
+fn object_normals_follow_the_faces_at_sharp_edges_and_stay_smooth_on_curves() {
+    use duethoi::export::{add_object, CREASE_ANGLE_RAD};
+    use duethoi::render::GlbFile;
+    let dir = common::TempDir::new("export", "normals");
+    for object in duethoi::object::library::library().unwrap() {
+        let mut scene = GlbScene::default();
+        add_object(&mut scene, &object, &[object.canonical_state(0.0)], 20.0).unwrap();
+        let path = dir.file(&format!("{}.glb", object.name()));
+        write_atomically(&path, &scene.to_glb().unwrap()).unwrap();
+        let file = GlbFile::read(&path).unwrap();
+        let doc = &file.json;
+        for (mesh, (_, part)) in doc["meshes"].as_array().unwrap().iter().zip(object.parts()) {
+            let primitive = &mesh["primitives"][0];
+            let read = |v: &serde_json::Value, width| file.accessor(v.as_u64().unwrap() as usize, width).unwrap();
+            let positions: Vec<Vec3> =
+                read(&primitive["attributes"]["POSITION"], 3).chunks(3).map(Vec3::from_slice).collect();
+            let normals: Vec<Vec3> =
+                read(&primitive["attributes"]["NORMAL"], 3).chunks(3).map(Vec3::from_slice).collect();
+            let indices: Vec<usize> = read(&primitive["indices"], 1).iter().map(|&i| i as usize).collect();
+            let what = mesh["name"].as_str().unwrap();
+            // The surface is the part's: the same triangles over the same points.
+            let source = part.mesh();
+            assert_eq!(indices.len(), source.faces.len() * 3, "{what}");
+            for (t, face) in indices.chunks(3).zip(&source.faces) {
+                for (&i, &v) in t.iter().zip(face) {
+                    assert_eq!(positions[i], source.positions[v as usize], "{what}");
+                }
+            }
+            // Every corner's normal lies within the crease angle of its face's true normal
+            // (smoothed across a box's 90° edges it would lie up to 55° or more off).
+            let mut worst = 0.0f32;
+            for t in indices.chunks(3) {
+                let [a, b, c] = [t[0], t[1], t[2]].map(|i| positions[i]);
+                let face = (b - a).cross(c - a);
+                if face.length() < 1e-12 {
+                    continue;
+                }
+                for &i in t {
+                    assert!((normals[i].length() - 1.0).abs() < 1e-4, "{what}: normal {}", normals[i]);
+                    worst = worst.max(normals[i].angle_between(face));
+                }
+            }
+            assert!(
+                worst <= CREASE_ANGLE_RAD,
+                "{what}: a normal {:.1}° off its face",
+                worst.to_degrees()
+            );
+            // Curved surfaces stay one smooth surface; a box's flat faces split at its edges.
+            match what {
+                "sphere_base" | "torus_base" | "laptop_base" => {
+                    assert_eq!(positions.len(), source.positions.len(), "{what} was split")
+                }
+                "box_base" | "cylinder_base" => {
+                    assert!(positions.len() > source.positions.len(), "{what} was not split")
+                }
+                _ => {}
+            }
+        }
         if let Some(errors) = common::gltf_validation_errors(&path) {
             assert!(errors.is_empty(), "{}: validator errors: {errors:#?}", object.name());
         }

@@ -61,6 +61,9 @@ pub struct GlbScene {
     pub skins: Vec<SkinData>,
     /// Frame rate and channels of the one animation, if any; every channel has `frames` values.
     pub animation: Option<(f32, usize, Vec<AnimationChannel>)>,
+    /// What the scene's `extras` carry besides `fps` and `frames`, which [`GlbScene::to_glb`]
+    /// writes there from the animation (glTF itself stores no frame rate).
+    pub extras: serde_json::Map<String, Value>,
 }
 
 /// Accumulates the binary chunk: each accessor gets its own 4-byte-aligned buffer view.
@@ -239,10 +242,19 @@ impl GlbScene {
         while bin.bytes.len() % 4 != 0 {
             bin.bytes.push(0);
         }
+        let mut extras = self.extras.clone();
+        if let Some((fps, frames, _)) = &self.animation {
+            extras.insert("fps".into(), json!(fps));
+            extras.insert("frames".into(), json!(frames));
+        }
+        let mut scene = json!({"nodes": roots});
+        if !extras.is_empty() {
+            scene["extras"] = Value::Object(extras);
+        }
         let mut doc = json!({
             "asset": {"version": "2.0", "generator": concat!("duethoi ", env!("CARGO_PKG_VERSION"))},
             "scene": 0,
-            "scenes": [{"nodes": roots}],
+            "scenes": [scene],
             "nodes": nodes,
             "buffers": [{"byteLength": bin.bytes.len()}],
             "bufferViews": bin.views,

@@ -51,9 +51,12 @@ fn top_influences(weights: &[f32]) -> (Vec<[u16; 4]>, Vec<[f32; 4]>) {
         .unzip()
 }
 
-/// Adds the hand's joint nodes, skinned mesh and skin to `scene`, posed at frame 0; with more
-/// than one frame, also its keyframes (root translation and every joint's rotation) as
-/// animation channels at `fps`.
+/// Adds the hand to `scene`, posed at frame 0: a node named after the hand at the scene root
+/// holding its 16 joint nodes (`NAME_joint0` … `NAME_joint15`, the wrist a child of that node),
+/// the skinned mesh on its own root node (`NAME_mesh`) and the skin. With more than one frame,
+/// also its keyframes (wrist translation and every joint's rotation) as animation channels at
+/// `fps`. Each hand under its own node is what importers that build armatures from the node tree
+/// (Blender) need to make one armature per hand rather than one for everything at the root.
 pub fn add_hand(scene: &mut GlbScene, hand: &HandExport<'_>, fps: f32) -> Result<()> {
     let frames = hand.poses.len();
     if frames == 0 || hand.wrists_m.len() != frames {
@@ -70,11 +73,20 @@ pub fn add_hand(scene: &mut GlbScene, hand: &HandExport<'_>, fps: f32) -> Result
     let shaped = hand.rig.shaped(&hand.betas)?;
     let rest = shaped.rest_joints_m();
     let quat = |pose: &HandPose, j: usize| Quat::from_mat3(&pose.rotations()[j]).normalize();
+    let group = scene.nodes.len();
+    scene.nodes.push(NodeData {
+        name: hand.name.to_string(),
+        parent: None,
+        translation: Vec3::ZERO,
+        rotation: Quat::IDENTITY,
+        mesh: None,
+        skin: None,
+    });
     let first = scene.nodes.len();
     for j in 0..NUM_JOINTS {
         let parent = MANO_PARENTS[j];
         let (parent_node, translation) = if parent < 0 {
-            (None, hand.wrists_m[0])
+            (Some(group), hand.wrists_m[0])
         } else {
             (Some(first + parent as usize), rest[j] - rest[parent as usize])
         };

@@ -9,7 +9,7 @@ mod object;
 pub use glb::{AnimationChannel, GlbScene, MeshData, NodeData, SkinData};
 pub use hand::{add_hand, HandExport};
 pub use motion::{add_motion, motion_glb, LEFT_HAND_COLOR, RIGHT_HAND_COLOR};
-pub use object::{add_object, BASE_COLOR, MOVING_COLOR};
+pub use object::{add_object, BASE_COLOR, CREASE_ANGLE_RAD, MOVING_COLOR};
 
 use std::collections::{BTreeMap, HashSet};
 use std::fs::{self, OpenOptions};

@@ -16,7 +16,8 @@ pub const LEFT_HAND_COLOR: [f32; 4] = [0.86, 0.62, 0.5, 1.0];
 pub const RIGHT_HAND_COLOR: [f32; 4] = [0.78, 0.52, 0.42, 1.0];
 
 /// Adds `motion` to `scene`: `object` (which must be the motion's, by name) posed by its object
-/// track, and the hands through `hands`'s rig of each side (`left_hand`, `right_hand`).
+/// track, and the hands through `hands`'s rig of each side (`left_hand`, `right_hand`). The
+/// scene's extras get the instruction (`text`) and the object's name (`object`).
 pub fn add_motion(
     scene: &mut GlbScene,
     motion: &Motion,
@@ -30,6 +31,8 @@ pub fn add_motion(
         ));
     }
     add_object(scene, object, &motion.object_states, motion.fps)?;
+    scene.extras.insert("text".into(), motion.text.clone().into());
+    scene.extras.insert("object".into(), motion.object.name.clone().into());
     for (side, name, color) in
         [(Side::Left, "left_hand", LEFT_HAND_COLOR), (Side::Right, "right_hand", RIGHT_HAND_COLOR)]
     {

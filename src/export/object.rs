@@ -12,12 +12,18 @@ use crate::object::{ArticulatedObject, ObjectState, PartId};
 pub const BASE_COLOR: [f32; 4] = [0.55, 0.6, 0.68, 1.0];
 pub const MOVING_COLOR: [f32; 4] = [0.85, 0.55, 0.3, 1.0];
 
+/// Where two faces of a part meet at more than this angle, the exported mesh splits its vertices
+/// so that each side shades flat; below it, normals are shared and the surface shades smooth.
+/// Blender's auto smooth default; the built-in curved surfaces bend less than this per edge.
+pub const CREASE_ANGLE_RAD: f32 = 30.0 * std::f32::consts::PI / 180.0;
+
 fn rigid(t: &Affine3A) -> (Vec3, Quat) {
     let (_, rotation, translation) = t.to_scale_rotation_translation();
     (translation, rotation.normalize())
 }
 
-/// Adds `object` to `scene`, posed by `states[0]`; with more than one state, also its keyframes
+/// Adds `object` to `scene`, posed by `states[0]`, its part meshes split at edges sharper than
+/// [`CREASE_ANGLE_RAD`]; with more than one state, also its keyframes
 /// (base placement and joint motion) at `fps`. Returns the base node's index.
 pub fn add_object(
     scene: &mut GlbScene,
@@ -33,12 +39,12 @@ pub fn add_object(
     };
     let mut nodes = Vec::new();
     for (id, part) in object.parts() {
-        let mesh = part.mesh();
+        let mesh = part.mesh().split_at_creases(CREASE_ANGLE_RAD);
         scene.meshes.push(MeshData {
             name: format!("{}_{}", object.name(), id.name()),
-            positions: mesh.positions.clone(),
-            normals: mesh.vertex_normals(),
-            triangles: mesh.faces.clone(),
+            positions: mesh.positions,
+            normals: mesh.normals,
+            triangles: mesh.faces,
             color: if id == PartId::Base { BASE_COLOR } else { MOVING_COLOR },
             skin: None,
         });

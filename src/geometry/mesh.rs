@@ -81,6 +81,68 @@ impl TriMesh {
         n.into_iter().map(Vec3::normalize_or_zero).collect()
     }
 
+    /// The mesh with its vertices split along sharp edges, for flat shading across creases and
+    /// smooth shading elsewhere: an edge is sharp where its two faces' normals differ by more than
+    /// `crease_rad` (or where it does not join exactly two faces). The corners of one vertex that
+    /// are connected through smooth edges share one new vertex, whose normal is the area-weighted
+    /// mean of those corners' faces; a vertex with no sharp edge stays one vertex.
+    pub fn split_at_creases(&self, crease_rad: f32) -> CreasedMesh {
+        let face_normals: Vec<Vec3> = (0..self.faces.len()).map(|f| self.face_normal(f)).collect();
+        // Union-find over corners (face · 3 + k): two corners of one vertex are joined across
+        // every smooth edge their faces share.
+        let mut class: Vec<usize> = (0..self.faces.len() * 3).collect();
+        fn root(class: &mut [usize], mut c: usize) -> usize {
+            while class[c] != c {
+                class[c] = class[class[c]];
+                c = class[c];
+            }
+            c
+        }
+        let mut edges: HashMap<(u32, u32), Vec<(usize, usize, usize)>> = HashMap::new();
+        for (f, face) in self.faces.iter().enumerate() {
+            for k in 0..3 {
+                let (a, b) = (face[k], face[(k + 1) % 3]);
+                let (ka, kb) = if a < b { (k, (k + 1) % 3) } else { ((k + 1) % 3, k) };
+                edges.entry((a.min(b), a.max(b))).or_default().push((f, ka, kb));
+            }
+        }
+        let cos_crease = crease_rad.cos();
+        for sides in edges.values() {
+            let &[(f, fa, fb), (g, ga, gb)] = sides.as_slice() else { continue };
+            let (n, m) = (face_normals[f], face_normals[g]);
+            // A zero-area face takes its neighbours' normal rather than splitting them.
+            let smooth = n == Vec3::ZERO || m == Vec3::ZERO || n.dot(m) >= cos_crease;
+            if smooth {
+                for (x, y) in [(f * 3 + fa, g * 3 + ga), (f * 3 + fb, g * 3 + gb)] {
+                    let (rx, ry) = (root(&mut class, x), root(&mut class, y));
+                    class[rx.max(ry)] = rx.min(ry);
+                }
+            }
+        }
+        let mut new_index: HashMap<usize, u32> = HashMap::new();
+        let mut out = CreasedMesh::default();
+        let mut sums: Vec<Vec3> = Vec::new();
+        for (f, face) in self.faces.iter().enumerate() {
+            let [a, b, c] = self.triangle(f);
+            let weighted = (b - a).cross(c - a);
+            let mut triangle = [0u32; 3];
+            for k in 0..3 {
+                let r = root(&mut class, f * 3 + k);
+                let v = *new_index.entry(r).or_insert_with(|| {
+                    out.positions.push(self.positions[face[k] as usize]);
+                    out.source_vertex.push(face[k]);
+                    sums.push(Vec3::ZERO);
+                    (sums.len() - 1) as u32
+                });
+                sums[v as usize] += weighted;
+                triangle[k] = v;
+            }
+            out.faces.push(triangle);
+        }
+        out.normals = sums.into_iter().map(|n| n.normalize_or(Vec3::Y)).collect();
+        out
+    }
+
     /// Axis-aligned bounds `(min, max)`.
     pub fn bounds(&self) -> (Vec3, Vec3) {
         self.positions
@@ -144,6 +206,16 @@ impl TriMesh {
     }
 }
 
+/// A mesh split at its sharp edges ([`TriMesh::split_at_creases`]): positions and unit normals
+/// per new vertex, faces over the new vertices, and the original vertex each new one came from.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CreasedMesh {
+    pub positions: Vec<Vec3>,
+    pub normals: Vec<Vec3>,
+    pub faces: Vec<[u32; 3]>,
+    pub source_vertex: Vec<u32>,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -178,5 +250,48 @@ mod tests {
         assert!(TriMesh::new("m", vec![Vec3::ZERO; 3], vec![[0, 1, 3]]).is_err());
         assert!(TriMesh::new("m", vec![Vec3::ZERO; 3], vec![[0, 1, 1]]).is_err());
         assert!(TriMesh::new("m", vec![Vec3::ZERO, Vec3::X, Vec3::NAN], vec![[0, 1, 2]]).is_err());
+    }
+
+    /// The largest angle (radians) between a corner's normal and its face's normal.
+    fn worst_corner_angle(m: &CreasedMesh) -> f32 {
+        m.faces
+            .iter()
+            .flat_map(|f| {
+                let [a, b, c] = f.map(|v| m.positions[v as usize]);
+                let n = (b - a).cross(c - a).normalize();
+                f.map(|v| m.normals[v as usize].angle_between(n))
+            })
+            .fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn a_cube_splits_into_flat_faces_and_a_sphere_stays_smooth() {
+        let cube = crate::geometry::shapes::cuboid(Vec3::splat(0.1)).unwrap();
+        assert_eq!(cube.positions.len(), 8);
+        // Smoothed over its corners, a cube's normals lie 54.7° off every face.
+        let smooth = CreasedMesh {
+            positions: cube.positions.clone(),
+            normals: cube.vertex_normals(),
+            faces: cube.faces.clone(),
+            source_vertex: (0..8).collect(),
+        };
+        assert!(worst_corner_angle(&smooth) > 0.9);
+        let split = cube.split_at_creases(30f32.to_radians());
+        assert_eq!(split.positions.len(), 24, "three vertices per corner, one per face");
+        assert_eq!(split.faces.len(), cube.faces.len());
+        assert!(worst_corner_angle(&split) < 1e-4, "{}", worst_corner_angle(&split));
+        for (p, &s) in split.positions.iter().zip(&split.source_vertex) {
+            assert_eq!(*p, cube.positions[s as usize]);
+        }
+        // A sphere of 32 segments bends 11.25° per edge: nothing is sharp, nothing splits.
+        let sphere = crate::geometry::shapes::sphere(0.05, 32).unwrap();
+        let split = sphere.split_at_creases(30f32.to_radians());
+        assert_eq!(split.positions.len(), sphere.positions.len());
+        let normals = sphere.vertex_normals();
+        for (n, &s) in split.normals.iter().zip(&split.source_vertex) {
+            assert!((*n - normals[s as usize]).length() < 1e-5);
+        }
+        // Above every edge's angle, the cube stays one smooth vertex per corner.
+        assert_eq!(cube.split_at_creases(100f32.to_radians()).positions.len(), 8);
     }
 }

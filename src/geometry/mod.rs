@@ -9,4 +9,4 @@ pub mod proximity;
 pub mod rotation;
 pub mod shapes;
 
-pub use mesh::TriMesh;
+pub use mesh::{CreasedMesh, TriMesh};

@@ -335,13 +335,38 @@ fn parse(doc: &Value, bin: &[u8]) -> std::result::Result<GltfScene, String> {
     Ok(GltfScene { meshes, nodes, skins, channels, roots })
 }
 
+fn glb_error(path: &Path, message: String) -> Error {
+    Error::invalid("glTF scene", format!("{}: {message}", path.display()))
+}
+
+/// A `.glb` file split into its JSON document and binary chunk, for reading any part of it
+/// (the scene's extras, the node tree, an accessor's values) as written.
+pub struct GlbFile {
+    pub json: Value,
+    pub bin: Vec<u8>,
+}
+
+impl GlbFile {
+    /// Reads and splits a `.glb` file; errors name the file and what is wrong in it.
+    pub fn read(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+        let (json, bin) = split_glb(&bytes).map_err(|m| glb_error(path, m))?;
+        Ok(Self { json, bin: bin.to_vec() })
+    }
+
+    /// The values of accessor `index` as rows of `width` numbers (floats, or unsigned integers
+    /// as their values), flattened.
+    pub fn accessor(&self, index: usize, width: usize) -> Result<Vec<f32>> {
+        accessor(&self.json, &self.bin, &Value::from(index), width)
+            .map_err(|m| Error::invalid("glTF accessor", m))
+    }
+}
+
 impl GltfScene {
     /// Reads a `.glb` file; errors name the file and what is wrong in it.
     pub fn read(path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
-        let bad = |m: String| Error::invalid("glTF scene", format!("{}: {m}", path.display()));
-        let (doc, bin) = split_glb(&bytes).map_err(bad)?;
-        parse(&doc, bin).map_err(bad)
+        let file = GlbFile::read(path)?;
+        parse(&file.json, &file.bin).map_err(|m| glb_error(path, m))
     }
 
     /// The animation's key times: those of its longest channel (none for a still scene).

@@ -9,7 +9,7 @@ pub mod motion;
 mod raster;
 pub mod scene;
 
-pub use gltf::GltfScene;
+pub use gltf::{GlbFile, GltfScene};
 pub use motion::{animation_png, motion_sheet, sheet, MotionFrames, PreviewOptions, SceneFrames};
 pub use raster::{render, Camera, Image, RenderMesh};
 

@@ -79,7 +79,7 @@ pub fn assert_close(what: &str, got: &HostTensor, want: &HostTensor, atol: f32, 
 }
 
 /// Runs the Khronos glTF validator (`tools/gltf-validator`, installed by `.ci/run` with npm) on
-/// `path` and returns the messages of its errors. Outside CI, with no node or validator
+/// `path` and returns the messages of its errors and warnings. Outside CI, with no node or validator
 /// installed, returns `None` after a loud message; in CI that fails the test.
 pub fn gltf_validation_errors(path: &std::path::Path) -> Option<Vec<String>> {
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/tools/gltf-validator");
@@ -93,7 +93,8 @@ pub fn gltf_validation_errors(path: &std::path::Path) -> Option<Vec<String>> {
                 .as_array()
                 .into_iter()
                 .flatten()
-                .filter(|m| m["severity"] == 0)
+                // Severity 0 is an error, 1 a warning; 2 and 3 are infos and hints.
+                .filter(|m| m["severity"].as_u64().is_some_and(|s| s <= 1))
                 .map(|m| format!("{} at {}: {}", m["code"], m["pointer"], m["message"]))
                 .collect();
             assert!(issues["numErrors"].is_number(), "unexpected validator output: {issues}");
