@@ -41,6 +41,24 @@ enum Command {
     /// penetration, articulation and support next to the ground truth, and print the provisional
     /// checks per mode (docs/metrics.md).
     Eval(Box<EvalArgs>),
+    /// Write one sequence of a synthetic dataset (`duethoi synth` data) as a `.glb` scene or a
+    /// `duethoi.motion/1` JSON file (with its joint positions), in the dataset's canonical frame
+    /// at its fps.
+    ExportSequence {
+        /// The dataset folder (its index.json).
+        data: PathBuf,
+        /// The sequence's id (index.json's `sequences[].id`).
+        id: usize,
+        /// Output file: `.glb` or `.json`.
+        #[arg(short, long)]
+        out: PathBuf,
+        /// The hand rig (default: the shipped procedural rig in the weights folder).
+        #[arg(long)]
+        hand_rig: Option<PathBuf>,
+    },
+    /// Serve the browser viewer (viewer/index.html) with a motion (`.glb`, or motion JSON, whose
+    /// scene is built here) on 127.0.0.1 and print its URL; runs until interrupted.
+    View(Box<ViewArgs>),
     /// Inspect a weight file: its config (JSON) and its tensors' names, dtypes, shapes and
     /// parameter counts.
     Info {
@@ -228,6 +246,25 @@ struct PreviewArgs {
     /// The weights folder (default: $DUETHOI_WEIGHTS or the checkout's weights/).
     #[arg(long)]
     weights: Option<PathBuf>,
+}
+
+/// `duethoi view`'s options.
+#[derive(clap::Args)]
+struct ViewArgs {
+    /// The motion: a `.glb` scene or a `duethoi.motion/1` JSON file.
+    motion: PathBuf,
+    /// The port on 127.0.0.1 (0: any free one).
+    #[arg(long, default_value_t = 0)]
+    port: u16,
+    /// The viewer folder (default: $DUETHOI_VIEWER or the checkout's viewer/).
+    #[arg(long)]
+    viewer: Option<PathBuf>,
+    /// The object spec (`*.json`) of a motion of a user object (`object.source` = `user`).
+    #[arg(long)]
+    object_file: Option<PathBuf>,
+    /// The hand rig (default: the shipped procedural rig in the weights folder).
+    #[arg(long)]
+    hand_rig: Option<PathBuf>,
 }
 
 /// `duethoi synth`'s options.
@@ -451,6 +488,8 @@ fn run(cli: Cli) -> Result<()> {
             let mut reader = duethoi::synth::SequenceReader::open(&args.data)?;
             with_backend!(args.run.backend, |b| eval(b, &args, &mut reader))
         }
+        Command::ExportSequence { data, id, out, hand_rig } => export_sequence(&data, id, &out, hand_rig),
+        Command::View(args) => view(&args),
         Command::Info { file } => print_stdout(&WeightFile::open(&file)?.describe()),
         Command::Embed { text, backend, weights } => {
             let dir = weights.unwrap_or_else(duethoi::weights::default_dir).join("text");
@@ -701,28 +740,108 @@ fn preview(args: &PreviewArgs) -> Result<()> {
         return write_animation(&source);
     }
     let motion = duethoi::pipeline::Motion::read_json(&args.motion)?;
-    let object = match (motion.object.origin, &args.object_file) {
-        (_, Some(spec)) => ArticulatedObject::load(spec)?,
-        (duethoi::pipeline::ObjectOrigin::Builtin, None) => library::builtin(&motion.object.name)?,
-        (duethoi::pipeline::ObjectOrigin::User, None) => {
-            return Err(invalid(
-                "--object-file",
-                format!(
-                    "{} is a motion of the user object {:?}: pass its spec with --object-file SPEC.json",
-                    args.motion.display(),
-                    motion.object.name
-                ),
-            ))
-        }
-    };
-    let weights = args.weights.clone().unwrap_or_else(duethoi::weights::default_dir);
-    let rig = args.hand_rig.clone().unwrap_or_else(|| weights.join(duethoi::pipeline::DEFAULT_HAND_RIG));
-    let model = hand::HandModel::load(&rig)?;
+    let object = motion_object(&motion, &args.motion, args.object_file.as_deref())?;
+    let model = hand_model(args.hand_rig.clone(), args.weights.clone())?;
     let source = duethoi::render::MotionFrames::new(&motion, &object, &model)?;
     let title = format!("{}  ({})", motion.text, motion.object.name);
     duethoi::render::sheet(&source, &title, &options)?.write_png(&args.out)?;
     eprintln!("wrote {}", args.out.display());
     write_animation(&source)
+}
+
+/// The object of `motion` (read from `path`): the built-in of its name, or the user spec
+/// `object_file` (required for a user object).
+fn motion_object(
+    motion: &duethoi::pipeline::Motion,
+    path: &std::path::Path,
+    object_file: Option<&std::path::Path>,
+) -> Result<ArticulatedObject> {
+    match (motion.object.origin, object_file) {
+        (_, Some(spec)) => ArticulatedObject::load(spec),
+        (duethoi::pipeline::ObjectOrigin::Builtin, None) => library::builtin(&motion.object.name),
+        (duethoi::pipeline::ObjectOrigin::User, None) => Err(Error::InvalidArgument {
+            what: "--object-file",
+            message: format!(
+                "{} is a motion of the user object {:?}: pass its spec with --object-file SPEC.json",
+                path.display(),
+                motion.object.name
+            ),
+        }),
+    }
+}
+
+/// The hand model of `--hand-rig`, or the shipped rig in the weights folder (`weights`, else the
+/// default one).
+fn hand_model(rig: Option<PathBuf>, weights: Option<PathBuf>) -> Result<hand::HandModel> {
+    let weights = weights.unwrap_or_else(duethoi::weights::default_dir);
+    hand::HandModel::load(rig.unwrap_or_else(|| weights.join(duethoi::pipeline::DEFAULT_HAND_RIG)))
+}
+
+fn export_sequence(data: &std::path::Path, id: usize, out: &std::path::Path, rig: Option<PathBuf>) -> Result<()> {
+    let format = motion_format("--out", out)?;
+    let mut reader = duethoi::synth::SequenceReader::open(data)?;
+    let sequences = &reader.index().sequences;
+    let entry = sequences.iter().find(|s| s.id == id).cloned().ok_or_else(|| Error::InvalidArgument {
+        what: "ID",
+        message: format!(
+            "{} has no sequence {id} (its ids run {}..{})",
+            data.display(),
+            sequences.first().map_or(0, |s| s.id),
+            sequences.last().map_or(0, |s| s.id + 1)
+        ),
+    })?;
+    let object = reader.object(&entry)?;
+    let mut motion = reader.motion(&entry)?;
+    let hands = hand_model(rig, None)?;
+    let bytes = match format {
+        MotionFormat::Glb => duethoi::export::motion_glb(&motion, &object, &hands)?,
+        MotionFormat::Json => {
+            motion.fill_joints(&hands)?;
+            motion.to_json().into_bytes()
+        }
+    };
+    duethoi::export::write_atomically(out, &bytes)?;
+    eprintln!(
+        "wrote {} ({} frames at {} fps: {:?}, {})",
+        out.display(),
+        motion.frames(),
+        motion.fps,
+        entry.text,
+        entry.object
+    );
+    Ok(())
+}
+
+fn view(args: &ViewArgs) -> Result<()> {
+    let (glb, json) = match motion_format("MOTION", &args.motion)? {
+        MotionFormat::Glb => {
+            if args.object_file.is_some() {
+                return Err(Error::InvalidArgument {
+                    what: "--object-file",
+                    message: "a .glb carries its own meshes; --object-file is for motion JSON".into(),
+                });
+            }
+            let bytes = std::fs::read(&args.motion)
+                .map_err(|source| Error::Io { path: args.motion.clone(), source })?;
+            (bytes, None)
+        }
+        MotionFormat::Json => {
+            let mut motion = duethoi::pipeline::Motion::read_json(&args.motion)?;
+            let object = motion_object(&motion, &args.motion, args.object_file.as_deref())?;
+            let hands = hand_model(args.hand_rig.clone(), None)?;
+            let glb = duethoi::export::motion_glb(&motion, &object, &hands)?;
+            // Joint positions let the page mark the joints that touch the object.
+            if motion.left.iter().chain(&motion.right).any(|h| h.joints_m.is_none()) {
+                motion.fill_joints(&hands)?;
+            }
+            (glb, Some(motion.to_json().into_bytes()))
+        }
+    };
+    let dir = args.viewer.clone().unwrap_or_else(duethoi::view::default_dir);
+    let server = duethoi::view::ViewerServer::bind(args.port, duethoi::view::ViewerFiles { dir, glb, json })?;
+    print_stdout(&format!("{}\n", server.url()))?;
+    eprintln!("duethoi: serving {} until interrupted (Ctrl-C)", args.motion.display());
+    server.serve()
 }
 
 fn embed<B: Backend>(b: &B, dir: &std::path::Path, text: &str) -> Result<()> {
@@ -751,20 +870,22 @@ struct GenerateJob {
     files: ModelFiles,
 }
 
+/// The motion format a path names by its extension: `.glb` or `.json`; `what` names the argument.
+fn motion_format(what: &'static str, path: &std::path::Path) -> Result<MotionFormat> {
+    match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+        Some("glb") => Ok(MotionFormat::Glb),
+        Some("json") => Ok(MotionFormat::Json),
+        _ => Err(Error::InvalidArgument {
+            what,
+            message: format!("{}: the file must end in .glb or .json", path.display()),
+        }),
+    }
+}
+
 impl GenerateJob {
     fn new(args: &GenerateArgs) -> Result<Self> {
         let invalid = |what: &'static str, message: String| Error::InvalidArgument { what, message };
-        let format =
-            match args.out.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
-                Some("glb") => MotionFormat::Glb,
-                Some("json") => MotionFormat::Json,
-                _ => {
-                    return Err(invalid(
-                        "--out",
-                        format!("{}: the file must end in .glb or .json", args.out.display()),
-                    ))
-                }
-            };
+        let format = motion_format("--out", &args.out)?;
         let folder =
             args.out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
         if !folder.is_dir() {

@@ -12,7 +12,8 @@ fn scene() -> GlbScene {
         (0..6).map(|i| Vec3::new((i / 2) as f32 * 0.1, (i % 2) as f32 * 0.02, 0.0)).collect();
     let normals = vec![Vec3::Z; 6];
     let triangles = vec![[0, 2, 1], [1, 2, 3], [2, 4, 3], [3, 4, 5]];
-    let joints = vec![[0, 1, 0, 0]; 6];
+    // glTF wants a joint of zero weight to be joint 0: the strip's first end is all joint 0.
+    let joints: Vec<[u16; 4]> = (0..6).map(|i| if i < 2 { [0; 4] } else { [0, 1, 0, 0] }).collect();
     let weights: Vec<[f32; 4]> = (0..6)
         .map(|i| {
             let w = (i / 2) as f32 / 2.0;
@@ -455,5 +456,52 @@ fn object_normals_follow_the_faces_at_sharp_edges_and_stay_smooth_on_curves() {
         if let Some(errors) = common::gltf_validation_errors(&path) {
             assert!(errors.is_empty(), "{}: validator errors: {errors:#?}", object.name());
         }
+    }
+}
+
+#[test]
+fn export_sequence_writes_a_dataset_sequence_as_json_and_glb_and_refuses_unknown_ids() {
+    use duethoi::pipeline::Motion;
+    use duethoi::synth::SequenceReader;
+    let data = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/synth");
+    let dir = common::TempDir::new("export", "sequence");
+    let duethoi = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_duethoi")).args(args).output().unwrap()
+    };
+    let (json, glb) = (dir.file("seq.json"), dir.file("seq.glb"));
+    for out in [&json, &glb] {
+        let o = duethoi(&["export-sequence", data, "3", "-o", out.to_str().unwrap()]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    // The JSON is the stored sequence, with the joint positions of the rig's forward added.
+    let mut reader = SequenceReader::open(std::path::Path::new(data)).unwrap();
+    let entry = reader.index().sequences.iter().find(|s| s.id == 3).unwrap().clone();
+    let want = reader.motion(&entry).unwrap();
+    let got = Motion::read_json(&json).unwrap();
+    assert_eq!((got.fps, got.frames(), got.text.as_str()), (want.fps, want.frames(), entry.text.as_str()));
+    assert_eq!(got.object.name, "mug");
+    for (g, w) in got.object_states.iter().zip(&want.object_states) {
+        assert!((g.translation - w.translation).length() < 1e-6);
+    }
+    let (left, want_left) = (got.left.as_ref().unwrap(), want.left.as_ref().unwrap());
+    assert_eq!(left.wrist_m, want_left.wrist_m);
+    let joints = left.joints_m.as_ref().expect("joints_m is written");
+    // Joint 0 is the wrist.
+    for (j, w) in joints.iter().zip(&left.wrist_m) {
+        assert!((j[0] - *w).length() < 1e-5, "{} vs {w}", j[0]);
+    }
+    // The wrist moves: the sequence is not a still pose.
+    assert!((left.wrist_m[0] - left.wrist_m[40]).length() > 0.02);
+    if let Some(errors) = common::gltf_validation_errors(&glb) {
+        assert!(errors.is_empty(), "validator errors: {errors:#?}");
+    }
+    let extras = &duethoi::render::GlbFile::read(&glb).unwrap().json["scenes"][0]["extras"];
+    assert_eq!((extras["frames"].as_u64(), extras["text"].as_str()), (Some(64), Some(entry.text.as_str())));
+    // An id the dataset lacks, or an output of another kind, is refused and writes nothing.
+    for (id, name, needle) in [("99", "x.glb", "has no sequence 99"), ("3", "x.png", "must end in .glb or .json")] {
+        let o = duethoi(&["export-sequence", data, id, "-o", dir.file(name).to_str().unwrap()]);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && stderr.contains(needle), "{stderr}");
+        assert!(!dir.file(name).exists());
     }
 }

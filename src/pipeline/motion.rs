@@ -4,7 +4,8 @@
 use glam::Vec3;
 
 use super::request::Placement;
-use crate::hand::{HandPose, Side, NUM_BETAS, NUM_OUTPUT_JOINTS};
+use crate::error::Result;
+use crate::hand::{HandModel, HandPose, Side, NUM_BETAS, NUM_OUTPUT_JOINTS};
 use crate::object::ObjectState;
 
 /// Where a motion's object came from.
@@ -87,5 +88,22 @@ impl Motion {
             Side::Left => self.left.as_ref(),
             Side::Right => self.right.as_ref(),
         }
+    }
+
+    /// Fills each present hand's `joints_m` by the forward of `hands`'s rig of its side (with
+    /// pose correctives, as generation does), replacing what was there.
+    pub fn fill_joints(&mut self, hands: &HandModel) -> Result<()> {
+        for (side, hand) in [(Side::Left, &mut self.left), (Side::Right, &mut self.right)] {
+            let Some(hand) = hand else { continue };
+            let rig = hands.rig(side);
+            let joints = hand
+                .poses
+                .iter()
+                .zip(&hand.wrist_m)
+                .map(|(pose, &wrist)| Ok(rig.forward(&hand.betas, pose, wrist)?.joints_m))
+                .collect::<Result<Vec<_>>>()?;
+            hand.joints_m = Some(joints);
+        }
+        Ok(())
     }
 }
