@@ -24,6 +24,7 @@ pub mod rng;
 pub mod synth;
 pub mod tensor;
 pub mod text;
+pub mod view;
 pub mod weights;
 
 pub use backend::cpu::{CpuBackend, CpuTensor};
