@@ -281,36 +281,6 @@ fn every_builtin_object_exports_animated_and_validates() {
     }
 }
 
-/// The laptop opening over 12 frames at 10 fps with both hands over its front corners.
-fn laptop_motion() -> duethoi::pipeline::Motion {
-    use duethoi::hand::HandPose;
-    use duethoi::object::ObjectState;
-    use duethoi::pipeline::{HandMotion, Motion, MotionObject, ObjectOrigin, Placement};
-    let frames = 12;
-    let hand = |x: f32| HandMotion {
-        betas: [0.0; 10],
-        wrist_m: (0..frames).map(|i| Vec3::new(x, 0.08 + 0.002 * i as f32, 0.12)).collect(),
-        poses: vec![HandPose::identity(); frames],
-        joints_m: None,
-    };
-    Motion {
-        fps: 10.0,
-        text: "open the laptop with both hands".into(),
-        model: "test".into(),
-        seed: 1,
-        object: MotionObject {
-            name: "laptop".into(),
-            origin: ObjectOrigin::Builtin,
-            placement: Placement::on_table(Vec3::ZERO, 0.0),
-        },
-        object_states: (0..frames)
-            .map(|i| ObjectState::new(Vec3::ZERO, glam::Mat3::IDENTITY, 1.5 * i as f32 / (frames - 1) as f32))
-            .collect(),
-        left: Some(hand(-0.12)),
-        right: Some(hand(0.12)),
-    }
-}
-
 /// Each node's parent in a glTF document, from the nodes' `children`.
 fn parents(doc: &serde_json::Value) -> Vec<Option<usize>> {
     let nodes = doc["nodes"].as_array().unwrap();
@@ -326,7 +296,7 @@ fn parents(doc: &serde_json::Value) -> Vec<Option<usize>> {
 #[test]
 fn a_motion_scene_gives_each_hand_its_own_skeleton_root_and_carries_its_frame_rate() {
     use duethoi::render::GlbFile;
-    let motion = laptop_motion();
+    let motion = common::laptop_motion(12, (true, true));
     let object = duethoi::object::library::builtin("laptop").unwrap();
     let hands = duethoi::hand::HandModel::load(concat!(
         env!("CARGO_MANIFEST_DIR"),

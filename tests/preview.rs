@@ -7,38 +7,14 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use common::TempDir;
-use duethoi::hand::{HandPose, NUM_BETAS};
-use duethoi::object::{library, ObjectState};
-use duethoi::pipeline::{HandMotion, Motion, MotionObject, ObjectOrigin, Placement};
-use glam::{Mat3, Vec3};
+use duethoi::object::library;
+use duethoi::pipeline::{Motion, ObjectOrigin};
 
 const FRAMES: usize = 20;
 
-/// The laptop opening from shut to 1.5 rad over [`FRAMES`] frames at 10 fps, with the hands
-/// `hands` gives (left, right) hovering over its front corners.
+/// The laptop opening over [`FRAMES`] frames with the hands `hands` gives (left, right).
 fn laptop_motion(hands: (bool, bool)) -> Motion {
-    let hand = |x: f32| HandMotion {
-        betas: [0.0; NUM_BETAS],
-        wrist_m: (0..FRAMES).map(|i| Vec3::new(x, 0.08 + 0.002 * i as f32, 0.12)).collect(),
-        poses: vec![HandPose::identity(); FRAMES],
-        joints_m: None,
-    };
-    Motion {
-        fps: 10.0,
-        text: "open the laptop with both hands".into(),
-        model: "test".into(),
-        seed: 1,
-        object: MotionObject {
-            name: "laptop".into(),
-            origin: ObjectOrigin::Builtin,
-            placement: Placement::on_table(Vec3::ZERO, 0.0),
-        },
-        object_states: (0..FRAMES)
-            .map(|i| ObjectState::new(Vec3::ZERO, Mat3::IDENTITY, 1.5 * i as f32 / (FRAMES - 1) as f32))
-            .collect(),
-        left: hands.0.then(|| hand(-0.12)),
-        right: hands.1.then(|| hand(0.12)),
-    }
+    common::laptop_motion(FRAMES, hands)
 }
 
 fn duethoi(args: &[&str]) -> std::process::Output {

@@ -115,6 +115,39 @@ pub fn gltf_validation_errors(path: &std::path::Path) -> Option<Vec<String>> {
     }
 }
 
+// ---- motions ----------------------------------------------------------------------------------
+
+/// The laptop opening from shut to 1.5 rad over `frames` frames at 10 fps, with the hands
+/// `hands` gives (left, right) hovering over its front corners.
+pub fn laptop_motion(frames: usize, hands: (bool, bool)) -> duethoi::pipeline::Motion {
+    use duethoi::hand::{HandPose, NUM_BETAS};
+    use duethoi::object::ObjectState;
+    use duethoi::pipeline::{HandMotion, Motion, MotionObject, ObjectOrigin, Placement};
+    use glam::{Mat3, Vec3};
+    let hand = |x: f32| HandMotion {
+        betas: [0.0; NUM_BETAS],
+        wrist_m: (0..frames).map(|i| Vec3::new(x, 0.08 + 0.002 * i as f32, 0.12)).collect(),
+        poses: vec![HandPose::identity(); frames],
+        joints_m: None,
+    };
+    Motion {
+        fps: 10.0,
+        text: "open the laptop with both hands".into(),
+        model: "test".into(),
+        seed: 1,
+        object: MotionObject {
+            name: "laptop".into(),
+            origin: ObjectOrigin::Builtin,
+            placement: Placement::on_table(Vec3::ZERO, 0.0),
+        },
+        object_states: (0..frames)
+            .map(|i| ObjectState::new(Vec3::ZERO, Mat3::IDENTITY, 1.5 * i as f32 / (frames - 1) as f32))
+            .collect(),
+        left: hands.0.then(|| hand(-0.12)),
+        right: hands.1.then(|| hand(0.12)),
+    }
+}
+
 /// A fresh directory per test under the system temp dir, removed when the test ends.
 pub struct TempDir(std::path::PathBuf);
 
