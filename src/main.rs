@@ -777,7 +777,12 @@ fn hand_model(rig: Option<PathBuf>, weights: Option<PathBuf>) -> Result<hand::Ha
     hand::HandModel::load(rig.unwrap_or_else(|| weights.join(duethoi::pipeline::DEFAULT_HAND_RIG)))
 }
 
-fn export_sequence(data: &std::path::Path, id: usize, out: &std::path::Path, rig: Option<PathBuf>) -> Result<()> {
+fn export_sequence(
+    data: &std::path::Path,
+    id: usize,
+    out: &std::path::Path,
+    rig: Option<PathBuf>,
+) -> Result<()> {
     let format = motion_format("--out", out)?;
     let mut reader = duethoi::synth::SequenceReader::open(data)?;
     let sequences = &reader.index().sequences;

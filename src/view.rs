@@ -95,7 +95,9 @@ impl ViewerServer {
 fn lookup(files: &ViewerFiles, path: &str) -> Option<(Vec<u8>, &'static str)> {
     let path = path.split(['?', '#']).next().unwrap_or("");
     match path {
-        "/" | "/index.html" => std::fs::read(files.dir.join("index.html")).ok().map(|b| (b, "text/html; charset=utf-8")),
+        "/" | "/index.html" => {
+            std::fs::read(files.dir.join("index.html")).ok().map(|b| (b, "text/html; charset=utf-8"))
+        }
         "/motion.glb" => Some((files.glb.clone(), "model/gltf-binary")),
         "/motion.json" => files.json.clone().map(|b| (b, "application/json")),
         _ => {

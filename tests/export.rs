@@ -378,7 +378,8 @@ fn object_normals_follow_the_faces_at_sharp_edges_and_stay_smooth_on_curves() {
         let doc = &file.json;
         for (mesh, (_, part)) in doc["meshes"].as_array().unwrap().iter().zip(object.parts()) {
             let primitive = &mesh["primitives"][0];
-            let read = |v: &serde_json::Value, width| file.accessor(v.as_u64().unwrap() as usize, width).unwrap();
+            let read =
+                |v: &serde_json::Value, width| file.accessor(v.as_u64().unwrap() as usize, width).unwrap();
             let positions: Vec<Vec3> =
                 read(&primitive["attributes"]["POSITION"], 3).chunks(3).map(Vec3::from_slice).collect();
             let normals: Vec<Vec3> =
@@ -407,11 +408,7 @@ fn object_normals_follow_the_faces_at_sharp_edges_and_stay_smooth_on_curves() {
                     worst = worst.max(normals[i].angle_between(face));
                 }
             }
-            assert!(
-                worst <= CREASE_ANGLE_RAD,
-                "{what}: a normal {:.1}° off its face",
-                worst.to_degrees()
-            );
+            assert!(worst <= CREASE_ANGLE_RAD, "{what}: a normal {:.1}° off its face", worst.to_degrees());
             // Curved surfaces stay one smooth surface; a box's flat faces split at its edges.
             match what {
                 "sphere_base" | "torus_base" | "laptop_base" => {
@@ -468,7 +465,9 @@ fn export_sequence_writes_a_dataset_sequence_as_json_and_glb_and_refuses_unknown
     let extras = &duethoi::render::GlbFile::read(&glb).unwrap().json["scenes"][0]["extras"];
     assert_eq!((extras["frames"].as_u64(), extras["text"].as_str()), (Some(64), Some(entry.text.as_str())));
     // An id the dataset lacks, or an output of another kind, is refused and writes nothing.
-    for (id, name, needle) in [("99", "x.glb", "has no sequence 99"), ("3", "x.png", "must end in .glb or .json")] {
+    for (id, name, needle) in
+        [("99", "x.glb", "has no sequence 99"), ("3", "x.png", "must end in .glb or .json")]
+    {
         let o = duethoi(&["export-sequence", data, id, "-o", dir.file(name).to_str().unwrap()]);
         let stderr = String::from_utf8_lossy(&o.stderr);
         assert!(!o.status.success() && stderr.contains(needle), "{stderr}");

@@ -39,7 +39,8 @@ fn missing(why: &str) -> bool {
 /// Whether the viewer's npm packages are installed (`npm ci --prefix viewer`).
 fn viewer_packages() -> bool {
     let have = |p: &str| Path::new(VIEWER).join("node_modules").join(p).join("package.json").is_file();
-    (have("three") && have("puppeteer-core")) || missing("viewer/node_modules is incomplete (npm ci --prefix viewer)")
+    (have("three") && have("puppeteer-core"))
+        || missing("viewer/node_modules is incomplete (npm ci --prefix viewer)")
 }
 
 /// The Chromium to drive: `$CHROMIUM`, else `chromium` or `chromium-browser` on the PATH.
@@ -117,7 +118,11 @@ fn the_server_gives_the_page_three_js_and_the_motion_and_nothing_else() {
     let glb = dir.file("handover.glb");
     run_ok(&["export-sequence", SYNTH, HANDOVER, "-o", glb.to_str().unwrap()]);
     let server = Server::start(&[glb.to_str().unwrap()]);
-    assert!(server.url.starts_with("http://127.0.0.1:") && server.url.ends_with("/?glb=motion.glb"), "{}", server.url);
+    assert!(
+        server.url.starts_with("http://127.0.0.1:") && server.url.ends_with("/?glb=motion.glb"),
+        "{}",
+        server.url
+    );
     let (status, page) = server.request("GET", "/?glb=motion.glb");
     assert_eq!(status, 200);
     assert_eq!(page, std::fs::read(Path::new(VIEWER).join("index.html")).unwrap());
@@ -181,8 +186,19 @@ fn generated_and_synthetic_motions_play_in_headless_chromium() {
     let generated = dir.file("generated.json");
     let rig = concat!(env!("CARGO_MANIFEST_DIR"), "/weights/hand/duethoi_right.safetensors");
     run_ok(&[
-        "generate", "--object", "laptop", "--text", "open the laptop with both hands", "--backend", "cpu",
-        "--steps", "2", "--hand-rig", rig, "-o", generated.to_str().unwrap(),
+        "generate",
+        "--object",
+        "laptop",
+        "--text",
+        "open the laptop with both hands",
+        "--backend",
+        "cpu",
+        "--steps",
+        "2",
+        "--hand-rig",
+        rig,
+        "-o",
+        generated.to_str().unwrap(),
     ]);
     let (synthetic_json, synthetic_glb) = (dir.file("handover.json"), dir.file("handover.glb"));
     for out in [&synthetic_json, &synthetic_glb] {
@@ -210,7 +226,8 @@ fn generated_and_synthetic_motions_play_in_headless_chromium() {
         let pixels = report["pixels"].as_f64().unwrap();
         assert_eq!(pixels, 640.0 * 480.0, "{what}: {report}");
         assert_eq!(report["hand_meshes"], 2, "{what}: {report}");
-        let keys: &[&str] = if moves { &["first_vs_last", "hand_pixels", "object_pixels"] } else { &["object_pixels"] };
+        let keys: &[&str] =
+            if moves { &["first_vs_last", "hand_pixels", "object_pixels"] } else { &["object_pixels"] };
         for key in keys {
             let share = report[key].as_f64().unwrap() / pixels;
             assert!(share > 0.002, "{what}: {key} is {:.4}% of the picture: {report}", 100.0 * share);
