@@ -79,7 +79,7 @@ pub fn assert_close(what: &str, got: &HostTensor, want: &HostTensor, atol: f32, 
 }
 
 /// Runs the Khronos glTF validator (`tools/gltf-validator`, installed by `.ci/run` with npm) on
-/// `path` and returns the messages of its errors. Outside CI, with no node or validator
+/// `path` and returns the messages of its errors and warnings. Outside CI, with no node or validator
 /// installed, returns `None` after a loud message; in CI that fails the test.
 pub fn gltf_validation_errors(path: &std::path::Path) -> Option<Vec<String>> {
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/tools/gltf-validator");
@@ -93,7 +93,8 @@ pub fn gltf_validation_errors(path: &std::path::Path) -> Option<Vec<String>> {
                 .as_array()
                 .into_iter()
                 .flatten()
-                .filter(|m| m["severity"] == 0)
+                // Severity 0 is an error, 1 a warning; 2 and 3 are infos and hints.
+                .filter(|m| m["severity"].as_u64().is_some_and(|s| s <= 1))
                 .map(|m| format!("{} at {}: {}", m["code"], m["pointer"], m["message"]))
                 .collect();
             assert!(issues["numErrors"].is_number(), "unexpected validator output: {issues}");
@@ -111,6 +112,39 @@ pub fn gltf_validation_errors(path: &std::path::Path) -> Option<Vec<String>> {
             eprintln!("\n*** SKIPPING glTF VALIDATION: {why} ***\n");
             None
         }
+    }
+}
+
+// ---- motions ----------------------------------------------------------------------------------
+
+/// The laptop opening from shut to 1.5 rad over `frames` frames at 10 fps, with the hands
+/// `hands` gives (left, right) hovering over its front corners.
+pub fn laptop_motion(frames: usize, hands: (bool, bool)) -> duethoi::pipeline::Motion {
+    use duethoi::hand::{HandPose, NUM_BETAS};
+    use duethoi::object::ObjectState;
+    use duethoi::pipeline::{HandMotion, Motion, MotionObject, ObjectOrigin, Placement};
+    use glam::{Mat3, Vec3};
+    let hand = |x: f32| HandMotion {
+        betas: [0.0; NUM_BETAS],
+        wrist_m: (0..frames).map(|i| Vec3::new(x, 0.08 + 0.002 * i as f32, 0.12)).collect(),
+        poses: vec![HandPose::identity(); frames],
+        joints_m: None,
+    };
+    Motion {
+        fps: 10.0,
+        text: "open the laptop with both hands".into(),
+        model: "test".into(),
+        seed: 1,
+        object: MotionObject {
+            name: "laptop".into(),
+            origin: ObjectOrigin::Builtin,
+            placement: Placement::on_table(Vec3::ZERO, 0.0),
+        },
+        object_states: (0..frames)
+            .map(|i| ObjectState::new(Vec3::ZERO, Mat3::IDENTITY, 1.5 * i as f32 / (frames - 1) as f32))
+            .collect(),
+        left: hands.0.then(|| hand(-0.12)),
+        right: hands.1.then(|| hand(0.12)),
     }
 }
 
