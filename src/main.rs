@@ -36,10 +36,10 @@ enum Command {
     /// contact sheet PNG: evenly spaced frames under one camera, with frame numbers and the
     /// instruction (a .glb: its file name); and optionally every frame as an animated PNG.
     Preview(Box<PreviewArgs>),
-    /// Evaluate a model on a dataset split's prompts (`duethoi synth` data): generate each
-    /// sequence's instruction for its object, hands and first articulation, measure contact,
-    /// penetration, articulation and support next to the ground truth, and print the provisional
-    /// checks per mode (docs/metrics.md).
+    /// Evaluate a model on a dataset split's prompts (`duethoi synth` data), or motions generated
+    /// elsewhere (`--pred DIR --gt DIR`, matched by sequence id): the paper's metrics (Phy, C-F1,
+    /// MPJPE_A, OTE, ORE, SD, OD, C-Rate, C-Stab, NN-Rel, articulation error, penetration) and the
+    /// provisional checks per mode, next to the ground truth's (docs/metrics.md).
     Eval(Box<EvalArgs>),
     /// Inspect a weight file: its config (JSON) and its tensors' names, dtypes, shapes and
     /// parameter counts.
@@ -129,9 +129,25 @@ enum Command {
 /// `duethoi eval`'s options.
 #[derive(clap::Args)]
 struct EvalArgs {
-    /// The dataset folder (`duethoi synth --out DIR`).
-    data: PathBuf,
-    /// The split whose prompts are generated.
+    /// The dataset folder (`duethoi synth --out DIR`) whose prompts the model generates.
+    #[arg(required_unless_present = "pred", conflicts_with_all = ["pred", "gt"])]
+    data: Option<PathBuf>,
+    /// Evaluate these motions instead of running a model: a folder of `duethoi.motion/1` files
+    /// named `ID.json` or `ID_anything.json` (several per id are samples of one prompt), or a
+    /// dataset (its --split sequences).
+    #[arg(long, value_name = "DIR", requires = "gt")]
+    pred: Option<PathBuf>,
+    /// The ground truth of --pred: a dataset, or a folder of motion files named by id.
+    #[arg(long, value_name = "DIR", requires = "pred")]
+    gt: Option<PathBuf>,
+    /// The dataset whose train split is NN-Rel's reference (default: the evaluated dataset,
+    /// or --gt where it is a dataset).
+    #[arg(long, value_name = "DIR")]
+    train: Option<PathBuf>,
+    /// The spec of the user object the motion files show (where --gt is not a dataset).
+    #[arg(long, value_name = "SPEC")]
+    object_file: Option<PathBuf>,
+    /// The split whose prompts are generated (or read, where --pred is a dataset).
     #[arg(long, value_enum, default_value_t = SplitChoice::Test)]
     split: SplitChoice,
     /// At most this many prompts (the split's first, in index order).
@@ -447,10 +463,13 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Synth(args) => synth(&args),
         Command::Preview(args) => preview(&args),
-        Command::Eval(args) => {
-            let mut reader = duethoi::synth::SequenceReader::open(&args.data)?;
-            with_backend!(args.run.backend, |b| eval(b, &args, &mut reader))
-        }
+        Command::Eval(args) => match &args.data {
+            Some(data) => {
+                let mut reader = duethoi::synth::SequenceReader::open(data)?;
+                with_backend!(args.run.backend, |b| eval(b, &args, data, &mut reader))
+            }
+            None => eval_files(&args),
+        },
         Command::Info { file } => print_stdout(&WeightFile::open(&file)?.describe()),
         Command::Embed { text, backend, weights } => {
             let dir = weights.unwrap_or_else(duethoi::weights::default_dir).join("text");
@@ -578,18 +597,89 @@ fn synth(args: &SynthArgs) -> Result<()> {
     print_stdout(&text)
 }
 
-fn eval<B: ModelBackend>(b: &B, args: &EvalArgs, reader: &mut duethoi::synth::SequenceReader) -> Result<()> {
-    use duethoi::metrics::eval::{checks_by_mode, evaluate, EvalOptions};
+impl EvalArgs {
+    fn split(&self) -> duethoi::synth::Split {
+        match self.split {
+            SplitChoice::Train => duethoi::synth::Split::Train,
+            SplitChoice::Val => duethoi::synth::Split::Val,
+            SplitChoice::Test => duethoi::synth::Split::Test,
+        }
+    }
+
+    /// NN-Rel's reference: --train, else `default` where it is a dataset.
+    fn train(&self, default: Option<&std::path::Path>) -> Result<Option<duethoi::synth::SequenceReader>> {
+        let dir = self.train.as_deref().or(default.filter(|d| d.join("index.json").is_file()));
+        dir.map(duethoi::synth::SequenceReader::open).transpose()
+    }
+}
+
+/// Progress of an evaluation on stderr, with the time left.
+fn eval_progress() -> impl FnMut(usize, usize) {
+    let started = std::time::Instant::now();
+    move |done, total| {
+        let secs = started.elapsed().as_secs_f32();
+        eprintln!(
+            "duethoi: prompt {done}/{total} ({secs:.0} s, ETA {:.0} s)",
+            secs / done as f32 * (total - done) as f32
+        );
+    }
+}
+
+/// Prints an evaluation's rows (the paper's metrics of the generated motion and of the ground
+/// truth, then the checks per row) under `heading`, and writes them with every prompt to --json.
+fn eval_report(
+    args: &EvalArgs,
+    heading: String,
+    setup: serde_json::Value,
+    results: &[duethoi::metrics::eval::PromptResult],
+) -> Result<()> {
+    use duethoi::metrics::{checks_table, paper::paper_table};
+    let rows = duethoi::metrics::eval::report_rows(results)?;
+    let table = |truth: bool| {
+        let named: Vec<_> = rows
+            .iter()
+            .map(|r| (r.name.clone(), if truth { r.truth_metrics.clone() } else { r.metrics.clone() }))
+            .collect();
+        paper_table(&named)
+    };
+    let mut text = format!("{heading}
+
+generated
+{}
+ground truth
+{}", table(false), table(true));
+    for r in &rows {
+        text += &format!("
+{} ({} prompts)
+{}", r.name, r.prompts, checks_table(&r.checks, &r.truth_checks));
+    }
+    print_stdout(&text)?;
+    if let Some(path) = &args.json {
+        let mut report = setup;
+        report["rows"] = serde_json::to_value(&rows).map_err(|e| Error::Io { path: path.clone(), source: e.into() })?;
+        report["prompts"] =
+            serde_json::to_value(results).map_err(|e| Error::Io { path: path.clone(), source: e.into() })?;
+        let text = serde_json::to_string_pretty(&report)
+            .map_err(|e| Error::Io { path: path.clone(), source: e.into() })?;
+        duethoi::export::write_atomically(path, text.as_bytes())?;
+        eprintln!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+fn eval<B: ModelBackend>(
+    b: &B,
+    args: &EvalArgs,
+    data: &std::path::Path,
+    reader: &mut duethoi::synth::SequenceReader,
+) -> Result<()> {
+    use duethoi::metrics::eval::{evaluate, EvalOptions};
     let files = args.run.files();
     eprintln!("duethoi: loading {} on {}", files.model.display(), b.name());
     let model = Model::load(b, &files)?;
     let (sampler, ddpm_steps) = sampler_of(args.sampler, args.steps);
     check_ddpm_steps(ddpm_steps, model.config().diffusion.steps)?;
-    let split = match args.split {
-        SplitChoice::Train => duethoi::synth::Split::Train,
-        SplitChoice::Val => duethoi::synth::Split::Val,
-        SplitChoice::Test => duethoi::synth::Split::Test,
-    };
+    let split = args.split();
     let options = EvalOptions {
         split,
         limit: args.limit,
@@ -598,40 +688,22 @@ fn eval<B: ModelBackend>(b: &B, args: &EvalArgs, reader: &mut duethoi::synth::Se
         seed: args.seed,
         batch: args.batch,
     };
-    let started = std::time::Instant::now();
-    let results = evaluate(b, &model, reader, &options, &mut |done, total| {
-        let secs = started.elapsed().as_secs_f32();
-        eprintln!(
-            "duethoi: prompt {done}/{total} ({secs:.0} s, ETA {:.0} s)",
-            secs / done as f32 * (total - done) as f32
-        );
-    })?;
-    let by_mode = checks_by_mode(&results);
-    let mut text = format!(
-        "{} prompts of the {} split of {}, {:?}, guidance {}, seed {}\n",
+    let train = args.train(Some(data))?;
+    let results = evaluate(b, &model, reader, train, &options, &mut eval_progress())?;
+    let heading = format!(
+        "{} prompts of the {} split of {}, {:?}, guidance {}, seed {}",
         results.len(),
         split.name(),
-        args.data.display(),
+        data.display(),
         sampler,
         args.guidance,
         args.seed
     );
-    for (mode, n, checks, truth) in &by_mode {
-        text += &format!("\n{mode} ({n} prompts)\n{}", duethoi::metrics::checks_table(checks, truth));
-    }
-    print_stdout(&text)?;
-    if let Some(path) = &args.json {
-        let report = serde_json::json!({
-            "data": args.data, "split": split.name(), "sampler": format!("{sampler:?}"),
-            "guidance": args.guidance, "seed": args.seed,
-            "checks": by_mode.iter().map(|(m, n, c, t)| serde_json::json!({"mode": m, "prompts": n, "checks": c, "truth": t})).collect::<Vec<_>>(),
-            "prompts": results,
-        });
-        let text = serde_json::to_string_pretty(&report)
-            .map_err(|e| Error::Io { path: path.clone(), source: e.into() })?;
-        duethoi::export::write_atomically(path, text.as_bytes())?;
-        eprintln!("wrote {}", path.display());
-    }
+    let setup = serde_json::json!({
+        "data": data, "split": split.name(), "sampler": format!("{sampler:?}"),
+        "guidance": args.guidance, "seed": args.seed,
+    });
+    eval_report(args, heading, setup, &results)?;
     if let Some(folder) = &args.sheets_dir {
         std::fs::create_dir_all(folder).map_err(|source| Error::Io { path: folder.clone(), source })?;
         for r in results.iter().take(args.sheets) {
@@ -640,18 +712,51 @@ fn eval<B: ModelBackend>(b: &B, args: &EvalArgs, reader: &mut duethoi::synth::Se
                 .index()
                 .sequences
                 .iter()
-                .find(|s| s.id == r.id)
+                .find(|s| s.id == r.info.id)
                 .expect("evaluated from the index")
                 .clone();
             let object = reader.object(&entry)?;
             let sheet =
                 duethoi::render::motion_sheet(motion, &object, model.hand_model(), &Default::default())?;
-            let path = folder.join(format!("{:05}_{}_{}.png", r.id, r.object, r.mode));
+            let path = folder.join(format!("{:05}_{}_{}.png", r.info.id, r.info.object, r.info.mode));
             sheet.write_png(&path)?;
         }
         eprintln!("wrote {} sheets into {}", results.len().min(args.sheets), folder.display());
     }
     Ok(())
+}
+
+/// `duethoi eval --pred DIR --gt DIR`: motions made elsewhere against their ground truth.
+fn eval_files(args: &EvalArgs) -> Result<()> {
+    use duethoi::metrics::eval::{evaluate_files, MotionFolder};
+    let (Some(pred), Some(gt)) = (&args.pred, &args.gt) else {
+        return Err(Error::InvalidArgument { what: "eval", message: "give a dataset, or --pred DIR with --gt DIR".into() });
+    };
+    if args.sheets_dir.is_some() {
+        return Err(Error::InvalidArgument {
+            what: "--sheets",
+            message: "draws the motion a model generates; with --pred, use duethoi preview".into(),
+        });
+    }
+    let hands = hand::HandModel::load(&args.run.files().hand_rig)?;
+    let object = args.object_file.as_deref().map(ArticulatedObject::load).transpose()?;
+    let split = args.split();
+    let mut predicted = MotionFolder::open(pred, split)?;
+    let mut truth = MotionFolder::open(gt, split)?;
+    let train = args.train(Some(gt))?;
+    eprintln!("duethoi: measuring {} against {}", pred.display(), gt.display());
+    let results = evaluate_files(
+        &mut predicted,
+        &mut truth,
+        train,
+        &hands,
+        object.as_ref(),
+        args.limit,
+        &mut eval_progress(),
+    )?;
+    let heading = format!("{} prompts of {} against {}", results.len(), pred.display(), gt.display());
+    let setup = serde_json::json!({ "pred": pred, "gt": gt, "split": split.name(), "train": args.train });
+    eval_report(args, heading, setup, &results)
 }
 
 fn preview(args: &PreviewArgs) -> Result<()> {

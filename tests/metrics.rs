@@ -1,9 +1,18 @@
 //! The motion measures on hand-built motions whose answers are known: an object that moves with
-//! no hand near it, hands pushed into it, a still object, and the provisional checks over them.
+//! no hand near it, hands pushed into it, a still object, and the provisional checks over them;
+//! then the paper's metrics: a hand exactly on a surface and 1 cm inside it, sliding and held
+//! contact, identical and shifted sequences, identical and shifted samples, and nearest
+//! neighbours in the object's frame.
 
+use duethoi::geometry::shapes::cuboid;
 use duethoi::hand::{HandModel, HandPose, NUM_BETAS};
-use duethoi::metrics::{checks, measure_motion, Evaluated, CONTACT_M};
-use duethoi::object::{library, ObjectState};
+use duethoi::metrics::paper::{
+    compare, mean_pairwise_distance_m, nearest_neighbour_m, paper_metrics, Articulation, PromptMeasures,
+};
+use duethoi::metrics::{
+    checks, measure_motion, Evaluated, Measured, Measurer, MotionTrack, CONTACT_M, PENETRATION_M, SLIDE_M,
+};
+use duethoi::object::{library, ArticulatedObject, Joint, ObjectState};
 use duethoi::pipeline::{HandMotion, Motion, MotionObject, ObjectOrigin, Placement};
 use glam::{Mat3, Vec3};
 
@@ -113,4 +122,203 @@ fn a_carried_object_with_the_hand_on_it_is_supported() {
         (by("object moves").value - 2.0 / 3.0).abs() < 1e-9 && !by("object moves").pass,
         "the still laptop"
     );
+}
+
+// --- The paper's metrics on hand-built cases -------------------------------------------------
+
+
+/// A 40 × 10 × 40 cm slab standing on the table (its top at y = 10 cm): wide enough that a
+/// flat hand over its middle is far from every side face.
+fn slab() -> ArticulatedObject {
+    let info = library::builtin("cube").unwrap().info().clone();
+    ArticulatedObject::new(info, &cuboid(Vec3::new(0.4, 0.1, 0.4)).unwrap(), None, Joint::Rigid).unwrap()
+}
+const SLAB_AT: Vec3 = Vec3::new(0.0, 0.05, 0.0);
+const SLAB_TOP_Y: f32 = 0.1;
+
+/// The wrist position that puts the rest-pose right hand's lowest vertex at height `y`, the
+/// hand's footprint centred over the slab.
+fn wrist_with_lowest_vertex_at(y: f32) -> Vec3 {
+    let rest = hands().right().forward(&[0.0; NUM_BETAS], &HandPose::identity(), Vec3::ZERO).unwrap();
+    let (lo, hi) = rest
+        .vertices_m
+        .iter()
+        .fold((Vec3::splat(f32::MAX), Vec3::splat(f32::MIN)), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+    let centre = 0.5 * (lo + hi);
+    Vec3::new(-centre.x, y - lo.y, -centre.z)
+}
+
+/// The slab, still, with the right hand's wrist at `wrist(i)`.
+fn on_slab(wrist: impl Fn(usize) -> Vec3) -> Motion {
+    let mut m = motion("slab", |_| 0.0, |_| SLAB_AT, Some(Vec3::ZERO));
+    m.object.origin = ObjectOrigin::User;
+    m.right.as_mut().unwrap().wrist_m = (0..FRAMES).map(wrist).collect();
+    m
+}
+
+fn measured(m: &Motion, object: &ArticulatedObject) -> Measured {
+    Measurer::new(object).unwrap().measure_track(m, &hands()).unwrap()
+}
+
+fn prompt(samples: Vec<Measured>, truth: Measured, articulation: Articulation) -> PromptMeasures {
+    PromptMeasures::new(samples, truth, articulation, None).unwrap()
+}
+
+#[test]
+fn a_hand_exactly_on_the_surface_touches_without_penetrating() {
+    let object = slab();
+    let m = measured(&on_slab(|_| wrist_with_lowest_vertex_at(SLAB_TOP_Y)), &object);
+    let p = paper_metrics(&[&prompt(vec![m.clone()], m.clone(), Articulation::Rigid)]);
+    assert_eq!(m.measure.contact_depths_m.len(), FRAMES, "in contact in every frame");
+    assert!(m.measure.max_depth_m < 1e-4, "depth {} m", m.measure.max_depth_m);
+    assert_eq!(m.measure.mean_volume_m3, 0.0, "no voxel is inside both");
+    assert!(m.measure.vertex_contact_ratio > 0.0);
+    assert_eq!(p.phy, Some(1.0));
+    assert_eq!(p.penetrating_frames, Some(0.0));
+    assert!(m.track.point_contacts.iter().all(|f| f.iter().any(|&c| c)), "surface points under the hand");
+}
+
+#[test]
+fn a_hand_one_centimetre_inside_reads_one_centimetre_deep() {
+    let object = slab();
+    let m = measured(&on_slab(|_| wrist_with_lowest_vertex_at(SLAB_TOP_Y - 0.01)), &object);
+    let p = paper_metrics(&[&prompt(vec![m.clone()], m.clone(), Articulation::Rigid)]);
+    // The lowest vertex sits 1 cm below the top, over its middle: nearer to the top than to any
+    // side face. f32 transforms of points 10 cm from the origin: well within 0.05 mm.
+    let vertex_mm = p.penetration_vertex_depth_mm.unwrap();
+    assert!((vertex_mm - 10.0).abs() < 0.05, "deepest vertex {vertex_mm} mm");
+    // The hand as a solid is at least as deep as its deepest vertex, and at most that plus
+    // the hand's thickness (a vertex pair slanting across the hand counts its whole length).
+    let solid_mm = p.penetration_depth_mm.unwrap();
+    assert!(solid_mm >= vertex_mm - 1e-3 && solid_mm < vertex_mm + 30.0, "solid {solid_mm} mm");
+    // Some of the hand lies in the slab: more than one voxel, less than the hand's footprint
+    // (20 × 10 cm) one centimetre deep.
+    let volume = p.penetration_volume_cm3.unwrap();
+    assert!(volume > 0.1 && volume < 200.0, "volume {volume} cm³");
+
+    // Deeper than the penetration threshold, every frame is implausible.
+    let deep = measured(&on_slab(|_| wrist_with_lowest_vertex_at(SLAB_TOP_Y - 2.0 * PENETRATION_M)), &object);
+    let p = paper_metrics(&[&prompt(vec![deep.clone()], deep, Articulation::Rigid)]);
+    assert_eq!((p.phy, p.penetrating_frames), (Some(0.0), Some(1.0)));
+}
+
+#[test]
+fn a_sliding_contact_is_unstable_and_a_held_one_stable() {
+    let object = slab();
+    let touching = wrist_with_lowest_vertex_at(SLAB_TOP_Y - 0.002);
+    let still = measured(&on_slab(|_| touching), &object).measure;
+    assert_eq!((still.contact_pairs, still.stable_pairs), (FRAMES - 1, FRAMES - 1));
+    // Sliding 1 cm a frame along the surface: more than SLIDE_M between every pair of frames.
+    let step = 0.01;
+    assert!(step > SLIDE_M);
+    let sliding = measured(&on_slab(|i| touching + Vec3::X * step * i as f32), &object).measure;
+    assert_eq!((sliding.contact_pairs, sliding.stable_pairs), (FRAMES - 1, 0));
+    // Carried: the slab and the hand lift together, so the contact holds in the slab's frame.
+    let lift = |i: usize| Vec3::Y * 0.01 * i as f32;
+    let mut carried = on_slab(|i| touching + lift(i));
+    carried.object_states = (0..FRAMES).map(|i| ObjectState::new(SLAB_AT + lift(i), Mat3::IDENTITY, 0.0)).collect();
+    let carried = measured(&carried, &object);
+    assert_eq!((carried.measure.contact_pairs, carried.measure.stable_pairs), (FRAMES - 1, FRAMES - 1));
+    let p = paper_metrics(&[&prompt(vec![carried.clone()], carried, Articulation::Rigid)]);
+    assert_eq!((p.c_stab, p.c_rate), (Some(1.0), Some(1.0)), "moving, in contact, held");
+}
+
+#[test]
+fn identical_sequences_compare_to_zero_and_shifted_ones_to_the_shift() {
+    let laptop = library::builtin("laptop").unwrap();
+    let opening = |i: usize| 1.2 * i as f32 / (FRAMES - 1) as f32;
+    let truth = motion("laptop", opening, |_| Vec3::ZERO, Some(Vec3::new(0.0, 0.1, 0.2)));
+    let measurer = Measurer::new(&laptop).unwrap();
+    let t = measurer.measure_track(&truth, &hands()).unwrap();
+    let same = compare(&t.track, &t.track, Articulation::Revolute).unwrap();
+    assert_eq!((same.mpjpe_a_m, same.mpjpe_ra_m), (Some(0.0), Some(0.0)));
+    assert_eq!((same.ote_m, same.articulation_error), (0.0, Some(0.0)));
+    assert!(same.ore_rad < 1e-3, "acos near 1 in f32: {}", same.ore_rad);
+
+    // The hand 1 cm along x, the object 2 cm along z, turned 10° about y, opened 0.1 rad more.
+    let mut shifted = truth.clone();
+    for w in &mut shifted.right.as_mut().unwrap().wrist_m {
+        *w += Vec3::X * 0.01;
+    }
+    let turn = Mat3::from_rotation_y(10f32.to_radians());
+    shifted.object_states = (0..FRAMES)
+        .map(|i| ObjectState::new(Vec3::Z * 0.02, turn, opening(i) + 0.1))
+        .collect();
+    let s = measurer.measure_track(&shifted, &hands()).unwrap();
+    let c = compare(&s.track, &t.track, Articulation::Revolute).unwrap();
+    // f32 joints near 0.2 m: errors of 1e-7 m; the angle from acos of a trace: 1e-3 rad.
+    assert!((c.mpjpe_a_m.unwrap() - 0.01).abs() < 1e-6, "{c:?}");
+    assert!(c.mpjpe_ra_m.unwrap() < 1e-6, "the hand's own pose is unchanged: {c:?}");
+    assert!((c.ote_m - 0.02).abs() < 1e-6, "{c:?}");
+    assert!((c.ore_rad.to_degrees() - 10.0).abs() < 0.05, "{c:?}");
+    assert!((c.articulation_error.unwrap() - 0.1).abs() < 1e-6, "{c:?}");
+    let p = paper_metrics(&[&prompt(vec![s.clone()], t.clone(), Articulation::Revolute)]);
+    assert!((p.mpjpe_a_mm.unwrap() - 10.0).abs() < 1e-3 && (p.ote_cm.unwrap() - 2.0).abs() < 1e-4, "{p:?}");
+    assert!((p.articulation_error_deg.unwrap() - 0.1f64.to_degrees()).abs() < 1e-3, "{p:?}");
+    assert_eq!(p.articulation_error_cm, None, "a hinge has no error in cm");
+
+    // A slide's error is in centimetres.
+    let drawer = library::builtin("drawer").unwrap();
+    let pull = |extra: f32| motion("drawer", move |i| 0.01 * i as f32 / 2.0 + extra, |_| Vec3::ZERO, None);
+    let dm = Measurer::new(&drawer).unwrap();
+    let (a, b) = (dm.measure_track(&pull(0.0), &hands()).unwrap(), dm.measure_track(&pull(0.02), &hands()).unwrap());
+    let p = paper_metrics(&[&prompt(vec![b], a, Articulation::Prismatic)]);
+    assert!((p.articulation_error_cm.unwrap() - 2.0).abs() < 1e-4, "{p:?}");
+    assert_eq!(p.mpjpe_a_mm, None, "no hand to compare");
+}
+
+#[test]
+fn contact_f1_is_one_for_the_same_contacts_and_zero_for_none_of_them() {
+    let object = slab();
+    let touching = measured(&on_slab(|_| wrist_with_lowest_vertex_at(SLAB_TOP_Y - 0.002)), &object);
+    let away = measured(&on_slab(|_| wrist_with_lowest_vertex_at(SLAB_TOP_Y + 0.05)), &object);
+    let p = paper_metrics(&[&prompt(vec![touching.clone()], touching.clone(), Articulation::Rigid)]);
+    assert_eq!((p.c_f1, p.c_f1_map), (Some(1.0), Some(1.0)));
+    let c = compare(&away.track, &touching.track, Articulation::Rigid).unwrap();
+    assert!(c.contact.tp == 0 && c.contact.fn_ > 0 && c.contact.fp == 0, "{c:?}");
+    assert_eq!(c.contact.f1(), Some(0.0));
+}
+
+#[test]
+fn identical_samples_have_no_diversity_and_shifted_ones_the_shift() {
+    let object = slab();
+    let at = wrist_with_lowest_vertex_at(SLAB_TOP_Y + 0.05);
+    let a = measured(&on_slab(|_| at), &object);
+    let b = measured(&on_slab(|_| at + Vec3::X * 0.03), &object);
+    let same = prompt(vec![a.clone(), a.clone(), a.clone()], a.clone(), Articulation::Rigid);
+    assert_eq!(paper_metrics(&[&same]).sd_cm, Some(0.0));
+    let apart = prompt(vec![a.clone(), b.clone()], a.clone(), Articulation::Rigid);
+    let p = paper_metrics(&[&apart]);
+    // f32 joints 3 cm apart: 1e-5 cm.
+    assert!((p.sd_cm.unwrap() - 3.0).abs() < 1e-4, "{p:?}");
+    assert_eq!(p.od_cm, None, "one prompt has no pair of prompts");
+    // Across prompts: their first samples, 3 cm apart.
+    let other = prompt(vec![b.clone()], b.clone(), Articulation::Rigid);
+    let p = paper_metrics(&[&same, &other]);
+    assert!((p.od_cm.unwrap() - 3.0).abs() < 1e-4 && p.sd_cm == Some(0.0), "{p:?}");
+    assert_eq!(mean_pairwise_distance_m(&[&a.track]), None);
+}
+
+#[test]
+fn the_nearest_neighbour_is_measured_in_the_object_frame() {
+    let object = slab();
+    let at = wrist_with_lowest_vertex_at(SLAB_TOP_Y + 0.05);
+    let a = measured(&on_slab(|_| at), &object).track;
+    // The same interaction 30 cm to the side (object and hand moved together): 0 away.
+    let mut moved = on_slab(|_| at + Vec3::X * 0.3);
+    moved.object_states = vec![ObjectState::new(SLAB_AT + Vec3::X * 0.3, Mat3::IDENTITY, 0.0); FRAMES];
+    let moved = MotionTrack::joints_of(&moved, &hands()).unwrap();
+    // The hand 2 cm higher over the same slab: 2 cm away.
+    let higher = MotionTrack::joints_of(&on_slab(|_| at + Vec3::Y * 0.02), &hands()).unwrap();
+    let near = nearest_neighbour_m(&a, &[&higher, &moved]).unwrap();
+    assert!(near < 1e-6, "{near}");
+    let near = nearest_neighbour_m(&a, &[&higher]).unwrap();
+    assert!((near - 0.02).abs() < 1e-6, "{near}");
+    // A left-hand reference shares no hand with it.
+    let mut left = on_slab(|_| at);
+    left.left = left.right.take();
+    let left = MotionTrack::joints_of(&left, &hands()).unwrap();
+    assert_eq!(nearest_neighbour_m(&a, &[&left]), None);
+    let p = PromptMeasures::new(vec![measured(&on_slab(|_| at), &object)], measured(&on_slab(|_| at), &object), Articulation::Rigid, Some(&[&higher])).unwrap();
+    assert!((paper_metrics(&[&p]).nn_rel_m.unwrap() - 0.02).abs() < 1e-6);
 }

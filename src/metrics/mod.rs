@@ -10,15 +10,21 @@
 //! and its vertices' distance to the surface are measured.
 
 pub mod eval;
+pub mod paper;
 
 use serde::Serialize;
 
+use glam::{Mat3, Vec3};
+
 use crate::error::{Error, Result};
-use crate::hand::{HandModel, Side};
+use crate::geometry::proximity::ProximityScene;
+use crate::geometry::TriMesh;
+use crate::hand::{HandModel, Side, NUM_OUTPUT_JOINTS};
 use crate::object::{ArticulatedObject, Joint, ObjectState};
 use crate::pipeline::Motion;
 use crate::synth::kinematics::HandKinematics;
-use crate::synth::scene::SynthObject;
+use crate::synth::labels::PointGrid;
+use crate::synth::scene::{Posed, SynthObject};
 
 /// A hand touches the object in a frame when one of its vertices is this close (metres; 5 mm,
 /// the contact threshold of DiffH2O's contact ratio).
@@ -32,6 +38,18 @@ pub const MOVE_ROTATION_RAD: f32 = 0.5 * std::f32::consts::PI / 180.0;
 /// ... or its articulation changes by more than this (radians for a hinge; a slide uses
 /// [`MOVE_TRANSLATION_M`]).
 pub const MOVE_ARTICULATION_RAD: f32 = MOVE_ROTATION_RAD;
+
+/// A frame whose deepest hand goes further into the object than this is penetrating (metres;
+/// 1 cm, BimArt's penetration threshold).
+pub const PENETRATION_M: f32 = 0.01;
+/// A hand vertex in contact in two consecutive frames slides when it moves more than this in the
+/// frame of the part it touches (metres; 3 mm, ARCTIC's contact and sliding threshold).
+pub const SLIDE_M: f32 = 0.003;
+/// Edge of the voxels the penetration volume counts (metres; 5 mm, as DiffH2O).
+pub const VOXEL_M: f32 = 0.005;
+/// Object surface points whose contact C-F1 compares: the model's M, drawn as the pipeline
+/// draws them.
+pub const CONTACT_POINTS: usize = 1024;
 
 /// What one motion measures.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
@@ -53,20 +71,85 @@ pub struct MotionMeasure {
     pub travel: f32,
     /// Which hands (left, right) take part.
     pub hands: [bool; 2],
+    /// Frames in which some present hand, as a solid, is deeper than [`PENETRATION_M`].
+    pub penetrating_frames: usize,
+    /// Frames that are penetrating or moving unsupported: what Phy counts against.
+    pub implausible_frames: usize,
+    /// Mean over frames of the deepest present hand's depth as a solid, metres.
+    pub mean_depth_m: f32,
+    /// Mean over frames of the deepest hand vertex's depth (DiffH2O's depth), metres.
+    pub mean_vertex_depth_m: f32,
+    /// Mean over frames of the volume inside both a present hand and the object, summed over
+    /// the hands, in [`VOXEL_M`] voxels, cubic metres.
+    pub mean_volume_m3: f32,
+    /// Mean over (frame, present hand) of the fraction of the hand's vertices within
+    /// [`CONTACT_M`] of the object (DiffH2O's contact ratio).
+    pub vertex_contact_ratio: f32,
+    /// (Frame, hand) pairs `(i − 1, i)` in which the hand is in contact in both frames.
+    pub contact_pairs: usize,
+    /// Of those, the pairs in which the hand's vertices in contact in both frames moved, in
+    /// the frame of the part they touch, by at most [`SLIDE_M`] on average.
+    pub stable_pairs: usize,
+}
+
+/// What a motion's comparisons with other motions need, kept beside its [`MotionMeasure`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct MotionTrack {
+    /// The object state per frame.
+    pub states: Vec<ObjectState>,
+    /// Per hand (left, right), per frame, the 21 joints (world frame, metres); `None` for an
+    /// absent hand.
+    pub joints_m: [Option<Vec<[Vec3; NUM_OUTPUT_JOINTS]>>; 2],
+    /// Per frame, which of the object's [`CONTACT_POINTS`] surface points lie within the contact
+    /// label's radius of a present hand's vertex (in the frame of the point's part).
+    pub point_contacts: Vec<Vec<bool>>,
+}
+
+impl MotionTrack {
+    /// The object states and joints of `motion` with the hand `model`, without contacts: what
+    /// a nearest-neighbour reference needs.
+    pub fn joints_of(motion: &Motion, model: &HandModel) -> Result<Self> {
+        let mut joints_m = [None, None];
+        for (k, side) in [Side::Left, Side::Right].into_iter().enumerate() {
+            if let Some(h) = motion.hand(side) {
+                let rig = model.rig(side);
+                let shaped = rig.shaped(&h.betas)?;
+                joints_m[k] = Some(
+                    h.poses
+                        .iter()
+                        .zip(&h.wrist_m)
+                        .map(|(pose, &wrist)| Ok(rig.pose(&shaped, pose, wrist)?.joints_m))
+                        .collect::<Result<_>>()?,
+                );
+            }
+        }
+        Ok(Self { states: motion.object_states.clone(), joints_m, point_contacts: Vec::new() })
+    }
+}
+
+/// A motion measured: its own measures and what comparisons need.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Measured {
+    pub measure: MotionMeasure,
+    pub track: MotionTrack,
 }
 
 /// Whether the object moved between `a` and `b`.
 fn moved(joint: &Joint, a: &ObjectState, b: &ObjectState) -> bool {
-    let turn = (a.rotation().transpose() * b.rotation()).to_cols_array();
-    // The rotation angle from the trace of the relative rotation.
-    let cos = ((turn[0] + turn[4] + turn[8] - 1.0) * 0.5).clamp(-1.0, 1.0);
     let articulation_step = match joint {
         Joint::Prismatic { .. } => MOVE_TRANSLATION_M,
         _ => MOVE_ARTICULATION_RAD,
     };
     (b.translation - a.translation).length() > MOVE_TRANSLATION_M
-        || cos.acos() > MOVE_ROTATION_RAD
+        || rotation_angle_rad(a.rotation(), b.rotation()) > MOVE_ROTATION_RAD
         || (b.articulation - a.articulation).abs() > articulation_step
+}
+
+/// The angle of the rotation taking `a` to `b` (radians, 0 to π), from the trace of `aᵀ b`.
+pub fn rotation_angle_rad(a: Mat3, b: Mat3) -> f32 {
+    let turn = (a.transpose() * b).to_cols_array();
+    let cos = ((turn[0] + turn[4] + turn[8] - 1.0) * 0.5).clamp(-1.0, 1.0);
+    cos.acos()
 }
 
 /// Measures motions of one object. Its parts' solids (in their own frames, queried through each
@@ -75,12 +158,15 @@ fn moved(joint: &Joint, a: &ObjectState, b: &ObjectState) -> bool {
 /// the synthetic data report measures datasets with.
 pub struct Measurer {
     solids: SynthObject,
+    /// The contact points, gridded by part, as the dataset's contact labels are marked.
+    grid: PointGrid,
 }
 
 impl Measurer {
     /// Builds `object`'s solids; fails on an object whose parts are not closed shells.
     pub fn new(object: &ArticulatedObject) -> Result<Self> {
-        Ok(Self { solids: SynthObject::new(object.clone(), String::new(), 1)? })
+        let solids = SynthObject::new(object.clone(), String::new(), CONTACT_POINTS)?;
+        Ok(Self { grid: PointGrid::new(&solids), solids })
     }
 
     /// The object measured against.
@@ -90,7 +176,12 @@ impl Measurer {
 
     /// Measures `motion` (of this object) with the hand `model`.
     pub fn measure(&self, motion: &Motion, model: &HandModel) -> Result<MotionMeasure> {
-        measure_with(&self.solids, motion, model)
+        Ok(self.measure_track(motion, model)?.measure)
+    }
+
+    /// Measures `motion` (of this object) with the hand `model`, keeping what comparisons need.
+    pub fn measure_track(&self, motion: &Motion, model: &HandModel) -> Result<Measured> {
+        measure_with(self, motion, model)
     }
 }
 
@@ -104,7 +195,54 @@ pub fn measure_motion(
     Measurer::new(object)?.measure(motion, model)
 }
 
-fn measure_with(solids: &SynthObject, motion: &Motion, model: &HandModel) -> Result<MotionMeasure> {
+/// A hand's vertices in contact at one frame: vertex index, the part it touches (index in the
+/// object's part order) and its position in that part's frame.
+type ContactVertices = Vec<(u32, usize, Vec3)>;
+
+/// Whether a hand's contact between two frames holds without sliding: the vertices in contact in
+/// both move by at most [`SLIDE_M`] on average in the frame of the part they touch now (the
+/// previous frame's position taken into that part's frame at the previous frame).
+fn contact_holds(
+    previous: &ContactVertices,
+    previous_posed: &Posed<'_>,
+    previous_world: &[Vec3],
+    now: &ContactVertices,
+) -> bool {
+    let mut moved = 0.0;
+    let mut common = 0usize;
+    for &(v, part, q) in now {
+        if previous.binary_search_by_key(&v, |c| c.0).is_ok() {
+            moved += previous_posed.in_part_frame(part, previous_world[v as usize]).distance(q);
+            common += 1;
+        }
+    }
+    common > 0 && moved / common as f32 <= SLIDE_M
+}
+
+/// The volume inside both the posed hand (`vertices` with the rig's `faces`) and the object,
+/// counted in [`VOXEL_M`] voxels on a grid anchored at the world origin (cubic metres).
+fn penetration_volume_m3(posed: &Posed<'_>, vertices: &[Vec3], faces: &[[u32; 3]]) -> Result<f32> {
+    let hand = ProximityScene::new(&[TriMesh::new("posed hand", vertices.to_vec(), faces.to_vec())?])?;
+    let (lo, hi) = vertices.iter().fold((Vec3::splat(f32::MAX), Vec3::splat(f32::MIN)), |(lo, hi), &p| {
+        (lo.min(p), hi.max(p))
+    });
+    let (first, last) = ((lo / VOXEL_M).floor().as_ivec3(), (hi / VOXEL_M).floor().as_ivec3());
+    let mut inside = 0usize;
+    for x in first.x..=last.x {
+        for y in first.y..=last.y {
+            for z in first.z..=last.z {
+                let centre = (Vec3::new(x as f32, y as f32, z as f32) + 0.5) * VOXEL_M;
+                if posed.depth(centre) > 0.0 && hand.depth(centre)? > 0.0 {
+                    inside += 1;
+                }
+            }
+        }
+    }
+    Ok(inside as f32 * VOXEL_M.powi(3))
+}
+
+fn measure_with(measurer: &Measurer, motion: &Motion, model: &HandModel) -> Result<Measured> {
+    let solids = &measurer.solids;
     let object = &solids.object;
     let frames = motion.frames();
     if frames == 0 {
@@ -116,36 +254,108 @@ fn measure_with(solids: &SynthObject, motion: &Motion, model: &HandModel) -> Res
         hands: [motion.left.is_some(), motion.right.is_some()],
         ..Default::default()
     };
-    // Per present hand: its side, track, and the vertex pairs across it for its shape.
+    let mut track = MotionTrack {
+        states: motion.object_states.clone(),
+        joints_m: [None, None],
+        point_contacts: Vec::with_capacity(frames),
+    };
+    // Per present hand: its slot (0 left, 1 right), track, and the vertex pairs across it for
+    // its shape.
     let hands: Vec<_> = [Side::Left, Side::Right]
         .into_iter()
-        .filter_map(|side| motion.hand(side).map(|h| (side, h)))
-        .map(|(side, h)| Ok((side, h, HandKinematics::shaped(model.rig(side), &h.betas)?.across)))
+        .enumerate()
+        .filter_map(|(k, side)| motion.hand(side).map(|h| (k, side, h)))
+        .map(|(k, side, h)| {
+            let hand = h.wrist_m.len().min(h.poses.len());
+            if hand != frames {
+                return Err(Error::invalid(
+                    "motion",
+                    format!("the {} hand has {hand} frames, the object {frames}", side.name()),
+                ));
+            }
+            let kinematics = HandKinematics::shaped(model.rig(side), &h.betas)?;
+            Ok((k, side, h, kinematics.shaped, kinematics.across))
+        })
         .collect::<Result<_>>()?;
+    for &(k, ..) in &hands {
+        track.joints_m[k] = Some(Vec::with_capacity(frames));
+    }
+    let (mut depth_sum, mut vertex_depth_sum, mut volume_sum, mut ratio_sum) = (0.0, 0.0, 0.0, 0.0);
+    // The previous frame's posed object, hand vertices and contact vertices per hand slot.
+    let mut previous: Option<(Posed<'_>, [Option<(Vec<Vec3>, ContactVertices)>; 2])> = None;
     for (i, state) in motion.object_states.iter().enumerate() {
         let posed = solids.posed(state, false);
+        let mut points = vec![false; solids.points.points.len()];
+        let mut now: [Option<(Vec<Vec3>, ContactVertices)>; 2] = [None, None];
         // Per present hand: the distance of its nearest vertex (0 inside; None beyond
-        // SUPPORT_M) and the depth of its deepest one.
+        // SUPPORT_M).
         let mut nearest: Vec<Option<f32>> = Vec::with_capacity(hands.len());
-        for (side, hand, across) in &hands {
-            let posed_hand = model.rig(*side).forward(&hand.betas, &hand.poses[i], hand.wrist_m[i])?;
-            let vertices = &posed_hand.vertices_m;
-            let depth = posed.hand_depth(vertices, across);
+        let (mut frame_depth, mut frame_vertex_depth, mut frame_volume) = (0.0f32, 0.0f32, 0.0f32);
+        for (k, side, hand, shaped, across) in &hands {
+            let rig = model.rig(*side);
+            let posed_hand = rig.pose(shaped, &hand.poses[i], hand.wrist_m[i])?;
+            let vertices = posed_hand.vertices_m;
+            if let Some(joints) = &mut track.joints_m[*k] {
+                joints.push(posed_hand.joints_m);
+            }
+            let depth = posed.hand_depth(&vertices, across);
             m.max_depth_m = m.max_depth_m.max(depth);
-            let near = vertices.iter().filter_map(|&p| posed.distance_within(p, SUPPORT_M)).reduce(f32::min);
+            frame_depth = frame_depth.max(depth);
+            frame_vertex_depth = frame_vertex_depth.max(posed.max_depth(&vertices));
+            if depth > 0.0 {
+                frame_volume += penetration_volume_m3(&posed, &vertices, rig.faces())?;
+            }
+            let mut contacts: ContactVertices = Vec::new();
+            let mut near: Option<f32> = None;
+            for (v, &p) in vertices.iter().enumerate() {
+                let Some((part, d)) = posed.nearest_part_within(p, SUPPORT_M) else { continue };
+                near = Some(near.map_or(d, |n: f32| n.min(d)));
+                if d <= CONTACT_M {
+                    contacts.push((v as u32, part, posed.in_part_frame(part, p)));
+                }
+            }
+            ratio_sum += contacts.len() as f32 / vertices.len() as f32;
             if near.is_some_and(|d| d <= CONTACT_M) {
                 m.contact_depths_m.push(depth);
+                if let Some((previous_posed, before)) = &previous {
+                    if let Some((previous_world, previous_contacts)) = &before[*k] {
+                        if !previous_contacts.is_empty() {
+                            m.contact_pairs += 1;
+                            let holds = contact_holds(previous_contacts, previous_posed, previous_world, &contacts);
+                            m.stable_pairs += usize::from(holds);
+                        }
+                    }
+                }
+            }
+            if near.is_some() {
+                measurer.grid.mark(solids, state, &vertices, hand.wrist_m[i], &mut points);
             }
             nearest.push(near);
+            now[*k] = Some((vertices, contacts));
         }
+        depth_sum += frame_depth;
+        vertex_depth_sum += frame_vertex_depth;
+        volume_sum += frame_volume;
+        let penetrating = frame_depth > PENETRATION_M;
+        m.penetrating_frames += usize::from(penetrating);
+        let mut unsupported = false;
         if i > 0 && moved(object.joint(), &motion.object_states[i - 1], state) {
             m.moving_frames += 1;
             let closest = nearest.iter().flatten().copied().reduce(f32::min);
             m.moving_in_contact += usize::from(closest.is_some_and(|d| d <= CONTACT_M));
-            m.moving_unsupported += usize::from(closest.is_none());
+            unsupported = closest.is_none();
+            m.moving_unsupported += usize::from(unsupported);
         }
+        m.implausible_frames += usize::from(penetrating || unsupported);
+        track.point_contacts.push(points);
+        previous = Some((posed, now));
     }
-    Ok(m)
+    let n = frames as f32;
+    m.mean_depth_m = depth_sum / n;
+    m.mean_vertex_depth_m = vertex_depth_sum / n;
+    m.mean_volume_m3 = volume_sum / n;
+    m.vertex_contact_ratio = if hands.is_empty() { 0.0 } else { ratio_sum / (n * hands.len() as f32) };
+    Ok(Measured { measure: m, track })
 }
 
 /// Of the prompts whose ground truth moves the object, at least this fraction must move it in

@@ -11,6 +11,7 @@ use super::scene::SynthObject;
 use super::script::Scripted;
 use crate::error::Result;
 use crate::hand::NUM_OUTPUT_JOINTS;
+use crate::object::ObjectState;
 
 /// The contact label's radius (metres).
 pub const CONTACT_RADIUS_M: f32 = 0.01;
@@ -66,7 +67,6 @@ pub(crate) fn label(
 ) -> Result<Labels> {
     let mut joints: [Vec<[Vec3; NUM_OUTPUT_JOINTS]>; 2] = [Vec::new(), Vec::new()];
     let mut contact = vec![false; object.points.points.len()];
-    let r2 = CONTACT_RADIUS_M * CONTACT_RADIUS_M;
     for (k, hand) in s.hands.iter().enumerate() {
         let Some((_, frames)) = hand else { continue };
         let rig = kins[k].rig;
@@ -74,31 +74,48 @@ pub(crate) fn label(
         for (f, state) in frames.iter().zip(&s.states) {
             let posed = rig.pose(&shaped, &f.pose, f.wrist)?;
             joints[k].push(posed.joints_m);
-            for (part, cells) in object.parts.iter().zip(&grid.cells) {
-                let to_world = object.object.part_transform(part.id, state);
-                // Skip a part the hand cannot reach at this frame: its box as posed now (an
-                // opened part reaches beyond the closed object's box).
-                let centre = to_world.transform_point3(0.5 * (part.lo + part.hi));
-                let radius = 0.5 * (part.hi - part.lo).length() + HAND_REACH_M + CONTACT_RADIUS_M;
-                if f.wrist.distance(centre) > radius {
+            grid.mark(object, state, &posed.vertices_m, f.wrist, &mut contact);
+        }
+    }
+    Ok(Labels { joints, contact })
+}
+
+impl PointGrid {
+    /// Marks in `contact` (one entry per label point of `object`) the label points within
+    /// [`CONTACT_RADIUS_M`] of one of a hand's posed `vertices` (world frame, the hand's wrist
+    /// at `wrist`) with the object at `state`, each measured in the frame of its part.
+    pub fn mark(
+        &self,
+        object: &SynthObject,
+        state: &ObjectState,
+        vertices: &[Vec3],
+        wrist: Vec3,
+        contact: &mut [bool],
+    ) {
+        let r2 = CONTACT_RADIUS_M * CONTACT_RADIUS_M;
+        for (part, cells) in object.parts.iter().zip(&self.cells) {
+            let to_world = object.object.part_transform(part.id, state);
+            // Skip a part the hand cannot reach at this frame: its box as posed now (an
+            // opened part reaches beyond the closed object's box).
+            let centre = to_world.transform_point3(0.5 * (part.lo + part.hi));
+            let radius = 0.5 * (part.hi - part.lo).length() + HAND_REACH_M + CONTACT_RADIUS_M;
+            if wrist.distance(centre) > radius {
+                continue;
+            }
+            let to_part = to_world.inverse();
+            for &v in vertices {
+                let q = to_part.transform_point3(v);
+                if q.cmplt(part.lo - CONTACT_RADIUS_M).any() || q.cmpgt(part.hi + CONTACT_RADIUS_M).any() {
                     continue;
                 }
-                let to_part = to_world.inverse();
-                for &v in &posed.vertices_m {
-                    let q = to_part.transform_point3(v);
-                    if q.cmplt(part.lo - CONTACT_RADIUS_M).any() || q.cmpgt(part.hi + CONTACT_RADIUS_M).any()
-                    {
-                        continue;
-                    }
-                    let [x, y, z] = cell(q);
-                    for dx in -1..=1 {
-                        for dy in -1..=1 {
-                            for dz in -1..=1 {
-                                let Some(ids) = cells.get(&[x + dx, y + dy, z + dz]) else { continue };
-                                for &i in ids {
-                                    if object.points.points[i as usize].distance_squared(q) <= r2 {
-                                        contact[i as usize] = true;
-                                    }
+                let [x, y, z] = cell(q);
+                for dx in -1..=1 {
+                    for dy in -1..=1 {
+                        for dz in -1..=1 {
+                            let Some(ids) = cells.get(&[x + dx, y + dy, z + dz]) else { continue };
+                            for &i in ids {
+                                if object.points.points[i as usize].distance_squared(q) <= r2 {
+                                    contact[i as usize] = true;
                                 }
                             }
                         }
@@ -107,5 +124,4 @@ pub(crate) fn label(
             }
         }
     }
-    Ok(Labels { joints, contact })
 }

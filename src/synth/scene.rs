@@ -105,8 +105,19 @@ impl Posed<'_> {
         }
     }
 
+    /// The queried parts with their world → part transforms, each with its index in the
+    /// object's part order.
+    fn indexed_parts(&self) -> impl Iterator<Item = (usize, (&ScenePart, &Affine3A))> {
+        self.object
+            .parts
+            .iter()
+            .zip(&self.to_part)
+            .enumerate()
+            .filter(move |(_, (p, _))| self.only.is_none_or(|o| o == p.id))
+    }
+
     fn parts(&self) -> impl Iterator<Item = (&ScenePart, &Affine3A)> {
-        self.object.parts.iter().zip(&self.to_part).filter(move |(p, _)| self.only.is_none_or(|o| o == p.id))
+        self.indexed_parts().map(|(_, part)| part)
     }
 
     /// How deep the world point `p` lies inside the object or below the table, metres (0 outside).
@@ -153,18 +164,29 @@ impl Posed<'_> {
 
     /// The distance from `p` to the object's surface when it is within `max` (0 inside).
     pub fn distance_within(&self, p: Vec3, max: f32) -> Option<f32> {
-        self.parts()
-            .filter_map(|(part, to_part)| {
+        self.nearest_part_within(p, max).map(|(_, d)| d)
+    }
+
+    /// The part (its index in the object's part order, base first) whose surface is nearest to
+    /// `p`, with that distance (0 inside), when it is within `max`.
+    pub fn nearest_part_within(&self, p: Vec3, max: f32) -> Option<(usize, f32)> {
+        self.indexed_parts()
+            .filter_map(|(index, (part, to_part))| {
                 let q = to_part.transform_point3(p);
                 if q.cmplt(part.lo - max).any() || q.cmpgt(part.hi + max).any() {
                     return None;
                 }
                 if part.scene.depth_unchecked(q) > 0.0 {
-                    return Some(0.0);
+                    return Some((index, 0.0));
                 }
-                part.scene.distance_within(q, max)
+                part.scene.distance_within(q, max).map(|d| (index, d))
             })
-            .reduce(f32::min)
+            .reduce(|a, b| if b.1 < a.1 { b } else { a })
+    }
+
+    /// The world point `p` in the frame of part `index` (the object's part order, base first).
+    pub fn in_part_frame(&self, index: usize, p: Vec3) -> Vec3 {
+        self.to_part[index].transform_point3(p)
     }
 }
 
