@@ -642,21 +642,31 @@ fn eval_report(
             .collect();
         paper_table(&named)
     };
-    let mut text = format!("{heading}
+    let mut text = format!(
+        "{heading}
 
 generated
 {}
 ground truth
-{}", table(false), table(true));
+{}",
+        table(false),
+        table(true)
+    );
     for r in &rows {
-        text += &format!("
+        text += &format!(
+            "
 {} ({} prompts)
-{}", r.name, r.prompts, checks_table(&r.checks, &r.truth_checks));
+{}",
+            r.name,
+            r.prompts,
+            checks_table(&r.checks, &r.truth_checks)
+        );
     }
     print_stdout(&text)?;
     if let Some(path) = &args.json {
         let mut report = setup;
-        report["rows"] = serde_json::to_value(&rows).map_err(|e| Error::Io { path: path.clone(), source: e.into() })?;
+        report["rows"] =
+            serde_json::to_value(&rows).map_err(|e| Error::Io { path: path.clone(), source: e.into() })?;
         report["prompts"] =
             serde_json::to_value(results).map_err(|e| Error::Io { path: path.clone(), source: e.into() })?;
         let text = serde_json::to_string_pretty(&report)
@@ -730,7 +740,10 @@ fn eval<B: ModelBackend>(
 fn eval_files(args: &EvalArgs) -> Result<()> {
     use duethoi::metrics::eval::{evaluate_files, MotionFolder};
     let (Some(pred), Some(gt)) = (&args.pred, &args.gt) else {
-        return Err(Error::InvalidArgument { what: "eval", message: "give a dataset, or --pred DIR with --gt DIR".into() });
+        return Err(Error::InvalidArgument {
+            what: "eval",
+            message: "give a dataset, or --pred DIR with --gt DIR".into(),
+        });
     };
     if args.sheets_dir.is_some() {
         return Err(Error::InvalidArgument {

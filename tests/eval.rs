@@ -124,7 +124,17 @@ fn value(metrics: &serde_json::Value, name: &str) -> f64 {
 fn the_ground_truth_against_itself_is_plausible_and_error_free() {
     let dir = TempDir::new("eval", "truth");
     let json = dir.file("truth.json");
-    let out = duethoi(&["eval", "--pred", FIXTURE, "--gt", FIXTURE, "--split", "train", "--json", json.to_str().unwrap()]);
+    let out = duethoi(&[
+        "eval",
+        "--pred",
+        FIXTURE,
+        "--gt",
+        FIXTURE,
+        "--split",
+        "train",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(stdout.contains("Phy") && stdout.contains("all (10 prompts)"), "{stdout}");
@@ -171,7 +181,15 @@ fn motion_files_are_matched_by_id_and_their_samples_compared() {
         lifted.write_json(&pred.join(format!("{}_b.json", entry.id))).unwrap();
     }
     let json = dir.file("files.json");
-    let out = duethoi(&["eval", "--pred", pred.to_str().unwrap(), "--gt", FIXTURE, "--json", json.to_str().unwrap()]);
+    let out = duethoi(&[
+        "eval",
+        "--pred",
+        pred.to_str().unwrap(),
+        "--gt",
+        FIXTURE,
+        "--json",
+        json.to_str().unwrap(),
+    ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let (generated, _) = row(&report, "all");

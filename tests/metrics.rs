@@ -126,7 +126,6 @@ fn a_carried_object_with_the_hand_on_it_is_supported() {
 
 // --- The paper's metrics on hand-built cases -------------------------------------------------
 
-
 /// A 40 × 10 × 40 cm slab standing on the table (its top at y = 10 cm): wide enough that a
 /// flat hand over its middle is far from every side face.
 fn slab() -> ArticulatedObject {
@@ -216,7 +215,8 @@ fn a_sliding_contact_is_unstable_and_a_held_one_stable() {
     // Carried: the slab and the hand lift together, so the contact holds in the slab's frame.
     let lift = |i: usize| Vec3::Y * 0.01 * i as f32;
     let mut carried = on_slab(|i| touching + lift(i));
-    carried.object_states = (0..FRAMES).map(|i| ObjectState::new(SLAB_AT + lift(i), Mat3::IDENTITY, 0.0)).collect();
+    carried.object_states =
+        (0..FRAMES).map(|i| ObjectState::new(SLAB_AT + lift(i), Mat3::IDENTITY, 0.0)).collect();
     let carried = measured(&carried, &object);
     assert_eq!((carried.measure.contact_pairs, carried.measure.stable_pairs), (FRAMES - 1, FRAMES - 1));
     let p = paper_metrics(&[&prompt(vec![carried.clone()], carried, Articulation::Rigid)]);
@@ -241,9 +241,8 @@ fn identical_sequences_compare_to_zero_and_shifted_ones_to_the_shift() {
         *w += Vec3::X * 0.01;
     }
     let turn = Mat3::from_rotation_y(10f32.to_radians());
-    shifted.object_states = (0..FRAMES)
-        .map(|i| ObjectState::new(Vec3::Z * 0.02, turn, opening(i) + 0.1))
-        .collect();
+    shifted.object_states =
+        (0..FRAMES).map(|i| ObjectState::new(Vec3::Z * 0.02, turn, opening(i) + 0.1)).collect();
     let s = measurer.measure_track(&shifted, &hands()).unwrap();
     let c = compare(&s.track, &t.track, Articulation::Revolute).unwrap();
     // f32 joints near 0.2 m: errors of 1e-7 m; the angle from acos of a trace: 1e-3 rad.
@@ -261,7 +260,8 @@ fn identical_sequences_compare_to_zero_and_shifted_ones_to_the_shift() {
     let drawer = library::builtin("drawer").unwrap();
     let pull = |extra: f32| motion("drawer", move |i| 0.01 * i as f32 / 2.0 + extra, |_| Vec3::ZERO, None);
     let dm = Measurer::new(&drawer).unwrap();
-    let (a, b) = (dm.measure_track(&pull(0.0), &hands()).unwrap(), dm.measure_track(&pull(0.02), &hands()).unwrap());
+    let (a, b) =
+        (dm.measure_track(&pull(0.0), &hands()).unwrap(), dm.measure_track(&pull(0.02), &hands()).unwrap());
     let p = paper_metrics(&[&prompt(vec![b], a, Articulation::Prismatic)]);
     assert!((p.articulation_error_cm.unwrap() - 2.0).abs() < 1e-4, "{p:?}");
     assert_eq!(p.mpjpe_a_mm, None, "no hand to compare");
@@ -319,6 +319,12 @@ fn the_nearest_neighbour_is_measured_in_the_object_frame() {
     left.left = left.right.take();
     let left = MotionTrack::joints_of(&left, &hands()).unwrap();
     assert_eq!(nearest_neighbour_m(&a, &[&left]), None);
-    let p = PromptMeasures::new(vec![measured(&on_slab(|_| at), &object)], measured(&on_slab(|_| at), &object), Articulation::Rigid, Some(&[&higher])).unwrap();
+    let p = PromptMeasures::new(
+        vec![measured(&on_slab(|_| at), &object)],
+        measured(&on_slab(|_| at), &object),
+        Articulation::Rigid,
+        Some(&[&higher]),
+    )
+    .unwrap();
     assert!((paper_metrics(&[&p]).nn_rel_m.unwrap() - 0.02).abs() < 1e-6);
 }

@@ -147,7 +147,11 @@ impl Objects {
     }
 
     /// The measurer of `object` (`source`: `builtin` or a spec path).
-    fn measurer(&mut self, source: &str, object: impl FnOnce() -> Result<ArticulatedObject>) -> Result<Rc<Measurer>> {
+    fn measurer(
+        &mut self,
+        source: &str,
+        object: impl FnOnce() -> Result<ArticulatedObject>,
+    ) -> Result<Rc<Measurer>> {
         let object = object()?;
         let key = (source.to_string(), object.name().to_string());
         if let Some(m) = self.measurers.get(&key) {
@@ -289,7 +293,8 @@ impl MotionFolder {
         if dir.join("index.json").is_file() {
             return Ok(Self::Dataset { reader: SequenceReader::open(dir)?, split });
         }
-        let listing = std::fs::read_dir(dir).map_err(|source| Error::Io { path: dir.to_path_buf(), source })?;
+        let listing =
+            std::fs::read_dir(dir).map_err(|source| Error::Io { path: dir.to_path_buf(), source })?;
         let mut files: BTreeMap<usize, Vec<PathBuf>> = BTreeMap::new();
         for item in listing {
             let path = item.map_err(|source| Error::Io { path: dir.to_path_buf(), source })?.path();
@@ -386,7 +391,10 @@ pub fn evaluate_files(
     }
     let truth_ids = truth.ids();
     if let Some(missing) = ids.iter().find(|id| truth_ids.binary_search(id).is_err()) {
-        return Err(Error::invalid("eval", format!("sequence {missing} of --pred has no ground truth in --gt")));
+        return Err(Error::invalid(
+            "eval",
+            format!("sequence {missing} of --pred has no ground truth in --gt"),
+        ));
     }
     let mut objects = Objects::new(train);
     let mut results = Vec::with_capacity(ids.len());
@@ -470,7 +478,12 @@ pub fn report_rows(results: &[PromptResult]) -> Result<Vec<Row>> {
     type Filter<'a> = Box<dyn Fn(&PromptResult) -> bool + 'a>;
     let mut sets: Vec<(String, Filter)> = modes
         .into_iter()
-        .map(|mode| (paper_mode_name(mode).to_string(), Box::new(move |r: &PromptResult| r.info.mode == mode) as Filter))
+        .map(|mode| {
+            (
+                paper_mode_name(mode).to_string(),
+                Box::new(move |r: &PromptResult| r.info.mode == mode) as Filter,
+            )
+        })
         .collect();
     sets.push(("unseen objects".into(), Box::new(|r: &PromptResult| r.info.unseen)));
     sets.push(("held-out phrasings".into(), Box::new(|r: &PromptResult| r.info.held_out_phrasing)));

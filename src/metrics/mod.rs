@@ -223,9 +223,9 @@ fn contact_holds(
 /// counted in [`VOXEL_M`] voxels on a grid anchored at the world origin (cubic metres).
 fn penetration_volume_m3(posed: &Posed<'_>, vertices: &[Vec3], faces: &[[u32; 3]]) -> Result<f32> {
     let hand = ProximityScene::new(&[TriMesh::new("posed hand", vertices.to_vec(), faces.to_vec())?])?;
-    let (lo, hi) = vertices.iter().fold((Vec3::splat(f32::MAX), Vec3::splat(f32::MIN)), |(lo, hi), &p| {
-        (lo.min(p), hi.max(p))
-    });
+    let (lo, hi) = vertices
+        .iter()
+        .fold((Vec3::splat(f32::MAX), Vec3::splat(f32::MIN)), |(lo, hi), &p| (lo.min(p), hi.max(p)));
     let (first, last) = ((lo / VOXEL_M).floor().as_ivec3(), (hi / VOXEL_M).floor().as_ivec3());
     let mut inside = 0usize;
     for x in first.x..=last.x {
@@ -321,7 +321,8 @@ fn measure_with(measurer: &Measurer, motion: &Motion, model: &HandModel) -> Resu
                     if let Some((previous_world, previous_contacts)) = &before[*k] {
                         if !previous_contacts.is_empty() {
                             m.contact_pairs += 1;
-                            let holds = contact_holds(previous_contacts, previous_posed, previous_world, &contacts);
+                            let holds =
+                                contact_holds(previous_contacts, previous_posed, previous_world, &contacts);
                             m.stable_pairs += usize::from(holds);
                         }
                     }

@@ -95,8 +95,7 @@ fn joint_distance(
     f: impl Fn(&MotionTrack, usize, usize, usize) -> glam::Vec3,
 ) -> Option<f64> {
     let frames = a.states.len().min(b.states.len());
-    let hands: Vec<usize> =
-        (0..2).filter(|&k| a.joints_m[k].is_some() && b.joints_m[k].is_some()).collect();
+    let hands: Vec<usize> = (0..2).filter(|&k| a.joints_m[k].is_some() && b.joints_m[k].is_some()).collect();
     mean(hands.iter().flat_map(|&k| {
         let f = &f;
         (0..frames).flat_map(move |i| {
@@ -110,7 +109,11 @@ fn joint(t: &MotionTrack, i: usize, k: usize, j: usize) -> glam::Vec3 {
 }
 
 /// `generated` against `truth`. Fails when their frame counts differ.
-pub fn compare(generated: &MotionTrack, truth: &MotionTrack, articulation: Articulation) -> Result<Comparison> {
+pub fn compare(
+    generated: &MotionTrack,
+    truth: &MotionTrack,
+    articulation: Articulation,
+) -> Result<Comparison> {
     let frames = truth.states.len();
     if generated.states.len() != frames {
         return Err(Error::invalid(
@@ -164,9 +167,12 @@ pub fn object_frame_distance_m(a: &MotionTrack, b: &MotionTrack) -> Option<f64> 
 /// Mean over all pairs of `tracks` of [`motion_distance_m`] (pairs sharing no hand left out);
 /// `None` when no pair counts.
 pub fn mean_pairwise_distance_m(tracks: &[&MotionTrack]) -> Option<f64> {
-    mean(tracks.iter().enumerate().flat_map(|(i, a)| {
-        tracks[i + 1..].iter().filter_map(move |b| motion_distance_m(a, b))
-    }))
+    mean(
+        tracks
+            .iter()
+            .enumerate()
+            .flat_map(|(i, a)| tracks[i + 1..].iter().filter_map(move |b| motion_distance_m(a, b))),
+    )
 }
 
 /// The nearest of `reference` to `track` by [`object_frame_distance_m`], and that distance
@@ -277,11 +283,12 @@ pub fn paper_metrics(prompts: &[&PromptMeasures]) -> PaperMetrics {
     let each = |f: &dyn Fn(&super::MotionMeasure) -> f32, scale: f64| {
         mean(samples().map(|m| f64::from(f(m)) * scale))
     };
-    let articulation = |kind: Articulation, scale: f64| {
-        mean(prompts.iter().filter(|p| p.articulation == kind).flat_map(|p| {
-            p.comparisons.iter().filter_map(move |c| c.articulation_error.map(|e| e * scale))
-        }))
-    };
+    let articulation =
+        |kind: Articulation, scale: f64| {
+            mean(prompts.iter().filter(|p| p.articulation == kind).flat_map(|p| {
+                p.comparisons.iter().filter_map(move |c| c.articulation_error.map(|e| e * scale))
+            }))
+        };
     let sd = mean(prompts.iter().filter(|p| p.samples.len() >= 2).filter_map(|p| {
         let tracks: Vec<&MotionTrack> = p.samples.iter().map(|s| &s.track).collect();
         mean_pairwise_distance_m(&tracks)
