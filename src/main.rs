@@ -664,13 +664,11 @@ ground truth
     }
     print_stdout(&text)?;
     if let Some(path) = &args.json {
+        let json_error = |e: serde_json::Error| Error::Io { path: path.clone(), source: e.into() };
         let mut report = setup;
-        report["rows"] =
-            serde_json::to_value(&rows).map_err(|e| Error::Io { path: path.clone(), source: e.into() })?;
-        report["prompts"] =
-            serde_json::to_value(results).map_err(|e| Error::Io { path: path.clone(), source: e.into() })?;
-        let text = serde_json::to_string_pretty(&report)
-            .map_err(|e| Error::Io { path: path.clone(), source: e.into() })?;
+        report["rows"] = serde_json::to_value(&rows).map_err(json_error)?;
+        report["prompts"] = serde_json::to_value(results).map_err(json_error)?;
+        let text = serde_json::to_string_pretty(&report).map_err(json_error)?;
         duethoi::export::write_atomically(path, text.as_bytes())?;
         eprintln!("wrote {}", path.display());
     }
