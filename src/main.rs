@@ -26,8 +26,8 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Generate bimanual hand–object motion for an object and an instruction, written as a `.glb`
-    /// scene or a `duethoi.motion/1` JSON file. Uses weights/duethoi-small.safetensors (untrained
-    /// seed weights until trained ones ship) unless --model says otherwise.
+    /// scene or a `duethoi.motion/1` JSON file. Uses the trained weights/duethoi-small.safetensors
+    /// unless --model says otherwise.
     Generate(Box<GenerateArgs>),
     /// Generate a synthetic dataset of scripted hand–object sequences with instructions, or
     /// (`--report DIR`) measure one and draw a contact sheet. See docs/synth.md.

@@ -84,16 +84,34 @@ fn dual_matches<B: duethoi::pointnet::PointCloudOps>(b: &B, stem: &str) {
     assert_close(&format!("{stem} x̂0 on {}", b.name()), &got, &c["out.x0_hat"], 2e-5, 1e-4);
 }
 
+/// Where a sampling case's DualFormer comes from.
+enum DualWeights {
+    /// `tests/fixtures/models/dual.weights.safetensors`.
+    Fixture,
+    /// The shipped whole-model file (its other modules are left in the file).
+    Shipped,
+}
+
+/// How close a sample must come to the reference: `(atol, rtol)` on the standardised sample and
+/// on the de-standardised one.
+struct SampleTolerance {
+    standardised: (f32, f32),
+    raw: (f32, f32),
+}
+
+#[allow(clippy::too_many_arguments)]
 fn ddim_matches<B: duethoi::pointnet::PointCloudOps + duethoi::diffusion::DiffusionOps>(
     b: &B,
     stem: &str,
+    weights: DualWeights,
     sampler: Sampler,
     steps: usize,
     seed: u64,
     guidance: f32,
+    tolerance: SampleTolerance,
 ) {
     let c = case(stem);
-    let (sample, raw, x_t) = with_weights("dual", |l, cfg| {
+    let run = |l: &mut WeightLoader<'_>, cfg: &ModelConfig| {
         let m = DualFormer::load(b, l, "dual", cfg).unwrap();
         let plan = SamplingPlan::new(&Schedule::cosine(steps).unwrap(), sampler).unwrap();
         assert_close("plan coefficients", &plan.table(), &c["out.coefficients"], 1e-6, 1e-5);
@@ -111,19 +129,29 @@ fn ddim_matches<B: duethoi::pointnet::PointCloudOps + duethoi::diffusion::Diffus
             .unwrap();
         let x = b.mul(&x, &b.upload(&presence_entries(&c, cfg.mani.latent)).unwrap()).unwrap();
         let raw = m.destandardise(b, &x).unwrap();
-        (b.to_host(&x).unwrap(), b.to_host(&raw).unwrap(), b.to_host(&x_t).unwrap())
-    });
+        (b.to_host(&x).unwrap(), b.to_host(&raw).unwrap(), b.to_host(&x_t).unwrap(), cfg.mani.latent)
+    };
+    let (sample, raw, x_t, token) = match weights {
+        DualWeights::Fixture => with_weights("dual", run),
+        DualWeights::Shipped => {
+            let file =
+                WeightFile::open(duethoi::weights::default_dir().join("duethoi-small.safetensors")).unwrap();
+            let config: ModelConfig = file.config_as().unwrap();
+            run(&mut WeightLoader::new(&file), &config)
+        }
+    };
     // The engine's x_T is the fixture's (same Philox numbers, device rounding of log/cos).
     assert_close("x_T", &x_t, &c["in.x_T"], 1e-5, 1e-5);
-    // A few guided model evaluations deep, each ~1e-5; the DDIM update is a contraction.
-    assert_close(&format!("{stem} sample on {}", b.name()), &sample, &c["out.sample"], 1e-4, 1e-3);
-    let present = presence_entries(&c, 6);
+    let (atol, rtol) = tolerance.standardised;
+    assert_close(&format!("{stem} sample on {}", b.name()), &sample, &c["out.sample"], atol, rtol);
+    let present = presence_entries(&c, token);
     let raw_present: Vec<f32> = raw.data().iter().zip(present.data()).map(|(v, p)| v * p).collect();
     let want_present: Vec<f32> =
         c["out.sample_raw"].data().iter().zip(present.data()).map(|(v, p)| v * p).collect();
     let raw_present = HostTensor::new(raw.shape(), raw_present).unwrap();
     let want_present = HostTensor::new(raw.shape(), want_present).unwrap();
-    assert_close(&format!("{stem} de-standardised sample"), &raw_present, &want_present, 1e-4, 1e-3);
+    let (atol, rtol) = tolerance.raw;
+    assert_close(&format!("{stem} de-standardised sample"), &raw_present, &want_present, atol, rtol);
 }
 
 /// The key mask spread over each slot's entries (the fixture's hand tokens are 6 wide).
@@ -156,14 +184,51 @@ fn dualformer_matches_the_reference_in_every_variant() {
     }
 }
 
+/// A few guided model evaluations deep, each ~1e-5; the DDIM update is a contraction.
+const FEW_STEPS: SampleTolerance = SampleTolerance { standardised: (1e-4, 1e-3), raw: (1e-4, 1e-3) };
+
 #[test]
 fn guided_ddim_and_ddpm_runs_match_the_reference() {
-    let ddim = |b: &dyn Fn()| b();
-    ddim(&|| ddim_matches(&CpuBackend::new(), "dual_ddim", Sampler::Ddim { steps: 4 }, 1000, 20260101, 2.0));
-    ddim(&|| ddim_matches(&CpuBackend::new(), "dual_ddpm", Sampler::Ddpm, 3, 7, 1.5));
+    let runs = |b: &dyn Fn(&str, Sampler, usize, u64, f32)| {
+        b("dual_ddim", Sampler::Ddim { steps: 4 }, 1000, 20260101, 2.0);
+        b("dual_ddpm", Sampler::Ddpm, 3, 7, 1.5);
+    };
+    runs(&|stem, sampler, steps, seed, g| {
+        ddim_matches(&CpuBackend::new(), stem, DualWeights::Fixture, sampler, steps, seed, g, FEW_STEPS)
+    });
+    if let Some(gpu) = gpu() {
+        runs(&|stem, sampler, steps, seed, g| {
+            ddim_matches(gpu, stem, DualWeights::Fixture, sampler, steps, seed, g, FEW_STEPS)
+        });
+    }
+}
+
+/// One full guided DDIM sample of the shipped weights (50 steps, guidance 2.5: the engine's
+/// defaults) against the float64 reference from the same Philox noise
+/// (`train/duethoi_train/shipped_fixture.py`: the fixture laptop, two real prompts, the shipped
+/// ContactVAE's Ĉ and ArtPlanner's γ̄).
+fn shipped_matches<B: duethoi::pointnet::PointCloudOps + duethoi::diffusion::DiffusionOps>(b: &B) {
+    // 100 evaluations of the trained network in f32 (float16 weights widened, as the reference
+    // widens them) against float64; the differences grow through the guided steps.
+    let tolerance = SampleTolerance { standardised: (2e-3, 1e-2), raw: (2e-3, 1e-2) };
+    let (steps, seed, guidance) = (50, 20261220, 2.5);
+    ddim_matches(
+        b,
+        "shipped_ddim",
+        DualWeights::Shipped,
+        Sampler::Ddim { steps },
+        1000,
+        seed,
+        guidance,
+        tolerance,
+    );
+}
+
+#[test]
+fn shipped_weights_sample_matches_the_reference() {
+    shipped_matches(&CpuBackend::new());
     if let Some(g) = gpu() {
-        ddim_matches(g, "dual_ddim", Sampler::Ddim { steps: 4 }, 1000, 20260101, 2.0);
-        ddim_matches(g, "dual_ddpm", Sampler::Ddpm, 3, 7, 1.5);
+        shipped_matches(g);
     }
 }
 

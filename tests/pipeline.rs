@@ -7,7 +7,7 @@ mod common;
 use std::path::Path;
 use std::sync::Arc;
 
-use common::tiny_model::{rig, tiny_model};
+use common::tiny_model::tiny_model;
 use duethoi::diffusion::Sampler;
 use duethoi::hand::{Side, NUM_OUTPUT_JOINTS};
 use duethoi::object::library;
@@ -165,25 +165,31 @@ fn placement_moves_the_whole_scene_rigidly() {
 }
 
 #[test]
-fn shipped_seed_weights_generate_the_stream_means() {
+fn the_shipped_weights_open_the_laptop_with_both_hands() {
+    // The README's prompt with the trained file and the shipped rig: both hands take part, the
+    // lid opens, a hand is on the laptop while it moves, and another seed gives another motion.
     let b = CpuBackend::new();
-    let files = ModelFiles { hand_rig: rig(), ..ModelFiles::default() };
-    let model = Model::load(&b, &files).unwrap();
+    let model = Model::load(&b, &ModelFiles::default()).unwrap();
     assert_eq!(model.config().name, "duethoi-small");
-    let mut request = Request::builtin("box", "open the box");
-    request.sampler = Sampler::Ddim { steps: 2 };
-    request.initial_articulation = 0.2;
-    let motion = model.generate(&b, &[request.clone()]).unwrap().remove(0);
-    check_well_formed(&motion, &request, 64);
-    // DualFormer's output heads start at zero, so the sample is the stream means (zeros): the
-    // object rests at the origin, unrotated and closed, and both wrists sit at its origin.
-    for s in &motion.object_states {
-        assert_eq!((s.translation, s.articulation), (Vec3::ZERO, 0.0));
-        assert!(s.rotation().abs_diff_eq(glam::Mat3::IDENTITY, 1e-6));
+    let request = |seed| {
+        let mut r = Request::builtin("laptop", "open the laptop with both hands");
+        r.seed = seed;
+        r
+    };
+    let motions = model.generate(&b, &[request(0), request(1)]).unwrap();
+    let laptop = library::builtin("laptop").unwrap();
+    let hands = duethoi::hand::HandModel::load(ModelFiles::default().hand_rig).unwrap();
+    for (seed, motion) in motions.iter().enumerate() {
+        check_well_formed(motion, &request(seed as u64), 64);
+        let m = duethoi::metrics::measure_motion(motion, &laptop, &hands).unwrap();
+        assert_eq!(m.hands, [true, true], "seed {seed}");
+        assert!(m.travel > 0.35, "seed {seed}: the lid opens by {} rad only", m.travel);
+        assert!(m.moving_in_contact > 0, "seed {seed}: no hand on the laptop while it moves: {m:?}");
     }
-    for hand in [&motion.left, &motion.right] {
-        assert!(hand.as_ref().unwrap().wrist_m.iter().all(|w| *w == Vec3::ZERO));
-    }
+    let wrist = |m: &Motion| m.right.as_ref().unwrap().wrist_m.clone();
+    let gap =
+        wrist(&motions[0]).iter().zip(wrist(&motions[1])).map(|(a, b)| a.distance(b)).fold(0.0, f32::max);
+    assert!(gap > 0.01, "seeds 0 and 1 give the same right wrist track (within {gap} m)");
 }
 
 #[test]

@@ -12,8 +12,7 @@ use crate::pointnet::PointCloudOps;
 use crate::text::{MiniLm, TextEncoder};
 use crate::weights::{WeightFile, WeightLoader};
 
-/// The whole-model file in the weights folder: `duethoi-small`, untrained seed weights until
-/// trained ones ship (`weights/README.md`).
+/// The whole-model file in the weights folder: the trained `duethoi-small` (`weights/README.md`).
 pub const DEFAULT_MODEL_FILE: &str = "duethoi-small.safetensors";
 
 /// The shipped procedural hand rig, relative to the weights folder.

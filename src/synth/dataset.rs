@@ -33,8 +33,9 @@ const SEQUENCE_STREAM: u64 = 2;
 const TRIAL_STREAM: u64 = 3;
 /// Trial scripts per (object, mode) pair before a run; a pair none of them can script is left out.
 const TRIAL_SCRIPTS: u64 = 16;
-/// Scripting attempts per sequence, and per drawn (object, mode) pair within them.
-const SEQUENCE_DRAWS: usize = 16;
+/// Scripting attempts per sequence, and per drawn (object, mode) pair within them. A pair whose
+/// scripts pass one time in four (the two-hand laptop opening) fails 32 in a row once in 10^4.
+const SEQUENCE_DRAWS: usize = 32;
 const PAIR_ATTEMPTS: usize = 4;
 /// The shortest sequence that can reach, grasp, move and release, in frames.
 const MIN_FRAMES: usize = 16;

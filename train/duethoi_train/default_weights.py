@@ -1,8 +1,7 @@
-"""The shipped default weights ``weights/duethoi-small.safetensors``: every module of the
-``duethoi-small`` config as the reference initialises it from a fixed seed, untrained.
-
-They exist so that a fresh clone runs the whole pipeline (``duethoi generate``) before trained
-weights do: the motion they give is well-formed and deterministic but meaningless. The
+"""Seed-initialised weights: every module of a config as the reference initialises it from a
+fixed seed, untrained (what training starts from; ``weights/duethoi-small.safetensors`` was this
+file until trained weights shipped). The motion they give is well-formed and deterministic but
+meaningless, which makes them the baseline the trained file is measured against. The
 initialisation is the modules' own (PyTorch's default ``nn.Linear`` init, embeddings at std 0.02,
 the zero-initialised adaLN, final modulation and output heads of DualFormer and ProxiRefine left at
 zero as docs/models.md says) and the DualFormer stream statistics are mean 0, std 1.
@@ -11,7 +10,7 @@ The file is one whole-model file (docs/models.md, "Weight files": names ``{modul
 metadata ``config`` and ``module = duethoi``), stored as float16, laid out deterministically, so
 the same seed and torch version give the same bytes.
 
-    cd train && python3 -m duethoi_train.default_weights [--out PATH] [--seed S]
+    cd train && python3 -m duethoi_train.default_weights --out PATH [--seed S]
 """
 from __future__ import annotations
 
@@ -24,7 +23,7 @@ from .config import ModelConfig
 from .export import WHOLE_MODEL, save_module
 from .models import DuetHOI
 
-#: Where the file goes: ``weights/`` of the checkout.
+#: The shipped (trained) weights of the checkout; this script never writes there by default.
 DEFAULT_OUT = Path(__file__).resolve().parents[2] / "weights" / "duethoi-small.safetensors"
 #: The seed of the shipped file.
 DEFAULT_SEED = 0
@@ -49,7 +48,7 @@ def write(path: str | Path, config: ModelConfig, seed: int = DEFAULT_SEED) -> Du
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output file (default {DEFAULT_OUT})")
+    ap.add_argument("--out", type=Path, required=True, help="output file")
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED, help="seed of the initialisation")
     args = ap.parse_args()
     model = write(args.out, ModelConfig.small(), args.seed)

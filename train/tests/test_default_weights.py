@@ -1,4 +1,8 @@
-"""The shipped default weights: what default_weights.py writes, seed-initialised, float16, complete."""
+"""The shipped weights (``weights/duethoi-small.safetensors``: trained, float16, complete, with
+provenance) and the seed-initialised file ``default_weights.py`` writes (what every module is before
+training)."""
+import json
+
 import torch
 from safetensors import safe_open
 
@@ -6,39 +10,20 @@ from duethoi_train import default_weights
 from duethoi_train.config import ModelConfig
 from duethoi_train.export import load_module, load_tensor_file
 from duethoi_train.models import DuetHOI
+from duethoi_train.train import ORDER
 
-COMMITTED = default_weights.DEFAULT_OUT
-
-
-#: How far a regenerated float16 value may lie from the committed one: one float16 ulp (relative
-#: 2^-10, absolute 2^-24 for subnormals). torch's ``uniform_`` (the ``nn.Linear`` init) computes
-#: ``u·(hi − lo) + lo`` with a fused multiply-add in its AVX2 and AVX-512 builds and without one in
-#: its plain build, so the float32 values differ in their last bit between CPUs and a few in 10^4
-#: round to the neighbouring float16 (measured with ATEN_CPU_CAPABILITY=default on an AVX-512 Xeon:
-#: at most 103 of 230 144 entries per tensor, each by one ulp).
-F16_ULP = dict(rtol=2.0**-10, atol=2.0**-24)
+SHIPPED = default_weights.DEFAULT_OUT
+STREAMS = ("z_l", "z_r", "R_l", "R_r", "O")
 
 
-def header(path):
-    """A safetensors file's JSON header (names, dtypes, shapes, offsets, metadata)."""
-    data = path.read_bytes()
-    n = int.from_bytes(data[:8], "little")
-    return data[8 : 8 + n]
+def zero_initialised(state):
+    """The parts the contract initialises to zero (adaLN, final modulation, output heads)."""
+    return [k for k in state if ".out_proj." in k or ".final_ada." in k or ".ada_ln." in k
+            or k.startswith(("refine.head_r.", "refine.head_p."))]
 
 
-def test_committed_file_is_what_the_script_writes(tmp_path):
-    out = tmp_path / "duethoi-small.safetensors"
-    default_weights.write(out, ModelConfig.small())
-    hint = "run: cd train && python3 -m duethoi_train.default_weights"
-    assert header(out) == header(COMMITTED), hint
-    new, _ = load_tensor_file(out)
-    old, _ = load_tensor_file(COMMITTED)
-    for k in old:
-        torch.testing.assert_close(new[k].float(), old[k].float(), **F16_ULP, msg=f"{k}: {hint}")
-
-
-def test_file_is_a_float16_whole_model_with_every_contract_name():
-    with safe_open(str(COMMITTED), framework="pt") as f:
+def test_shipped_file_is_a_float16_whole_model_with_every_contract_name():
+    with safe_open(str(SHIPPED), framework="pt") as f:
         meta, keys = f.metadata(), sorted(f.keys())
         assert all(f.get_tensor(k).dtype == torch.float16 for k in keys)
     assert meta["module"] == "duethoi"
@@ -46,15 +31,48 @@ def test_file_is_a_float16_whole_model_with_every_contract_name():
     assert keys == sorted(DuetHOI(ModelConfig.small()).state_dict())
 
 
-def test_zero_initialised_parts_and_stats_are_as_the_contract_says():
-    model, _ = load_module(COMMITTED)
+def test_shipped_file_is_trained_and_says_how():
+    _, meta = load_tensor_file(SHIPPED)
+    prov = json.loads(meta["provenance"])
+    assert prov["trainer"] == "python3 -m duethoi_train.train"
+    data = prov["data"]
+    assert data["generator"] and data["seed"] is not None and data["sequences"] > 0
+    assert 0 < data["train_sequences_used"] <= data["splits"]["train"]
+    assert set(prov["stages"]) == set(ORDER)
+    assert all(s["steps"] > 0 and s["minutes"] > 0 for s in prov["stages"].values()), prov["stages"]
+    assert len(prov["commit"]) == 40 and prov["torch"]
+    model, _ = load_module(SHIPPED)
     state = model.state_dict()
-    zero = [k for k in state if ".out_proj." in k or ".final_ada." in k or ".ada_ln." in k
-            or k.startswith(("refine.head_r.", "refine.head_p."))]
+    # Training moved every zero-initialised head and set the stream statistics from the data.
+    assert all(torch.count_nonzero(state[k]) > 0 for k in zero_initialised(state) if not k.endswith("bias"))
+    for a in STREAMS:
+        assert torch.all(torch.isfinite(state[f"dual.stats.{a}.mean"]))
+        assert torch.all(state[f"dual.stats.{a}.std"] > 0)
+        assert not torch.all(state[f"dual.stats.{a}.std"] == 1), a
+
+
+#: How far a rewritten float16 value may lie from another run's: one float16 ulp (relative 2^-10,
+#: absolute 2^-24 for subnormals). torch's ``uniform_`` (the ``nn.Linear`` init) computes
+#: ``u·(hi − lo) + lo`` with a fused multiply-add in its AVX2 and AVX-512 builds and without one in
+#: its plain build, so float32 values differ in their last bit between CPUs and a few in 10^4 round
+#: to the neighbouring float16 (measured with ATEN_CPU_CAPABILITY=default on an AVX-512 Xeon: at
+#: most 103 of 230 144 entries per tensor, each by one ulp).
+F16_ULP = dict(rtol=2.0**-10, atol=2.0**-24)
+
+
+def test_seed_file_is_deterministic_and_zero_where_the_contract_says(tmp_path):
+    a, b = tmp_path / "a.safetensors", tmp_path / "b.safetensors"
+    default_weights.write(a, ModelConfig.small())
+    default_weights.write(b, ModelConfig.small())
+    assert a.read_bytes() == b.read_bytes()
+    model, config = load_module(a)
+    assert config == ModelConfig.small()
+    state = model.state_dict()
+    zero = zero_initialised(state)
     assert zero and all(torch.count_nonzero(state[k]) == 0 for k in zero)
-    for a in ("z_l", "z_r", "R_l", "R_r", "O"):
-        assert torch.count_nonzero(state[f"dual.stats.{a}.mean"]) == 0
-        assert torch.all(state[f"dual.stats.{a}.std"] == 1)
+    for s in STREAMS:
+        assert torch.count_nonzero(state[f"dual.stats.{s}.mean"]) == 0
+        assert torch.all(state[f"dual.stats.{s}.std"] == 1)
     # Everything else is initialised (not left zero), within float16 rounding of the reference.
     reference = default_weights.build(ModelConfig.small()).state_dict()
     for k, v in state.items():
