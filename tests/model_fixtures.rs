@@ -16,9 +16,22 @@ fn fixture(name: &str) -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/models")).join(name)
 }
 
-/// Every `in.*` / `out.*` tensor of a case file.
+/// Every `in.*` / `out.*` tensor of a case file of tests/fixtures/models.
 fn case(name: &str) -> HashMap<String, HostTensor> {
-    let file = WeightFile::open(fixture(&format!("{name}.io.safetensors"))).unwrap();
+    case_file(fixture(&format!("{name}.io.safetensors")))
+}
+
+/// The shipped weights' case (`train/duethoi_train/shipped_fixture.py`), apart from the fixtures of
+/// `fixtures.py`.
+fn shipped_case() -> HashMap<String, HostTensor> {
+    case_file(PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/shipped/shipped_ddim.io.safetensors"
+    )))
+}
+
+fn case_file(path: PathBuf) -> HashMap<String, HostTensor> {
+    let file = WeightFile::open(path).unwrap();
     let names: Vec<(String, Vec<usize>)> =
         file.tensors().map(|e| (e.name.to_string(), e.shape.to_vec())).collect();
     let mut loader = WeightLoader::new(&file);
@@ -110,7 +123,10 @@ fn ddim_matches<B: duethoi::pointnet::PointCloudOps + duethoi::diffusion::Diffus
     guidance: f32,
     tolerance: SampleTolerance,
 ) {
-    let c = case(stem);
+    let c = match weights {
+        DualWeights::Fixture => case(stem),
+        DualWeights::Shipped => shipped_case(),
+    };
     let run = |l: &mut WeightLoader<'_>, cfg: &ModelConfig| {
         let m = DualFormer::load(b, l, "dual", cfg).unwrap();
         let plan = SamplingPlan::new(&Schedule::cosine(steps).unwrap(), sampler).unwrap();

@@ -27,7 +27,7 @@ from .models import STREAMS
 from .objects import ObjectGeometry
 
 REPO = Path(__file__).resolve().parents[2]
-OUT = REPO / "tests" / "fixtures" / "models" / "shipped_ddim.io.safetensors"
+OUT = REPO / "tests" / "fixtures" / "shipped" / "shipped_ddim.io.safetensors"
 OBJECT = REPO / "tests" / "fixtures" / "synth_objects" / "laptop.json"
 TEXTS = REPO / "tests" / "fixtures" / "text_embeddings.json"
 PROMPTS = ("open the laptop with both hands", "Pick up the mug.")

@@ -1,4 +1,4 @@
-"""The engine's parity case of the shipped weights (tests/fixtures/models/shipped_ddim.io.safetensors)
+"""The engine's parity case of the shipped weights (tests/fixtures/shipped/shipped_ddim.io.safetensors)
 is what ``shipped_fixture.py`` computes from the committed weights: regenerated here, so a new
 weight file without a new case fails."""
 import torch
