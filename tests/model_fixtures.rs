@@ -151,7 +151,8 @@ fn ddim_matches<B: duethoi::pointnet::PointCloudOps + duethoi::diffusion::Diffus
         DualWeights::Fixture => with_weights("dual", run),
         DualWeights::Shipped => {
             let file =
-                WeightFile::open(duethoi::weights::default_dir().join("duethoi-small.safetensors")).unwrap();
+                WeightFile::open(duethoi::weights::default_dir().join(duethoi::pipeline::DEFAULT_MODEL_FILE))
+                    .unwrap();
             let config: ModelConfig = file.config_as().unwrap();
             run(&mut WeightLoader::new(&file), &config)
         }
@@ -205,17 +206,15 @@ const FEW_STEPS: SampleTolerance = SampleTolerance { standardised: (1e-4, 1e-3),
 
 #[test]
 fn guided_ddim_and_ddpm_runs_match_the_reference() {
-    let runs = |b: &dyn Fn(&str, Sampler, usize, u64, f32)| {
-        b("dual_ddim", Sampler::Ddim { steps: 4 }, 1000, 20260101, 2.0);
-        b("dual_ddpm", Sampler::Ddpm, 3, 7, 1.5);
-    };
-    runs(&|stem, sampler, steps, seed, g| {
-        ddim_matches(&CpuBackend::new(), stem, DualWeights::Fixture, sampler, steps, seed, g, FEW_STEPS)
-    });
-    if let Some(gpu) = gpu() {
-        runs(&|stem, sampler, steps, seed, g| {
-            ddim_matches(gpu, stem, DualWeights::Fixture, sampler, steps, seed, g, FEW_STEPS)
-        });
+    let cases = [
+        ("dual_ddim", Sampler::Ddim { steps: 4 }, 1000, 20260101, 2.0),
+        ("dual_ddpm", Sampler::Ddpm, 3, 7, 1.5),
+    ];
+    for (stem, sampler, steps, seed, g) in cases {
+        ddim_matches(&CpuBackend::new(), stem, DualWeights::Fixture, sampler, steps, seed, g, FEW_STEPS);
+        if let Some(gpu) = gpu() {
+            ddim_matches(gpu, stem, DualWeights::Fixture, sampler, steps, seed, g, FEW_STEPS);
+        }
     }
 }
 

@@ -23,8 +23,6 @@ from .config import ModelConfig
 from .export import WHOLE_MODEL, save_module
 from .models import DuetHOI
 
-#: The shipped (trained) weights of the checkout; this script never writes there by default.
-DEFAULT_OUT = Path(__file__).resolve().parents[2] / "weights" / "duethoi-small.safetensors"
 #: The seed of the shipped file.
 DEFAULT_SEED = 0
 #: Stored dtype of the shipped file (the engine widens F16 to f32 on load).

@@ -21,12 +21,13 @@ from pathlib import Path
 import torch
 
 from . import diffusion
-from .default_weights import DEFAULT_OUT as SHIPPED
 from .export import load_module, metadata_json, save_tensor_file
 from .models import STREAMS
 from .objects import ObjectGeometry
 
 REPO = Path(__file__).resolve().parents[2]
+#: The shipped (trained) weights of the checkout.
+SHIPPED = REPO / "weights" / "duethoi-small.safetensors"
 OUT = REPO / "tests" / "fixtures" / "shipped" / "shipped_ddim.io.safetensors"
 OBJECT = REPO / "tests" / "fixtures" / "synth_objects" / "laptop.json"
 TEXTS = REPO / "tests" / "fixtures" / "text_embeddings.json"

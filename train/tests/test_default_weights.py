@@ -6,13 +6,13 @@ import json
 import torch
 from safetensors import safe_open
 
-from duethoi_train import default_weights
+from duethoi_train import default_weights, shipped_fixture
 from duethoi_train.config import ModelConfig
 from duethoi_train.export import load_module, load_tensor_file
 from duethoi_train.models import DuetHOI
 from duethoi_train.train import ORDER
 
-SHIPPED = default_weights.DEFAULT_OUT
+SHIPPED = shipped_fixture.SHIPPED
 STREAMS = ("z_l", "z_r", "R_l", "R_r", "O")
 
 
