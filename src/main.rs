@@ -183,6 +183,10 @@ struct EvalArgs {
     /// Prompt of sequence `id` is generated with seed + id.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Measure the model's own output: skip the contact fit that follows ProxiRefine
+    /// (docs/pipeline.md, step 10).
+    #[arg(long)]
+    no_contact_fit: bool,
     /// Prompts generated together in one batch.
     #[arg(long, default_value_t = 8)]
     batch: usize,
@@ -386,6 +390,10 @@ struct GenerateArgs {
     /// Decode a sample of ArtPlanner's prior instead of its mean.
     #[arg(long)]
     stochastic_art: bool,
+    /// Write the model's own output: skip the contact fit that follows ProxiRefine
+    /// (docs/pipeline.md, step 10).
+    #[arg(long)]
+    no_contact_fit: bool,
     /// Where the canonical scene's origin goes in the world, metres: X,Y,Z.
     #[arg(long, value_name = "X,Y,Z", value_delimiter = ',', allow_negative_numbers = true)]
     place: Option<Vec<f32>>,
@@ -734,6 +742,7 @@ fn eval<B: ModelBackend>(
         guidance: args.guidance,
         seed: args.seed,
         batch: args.batch,
+        contact_fit: !args.no_contact_fit,
     };
     let train = args.train(Some(data))?;
     let results = evaluate(b, &model, reader, train, &options, &mut eval_progress())?;
@@ -1066,6 +1075,7 @@ impl GenerateJob {
                 r.guidance = args.guidance;
                 r.initial_articulation = args.articulation;
                 r.stochastic_art = args.stochastic_art;
+                r.contact_fit = !args.no_contact_fit;
                 r.placement = placement;
                 r
             })

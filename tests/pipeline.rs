@@ -29,7 +29,13 @@ fn requests() -> Vec<Request> {
     mug.hands = Hands::Left;
     mug.seed = 12;
     mug.betas_left[0] = 0.5;
-    vec![laptop, mug]
+    // The contact fit takes thresholded decisions (which hand touches, which digit straightens)
+    // that a 1e-5 difference between backends may flip; these tests compare the model's own
+    // output, and the fit has tests of its own (src/pipeline/fit.rs and the shipped-weights
+    // test below).
+    let mut requests = vec![laptop, mug];
+    requests.iter_mut().for_each(|r| r.contact_fit = false);
+    requests
 }
 
 /// Every number of a motion, in a fixed order, for comparisons.
@@ -167,7 +173,8 @@ fn placement_moves_the_whole_scene_rigidly() {
 #[test]
 fn the_shipped_weights_open_the_laptop_with_both_hands() {
     // The README's prompt with the trained file and the shipped rig: both hands take part, the
-    // lid opens, a hand is on the laptop while it moves, and another seed gives another motion.
+    // lid opens, a hand is on the laptop while it moves and none goes into it, and another seed
+    // gives another motion.
     let b = CpuBackend::new();
     let model = Model::load(&b, &ModelFiles::default()).unwrap();
     assert_eq!(model.config().name, "duethoi-small");
@@ -184,8 +191,20 @@ fn the_shipped_weights_open_the_laptop_with_both_hands() {
         let m = duethoi::metrics::measure_motion(motion, &laptop, &hands).unwrap();
         assert_eq!(m.hands, [true, true], "seed {seed}");
         assert!(m.travel > 0.35, "seed {seed}: the lid opens by {} rad only", m.travel);
-        assert!(m.moving_in_contact > 0, "seed {seed}: no hand on the laptop while it moves: {m:?}");
+        // With the contact fit: a hand on the laptop whenever it moves, and no hand deep inside.
+        assert_eq!(m.moving_unsupported, 0, "seed {seed}: the laptop moves with no hand on it: {m:?}");
+        assert!(m.moving_in_contact * 10 >= m.moving_frames * 9, "seed {seed}: {m:?}");
+        let mut depths = m.contact_depths_m.clone();
+        depths.sort_by(f32::total_cmp);
+        let p95 = depths[(depths.len() * 95 / 100).min(depths.len() - 1)];
+        assert!(p95 <= 0.005, "seed {seed}: in-contact depth p95 {p95} m");
     }
+    // The fit keeps the model's object track and changes the hands.
+    let mut raw = request(0);
+    raw.contact_fit = false;
+    let raw = model.generate(&b, &[raw]).unwrap().remove(0);
+    assert_eq!(raw.object_states, motions[0].object_states);
+    assert_ne!(raw.right, motions[0].right, "the contact fit changed nothing");
     let wrist = |m: &Motion| m.right.as_ref().unwrap().wrist_m.clone();
     let gap =
         wrist(&motions[0]).iter().zip(wrist(&motions[1])).map(|(a, b)| a.distance(b)).fold(0.0, f32::max);

@@ -279,6 +279,14 @@ impl ProximityScene {
             .map(|(proj, _)| (point_m - proj.point).length())
     }
 
+    /// The nearest surface point to `point_m` (world frame, metres, finite), or `None` when it
+    /// is farther than `max_m`.
+    pub(crate) fn nearest_point_within(&self, point_m: Vec3, max_m: f32) -> Option<Vec3> {
+        self.surface
+            .project_local_point_and_get_location_with_max_dist(point_m, false, max_m)
+            .map(|(proj, _)| proj.point)
+    }
+
     /// The ProxiRefine cue of `joints_m: [.., 3]` (world frame, metres): `cue [.., CUE_WIDTH]`,
     /// `mask [..]` and the nearest points. Fails on a shape whose last axis is not 3, invalid
     /// `params` or a non-finite joint.

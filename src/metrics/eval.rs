@@ -32,6 +32,8 @@ pub struct EvalOptions {
     pub seed: u64,
     /// Prompts generated together in one batch.
     pub batch: usize,
+    /// Whether the contact fit runs after ProxiRefine ([`crate::pipeline::fit_contacts`]).
+    pub contact_fit: bool,
 }
 
 /// What a prompt is, for the rows it is reported in.
@@ -249,6 +251,7 @@ pub fn evaluate<B: ModelBackend>(
             r.guidance = options.guidance;
             r.initial_articulation = entry.articulation[0];
             r.joints = false;
+            r.contact_fit = options.contact_fit;
             // The truth's hand shapes, so both are measured with the same hands.
             r.betas_left = truth.left.as_ref().map_or([0.0; NUM_BETAS], |h| h.betas);
             r.betas_right = truth.right.as_ref().map_or([0.0; NUM_BETAS], |h| h.betas);

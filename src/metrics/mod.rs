@@ -135,7 +135,7 @@ pub struct Measured {
 }
 
 /// Whether the object moved between `a` and `b`.
-fn moved(joint: &Joint, a: &ObjectState, b: &ObjectState) -> bool {
+pub(crate) fn moved(joint: &Joint, a: &ObjectState, b: &ObjectState) -> bool {
     let articulation_step = match joint {
         Joint::Prismatic { .. } => MOVE_TRANSLATION_M,
         _ => MOVE_ARTICULATION_RAD,

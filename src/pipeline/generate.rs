@@ -37,7 +37,7 @@ pub enum Stage {
     Conditioning,
     /// Reverse diffusion: `step` of `steps` recorded (from 1).
     Denoising { step: usize, steps: usize },
-    /// ManiVAE decoding, hand forward, proximity cues and ProxiRefine.
+    /// ManiVAE decoding, hand forward, proximity cues, ProxiRefine and the contact fit.
     Refining,
     /// The motion is complete.
     Done,
@@ -191,7 +191,11 @@ impl<B: ModelBackend> Model<B> {
             Some(refine) => self.refine_hands(b, refine, object, request, &states, decoded)?,
             None => decoded,
         };
-        self.assemble(object, request, states, hands)
+        let mut motion = self.assemble(object, request, states, hands)?;
+        if request.contact_fit {
+            super::fit::fit_contacts(&mut motion, object, &self.hands, &super::fit::FitParams::default())?;
+        }
+        Ok(motion)
     }
 
     /// ArtPlanner's reference `γ̄: [1, N]`: zeros for a rigid object, γ_1 everywhere without

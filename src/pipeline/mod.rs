@@ -13,12 +13,14 @@
 //! # Ok(()) }
 //! ```
 
+mod fit;
 mod generate;
 mod model;
 mod motion;
 mod motion_file;
 mod request;
 
+pub use fit::{fit_contacts, FitParams, FitReport};
 pub use generate::{Progress, Stage, SURFACE_POINTS_SEED};
 pub use model::{Model, ModelBackend, ModelFiles, DEFAULT_HAND_RIG, DEFAULT_MODEL_FILE, TEXT_ENCODER_DIR};
 pub use motion::{HandMotion, Motion, MotionObject, ObjectOrigin};

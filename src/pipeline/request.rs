@@ -163,6 +163,9 @@ pub struct Request {
     pub placement: Placement,
     /// Whether the motion carries the 21 joint positions of each hand per frame (default true).
     pub joints: bool,
+    /// Whether the contact fit ([`super::fit_contacts`]) runs after ProxiRefine, with the
+    /// default [`super::FitParams`] (default true; false gives the model's own output).
+    pub contact_fit: bool,
 }
 
 /// The default DDIM step count.
@@ -188,6 +191,7 @@ impl Request {
             betas_right: [0.0; NUM_BETAS],
             placement: Placement::IDENTITY,
             joints: true,
+            contact_fit: true,
         }
     }
 

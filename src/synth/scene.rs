@@ -70,8 +70,10 @@ impl SynthObject {
 
     /// The obstacles of the object at `state`, with or without the table top (`y = 0`).
     pub fn posed(&self, state: &ObjectState, table: bool) -> Posed<'_> {
-        let to_part = self.parts.iter().map(|p| self.object.part_transform(p.id, state).inverse()).collect();
-        Posed { object: self, to_part, table, only: None }
+        let from_part: Vec<Affine3A> =
+            self.parts.iter().map(|p| self.object.part_transform(p.id, state)).collect();
+        let to_part = from_part.iter().map(Affine3A::inverse).collect();
+        Posed { object: self, to_part, from_part, table, only: None }
     }
 }
 
@@ -80,6 +82,8 @@ pub(crate) struct Posed<'o> {
     object: &'o SynthObject,
     /// World → part frame, per part.
     to_part: Vec<Affine3A>,
+    /// Part frame → world, per part.
+    from_part: Vec<Affine3A>,
     table: bool,
     /// Restrict the queries to one part.
     only: Option<PartId>,
@@ -100,6 +104,7 @@ impl Posed<'_> {
             None => {
                 let mut s = self;
                 s.to_part.clear();
+                s.from_part.clear();
                 s
             }
         }
@@ -180,6 +185,42 @@ impl Posed<'_> {
                     return Some((index, 0.0));
                 }
                 part.scene.distance_within(q, max).map(|d| (index, d))
+            })
+            .reduce(|a, b| if b.1 < a.1 { b } else { a })
+    }
+
+    /// Where the world point `p` leaves the object when it is inside: the nearest surface point
+    /// (world) of the part it lies deepest in, with that depth (metres); `None` outside. The
+    /// table does not count.
+    pub fn exit(&self, p: Vec3) -> Option<(Vec3, f32)> {
+        self.indexed_parts()
+            .filter_map(|(index, (part, to_part))| {
+                let q = to_part.transform_point3(p);
+                if q.cmplt(part.lo).any() || q.cmpgt(part.hi).any() {
+                    return None;
+                }
+                let depth = part.scene.depth_unchecked(q);
+                if depth <= 0.0 {
+                    return None;
+                }
+                let s = part.scene.nearest_point_within(q, depth + 1e-3)?;
+                Some((self.from_part[index].transform_point3(s), depth))
+            })
+            .reduce(|a, b| if b.1 > a.1 { b } else { a })
+    }
+
+    /// The nearest surface point (world) to the world point `p`, with its distance, when it is
+    /// within `max` (metres); the distance is 0 for a point inside.
+    pub fn nearest_point_within(&self, p: Vec3, max: f32) -> Option<(Vec3, f32)> {
+        self.indexed_parts()
+            .filter_map(|(index, (part, to_part))| {
+                let q = to_part.transform_point3(p);
+                if q.cmplt(part.lo - max).any() || q.cmpgt(part.hi + max).any() {
+                    return None;
+                }
+                let s = part.scene.nearest_point_within(q, max)?;
+                let distance = if part.scene.depth_unchecked(q) > 0.0 { 0.0 } else { q.distance(s) };
+                Some((self.from_part[index].transform_point3(s), distance))
             })
             .reduce(|a, b| if b.1 < a.1 { b } else { a })
     }

@@ -179,11 +179,24 @@ class Trainer:
         self.ctx.modules[stage] = module.eval()
         return True
 
+    def trained_steps(self, stage: str) -> int | None:
+        """The steps a finished stage's weight file records (None when it has no record)."""
+        _, meta = export.load_tensor_file(self.weights_path(stage))
+        return json.loads(meta.get("training", "{}")).get("steps")
+
     def run(self, name: str) -> bool:
-        """Trains stage ``name`` until its target steps or the budget; True when it finished."""
+        """Trains stage ``name`` until its target steps or the budget; True when it finished.
+
+        A finished stage whose weights record fewer steps than the target now asked for is
+        extended: it resumes from its checkpoint (the optimizer, RNG and data order where they
+        were) under the schedule of the new target, and its weights are rewritten at the end."""
         if self.load_done(name):
-            log(f"[{name}] already trained: {self.weights_path(name)}")
-            return True
+            done = self.trained_steps(name)
+            target = self.settings[name].steps
+            if done is None or done >= target or not self.checkpoint_path(name).exists():
+                log(f"[{name}] already trained: {self.weights_path(name)}")
+                return True
+            log(f"[{name}] trained for {done} steps; extending to {target} from {self.checkpoint_path(name)}")
         for need in NEEDS[name]:
             if not self.load_done(need):
                 raise RuntimeError(f"stage {name} needs {need} trained first (no {self.weights_path(need)})")

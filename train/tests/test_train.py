@@ -227,3 +227,27 @@ def test_a_resumed_run_equals_an_uninterrupted_one(run, tmp_path):
     assert a["history"] == b["history"]
     # The comparison can fail: three more steps do change the weights.
     assert not same(halfway["model"], b["model"])
+
+
+def test_a_finished_stage_extends_to_a_longer_target(run, tmp_path):
+    """A finished DualFormer asked for more steps resumes from its checkpoint and rewrites its
+    weights with the new count; asked for no more, it is left as it is."""
+    out = tmp_path / "extended"
+    (out / "weights").mkdir(parents=True)
+    for stage in ("contact", "mani", "art"):
+        shutil.copy(run / "weights" / f"{stage}.safetensors", out / "weights")
+    shutil.copytree(run / "cache", out / "cache")
+    common = ["--stage", "dual", "--batch", "4", "--log-every", "1"]
+    _run(out, *common, "--steps", "3")
+    weights = out / "weights" / "dual.safetensors"
+    first = weights.read_bytes()
+    _run(out, *common, "--steps", "3")
+    assert weights.read_bytes() == first, "a finished stage was retrained for the same target"
+    _run(out, *common, "--steps", "5")
+    state = torch.load(out / "checkpoints" / "dual.pt", weights_only=False)
+    assert state["step"] == 5
+    steps = [r["step"] for r in state["history"] if r["split"] == "train"]
+    assert steps == [1, 2, 3, 4, 5], steps
+    _, meta = export.load_tensor_file(weights)
+    assert json.loads(meta["training"])["steps"] == 5
+    assert weights.read_bytes() != first
