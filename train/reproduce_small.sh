@@ -26,6 +26,10 @@ MANI_STEPS=1500
 ART_STEPS=250
 DUAL_STEPS=2100
 DUAL_WARMUP=200
+# DualFormer was then extended from its step-2100 checkpoint to 4000 steps at half the peak
+# learning rate (a finished stage asked for more steps resumes; docs/model-card.md).
+DUAL_EXTENDED_STEPS=4000
+DUAL_EXTENDED_LR=1.5e-4
 REFINE_STEPS=600
 REFINE_TRAIN=400  # ProxiRefine's inputs: DualFormer's samples of the first N training sequences
 REFINE_VAL=80
@@ -45,5 +49,7 @@ first=$!
 "${T[@]}" --stage mani --steps "$MANI_STEPS"
 wait "$first"
 "${T[@]}" --stage dual --steps "$DUAL_STEPS" --warmup "$DUAL_WARMUP" --compile --threads 2
+"${T[@]}" --stage dual --steps "$DUAL_EXTENDED_STEPS" --warmup "$DUAL_WARMUP" --lr "$DUAL_EXTENDED_LR" \
+    --compile --threads 2
 "${T[@]}" --threads 2 --stage refine --steps "$REFINE_STEPS" --limit-train "$REFINE_TRAIN" --limit-val "$REFINE_VAL"
 "${T[@]}" --stage export --export "$ROOT/$EXPORT"

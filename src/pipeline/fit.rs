@@ -196,16 +196,16 @@ fn nearest(posed: &Posed<'_>, vertices: &[Vec3], t: Vec3, ids: &[u32], max: f32)
 /// be this far away.
 const PULL_MAX_M: f32 = 1.0;
 
-/// The wrist offset that puts the hand (`vertices` at offset 0) out of the object and, when it
-/// `touches`, at `gap_m` from its surface, starting from `t`; with `touches` false only
-/// penetration is corrected. Returns the best offset tried: least depth beyond the tolerance,
-/// then least gap beyond twice `gap_m`.
+/// The wrist offset that puts the hand (`vertices` at offset 0) out of the object and, where
+/// `pull_above` is given, pulls it to `gap_m` from the surface when its nearest vertex is farther
+/// than that; starting from `start`. Returns the best offset tried: least depth beyond the
+/// tolerance, then least distance beyond `pull_above`.
 fn solve_offset(
     hand: &FitHand<'_>,
     posed: &Posed<'_>,
     vertices: &[Vec3],
     start: Vec3,
-    touches: bool,
+    pull_above: Option<f32>,
     p: &FitParams,
 ) -> Vec3 {
     let ids = &hand.kin.all;
@@ -214,9 +214,10 @@ fn solve_offset(
     for _ in 0..p.iterations {
         let pen = deepest(posed, vertices, t, ids, &hand.kin.across, p.gap_m);
         let depth = pen.map_or(0.0, |(d, _)| d);
-        let near = if touches { nearest(posed, vertices, t, &hand.kin.coarse, PULL_MAX_M) } else { None };
+        let near = pull_above.and_then(|_| nearest(posed, vertices, t, &hand.kin.coarse, PULL_MAX_M));
+        let above = pull_above.unwrap_or(0.0);
         let gap = near.map_or(0.0, |(d, _)| d);
-        let score = 10.0 * (depth - p.tolerance_m).max(0.0) + (gap - 2.0 * p.gap_m).max(0.0);
+        let score = 10.0 * (depth - p.tolerance_m).max(0.0) + (gap - above).max(0.0);
         if score < best.0 {
             best = (score, t);
         }
@@ -225,7 +226,7 @@ fn solve_offset(
         }
         match (pen, near) {
             (Some((d, push)), _) if d > p.tolerance_m => t += push,
-            (_, Some((d, to_surface))) if d > 2.0 * p.gap_m => t += to_surface * ((d - p.gap_m) / d),
+            (_, Some((d, to_surface))) if d > above => t += to_surface * ((d - p.gap_m) / d),
             _ => break,
         }
     }
@@ -260,7 +261,8 @@ fn finish_frame(
     p: &FitParams,
 ) -> Result<(Vec3, HandPose, usize)> {
     let vertices = hand.vertices(pose, wrist)?;
-    let t = solve_offset(hand, posed, &vertices, t, touches, p);
+    let pull = touches.then_some(2.0 * p.gap_m);
+    let t = solve_offset(hand, posed, &vertices, t, pull, p);
     let mut pose = *pose;
     let mut opened = 0;
     let mut vertices = hand.vertices(&pose, wrist + t)?;
@@ -296,7 +298,7 @@ fn finish_frame(
         return Ok((t, pose, 0));
     }
     let vertices = hand.vertices(&pose, wrist)?;
-    Ok((solve_offset(hand, posed, &vertices, t, touches, p), pose, opened))
+    Ok((solve_offset(hand, posed, &vertices, t, pull, p), pose, opened))
 }
 
 /// The depth of a hand as a solid (0 when it is out of the object).
@@ -373,6 +375,111 @@ fn blend_offsets(offsets: &[Vec3], touching: &[bool], ramp: usize) -> Vec<Vec3> 
         }
     }
     out
+}
+
+/// Width (standard deviation, frames) of the Gaussian that smooths a hand's placement on the part
+/// it holds.
+const HOLD_SIGMA_FRAMES: f32 = 3.0;
+
+/// Per frame, the part (its index in the object's part order) a touching hand's nearest vertex
+/// is on, `None` where it does not touch.
+fn held_parts(
+    hand: &FitHand<'_>,
+    solids: &SynthObject,
+    states: &[crate::object::ObjectState],
+    poses: &[HandPose],
+    wrists: &[Vec3],
+    touch: &[bool],
+    p: &FitParams,
+) -> Result<Vec<Option<usize>>> {
+    (0..states.len())
+        .into_par_iter()
+        .map(|i| {
+            if !touch[i] {
+                return Ok(None);
+            }
+            let posed = solids.posed(&states[i], false);
+            let vertices = hand.vertices(&poses[i], wrists[i])?;
+            Ok(hand
+                .kin
+                .coarse
+                .iter()
+                .filter_map(|&v| posed.nearest_part_within(vertices[v as usize], p.reach_m))
+                .reduce(|a, b| if b.1 < a.1 { b } else { a })
+                .map(|(part, _)| part))
+        })
+        .collect()
+}
+
+/// A hand held on a part moves with it: over each stretch of frames in which the hand touches
+/// one part, its wrist position and global orientation, taken into that part's frame, are
+/// smoothed with a Gaussian of [`HOLD_SIGMA_FRAMES`] (weights renormalised at the stretch's
+/// ends) and taken back, so the hand slides less on what it holds than the model's own frames
+/// would have it. Returns the poses and wrists.
+fn hold_on_parts(
+    hand: &FitHand<'_>,
+    solids: &SynthObject,
+    states: &[crate::object::ObjectState],
+    poses: &[HandPose],
+    wrists: &[Vec3],
+    touch: &[bool],
+    p: &FitParams,
+) -> Result<(Vec<HandPose>, Vec<Vec3>)> {
+    let parts = held_parts(hand, solids, states, poses, wrists, touch, p)?;
+    let mut out_poses = poses.to_vec();
+    let mut out_wrists = wrists.to_vec();
+    let n = states.len();
+    let mut start = 0;
+    while start < n {
+        let Some(part) = parts[start] else {
+            start += 1;
+            continue;
+        };
+        let mut end = start;
+        while end + 1 < n && parts[end + 1] == Some(part) {
+            end += 1;
+        }
+        if end > start {
+            let id = solids.parts[part].id;
+            let frames: Vec<usize> = (start..=end).collect();
+            let to_world: Vec<glam::Affine3A> =
+                frames.iter().map(|&i| solids.object.part_transform(id, &states[i])).collect();
+            let local: Vec<(Vec3, Quat)> = frames
+                .iter()
+                .zip(&to_world)
+                .map(|(&i, w)| {
+                    let inv = w.inverse();
+                    let rot = Quat::from_mat3a(&inv.matrix3) * Quat::from_mat3(&poses[i].rotations()[0]);
+                    (inv.transform_point3(wrists[i]), rot.normalize())
+                })
+                .collect();
+            let reach = (3.0 * HOLD_SIGMA_FRAMES).ceil() as isize;
+            for (k, &i) in frames.iter().enumerate() {
+                let (mut pos, mut rot, mut total) = (Vec3::ZERO, glam::Vec4::ZERO, 0.0);
+                let reference = local[k].1;
+                for d in -reach..=reach {
+                    let j = k as isize + d;
+                    if j < 0 || j as usize >= local.len() {
+                        continue;
+                    }
+                    let w = (-0.5 * (d as f32 / HOLD_SIGMA_FRAMES).powi(2)).exp();
+                    let (lp, lq) = local[j as usize];
+                    let lq = if lq.dot(reference) < 0.0 { -lq } else { lq };
+                    pos += w * lp;
+                    rot += w * glam::Vec4::from(lq);
+                    total += w;
+                }
+                let rot = Quat::from_vec4(rot / total).normalize();
+                let world = to_world[k];
+                out_wrists[i] = world.transform_point3(pos / total);
+                let mut rotations = *poses[i].rotations();
+                rotations[0] = Mat3::from_quat(Quat::from_mat3a(&world.matrix3) * rot);
+                out_poses[i] = HandPose::from_matrices(rotations)?;
+            }
+        }
+        start = end + 1;
+    }
+    Ok((out_poses, out_wrists))
 }
 
 /// Fits `motion`'s hands to its `object` (the object the motion shows, placed as the motion's
@@ -473,10 +580,21 @@ pub fn fit_contacts(
                 }
                 let posed = solids.posed(&states[i], false);
                 let vertices = hand.vertices(&track.poses[i], track.wrist_m[i])?;
-                Ok(solve_offset(hand, &posed, &vertices, Vec3::ZERO, touch[i], params))
+                Ok(solve_offset(
+                    hand,
+                    &posed,
+                    &vertices,
+                    Vec3::ZERO,
+                    touch[i].then_some(2.0 * params.gap_m),
+                    params,
+                ))
             })
             .collect::<Result<_>>()?;
         let offsets = blend_offsets(&offsets, touch, params.ramp_frames);
+        let wrists: Vec<Vec3> = track.wrist_m.iter().zip(&offsets).map(|(w, t)| *w + *t).collect();
+        let (held_poses, held_wrists) =
+            hold_on_parts(hand, &solids, states, &track.poses, &wrists, touch, params)?;
+        let offsets: Vec<Vec3> = held_wrists.iter().zip(&track.wrist_m).map(|(h, w)| *h - *w).collect();
         // Last pass: what the smoothing let back in.
         let done: Vec<(Vec3, HandPose, usize, f32)> = (0..frames)
             .into_par_iter()
@@ -485,7 +603,7 @@ pub fn fit_contacts(
                 let (t, pose, opened) = finish_frame(
                     hand,
                     &posed,
-                    &track.poses[i],
+                    &held_poses[i],
                     track.wrist_m[i],
                     offsets[i],
                     touch[i],
@@ -683,6 +801,35 @@ mod motion_tests {
         assert!(after.max_depth_m <= 0.001, "{after:?}");
         // Every frame is within reach, so the hand sits on the cube throughout: no jumps.
         assert!(largest_step(&raw, &fitted) < 0.002, "{}", largest_step(&raw, &fitted));
+    }
+
+    #[test]
+    fn a_hand_held_on_a_moving_part_jitters_less_on_it() {
+        let (cube, model) = (library::builtin("cube").unwrap(), hands());
+        let mut raw = motion(&cube, &model, &|_| 0.001);
+        // The hand shakes ±3 mm sideways on the cube every frame.
+        for (i, w) in raw.right.as_mut().unwrap().wrist_m.iter_mut().enumerate() {
+            w.x += if i % 2 == 0 { 0.003 } else { -0.003 };
+        }
+        let mut fitted = raw.clone();
+        fit_contacts(&mut fitted, &cube, &model, &FitParams::default()).unwrap();
+        let shake = |m: &Motion| {
+            let on_cube: Vec<Vec3> = m
+                .right
+                .as_ref()
+                .unwrap()
+                .wrist_m
+                .iter()
+                .zip(&m.object_states)
+                .map(|(w, s)| *w - s.translation)
+                .collect();
+            on_cube.windows(2).map(|w| (w[1].x - w[0].x).abs()).sum::<f32>() / (on_cube.len() - 1) as f32
+        };
+        let (before, after) = (shake(&raw), shake(&fitted));
+        assert!(before > 0.0055, "{before}");
+        assert!(after < 0.5 * before, "the hand still shakes {after} m a frame on the cube (raw {before} m)");
+        let m = measure_motion(&fitted, &cube, &model).unwrap();
+        assert_eq!(m.moving_in_contact, m.moving_frames, "{m:?}");
     }
 
     #[test]
