@@ -1191,7 +1191,7 @@ impl ProgressLine {
                 }
                 format!("denoising step {step}/{steps}")
             }
-            Stage::Refining => "decoding hands, proximity cues, refinement".to_string(),
+            Stage::Refining => "decoding hands, proximity cues, refinement, contact fit".to_string(),
             Stage::Done => "done".to_string(),
         };
         self.last = Some((p.request, p.stage));
