@@ -381,17 +381,20 @@ fn blend_offsets(offsets: &[Vec3], touching: &[bool], ramp: usize) -> Vec<Vec3> 
 /// it holds.
 const HOLD_SIGMA_FRAMES: f32 = 3.0;
 
+/// One hand's track against the object, as the holding step reads it: the hand, the object's
+/// solids and states, the frames the hand touches, and the constants.
+struct HandOnObject<'a> {
+    hand: &'a FitHand<'a>,
+    solids: &'a SynthObject,
+    states: &'a [crate::object::ObjectState],
+    touch: &'a [bool],
+    p: &'a FitParams,
+}
+
 /// Per frame, the part (its index in the object's part order) a touching hand's nearest vertex
 /// is on, `None` where it does not touch.
-fn held_parts(
-    hand: &FitHand<'_>,
-    solids: &SynthObject,
-    states: &[crate::object::ObjectState],
-    poses: &[HandPose],
-    wrists: &[Vec3],
-    touch: &[bool],
-    p: &FitParams,
-) -> Result<Vec<Option<usize>>> {
+fn held_parts(track: &HandOnObject<'_>, poses: &[HandPose], wrists: &[Vec3]) -> Result<Vec<Option<usize>>> {
+    let HandOnObject { hand, solids, states, touch, p } = *track;
     (0..states.len())
         .into_par_iter()
         .map(|i| {
@@ -417,15 +420,12 @@ fn held_parts(
 /// ends) and taken back, so the hand slides less on what it holds than the model's own frames
 /// would have it. Returns the poses and wrists.
 fn hold_on_parts(
-    hand: &FitHand<'_>,
-    solids: &SynthObject,
-    states: &[crate::object::ObjectState],
+    track: &HandOnObject<'_>,
     poses: &[HandPose],
     wrists: &[Vec3],
-    touch: &[bool],
-    p: &FitParams,
 ) -> Result<(Vec<HandPose>, Vec<Vec3>)> {
-    let parts = held_parts(hand, solids, states, poses, wrists, touch, p)?;
+    let parts = held_parts(track, poses, wrists)?;
+    let (solids, states) = (track.solids, track.states);
     let mut out_poses = poses.to_vec();
     let mut out_wrists = wrists.to_vec();
     let n = states.len();
@@ -592,8 +592,8 @@ pub fn fit_contacts(
             .collect::<Result<_>>()?;
         let offsets = blend_offsets(&offsets, touch, params.ramp_frames);
         let wrists: Vec<Vec3> = track.wrist_m.iter().zip(&offsets).map(|(w, t)| *w + *t).collect();
-        let (held_poses, held_wrists) =
-            hold_on_parts(hand, &solids, states, &track.poses, &wrists, touch, params)?;
+        let on_object = HandOnObject { hand, solids: &solids, states, touch, p: params };
+        let (held_poses, held_wrists) = hold_on_parts(&on_object, &track.poses, &wrists)?;
         let offsets: Vec<Vec3> = held_wrists.iter().zip(&track.wrist_m).map(|(h, w)| *h - *w).collect();
         // Last pass: what the smoothing let back in.
         let done: Vec<(Vec3, HandPose, usize, f32)> = (0..frames)
