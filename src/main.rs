@@ -184,7 +184,7 @@ struct EvalArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Measure the model's own output: skip the contact fit that follows ProxiRefine
-    /// (docs/pipeline.md, step 10).
+    /// (docs/pipeline.md, step 11).
     #[arg(long)]
     no_contact_fit: bool,
     /// Prompts generated together in one batch.
@@ -391,7 +391,7 @@ struct GenerateArgs {
     #[arg(long)]
     stochastic_art: bool,
     /// Write the model's own output: skip the contact fit that follows ProxiRefine
-    /// (docs/pipeline.md, step 10).
+    /// (docs/pipeline.md, step 11).
     #[arg(long)]
     no_contact_fit: bool,
     /// Where the canonical scene's origin goes in the world, metres: X,Y,Z.

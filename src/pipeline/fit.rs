@@ -1,4 +1,4 @@
-//! The contact fit: the pipeline's last step (docs/pipeline.md, step 10), after ProxiRefine.
+//! The contact fit: the pipeline's last step (docs/pipeline.md, step 11), after ProxiRefine.
 //!
 //! The object track stays as generated. Each present hand is moved rigidly (its wrist
 //! translated, its orientation kept) so that it touches the object where the motion means it to
