@@ -154,3 +154,22 @@ fn hands_follow_the_text_unless_given_and_a_disagreement_is_said() {
     let motion = Motion::read_json(&out).unwrap();
     assert!(motion.left.is_some() && motion.right.is_none(), "--hands wins");
 }
+
+#[test]
+fn no_contact_fit_gives_the_model_output_with_the_same_object_track() {
+    // The shipped rig (the fit needs a hand's proportions; the tests' tiny rig is skipped).
+    let dir = TempDir::new("cli_generate", "contact_fit");
+    let (fitted, raw) = (dir.file("fit.json"), dir.file("raw.json"));
+    let base =
+        ["generate", "--object", "laptop", "--text", "open the laptop with both hands", "--backend", "cpu"];
+    for (out, extra) in [(&fitted, None), (&raw, Some("--no-contact-fit"))] {
+        let mut args: Vec<&str> =
+            base.iter().copied().chain(["--steps", "5", "-o", out.to_str().unwrap()]).collect();
+        args.extend(extra);
+        let o = duethoi(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let (fitted, raw) = (Motion::read_json(&fitted).unwrap(), Motion::read_json(&raw).unwrap());
+    assert_eq!(fitted.object_states, raw.object_states, "the fit moved the object");
+    assert_ne!((&fitted.left, &fitted.right), (&raw.left, &raw.right), "--no-contact-fit changed nothing");
+}
