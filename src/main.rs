@@ -180,9 +180,17 @@ struct EvalArgs {
     /// Classifier-free guidance scale (1 = conditional branch only).
     #[arg(long, default_value_t = duethoi::pipeline::DEFAULT_GUIDANCE)]
     guidance: f32,
-    /// Prompt of sequence `id` is generated with seed + id.
+    /// Sample k of the prompt of sequence `id` is generated with seed + id + k·2³² (the first
+    /// sample with seed + id).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Samples generated per prompt (SD, the diversity within a prompt, needs two or more).
+    #[arg(long, default_value_t = 1, conflicts_with = "pred")]
+    samples: usize,
+    /// Measure a baseline instead of the model: `retrieval` gives each prompt the training
+    /// sequence of its object and hands whose instruction is nearest by text embedding.
+    #[arg(long, value_enum, conflicts_with = "pred")]
+    baseline: Option<BaselineChoice>,
     /// Measure the model's own output: skip the contact fit that follows ProxiRefine
     /// (docs/pipeline.md, step 11).
     #[arg(long)]
@@ -201,6 +209,13 @@ struct EvalArgs {
     sheets_dir: Option<PathBuf>,
     #[command(flatten)]
     run: ModelArgs,
+}
+
+/// `duethoi eval --baseline`.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum BaselineChoice {
+    /// The nearest training sequence by text embedding, of the same object and hands.
+    Retrieval,
 }
 
 /// Where a model comes from and runs (`generate`, `eval`).
@@ -511,7 +526,12 @@ fn run(cli: Cli) -> Result<()> {
         Command::Eval(args) => match &args.data {
             Some(data) => {
                 let mut reader = duethoi::synth::SequenceReader::open(data)?;
-                with_backend!(args.run.backend, |b| eval(b, &args, data, &mut reader))
+                match args.baseline {
+                    Some(BaselineChoice::Retrieval) => {
+                        with_backend!(args.run.backend, |b| eval_retrieval(b, &args, data, &mut reader))
+                    }
+                    None => with_backend!(args.run.backend, |b| eval(b, &args, data, &mut reader)),
+                }
             }
             None => eval_files(&args),
         },
@@ -741,23 +761,27 @@ fn eval<B: ModelBackend>(
         sampler,
         guidance: args.guidance,
         seed: args.seed,
+        samples: args.samples,
         batch: args.batch,
         contact_fit: !args.no_contact_fit,
     };
     let train = args.train(Some(data))?;
     let results = evaluate(b, &model, reader, train, &options, &mut eval_progress())?;
     let heading = format!(
-        "{} prompts of the {} split of {}, {:?}, guidance {}, seed {}",
+        "{} prompts of the {} split of {}, {:?}, guidance {}, seed {}, {} sample(s) per prompt{}",
         results.len(),
         split.name(),
         data.display(),
         sampler,
         args.guidance,
-        args.seed
+        args.seed,
+        args.samples,
+        if args.no_contact_fit { ", without the contact fit" } else { "" }
     );
     let setup = serde_json::json!({
         "data": data, "split": split.name(), "sampler": format!("{sampler:?}"),
-        "guidance": args.guidance, "seed": args.seed,
+        "guidance": args.guidance, "seed": args.seed, "samples": args.samples,
+        "contact_fit": !args.no_contact_fit, "model": files.model,
     });
     eval_report(args, heading, setup, &results)?;
     if let Some(folder) = &args.sheets_dir {
@@ -780,6 +804,63 @@ fn eval<B: ModelBackend>(
         eprintln!("wrote {} sheets into {}", results.len().min(args.sheets), folder.display());
     }
     Ok(())
+}
+
+/// `duethoi eval DATA --baseline retrieval`: the nearest training sequence by text embedding
+/// for every prompt, measured like generated motion.
+fn eval_retrieval<B: ModelBackend>(
+    b: &B,
+    args: &EvalArgs,
+    data: &std::path::Path,
+    reader: &mut duethoi::synth::SequenceReader,
+) -> Result<()> {
+    use duethoi::metrics::eval::{evaluate_retrieval, EvalOptions};
+    let files = args.run.files();
+    let text = MiniLm::load_dir(b, &files.text_dir)?;
+    let hands = hand::HandModel::load(&files.hand_rig)?;
+    let train_dir = args.train.as_deref().unwrap_or(data);
+    let train = duethoi::synth::SequenceReader::open(train_dir)?;
+    let split = args.split();
+    let options = EvalOptions {
+        split,
+        limit: args.limit,
+        sampler: duethoi::diffusion::Sampler::Ddpm,
+        guidance: 1.0,
+        seed: 0,
+        samples: 1,
+        batch: 1,
+        contact_fit: false,
+    };
+    let mut embed = |texts: &[&str]| -> Result<Vec<Vec<f32>>> {
+        let e = text.embed(b, texts)?;
+        let dim = e.shape()[1];
+        Ok(e.data().chunks(dim).map(<[f32]>::to_vec).collect())
+    };
+    let (results, retrieved, skipped) =
+        evaluate_retrieval(&hands, reader, train, &mut embed, &options, &mut eval_progress())?;
+    for (id, why) in &skipped {
+        eprintln!("duethoi: prompt {id} has no retrieval: {why}");
+    }
+    if results.is_empty() {
+        return Err(Error::InvalidArgument {
+            what: "eval",
+            message: "no prompt has a training sequence of its object and hands to retrieve".into(),
+        });
+    }
+    let heading = format!(
+        "retrieval baseline: {} prompts of the {} split of {} ({} without a training sequence of their object and hands), from the train split of {}",
+        results.len(),
+        split.name(),
+        data.display(),
+        skipped.len(),
+        train_dir.display()
+    );
+    let setup = serde_json::json!({
+        "data": data, "split": split.name(), "baseline": "retrieval", "train": train_dir,
+        "retrieved": retrieved,
+        "skipped": skipped.iter().map(|(id, why)| serde_json::json!({"id": id, "why": why})).collect::<Vec<_>>(),
+    });
+    eval_report(args, heading, setup, &results)
 }
 
 /// `duethoi eval --pred DIR --gt DIR`: motions made elsewhere against their ground truth.

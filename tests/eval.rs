@@ -43,6 +43,8 @@ fn eval_measures_generated_motion_next_to_the_truth() {
         "2",
         "--batch",
         "2",
+        "--samples",
+        "2",
         "--backend",
         "cpu",
         "--json",
@@ -65,9 +67,22 @@ fn eval_measures_generated_motion_next_to_the_truth() {
         assert!(p["truth"]["moving_frames"].as_u64().unwrap() > 0, "{p}");
         assert_eq!(p["truth"]["moving_unsupported"], 0, "{p}");
         assert_eq!(p["generated"]["hands"], p["truth"]["hands"], "the hands asked for");
+        // Two samples a prompt, the first with seed 0 + id.
+        assert_eq!(p["comparisons"].as_array().unwrap().len(), 2, "{p}");
+        assert_eq!(p["seed"], p["id"], "{p}");
     }
     let all = report["rows"].as_array().unwrap().iter().find(|r| r["name"] == "all").unwrap();
     assert_eq!(all["metrics"]["prompts"], 3);
+    assert_eq!((&all["metrics"]["samples"], &report["samples"]), (&6.into(), &2.into()));
+    // Two samples of different seeds differ: the diversity within a prompt has a value.
+    assert!(all["metrics"]["sd_cm"].as_f64().unwrap() > 0.0, "{all}");
+    assert!(all["truth_metrics"]["sd_cm"].is_null(), "the truth is one sample");
+    // The truth's held contacts open MDev windows; against itself it deviates only by the
+    // slip its windows allow (a held vertex within 3 mm of one point of the part), far under
+    // a millimetre a frame.
+    assert!(all["truth_metrics"]["mdev_windows"].as_u64().unwrap() > 0, "{all}");
+    assert!(all["truth_metrics"]["mdev_mm"].as_f64().unwrap() < 0.1, "{all}");
+    assert_eq!(all["metrics"]["mdev_windows"].as_u64().unwrap(), 2 * all["truth_metrics"]["mdev_windows"].as_u64().unwrap());
     assert!(all["metrics"]["phy"].is_f64() && all["truth_metrics"]["c_f1"] == 1.0, "{all}");
     let truth_support = all["truth_checks"]
         .as_array()
@@ -210,4 +225,40 @@ fn motion_files_are_matched_by_id_and_their_samples_compared() {
     let out = duethoi(&["eval", "--pred", pred.to_str().unwrap(), "--gt", FIXTURE]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("must start with its sequence id"), "{err}");
+}
+
+#[test]
+fn the_retrieval_baseline_gives_each_prompt_the_nearest_training_sequence_of_its_object_and_hands() {
+    let dir = TempDir::new("eval", "retrieval");
+    let json = dir.file("retrieval.json");
+    let out = duethoi(&[
+        "eval",
+        concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/synth"),
+        "--baseline",
+        "retrieval",
+        "--backend",
+        "cpu",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.starts_with("retrieval baseline: 2 prompts"), "{stdout}");
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    // Test prompt 2 ("grab the mug with your right hand and lift it") has the same words as
+    // training sequence 11; test prompt 9 (the laptop, right hand) has one training sequence of
+    // the laptop with the right hand only, sequence 1.
+    let retrieved: Vec<(u64, u64)> = report["retrieved"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| (r["id"].as_u64().unwrap(), r["retrieved"].as_u64().unwrap()))
+        .collect();
+    assert_eq!(retrieved, [(2, 11), (9, 1)]);
+    assert!((report["retrieved"][0]["similarity"].as_f64().unwrap() - 1.0).abs() < 1e-4);
+    // A retrieved motion is a training sequence: its nearest training sequence is itself.
+    let all = report["rows"].as_array().unwrap().iter().find(|r| r["name"] == "all").unwrap();
+    assert!(all["metrics"]["nn_rel_m"].as_f64().unwrap() < 1e-6, "{all}");
+    assert_eq!(all["metrics"]["phy"], 1.0, "scripted motion is plausible");
+    assert!(all["metrics"]["mpjpe_a_mm"].as_f64().unwrap() > 1.0, "another sequence than the truth");
 }

@@ -10,7 +10,8 @@ use duethoi::metrics::paper::{
     compare, mean_pairwise_distance_m, nearest_neighbour_m, paper_metrics, Articulation, PromptMeasures,
 };
 use duethoi::metrics::{
-    checks, measure_motion, Evaluated, Measured, Measurer, MotionTrack, CONTACT_M, PENETRATION_M, SLIDE_M,
+    checks, measure_motion, Evaluated, Measured, Measurer, MotionTrack, CONTACT_M, MDEV_WINDOW_FRAMES,
+    PENETRATION_M, SLIDE_M,
 };
 use duethoi::object::{library, ArticulatedObject, Joint, ObjectState};
 use duethoi::pipeline::{HandMotion, Motion, MotionObject, ObjectOrigin, Placement};
@@ -30,6 +31,18 @@ fn motion(
     alpha: impl Fn(usize) -> Vec3,
     wrist: Option<Vec3>,
 ) -> Motion {
+    motion_of(FRAMES, object, gamma, alpha, wrist)
+}
+
+/// [`motion`] over `frames` frames.
+fn motion_of(
+    frames: usize,
+    object: &str,
+    gamma: impl Fn(usize) -> f32,
+    alpha: impl Fn(usize) -> Vec3,
+    wrist: Option<Vec3>,
+) -> Motion {
+    let n = frames;
     Motion {
         fps: 20.0,
         text: "test".into(),
@@ -40,12 +53,12 @@ fn motion(
             origin: ObjectOrigin::Builtin,
             placement: Placement::on_table(Vec3::ZERO, 0.0),
         },
-        object_states: (0..FRAMES).map(|i| ObjectState::new(alpha(i), Mat3::IDENTITY, gamma(i))).collect(),
+        object_states: (0..n).map(|i| ObjectState::new(alpha(i), Mat3::IDENTITY, gamma(i))).collect(),
         left: None,
         right: wrist.map(|w| HandMotion {
             betas: [0.0; NUM_BETAS],
-            wrist_m: vec![w; FRAMES],
-            poses: vec![HandPose::identity(); FRAMES],
+            wrist_m: vec![w; n],
+            poses: vec![HandPose::identity(); n],
             joints_m: None,
         }),
     }
@@ -327,4 +340,62 @@ fn the_nearest_neighbour_is_measured_in_the_object_frame() {
     )
     .unwrap();
     assert!((paper_metrics(&[&p]).nn_rel_m.unwrap() - 0.02).abs() < 1e-6);
+}
+
+/// Frames of the MDev cases: longer than MDev's shortest window.
+const LONG: usize = MDEV_WINDOW_FRAMES + 5;
+
+/// The slab over [`LONG`] frames lifted `lift(i)`, the right hand's wrist at `wrist(i)`.
+fn slab_motion(lift: impl Fn(usize) -> Vec3, wrist: impl Fn(usize) -> Vec3) -> Motion {
+    let mut m = motion_of(LONG, "slab", |_| 0.0, |i| SLAB_AT + lift(i), Some(Vec3::ZERO));
+    m.object.origin = ObjectOrigin::User;
+    m.right.as_mut().unwrap().wrist_m = (0..LONG).map(wrist).collect();
+    m
+}
+
+#[test]
+fn motion_deviation_is_zero_for_the_truth_and_the_step_the_hand_fails_to_follow() {
+    let object = slab();
+    let touching = wrist_with_lowest_vertex_at(SLAB_TOP_Y - 0.001);
+    let lift = |i: usize| Vec3::Y * 0.01 * i as f32;
+    // The truth carries the slab up 1 cm a frame with the hand on it: stable windows.
+    let truth = measured(&slab_motion(lift, |i| touching + lift(i)), &object);
+    assert!(!truth.track.windows.is_empty());
+    assert!(truth.track.windows.iter().all(|w| w.last - w.first + 1 == LONG && w.hand == 1));
+    let same = compare(&measured(&slab_motion(lift, |i| touching + lift(i)), &object).track, &truth.track,
+                       Articulation::Rigid)
+        .unwrap();
+    assert_eq!(same.mdev.windows, truth.track.windows.len());
+    assert!(same.mdev.sum_m / (same.mdev.windows as f64) < 1e-6, "{:?}", same.mdev);
+    // Hand and slab shifted together by 5 cm: their relative motion is the truth's.
+    let offset = Vec3::new(0.05, 0.0, 0.02);
+    let shifted = measured(&slab_motion(|i| lift(i) + offset, |i| touching + lift(i) + offset), &object);
+    let c = compare(&shifted.track, &truth.track, Articulation::Rigid).unwrap();
+    assert!(c.mdev.sum_m / (c.mdev.windows as f64) < 1e-6, "{:?}", c.mdev);
+    // The slab lifts, the hand stays: every step deviates by the lift's 1 cm.
+    let left_behind = measured(&slab_motion(lift, |_| touching), &object);
+    let p = paper_metrics(&[&prompt(vec![left_behind], truth.clone(), Articulation::Rigid)]);
+    assert!((p.mdev_mm.unwrap() - 10.0).abs() < 1e-3, "{p:?}");
+    assert_eq!(p.mdev_windows, truth.track.windows.len());
+    // The truth against itself (the sanity row) deviates by nothing.
+    let itself = prompt(vec![truth.clone()], truth.clone(), Articulation::Rigid).truth_as_sample(None).unwrap();
+    assert!(paper_metrics(&[&itself]).mdev_mm.unwrap() < 1e-3);
+}
+
+#[test]
+fn sliding_and_short_contacts_open_no_motion_deviation_window() {
+    let object = slab();
+    let touching = wrist_with_lowest_vertex_at(SLAB_TOP_Y - 0.001);
+    // Sliding 1 cm a frame over the still slab: no vertex holds one point.
+    let sliding = measured(&slab_motion(|_| Vec3::ZERO, |i| touching + Vec3::X * 0.01 * i as f32), &object);
+    assert!(sliding.track.windows.is_empty());
+    // Lifted off the slab after MDEV_WINDOW_FRAMES − 1 frames of contact: too short.
+    let off = |i: usize| if i + 1 < MDEV_WINDOW_FRAMES { touching } else { touching + Vec3::Y * 0.05 };
+    let short = measured(&slab_motion(|_| Vec3::ZERO, off), &object);
+    assert!(short.track.windows.is_empty());
+    // Held for the whole motion: one window per vertex within 3 mm.
+    let held = measured(&slab_motion(|_| Vec3::ZERO, |_| touching), &object);
+    assert!(!held.track.windows.is_empty());
+    let p = paper_metrics(&[&prompt(vec![sliding.clone()], sliding, Articulation::Rigid)]);
+    assert_eq!((p.mdev_mm, p.mdev_windows), (None, 0), "no window, no value");
 }

@@ -28,12 +28,22 @@ pub struct EvalOptions {
     pub limit: Option<usize>,
     pub sampler: Sampler,
     pub guidance: f32,
-    /// Prompt `i` is generated with seed `seed + id` (its sequence id).
+    /// Sample `k` of the prompt of sequence `id` is generated with seed `seed + id + k·2³²`
+    /// ([`sample_seed`]).
     pub seed: u64,
+    /// Samples generated per prompt (SD needs two or more).
+    pub samples: usize,
     /// Prompts generated together in one batch.
     pub batch: usize,
     /// Whether the contact fit runs after ProxiRefine ([`crate::pipeline::fit_contacts`]).
     pub contact_fit: bool,
+}
+
+/// The seed of sample `k` of the prompt of sequence `id`: `seed + id + k·2³²`, so the first
+/// sample's seed is `seed + id` whatever the sample count, and no two samples of a dataset's
+/// prompts share a seed.
+pub fn sample_seed(seed: u64, id: usize, k: usize) -> u64 {
+    seed.wrapping_add(id as u64).wrapping_add((k as u64) << 32)
 }
 
 /// What a prompt is, for the rows it is reported in.
@@ -209,6 +219,9 @@ pub fn evaluate<B: ModelBackend>(
     if options.batch == 0 {
         return Err(Error::invalid("--batch", "at least one prompt per batch"));
     }
+    if options.samples == 0 {
+        return Err(Error::invalid("--samples", "at least one sample per prompt"));
+    }
     let index = reader.index().clone();
     if index.frames != model.config().frames {
         return Err(Error::invalid(
@@ -246,7 +259,6 @@ pub fn evaluate<B: ModelBackend>(
                 entry.text.clone(),
             );
             r.hands = hands_of(entry)?;
-            r.seed = options.seed.wrapping_add(entry.id as u64);
             r.sampler = options.sampler;
             r.guidance = options.guidance;
             r.initial_articulation = entry.articulation[0];
@@ -255,15 +267,19 @@ pub fn evaluate<B: ModelBackend>(
             // The truth's hand shapes, so both are measured with the same hands.
             r.betas_left = truth.left.as_ref().map_or([0.0; NUM_BETAS], |h| h.betas);
             r.betas_right = truth.right.as_ref().map_or([0.0; NUM_BETAS], |h| h.betas);
-            requests.push(r);
+            for k in 0..options.samples {
+                let mut sample = r.clone();
+                sample.seed = sample_seed(options.seed, entry.id, k);
+                requests.push(sample);
+            }
             measurers.push(measurer);
             truths.push(truth);
         }
-        let motions = model.generate(b, &requests)?;
-        let prompts = chunk.iter().zip(&measurers).zip(truths).zip(motions.into_iter().zip(&requests));
-        for (((entry, measurer), truth), (motion, request)) in prompts {
+        let mut motions = model.generate(b, &requests)?.into_iter();
+        let prompts = chunk.iter().zip(&measurers).zip(truths).zip(requests.chunks(options.samples));
+        for (((entry, measurer), truth), sampled) in prompts {
             let reference = objects.reference(&entry.source, measurer, hands)?;
-            let samples = [motion];
+            let samples: Vec<Motion> = motions.by_ref().take(options.samples).collect();
             let mut result = PromptResult::measure(
                 info_of(entry),
                 measurer,
@@ -272,14 +288,112 @@ pub fn evaluate<B: ModelBackend>(
                 &truth,
                 reference.as_deref().map(Vec::as_slice),
             )?;
-            let [motion] = samples;
-            result.seed = Some(request.seed);
-            result.motion = Some(motion);
+            result.seed = Some(sampled[0].seed);
+            result.motion = samples.into_iter().next();
             results.push(result);
             on_prompt(results.len(), entries.len());
         }
     }
     Ok(results)
+}
+
+/// The retrieval baseline ([`evaluate_retrieval`]): which training sequence a prompt was given.
+#[derive(Clone, Debug, Serialize)]
+pub struct Retrieved {
+    /// The prompt's sequence id.
+    pub id: usize,
+    /// The training sequence retrieved for it.
+    pub retrieved: usize,
+    pub retrieved_text: String,
+    /// The cosine similarity of the two instructions' embeddings.
+    pub similarity: f32,
+}
+
+/// The retrieval baseline, the floor a model's numbers are read against: for each prompt of the
+/// split, the training sequence of the same object (same source and name) with the same hands
+/// whose instruction's embedding (`embed`, unit rows) is nearest by cosine similarity (ties: the
+/// lowest id), measured as the prompt's one sample. A prompt whose object has no training
+/// sequence with its hands (the unseen objects) has no retrieval: it is left out and named in
+/// the second list with the reason. NN-Rel of a retrieved motion is 0 (it is a training
+/// sequence).
+pub fn evaluate_retrieval(
+    hands: &HandModel,
+    reader: &mut SequenceReader,
+    train: SequenceReader,
+    embed: &mut dyn FnMut(&[&str]) -> Result<Vec<Vec<f32>>>,
+    options: &EvalOptions,
+    on_prompt: &mut dyn FnMut(usize, usize),
+) -> Result<(Vec<PromptResult>, Vec<Retrieved>, Vec<(usize, String)>)> {
+    let index = reader.index().clone();
+    let mut entries: Vec<&SequenceEntry> =
+        index.sequences.iter().filter(|s| s.split == options.split).collect();
+    entries.truncate(options.limit.unwrap_or(usize::MAX));
+    if entries.is_empty() {
+        return Err(Error::invalid("eval", format!("the dataset has no {} sequences", options.split.name())));
+    }
+    let pool: Vec<SequenceEntry> =
+        train.index().sequences.iter().filter(|s| s.split == Split::Train).cloned().collect();
+    // One embedding per distinct instruction, prompts and pool together.
+    let mut texts: Vec<&str> = entries.iter().map(|e| e.text.as_str()).chain(pool.iter().map(|e| e.text.as_str())).collect();
+    texts.sort_unstable();
+    texts.dedup();
+    let mut embedding: HashMap<&str, Vec<f32>> = HashMap::new();
+    for chunk in texts.chunks(64) {
+        for (text, e) in chunk.iter().zip(embed(chunk)?) {
+            embedding.insert(text, e);
+        }
+    }
+    let cosine = |a: &[f32], b: &[f32]| {
+        let dot: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+        let norm = |v: &[f32]| v.iter().map(|x| x * x).sum::<f32>().sqrt().max(f32::MIN_POSITIVE);
+        dot / (norm(a) * norm(b))
+    };
+    let same_hands = |a: &SequenceEntry, b: &SequenceEntry| {
+        a.left.is_some() == b.left.is_some() && a.right.is_some() == b.right.is_some()
+    };
+    let mut objects = Objects::new(Some(train));
+    let (mut results, mut retrieved, mut skipped) = (Vec::new(), Vec::new(), Vec::new());
+    for (done, entry) in entries.iter().enumerate() {
+        let query = &embedding[entry.text.as_str()];
+        let best = pool
+            .iter()
+            .filter(|c| c.source == entry.source && c.object == entry.object && same_hands(c, entry))
+            .map(|c| (c, cosine(query, &embedding[c.text.as_str()])))
+            .fold(None::<(&SequenceEntry, f32)>, |best, (c, sim)| match best {
+                Some((_, s)) if s >= sim => best,
+                _ => Some((c, sim)),
+            });
+        let Some((found, similarity)) = best else {
+            skipped.push((entry.id, format!("no training sequence of '{}' with its hands", entry.object)));
+            on_prompt(done + 1, entries.len());
+            continue;
+        };
+        let measurer = objects.measurer(&entry.source, || reader.object(entry))?;
+        let truth = reader.motion(entry)?;
+        let sample = {
+            let train = objects.train.as_mut().expect("given above");
+            train.motion(found)?
+        };
+        let reference = objects.reference(&entry.source, &measurer, hands)?;
+        let mut result = PromptResult::measure(
+            info_of(entry),
+            &measurer,
+            hands,
+            std::slice::from_ref(&sample),
+            &truth,
+            reference.as_deref().map(Vec::as_slice),
+        )?;
+        result.motion = Some(sample);
+        results.push(result);
+        retrieved.push(Retrieved {
+            id: entry.id,
+            retrieved: found.id,
+            retrieved_text: found.text.clone(),
+            similarity,
+        });
+        on_prompt(done + 1, entries.len());
+    }
+    Ok((results, retrieved, skipped))
 }
 
 /// Motions read from a folder: a dataset (`index.json`, its `split` sequences) or `duethoi.motion/1`

@@ -14,7 +14,7 @@ pub mod paper;
 
 use serde::Serialize;
 
-use glam::{Mat3, Vec3};
+use glam::{Affine3A, Mat3, Vec3};
 
 use crate::error::{Error, Result};
 use crate::geometry::proximity::ProximityScene;
@@ -45,6 +45,12 @@ pub const PENETRATION_M: f32 = 0.01;
 /// A hand vertex in contact in two consecutive frames slides when it moves more than this in the
 /// frame of the part it touches (metres; 3 mm, ARCTIC's contact and sliding threshold).
 pub const SLIDE_M: f32 = 0.003;
+/// A hand vertex this close to the object is in contact for MDev's windows (metres; ARCTIC's
+/// `contact_thres`, 3 mm).
+pub const MDEV_CONTACT_M: f32 = 0.003;
+/// MDev's contact windows last at least this many frames (ARCTIC's `window_thres`, 15: half a
+/// second at ARCTIC's 30 fps, 0.75 s at the data's 20 fps).
+pub const MDEV_WINDOW_FRAMES: usize = 15;
 /// Edge of the voxels the penetration volume counts (metres; 5 mm, as DiffH2O).
 pub const VOXEL_M: f32 = 0.005;
 /// Object surface points whose contact C-F1 compares: the model's M, drawn as the pipeline
@@ -103,6 +109,84 @@ pub struct MotionTrack {
     /// Per frame, which of the object's [`CONTACT_POINTS`] surface points lie within the contact
     /// label's radius of a present hand's vertex (in the frame of the point's part).
     pub point_contacts: Vec<Vec<bool>>,
+    /// Per frame, each part's transform (part frame → world), in the measurer's part order.
+    pub part_transforms: Vec<Vec<Affine3A>>,
+    /// Per hand (left, right), per frame, the hand's vertices (world frame, metres): what MDev
+    /// reads of a generated motion. Empty once [`MotionTrack::forget_vertices`] has run.
+    pub vertices_m: [Option<Vec<Vec<Vec3>>>; 2],
+    /// The motion's stable contact windows (MDev's, where this motion is the truth).
+    pub windows: Vec<ContactWindow>,
+}
+
+/// A stable contact window (ARCTIC's `find_windows`): one hand vertex within [`MDEV_CONTACT_M`]
+/// of one part for at least [`MDEV_WINDOW_FRAMES`] consecutive frames, without sliding (its
+/// positions in the part's frame over the window are on average at most [`MDEV_CONTACT_M`]
+/// apart, pair by pair).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ContactWindow {
+    /// The hand slot (0 left, 1 right).
+    pub hand: usize,
+    pub vertex: u32,
+    /// The part (index in the measurer's part order).
+    pub part: usize,
+    /// First and last frame, inclusive.
+    pub first: usize,
+    pub last: usize,
+    /// The point of the part the vertex holds: its mean position in the part's frame.
+    pub point: Vec3,
+}
+
+/// A hand's vertices within [`MDEV_CONTACT_M`] at one frame, by vertex index: (vertex, part,
+/// position in the part's frame).
+type CloseVertices = Vec<(u32, usize, Vec3)>;
+
+/// The stable contact windows of hand slot `hand` from its close vertices per frame.
+pub(crate) fn contact_windows(hand: usize, frames: &[CloseVertices]) -> Vec<ContactWindow> {
+    // Per vertex, its open run: part, first frame and positions in the part's frame.
+    let mut open: std::collections::BTreeMap<u32, (usize, usize, Vec<Vec3>)> = Default::default();
+    let mut windows = Vec::new();
+    let close = |vertex: u32, (part, first, points): (usize, usize, Vec<Vec3>), windows: &mut Vec<_>| {
+        if points.len() < MDEV_WINDOW_FRAMES {
+            return;
+        }
+        let (mut spread, mut pairs) = (0.0f64, 0usize);
+        for (i, a) in points.iter().enumerate() {
+            for b in &points[i + 1..] {
+                spread += f64::from(a.distance(*b));
+                pairs += 1;
+            }
+        }
+        if spread / pairs as f64 > f64::from(MDEV_CONTACT_M) {
+            return;
+        }
+        let point = points.iter().copied().sum::<Vec3>() / points.len() as f32;
+        windows.push(ContactWindow { hand, vertex, part, first, last: first + points.len() - 1, point });
+    };
+    for (i, now) in frames.iter().enumerate() {
+        let mut next = std::collections::BTreeMap::new();
+        for &(v, part, q) in now {
+            let run = match open.remove(&v) {
+                Some((p, first, mut points)) if p == part => {
+                    points.push(q);
+                    (p, first, points)
+                }
+                Some(ended) => {
+                    close(v, ended, &mut windows);
+                    (part, i, vec![q])
+                }
+                None => (part, i, vec![q]),
+            };
+            next.insert(v, run);
+        }
+        for (v, ended) in std::mem::replace(&mut open, next) {
+            close(v, ended, &mut windows);
+        }
+    }
+    for (v, ended) in open {
+        close(v, ended, &mut windows);
+    }
+    windows.sort_by_key(|w| (w.first, w.vertex));
+    windows
 }
 
 impl MotionTrack {
@@ -123,7 +207,19 @@ impl MotionTrack {
                 );
             }
         }
-        Ok(Self { states: motion.object_states.clone(), joints_m, point_contacts: Vec::new() })
+        Ok(Self {
+            states: motion.object_states.clone(),
+            joints_m,
+            point_contacts: Vec::new(),
+            part_transforms: Vec::new(),
+            vertices_m: [None, None],
+            windows: Vec::new(),
+        })
+    }
+
+    /// Drops the hand vertices (kept only until the motion is compared with its truth).
+    pub fn forget_vertices(&mut self) {
+        self.vertices_m = [None, None];
     }
 }
 
@@ -258,6 +354,9 @@ fn measure_with(measurer: &Measurer, motion: &Motion, model: &HandModel) -> Resu
         states: motion.object_states.clone(),
         joints_m: [None, None],
         point_contacts: Vec::with_capacity(frames),
+        part_transforms: Vec::with_capacity(frames),
+        vertices_m: [None, None],
+        windows: Vec::new(),
     };
     // Per present hand: its slot (0 left, 1 right), track, and the vertex pairs across it for
     // its shape.
@@ -279,12 +378,16 @@ fn measure_with(measurer: &Measurer, motion: &Motion, model: &HandModel) -> Resu
         .collect::<Result<_>>()?;
     for &(k, ..) in &hands {
         track.joints_m[k] = Some(Vec::with_capacity(frames));
+        track.vertices_m[k] = Some(Vec::with_capacity(frames));
     }
+    // Per hand slot, per frame, the vertices within MDEV_CONTACT_M.
+    let mut close: [Vec<CloseVertices>; 2] = [Vec::new(), Vec::new()];
     let (mut depth_sum, mut vertex_depth_sum, mut volume_sum, mut ratio_sum) = (0.0, 0.0, 0.0, 0.0);
     // The previous frame's posed object, hand vertices and contact vertices per hand slot.
     let mut previous: Option<(Posed<'_>, [Option<(Vec<Vec3>, ContactVertices)>; 2])> = None;
     for (i, state) in motion.object_states.iter().enumerate() {
         let posed = solids.posed(state, false);
+        track.part_transforms.push(posed.part_transforms().to_vec());
         let mut points = vec![false; solids.points.points.len()];
         let mut now: [Option<(Vec<Vec3>, ContactVertices)>; 2] = [None, None];
         // Per present hand: the distance of its nearest vertex (0 inside; None beyond
@@ -306,13 +409,22 @@ fn measure_with(measurer: &Measurer, motion: &Motion, model: &HandModel) -> Resu
                 frame_volume += penetration_volume_m3(&posed, &vertices, rig.faces())?;
             }
             let mut contacts: ContactVertices = Vec::new();
+            let mut close_now: CloseVertices = Vec::new();
             let mut near: Option<f32> = None;
             for (v, &p) in vertices.iter().enumerate() {
                 let Some((part, d)) = posed.nearest_part_within(p, SUPPORT_M) else { continue };
                 near = Some(near.map_or(d, |n: f32| n.min(d)));
                 if d <= CONTACT_M {
-                    contacts.push((v as u32, part, posed.in_part_frame(part, p)));
+                    let q = posed.in_part_frame(part, p);
+                    contacts.push((v as u32, part, q));
+                    if d <= MDEV_CONTACT_M {
+                        close_now.push((v as u32, part, q));
+                    }
                 }
+            }
+            close[*k].push(close_now);
+            if let Some(all) = &mut track.vertices_m[*k] {
+                all.push(vertices.clone());
             }
             ratio_sum += contacts.len() as f32 / vertices.len() as f32;
             if near.is_some_and(|d| d <= CONTACT_M) {
@@ -350,6 +462,9 @@ fn measure_with(measurer: &Measurer, motion: &Motion, model: &HandModel) -> Resu
         m.implausible_frames += usize::from(penetrating || unsupported);
         track.point_contacts.push(points);
         previous = Some((posed, now));
+    }
+    for &(k, ..) in &hands {
+        track.windows.extend(contact_windows(k, &close[k]));
     }
     let n = frames as f32;
     m.mean_depth_m = depth_sum / n;

@@ -80,6 +80,45 @@ pub struct Comparison {
     pub contact: ContactCounts,
     /// The static contact map (a point in contact in any frame), as ContactVAE's label.
     pub contact_map: ContactCounts,
+    /// ARCTIC's motion deviation over the truth's stable contact windows.
+    pub mdev: Deviation,
+}
+
+/// Motion deviation (ARCTIC's `compute_mdev`) summed over contact windows: per window of the
+/// truth (a hand vertex holding one point of a part, [`super::ContactWindow`]), the mean over
+/// its frame pairs of `‖Δv − Δo‖`, where `Δv` is the generated vertex's step and `Δo` the step
+/// of the held point carried by the generated object's part.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Deviation {
+    /// Windows measured (the truth's windows of hands the generated motion has).
+    pub windows: usize,
+    /// The sum of the windows' mean deviations (metres).
+    pub sum_m: f64,
+}
+
+/// [`Deviation`] of `generated` over `truth`'s windows. Fails when a generated hand's vertices
+/// were forgotten before the comparison.
+fn motion_deviation(generated: &MotionTrack, truth: &MotionTrack) -> Result<Deviation> {
+    let mut d = Deviation::default();
+    for w in &truth.windows {
+        if generated.joints_m[w.hand].is_none() {
+            continue;
+        }
+        let Some(vertices) = &generated.vertices_m[w.hand] else {
+            return Err(Error::invalid("eval", "a generated motion's vertices are gone before MDev"));
+        };
+        let at = |i: usize| {
+            (vertices[i][w.vertex as usize], generated.part_transforms[i][w.part].transform_point3(w.point))
+        };
+        let mut sum = 0.0f64;
+        for i in w.first + 1..=w.last {
+            let ((v0, o0), (v1, o1)) = (at(i - 1), at(i));
+            sum += f64::from(((v1 - v0) - (o1 - o0)).length());
+        }
+        d.windows += 1;
+        d.sum_m += sum / (w.last - w.first) as f64;
+    }
+    Ok(d)
 }
 
 fn mean(values: impl IntoIterator<Item = f64>) -> Option<f64> {
@@ -144,6 +183,7 @@ pub fn compare(
             .then(|| per_frame(&|g, t| (g.articulation - t.articulation).abs())),
         contact,
         contact_map: ContactCounts::of(&map(generated), &map(truth)),
+        mdev: motion_deviation(generated, truth)?,
     })
 }
 
@@ -193,6 +233,8 @@ pub struct PromptMeasures {
     /// Per sample, the distance to its nearest training sequence of the same object
     /// ([`nearest_neighbour_m`]); `None` where no reference was given or none shares a hand.
     pub nearest_m: Vec<Option<f64>>,
+    /// The truth against itself (the sanity row's comparison).
+    truth_itself: Comparison,
 }
 
 impl PromptMeasures {
@@ -209,9 +251,15 @@ impl PromptMeasures {
         }
         let comparisons =
             samples.iter().map(|s| compare(&s.track, &truth.track, articulation)).collect::<Result<_>>()?;
+        let truth_itself = compare(&truth.track, &truth.track, articulation)?;
         let nearest_m =
             samples.iter().map(|s| reference.and_then(|r| nearest_neighbour_m(&s.track, r))).collect();
-        Ok(Self { articulation, samples, truth, comparisons, nearest_m })
+        // The vertices (about 0.6 MB a hand) were needed only for MDev.
+        let (mut samples, mut truth) = (samples, truth);
+        for m in samples.iter_mut().chain(std::iter::once(&mut truth)) {
+            m.track.forget_vertices();
+        }
+        Ok(Self { articulation, samples, truth, comparisons, nearest_m, truth_itself })
     }
 
     /// The same prompt with its ground truth as its only sample (whose nearest training
@@ -221,8 +269,9 @@ impl PromptMeasures {
             articulation: self.articulation,
             samples: vec![self.truth.clone()],
             truth: self.truth.clone(),
-            comparisons: vec![compare(&self.truth.track, &self.truth.track, self.articulation)?],
+            comparisons: vec![self.truth_itself.clone()],
             nearest_m: vec![truth_nearest_m],
+            truth_itself: self.truth_itself.clone(),
         })
     }
 }
@@ -268,6 +317,11 @@ pub struct PaperMetrics {
     pub penetrating_frames: Option<f64>,
     /// Mean over samples of DiffH2O's contact ratio.
     pub vertex_contact_ratio: Option<f64>,
+    /// ARCTIC's motion deviation: mean over the truth's stable contact windows, over all
+    /// samples, mm.
+    pub mdev_mm: Option<f64>,
+    /// The windows MDev averages.
+    pub mdev_windows: usize,
 }
 
 /// `num / den` as a fraction; `None` for `den = 0`.
@@ -294,6 +348,7 @@ pub fn paper_metrics(prompts: &[&PromptMeasures]) -> PaperMetrics {
         mean_pairwise_distance_m(&tracks)
     }));
     let firsts: Vec<&MotionTrack> = prompts.iter().map(|p| &p.samples[0].track).collect();
+    let windows = comparisons().map(|c| c.mdev.windows).sum::<usize>();
     PaperMetrics {
         prompts: prompts.len(),
         samples: samples().count(),
@@ -317,13 +372,15 @@ pub fn paper_metrics(prompts: &[&PromptMeasures]) -> PaperMetrics {
         penetration_volume_cm3: each(&|m| m.mean_volume_m3, 1e6),
         penetrating_frames: ratio(sum(&|m| m.penetrating_frames), sum(&|m| m.frames)),
         vertex_contact_ratio: each(&|m| m.vertex_contact_ratio, 1.0),
+        mdev_mm: (windows > 0).then(|| comparisons().map(|c| c.mdev.sum_m).sum::<f64>() / windows as f64 * 1e3),
+        mdev_windows: windows,
     }
 }
 
 /// Rows of [`PaperMetrics`] (a name each) as a text table in the paper's column order, with
 /// articulation error and penetration after; `-` where a metric has no value.
 pub fn paper_table(rows: &[(String, PaperMetrics)]) -> String {
-    let columns: [(&str, fn(&PaperMetrics) -> Option<f64>); 15] = [
+    let columns: [(&str, fn(&PaperMetrics) -> Option<f64>); 16] = [
         ("Phy↑", |m| m.phy),
         ("C-F1↑", |m| m.c_f1),
         ("MPJPE_A↓mm", |m| m.mpjpe_a_mm),
@@ -339,6 +396,7 @@ pub fn paper_table(rows: &[(String, PaperMetrics)]) -> String {
         ("PD↓mm", |m| m.penetration_depth_mm),
         ("PV↓cm³", |m| m.penetration_volume_cm3),
         ("MPJPE_RA↓mm", |m| m.mpjpe_ra_mm),
+        ("MDev↓mm", |m| m.mdev_mm),
     ];
     let name_width = rows.iter().map(|(n, _)| n.chars().count()).max().unwrap_or(0).max(4);
     let mut out = format!("{:<name_width$} {:>7}", "rows", "prompts");

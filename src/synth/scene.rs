@@ -225,6 +225,11 @@ impl Posed<'_> {
             .reduce(|a, b| if b.1 < a.1 { b } else { a })
     }
 
+    /// Every part's transform (part frame → world), in the object's part order.
+    pub fn part_transforms(&self) -> &[Affine3A] {
+        &self.from_part
+    }
+
     /// The world point `p` in the frame of part `index` (the object's part order, base first).
     pub fn in_part_frame(&self, index: usize, p: Vec3) -> Vec3 {
         self.to_part[index].transform_point3(p)

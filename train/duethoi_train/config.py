@@ -109,6 +109,33 @@ class AblationConfig:
     no_refine: bool = False
 
 
+#: The paper's ablations a run can train (``--ablation`` of the trainer): the DualFormer
+#: architecture switch ``flattened`` and the pipeline switches of ``AblationConfig``.
+ABLATIONS = ("flattened", "no_contact", "no_art", "no_refine")
+
+
+def with_ablations(config: "ModelConfig", names) -> "ModelConfig":
+    """``config`` with the named ablations (``ABLATIONS``) switched on; raises ``ValueError``
+    naming an unknown one."""
+    names = list(names)
+    unknown = [n for n in names if n not in ABLATIONS]
+    if unknown:
+        raise ValueError(f"unknown ablation(s) {unknown}; known: {list(ABLATIONS)}")
+    dual = dataclasses.replace(config.dual, flattened=config.dual.flattened or "flattened" in names)
+    ab = config.ablation
+    ablation = AblationConfig(no_contact=ab.no_contact or "no_contact" in names,
+                              no_art=ab.no_art or "no_art" in names,
+                              no_refine=ab.no_refine or "no_refine" in names)
+    return dataclasses.replace(config, dual=dual, ablation=ablation)
+
+
+def ablation_names(config: "ModelConfig") -> list[str]:
+    """The ablations switched on in ``config``, in ``ABLATIONS`` order."""
+    on = {"flattened": config.dual.flattened, "no_contact": config.ablation.no_contact,
+          "no_art": config.ablation.no_art, "no_refine": config.ablation.no_refine}
+    return [n for n in ABLATIONS if on[n]]
+
+
 @dataclass(frozen=True)
 class LossConfig:
     """Loss weights of the paper's objectives (training only; the engine ignores them)."""

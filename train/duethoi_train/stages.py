@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from . import diffusion, losses
-from .config import ModelConfig
+from .config import ModelConfig, ablation_names
 from .hand import HandLayer, HandOutput
 from .models import ArtPlanner, ContactVAE, DualFormer, ManiVAE, ProxiRefine, angle_features, proximity_cues
 from .objects import ObjectLibrary, nearest_on_mesh
@@ -81,10 +81,13 @@ def chunks(n: int, size: int):
         yield torch.arange(start, min(n, start + size))
 
 
-def module_key(*modules: nn.Module) -> str:
-    """A digest of the modules' weights (names the cached inputs made from them)."""
+def module_key(*modules: nn.Module | None) -> str:
+    """A digest of the modules' weights (names the cached inputs made from them); ``None`` (a
+    module an ablation removes) is skipped."""
     h = hashlib.sha256()
     for m in modules:
+        if m is None:
+            continue
         for k, v in sorted(m.state_dict().items()):
             h.update(k.encode())
             h.update(v.detach().cpu().contiguous().numpy().tobytes())
@@ -276,10 +279,28 @@ def condition_sets(split: Split, bank: torch.Tensor) -> torch.Tensor:
     return torch.cat([bank, split.contact[:, None]], dim=1)
 
 
+def contact_maps(ctx: Context, name: str, split: Split) -> torch.Tensor:
+    """The contact maps of split ``name``'s condition sets ``[S, K + 1, M]`` (cached per
+    ContactVAE); all zero under ``no_contact``, as the engine then reads Ĉ = 0."""
+    if ctx.config.ablation.no_contact:
+        return torch.zeros(len(split), CONDITION_SAMPLES + 1, ctx.config.points)
+    contact = ctx.modules["contact"]
+    return cached(ctx, f"contact_bank_{name}", module_key(contact),
+                  lambda: condition_sets(split, contact_bank(ctx, split, contact)))
+
+
+def ablation_tag(config: ModelConfig) -> str:
+    """The ablations in a cache key (empty without any, so the full model's keys are unchanged)."""
+    return "".join(f"-{n}" for n in ablation_names(config))
+
+
 def art_bank(ctx: Context, split: Split, art: ArtPlanner, maps: torch.Tensor):
     """For every condition set's map: ArtPlanner's PointNet++ feature ``[S, K + 1, F]`` and the
     articulation reference ``[S, K + 1, N]`` (prior mean on predicted maps, the truth on the last
-    set; zeros for rigid objects, as the engine skips ArtPlanner for them)."""
+    set; zeros for rigid objects, as the engine skips ArtPlanner for them). Under ``no_art`` every
+    set's reference is γ₁ in every frame, as the engine's is without ArtPlanner; the PointNet++
+    is still ArtPlanner's (DualFormer's frozen object encoder, which its file carries)."""
+    no_art = ctx.config.ablation.no_art
     feats, refs = [], []
     with torch.no_grad():
         for idx in chunks(len(split), 32):
@@ -288,7 +309,12 @@ def art_bank(ctx: Context, split: Split, art: ArtPlanner, maps: torch.Tensor):
                 feature = art.object_encoder(split.points[idx], maps[idx, k][..., None])
                 c = art.cond(torch.cat([feature, split.text[idx], angle_features(split.gamma[idx, 0])], dim=-1))
                 mu, _ = art.prior_params(c)
-                ref = split.gamma[idx] if k == maps.shape[1] - 1 else art.decode(mu, c)
+                if no_art:
+                    ref = split.gamma[idx, :1].expand_as(split.gamma[idx])
+                elif k == maps.shape[1] - 1:
+                    ref = split.gamma[idx]
+                else:
+                    ref = art.decode(mu, c)
                 f_sets.append(feature)
                 r_sets.append(ref * split.articulated[idx, None].float())
             feats.append(torch.stack(f_sets, dim=1))
@@ -315,11 +341,7 @@ class ArtStage(Stage):
         self.module = ArtPlanner(self.config)
 
     def setup(self):
-        contact = self.ctx.modules["contact"]
-        key = module_key(contact)
-        self.maps = {name: cached(self.ctx, f"contact_bank_{name}", key,
-                                  lambda s=split: condition_sets(s, contact_bank(self.ctx, s, contact)))
-                     for name, split in self.ctx.splits()}
+        self.maps = {name: contact_maps(self.ctx, name, split) for name, split in self.ctx.splits()}
 
     def items(self):
         return len(self.ctx.train)
@@ -394,16 +416,16 @@ def stream_stats(model: DualFormer, x0: torch.Tensor, key_mask: torch.Tensor):
 def dual_data(ctx: Context, name: str, split: Split) -> dict:
     """DualFormer's inputs of a split, made once from the trained ContactVAE, ManiVAE and
     ArtPlanner: raw targets, key masks, and the condition sets' maps, PointNet++ features and
-    articulation references."""
-    mani, art, contact = ctx.modules["mani"], ctx.modules["art"], ctx.modules["contact"]
+    articulation references (as the config's ablations make them)."""
+    mani, art, contact = ctx.modules["mani"], ctx.modules["art"], ctx.modules.get("contact")
 
     def make():
         x0, key_mask = dual_targets(ctx, split, mani)
-        maps = condition_sets(split, contact_bank(ctx, split, contact))
+        maps = contact_maps(ctx, name, split)
         feats, refs = art_bank(ctx, split, art, maps)
         return {"x0": x0, "key_mask": key_mask, "maps": maps, "features": feats, "refs": refs}
 
-    return cached(ctx, f"dual_{name}", module_key(mani, art, contact), make)
+    return cached(ctx, f"dual_{name}", module_key(mani, art, contact) + ablation_tag(ctx.config), make)
 
 
 class DualStage(Stage):
@@ -566,7 +588,7 @@ class RefineStage(Stage):
     def setup(self):
         ctx = self.ctx
         dual, mani = ctx.modules["dual"], ctx.modules["mani"]
-        key = module_key(dual, mani, ctx.modules["art"], ctx.modules["contact"])
+        key = module_key(dual, mani, ctx.modules["art"], ctx.modules.get("contact")) + ablation_tag(ctx.config)
         self.data = {}
         for name, split in ctx.splits():
             seed = REFINE_SEED + (name != "train")
@@ -612,3 +634,16 @@ STAGES = {"contact": ContactStage, "mani": ManiStage, "art": ArtStage, "dual": D
 #: What each stage needs trained first.
 NEEDS = {"contact": (), "mani": (), "art": ("contact",), "dual": ("contact", "mani", "art"),
          "refine": ("contact", "mani", "art", "dual")}
+
+
+def needs(name: str, config: ModelConfig) -> tuple[str, ...]:
+    """``NEEDS[name]`` under the config's ablations: without ContactVAE nothing needs it (the maps
+    are zero). ArtPlanner is still trained under ``no_art``: its PointNet++ is DualFormer's."""
+    return tuple(n for n in NEEDS[name] if not (n == "contact" and config.ablation.no_contact))
+
+
+def trained_stages(config: ModelConfig) -> list[str]:
+    """The stages a run trains under the config's ablations, in order: less ContactVAE under
+    ``no_contact`` and ProxiRefine under ``no_refine``."""
+    removed = {"contact": config.ablation.no_contact, "refine": config.ablation.no_refine}
+    return [n for n in STAGES if not removed.get(n, False)]

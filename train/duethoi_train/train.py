@@ -29,12 +29,12 @@ from pathlib import Path
 import torch
 
 from . import export
-from .config import ModelConfig
+from .config import ABLATIONS, ModelConfig, with_ablations
 from .hand import HandLayer
 from .models import DuetHOI
 from .objects import ObjectLibrary
 from .prepare import load_split
-from .stages import NEEDS, STAGES, Context
+from .stages import STAGES, Context, needs, trained_stages
 from .synth_data import SynthDataset
 
 REPO = Path(__file__).resolve().parents[2]
@@ -197,7 +197,7 @@ class Trainer:
                 log(f"[{name}] already trained: {self.weights_path(name)}")
                 return True
             log(f"[{name}] trained for {done} steps; extending to {target} from {self.checkpoint_path(name)}")
-        for need in NEEDS[name]:
+        for need in needs(name, self.ctx.config):
             if not self.load_done(need):
                 raise RuntimeError(f"stage {name} needs {need} trained first (no {self.weights_path(need)})")
         s = self.settings[name]
@@ -328,10 +328,31 @@ def export_model(out: Path, ctx: Context, data: SynthDataset, path: Path) -> dic
     return provenance
 
 
-def model_config(name: str, data: SynthDataset) -> ModelConfig:
-    """The named config with the dataset's frames, fps, points and text width."""
-    return dataclasses.replace(CONFIGS[name](), frames=data.frames, fps=int(round(float(data.index["fps"]))),
-                               points=data.points, text_dim=data.text_dim)
+def model_config(name: str, data: SynthDataset, ablations=()) -> ModelConfig:
+    """The named config with the dataset's frames, fps, points and text width, and the named
+    ablations switched on."""
+    config = dataclasses.replace(CONFIGS[name](), frames=data.frames, fps=int(round(float(data.index["fps"]))),
+                                 points=data.points, text_dim=data.text_dim)
+    return with_ablations(config, ablations)
+
+
+def check_run_record(out: Path, config_name: str, ablations: list[str]):
+    """A run folder trains one model: ``OUT/run.json`` records the config and ablations of the
+    first invocation, and a later one that asks for others is refused (its stages would be mixed
+    with stages trained for another model)."""
+    path = out / "run.json"
+    want = {"config": config_name, "ablations": sorted(ablations)}
+    if path.exists():
+        have = json.loads(path.read_text())
+        if have != want:
+            raise SystemExit(f"error: {out} is a run of --config {have['config']} with ablations "
+                             f"{have['ablations'] or 'none'}; this invocation asks for --config {config_name} "
+                             f"with ablations {want['ablations'] or 'none'}. Use another --out, or the same "
+                             f"--config and --ablation options.")
+        return
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(want, indent=1) + "\n")
+    tmp.replace(path)
 
 
 def find_engine(given: str | None) -> Path:
@@ -357,7 +378,7 @@ def object_library(args, data: SynthDataset, out: Path) -> ObjectLibrary:
 
 def build_context(args, out: Path) -> tuple[Context, SynthDataset]:
     data = SynthDataset(args.data)
-    config = model_config(args.config, data)
+    config = model_config(args.config, data, args.ablation)
     library = object_library(args, data, out)
     train = load_split(data, "train", library, config.mani.points, args.limit_train)
     val = load_split(data, args.val_split, library, config.mani.points, args.limit_val) \
@@ -379,6 +400,9 @@ def parse_args(argv=None):
     p.add_argument("--stage", default="all", choices=(*ORDER, "all", "export"))
     p.add_argument("--minutes", type=float, default=60.0, help="this invocation's time budget")
     p.add_argument("--config", default="small", choices=tuple(CONFIGS))
+    p.add_argument("--ablation", action="append", default=[], choices=ABLATIONS,
+                   help="train the paper's ablation (repeatable; docs/models.md, \"Ablations\"): the run "
+                        "trains what the engine runs under it, and the export leaves out what it removes")
     p.add_argument("--steps", type=int, help="target steps of the stage(s) run (default: per stage)")
     p.add_argument("--batch", type=int, help="batch size of the stage(s) run (default: per stage)")
     p.add_argument("--lr", type=float, help="peak learning rate of the stage(s) run")
@@ -418,9 +442,13 @@ def main(argv=None) -> int:
     start = time.time()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    check_run_record(out, args.config, args.ablation)
     ctx, data = build_context(args, out)
-    names = [n for n in ORDER if not (ctx.config.ablation.no_contact and n == "contact")] \
-        if args.stage in ("all", "export") else [args.stage]
+    trained = trained_stages(ctx.config)
+    if args.stage in ORDER and args.stage not in trained:
+        raise SystemExit(f"error: stage {args.stage} is not trained under ablations {args.ablation}: "
+                         f"the model has no such module")
+    names = trained if args.stage in ("all", "export") else [args.stage]
     trainer = Trainer(ctx, out, args.seed, stage_settings(args, names), start + 60 * args.minutes,
                       checkpoint_seconds=60 * args.checkpoint_minutes, stop_after=args.stop_after)
     if args.stage != "export":

@@ -251,3 +251,34 @@ def test_a_finished_stage_extends_to_a_longer_target(run, tmp_path):
     _, meta = export.load_tensor_file(weights)
     assert json.loads(meta["training"])["steps"] == 5
     assert weights.read_bytes() != first
+
+
+def test_an_ablation_run_trains_what_the_engine_runs_and_exports_without_the_removed_modules(tmp_path):
+    """``--ablation``: no ContactVAE or ProxiRefine is trained, DualFormer conditions on zero
+    contact maps and on γ₁ in every frame, it is flattened, and the export holds only the modules
+    the ablated engine loads. A later invocation for another model in the same folder is refused."""
+    out = tmp_path / "ablated"
+    ablations = ["--ablation", "flattened", "--ablation", "no_contact", "--ablation", "no_art",
+                 "--ablation", "no_refine"]
+    _run(out, *ablations, "--stage", "all", "--steps", "3", "--batch", "4")
+    assert sorted(p.stem for p in (out / "weights").glob("*.safetensors")) == ["art", "dual", "mani"]
+    model, config = export.load_module(out / "duethoi-tiny.safetensors")
+    assert config.dual.flattened and config.ablation.no_contact and config.ablation.no_art
+    assert config.ablation.no_refine
+    tensors, _ = export.load_tensor_file(out / "duethoi-tiny.safetensors")
+    assert {k.split(".")[0] for k in tensors} == {"mani", "dual"}
+    dual_cache = torch.load(next((out / "cache").glob("dual_train.pt")), weights_only=False)["value"]
+    assert torch.count_nonzero(dual_cache["maps"]) == 0
+    data = SynthDataset(FIXTURE)
+    split = load_split(data, "train", ObjectLibrary(OBJECTS), ModelConfig.tiny().mani.points)
+    refs = dual_cache["refs"]
+    first = (split.gamma[:, :1] * split.articulated[:, None].float()).expand(-1, refs.shape[2])
+    assert split.articulated.any() and (split.gamma[:, 0] != split.gamma[:, -1]).any()
+    for k in range(refs.shape[1]):
+        torch.testing.assert_close(refs[:, k], first)
+    assert json.loads((out / "run.json").read_text())["ablations"] == ["flattened", "no_art", "no_contact",
+                                                                       "no_refine"]
+    with pytest.raises(SystemExit, match="ablations"):
+        _run(out, "--stage", "dual", "--steps", "3", "--batch", "4")
+    with pytest.raises(SystemExit, match="not trained"):
+        _run(tmp_path / "other", "--ablation", "no_refine", "--stage", "refine", "--steps", "3")
