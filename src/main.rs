@@ -814,30 +814,20 @@ fn eval_retrieval<B: ModelBackend>(
     data: &std::path::Path,
     reader: &mut duethoi::synth::SequenceReader,
 ) -> Result<()> {
-    use duethoi::metrics::eval::{evaluate_retrieval, EvalOptions};
+    use duethoi::metrics::eval::evaluate_retrieval;
     let files = args.run.files();
     let text = MiniLm::load_dir(b, &files.text_dir)?;
     let hands = hand::HandModel::load(&files.hand_rig)?;
     let train_dir = args.train.as_deref().unwrap_or(data);
     let train = duethoi::synth::SequenceReader::open(train_dir)?;
     let split = args.split();
-    let options = EvalOptions {
-        split,
-        limit: args.limit,
-        sampler: duethoi::diffusion::Sampler::Ddpm,
-        guidance: 1.0,
-        seed: 0,
-        samples: 1,
-        batch: 1,
-        contact_fit: false,
-    };
     let mut embed = |texts: &[&str]| -> Result<Vec<Vec<f32>>> {
         let e = text.embed(b, texts)?;
         let dim = e.shape()[1];
         Ok(e.data().chunks(dim).map(<[f32]>::to_vec).collect())
     };
     let (results, retrieved, skipped) =
-        evaluate_retrieval(&hands, reader, train, &mut embed, &options, &mut eval_progress())?;
+        evaluate_retrieval(&hands, reader, train, &mut embed, split, args.limit, &mut eval_progress())?;
     for (id, why) in &skipped {
         eprintln!("duethoi: prompt {id} has no retrieval: {why}");
     }

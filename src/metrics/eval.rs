@@ -18,7 +18,7 @@ use crate::error::{Error, Result};
 use crate::hand::{HandModel, NUM_BETAS};
 use crate::object::{library, ArticulatedObject};
 use crate::pipeline::{Hands, Model, ModelBackend, Motion, ObjectOrigin, ObjectSource, Request};
-use crate::synth::{SequenceEntry, SequenceReader, Split};
+use crate::synth::{DatasetIndex, SequenceEntry, SequenceReader, Split};
 
 /// How prompts are generated.
 #[derive(Clone, Copy, Debug)]
@@ -204,6 +204,16 @@ impl Objects {
     }
 }
 
+/// The first `limit` sequences of `split`, in index order; fails when there is none.
+fn prompts_of(index: &DatasetIndex, split: Split, limit: Option<usize>) -> Result<Vec<&SequenceEntry>> {
+    let mut entries: Vec<&SequenceEntry> = index.sequences.iter().filter(|s| s.split == split).collect();
+    entries.truncate(limit.unwrap_or(usize::MAX));
+    if entries.is_empty() {
+        return Err(Error::invalid("eval", format!("the dataset has no {} sequences", split.name())));
+    }
+    Ok(entries)
+}
+
 /// Runs `model` on the prompts of `reader`'s split: per prompt the object, the instruction, the
 /// hands and the first frame's articulation of its sequence (so generation starts where the
 /// truth does) and the truth's hand shapes, then measures both, with the split's training
@@ -233,12 +243,7 @@ pub fn evaluate<B: ModelBackend>(
             ),
         ));
     }
-    let mut entries: Vec<&SequenceEntry> =
-        index.sequences.iter().filter(|s| s.split == options.split).collect();
-    entries.truncate(options.limit.unwrap_or(usize::MAX));
-    if entries.is_empty() {
-        return Err(Error::invalid("eval", format!("the dataset has no {} sequences", options.split.name())));
-    }
+    let entries = prompts_of(&index, options.split, options.limit)?;
     let hands = model.hand_model();
     let mut results = Vec::with_capacity(entries.len());
     let mut objects = Objects::new(train);
@@ -321,16 +326,12 @@ pub fn evaluate_retrieval(
     reader: &mut SequenceReader,
     train: SequenceReader,
     embed: &mut dyn FnMut(&[&str]) -> Result<Vec<Vec<f32>>>,
-    options: &EvalOptions,
+    split: Split,
+    limit: Option<usize>,
     on_prompt: &mut dyn FnMut(usize, usize),
 ) -> Result<(Vec<PromptResult>, Vec<Retrieved>, Vec<(usize, String)>)> {
     let index = reader.index().clone();
-    let mut entries: Vec<&SequenceEntry> =
-        index.sequences.iter().filter(|s| s.split == options.split).collect();
-    entries.truncate(options.limit.unwrap_or(usize::MAX));
-    if entries.is_empty() {
-        return Err(Error::invalid("eval", format!("the dataset has no {} sequences", options.split.name())));
-    }
+    let entries = prompts_of(&index, split, limit)?;
     let pool: Vec<SequenceEntry> =
         train.index().sequences.iter().filter(|s| s.split == Split::Train).cloned().collect();
     // One embedding per distinct instruction, prompts and pool together.
