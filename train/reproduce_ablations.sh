@@ -39,7 +39,9 @@ for model in full flattened no_art no_contact; do
         [ -f "$run/weights/$stage.safetensors" ] || cp "$ROOT/$BASE/weights/$stage.safetensors" "$run/weights/"
     done
     # The precomputed inputs of the shared stages (their keys name the modules they came from).
+    # (none on a fresh clone: the stages then make them)
     for f in "$ROOT/$BASE"/cache/contact_bank_*.pt "$ROOT/$BASE"/cache/dual_*.pt; do
+        [ -f "$f" ] || continue
         [ -f "$run/cache/$(basename "$f")" ] || cp "$f" "$run/cache/"
     done
     if [ "$model" = no_contact ]; then
