@@ -82,7 +82,10 @@ fn eval_measures_generated_motion_next_to_the_truth() {
     // a millimetre a frame.
     assert!(all["truth_metrics"]["mdev_windows"].as_u64().unwrap() > 0, "{all}");
     assert!(all["truth_metrics"]["mdev_mm"].as_f64().unwrap() < 0.1, "{all}");
-    assert_eq!(all["metrics"]["mdev_windows"].as_u64().unwrap(), 2 * all["truth_metrics"]["mdev_windows"].as_u64().unwrap());
+    assert_eq!(
+        all["metrics"]["mdev_windows"].as_u64().unwrap(),
+        2 * all["truth_metrics"]["mdev_windows"].as_u64().unwrap()
+    );
     assert!(all["metrics"]["phy"].is_f64() && all["truth_metrics"]["c_f1"] == 1.0, "{all}");
     let truth_support = all["truth_checks"]
         .as_array()

@@ -362,9 +362,12 @@ fn motion_deviation_is_zero_for_the_truth_and_the_step_the_hand_fails_to_follow(
     let truth = measured(&slab_motion(lift, |i| touching + lift(i)), &object);
     assert!(!truth.track.windows.is_empty());
     assert!(truth.track.windows.iter().all(|w| w.last - w.first + 1 == LONG && w.hand == 1));
-    let same = compare(&measured(&slab_motion(lift, |i| touching + lift(i)), &object).track, &truth.track,
-                       Articulation::Rigid)
-        .unwrap();
+    let same = compare(
+        &measured(&slab_motion(lift, |i| touching + lift(i)), &object).track,
+        &truth.track,
+        Articulation::Rigid,
+    )
+    .unwrap();
     assert_eq!(same.mdev.windows, truth.track.windows.len());
     assert!(same.mdev.sum_m / (same.mdev.windows as f64) < 1e-6, "{:?}", same.mdev);
     // Hand and slab shifted together by 5 cm: their relative motion is the truth's.
@@ -378,7 +381,8 @@ fn motion_deviation_is_zero_for_the_truth_and_the_step_the_hand_fails_to_follow(
     assert!((p.mdev_mm.unwrap() - 10.0).abs() < 1e-3, "{p:?}");
     assert_eq!(p.mdev_windows, truth.track.windows.len());
     // The truth against itself (the sanity row) deviates by nothing.
-    let itself = prompt(vec![truth.clone()], truth.clone(), Articulation::Rigid).truth_as_sample(None).unwrap();
+    let itself =
+        prompt(vec![truth.clone()], truth.clone(), Articulation::Rigid).truth_as_sample(None).unwrap();
     assert!(paper_metrics(&[&itself]).mdev_mm.unwrap() < 1e-3);
 }
 

@@ -335,7 +335,8 @@ pub fn evaluate_retrieval(
     let pool: Vec<SequenceEntry> =
         train.index().sequences.iter().filter(|s| s.split == Split::Train).cloned().collect();
     // One embedding per distinct instruction, prompts and pool together.
-    let mut texts: Vec<&str> = entries.iter().map(|e| e.text.as_str()).chain(pool.iter().map(|e| e.text.as_str())).collect();
+    let mut texts: Vec<&str> =
+        entries.iter().map(|e| e.text.as_str()).chain(pool.iter().map(|e| e.text.as_str())).collect();
     texts.sort_unstable();
     texts.dedup();
     let mut embedding: HashMap<&str, Vec<f32>> = HashMap::new();

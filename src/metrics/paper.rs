@@ -372,7 +372,8 @@ pub fn paper_metrics(prompts: &[&PromptMeasures]) -> PaperMetrics {
         penetration_volume_cm3: each(&|m| m.mean_volume_m3, 1e6),
         penetrating_frames: ratio(sum(&|m| m.penetrating_frames), sum(&|m| m.frames)),
         vertex_contact_ratio: each(&|m| m.vertex_contact_ratio, 1.0),
-        mdev_mm: (windows > 0).then(|| comparisons().map(|c| c.mdev.sum_m).sum::<f64>() / windows as f64 * 1e3),
+        mdev_mm: (windows > 0)
+            .then(|| comparisons().map(|c| c.mdev.sum_m).sum::<f64>() / windows as f64 * 1e3),
         mdev_windows: windows,
     }
 }
