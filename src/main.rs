@@ -754,6 +754,7 @@ fn eval<B: ModelBackend>(
     let model = Model::load(b, &files)?;
     let (sampler, ddpm_steps) = sampler_of(args.sampler, args.steps);
     check_ddpm_steps(ddpm_steps, model.config().diffusion.steps)?;
+    limits::check("--samples", args.samples, limits::MAX_SAMPLES, "MAX_SAMPLES")?;
     let split = args.split();
     let options = EvalOptions {
         split,

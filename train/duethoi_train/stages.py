@@ -307,14 +307,13 @@ def art_bank(ctx: Context, split: Split, art: ArtPlanner, maps: torch.Tensor):
             f_sets, r_sets = [], []
             for k in range(maps.shape[1]):
                 feature = art.object_encoder(split.points[idx], maps[idx, k][..., None])
-                c = art.cond(torch.cat([feature, split.text[idx], angle_features(split.gamma[idx, 0])], dim=-1))
-                mu, _ = art.prior_params(c)
                 if no_art:
                     ref = split.gamma[idx, :1].expand_as(split.gamma[idx])
                 elif k == maps.shape[1] - 1:
                     ref = split.gamma[idx]
                 else:
-                    ref = art.decode(mu, c)
+                    c = art.cond(torch.cat([feature, split.text[idx], angle_features(split.gamma[idx, 0])], dim=-1))
+                    ref = art.decode(art.prior_params(c)[0], c)
                 f_sets.append(feature)
                 r_sets.append(ref * split.articulated[idx, None].float())
             feats.append(torch.stack(f_sets, dim=1))
