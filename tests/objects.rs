@@ -90,9 +90,9 @@ fn the_library_has_the_designed_objects() {
         assert!(rigid.contains(&name), "{name} missing from {rigid:?}");
     }
     assert!(rigid.len() >= 8, "{rigid:?}");
-    // The oven, and only the oven, is the unseen category.
+    // The unseen categories: the paper's oven, and two rigid objects for unseen-object rows.
     let unseen: Vec<&str> = all.iter().filter(|o| o.info().unseen).map(|o| o.name()).collect();
-    assert_eq!(unseen, ["oven"]);
+    assert_eq!(unseen, ["oven", "teapot", "torus"]);
     let mut sorted = names.clone();
     sorted.sort_unstable();
     sorted.dedup();

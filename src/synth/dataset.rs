@@ -456,11 +456,11 @@ fn synthesize_into(
     let objects = load_objects(&options.objects, options.points)?;
     let kins = [HandKinematics::new(model.rig(Side::Left))?, HandKinematics::new(model.rig(Side::Right))?];
     progress("grasps", 0, 1);
-    let banks = Banks::build(&objects, &kins, &modes, options.seed);
-    crate::interrupt::check("synth")?;
     let verbs: Vec<Vec<String>> = objects.iter().map(scriptable_verbs).collect();
     let handlings: Vec<Vec<Handling>> =
         verbs.iter().map(|v| v.iter().filter_map(|v| Handling::of(v)).collect()).collect();
+    let banks = Banks::build(&objects, &kins, &modes, &handlings, options.seed);
+    crate::interrupt::check("synth")?;
     // Every pair that makes sense (a rigid object has no articulated modes), and why a pair
     // is left out before the run.
     let mut pairs = Vec::new();

@@ -41,6 +41,9 @@ pub enum Role {
     Steady,
     /// Holds a rigid object.
     Hold,
+    /// Presses the palm on a top or side face to push, slide, turn or roll an object along
+    /// the table without lifting it (any part; an articulated object stays closed).
+    Press,
 }
 
 impl Role {
@@ -49,14 +52,23 @@ impl Role {
             Role::Actuate => "actuate",
             Role::Steady => "steady",
             Role::Hold => "hold",
+            Role::Press => "press",
         }
     }
 
-    fn part(self) -> PartId {
+    /// The part the role's grasps are on; `None` for any part (a press on a closed lid moves
+    /// the whole object as well as one on its base).
+    fn part(self) -> Option<PartId> {
         match self {
-            Role::Actuate => PartId::Moving,
-            Role::Steady | Role::Hold => PartId::Base,
+            Role::Actuate => Some(PartId::Moving),
+            Role::Steady | Role::Hold => Some(PartId::Base),
+            Role::Press => None,
         }
+    }
+
+    /// Whether the role's grasps are found and used with the joint closed, whatever its range.
+    fn closed_only(self) -> bool {
+        matches!(self, Role::Hold | Role::Press)
     }
 }
 
@@ -155,9 +167,8 @@ pub(crate) fn search(
     tries: usize,
 ) -> (Vec<Grasp>, SearchStats) {
     let mut stats = SearchStats::default();
-    let part = role.part();
     let range = object.object.joint_range();
-    let lever = Lever::of(object, part);
+    let lever = Lever::of(object, PartId::Moving);
     let stream = u64::from(role as u8) << 1 | u64::from(kin.side == Side::Right);
     let mut found = Vec::new();
     for candidate in 0..tries as u64 {
@@ -166,17 +177,17 @@ pub(crate) fn search(
         }
         stats.tried += 1;
         let draw = |k: u64| rng::uniform(seed, stream, candidate * 16 + k);
-        let gamma = if role == Role::Hold || draw(5) < 0.5 {
+        let gamma = if role.closed_only() || draw(5) < 0.5 {
             range.min
         } else {
             range.min + range.span() * (0.4 + 0.5 * draw(6))
         };
         let state = object.object.canonical_state(gamma);
-        let part_to_world = object.object.part_transform(part, &state);
-        let Some(site) = pick_site(object, part, &lever, &part_to_world, &draw) else {
+        let Some((site, part)) = pick_site(object, role.part(), &lever, &state, &draw) else {
             stats.no_site += 1;
             continue;
         };
+        let part_to_world = object.object.part_transform(part, &state);
         let (point_local, normal_local) = (object.sites.points[site], object.sites.normals[site]);
         let point = part_to_world.transform_point3(point_local);
         let normal = part_to_world.transform_vector3(normal_local).normalize();
@@ -194,7 +205,7 @@ pub(crate) fn search(
             continue;
         }
         let fingers_local = part_to_world.inverse().transform_vector3(fingers);
-        match fit(object, kin, role, point_local, normal_local, fingers_local, gamma) {
+        match fit(object, kin, role, part, point_local, normal_local, fingers_local, gamma) {
             Ok(grasp) => found.push(grasp),
             Err(Reject::NoTouch) => stats.no_touch += 1,
             Err(Reject::TooDeep) => stats.too_deep += 1,
@@ -208,22 +219,23 @@ pub(crate) fn search(
 /// `grasp` fitted again for the hand `kin` (another hand shape): the same site, normal and
 /// finger direction, approached and closed anew, under the same acceptance rules.
 pub(crate) fn refit(object: &SynthObject, kin: &HandKinematics<'_>, grasp: &Grasp) -> Result<Grasp, Reject> {
-    fit(object, kin, grasp.role, grasp.point, grasp.normal, grasp.fingers, grasp.searched_at)
+    fit(object, kin, grasp.role, grasp.part, grasp.point, grasp.normal, grasp.fingers, grasp.searched_at)
 }
 
-/// The grasp of `role` whose palm comes in along `-normal` onto `point` with the fingers along
-/// `fingers` (all in the part's frame) with the object canonical at articulation `gamma`: the
-/// approach, the closing fingers and the acceptance checks.
+/// The grasp of `role` on `part` whose palm comes in along `-normal` onto `point` with the
+/// fingers along `fingers` (all in the part's frame) with the object canonical at articulation
+/// `gamma`: the approach, the closing fingers and the acceptance checks.
+#[allow(clippy::too_many_arguments)]
 fn fit(
     object: &SynthObject,
     kin: &HandKinematics<'_>,
     role: Role,
+    part: PartId,
     point_local: Vec3,
     normal_local: Vec3,
     fingers_local: Vec3,
     gamma: f32,
 ) -> Result<Grasp, Reject> {
-    let part = role.part();
     let state = object.object.canonical_state(gamma);
     let part_to_world = object.object.part_transform(part, &state);
     let point = part_to_world.transform_point3(point_local);
@@ -267,13 +279,21 @@ fn fit(
         // A hold either opposes thumb and fingers, or presses the palm on a side face (for
         // two hands squeezing an object between them).
         Role::Hold => opposed || (palm_contact && normal.y.abs() < 0.5),
+        // A press is the palm flat on a face that looks up or sideways, with fingers on it too
+        // for a top face (a hand sliding a phone lies on it), or three fingertips on a top face
+        // (a thin object the palm cannot reach past the fingers).
+        Role::Press => {
+            let fingertips = touching[..THUMB].iter().filter(|digit| digit[2]).count();
+            (palm_contact && (normal.y.abs() < 0.5 || (normal.y > 0.7 && touching_segments >= 2)))
+                || (normal.y > 0.7 && fingertips >= 3)
+        }
     };
     if !holds {
         return Err(Reject::Loose);
     }
     let range = object.object.joint_range();
     let (clear_from, clear_until) = match role {
-        Role::Hold => (range.min, range.max),
+        Role::Hold | Role::Press => (range.min, range.max),
         Role::Actuate | Role::Steady => {
             clear_over_range(object, kin, part, &part_to_world, &pose, wrist, gamma)
         }
@@ -342,23 +362,25 @@ impl Lever {
     }
 }
 
-/// A site on `part` a hand can reach from above or the side (not from below the table) with the
-/// part placed by `part_to_world`, on the part's lever for the moving part; `None` after a few
-/// misses.
+/// A site on `part` (any part for `None`) a hand can reach from above or the side (not from
+/// below the table) with the object at `state`, on the part's lever for the moving part, with
+/// the part it is on; `None` after a few misses.
 fn pick_site(
     object: &SynthObject,
-    part: PartId,
+    part: Option<PartId>,
     lever: &Lever,
-    part_to_world: &Affine3A,
+    state: &ObjectState,
     draw: &dyn Fn(u64) -> f32,
-) -> Option<usize> {
+) -> Option<(usize, PartId)> {
     let sites = &object.sites;
     (0..3).find_map(|k| {
         let i = ((draw(k) * sites.points.len() as f32) as usize).min(sites.points.len() - 1);
-        let ok = sites.part_ids[i] == part
+        let on = sites.part_ids[i];
+        let part_to_world = object.object.part_transform(on, state);
+        let ok = part.is_none_or(|p| p == on)
             && part_to_world.transform_vector3(sites.normals[i]).y > -0.2
-            && (part == PartId::Base || lever.good(sites.points[i]));
-        ok.then_some(i)
+            && (part != Some(PartId::Moving) || lever.good(sites.points[i]));
+        ok.then_some((i, on))
     })
 }
 

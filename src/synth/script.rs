@@ -86,20 +86,43 @@ pub(crate) enum Handling {
     Shake,
     /// One hand lifts it and hands it to the other, which puts it down.
     Pass,
+    /// Pushed along the table away from the person by palms on it.
+    Push,
+    /// Pulled along the table towards the person.
+    Pull,
+    /// Slid along the table in any direction ("move", "slide").
+    Slide,
+    /// Turned about the vertical where it stands, on the table.
+    Spin,
+    /// Rolled along the table under the palm, turning about a horizontal axis it is round
+    /// about (a ball, a rolling pin); an object round about no such axis slides instead (a toy
+    /// car's wheels are part of its rigid body).
+    Roll,
 }
 
 impl Handling {
     /// The motion scripted for a handling verb; `None` for verbs the generator cannot show
-    /// (rolling or pushing along the table, opening a screw cap).
+    /// (opening a screw cap, calling with a phone), which the run reports as skipped.
     pub fn of(verb: &str) -> Option<Handling> {
         Some(match verb {
             "lift" | "toast with" | "carry" | "pick up" | "hold" => Handling::Lift,
             "pour from" | "pour" | "drink from" => Handling::Tilt,
-            "inspect" | "turn" | "rotate" | "flip" => Handling::Turn,
+            "inspect" | "turn" | "flip" => Handling::Turn,
             "shake" | "hammer with" => Handling::Shake,
             "pass" => Handling::Pass,
+            "push" => Handling::Push,
+            "pull" => Handling::Pull,
+            "move" | "slide" => Handling::Slide,
+            "rotate" | "spin" => Handling::Spin,
+            "roll" => Handling::Roll,
             _ => return None,
         })
+    }
+
+    /// Whether the object stays on the table, moved by pressing palms ([`Role::Press`])
+    /// rather than lifted by a grasp ([`Role::Hold`]).
+    pub fn on_table(self) -> bool {
+        matches!(self, Handling::Push | Handling::Pull | Handling::Slide | Handling::Spin | Handling::Roll)
     }
 }
 
@@ -220,10 +243,20 @@ pub const MAX_SEQUENCE_DEPTH_M: f32 = 0.003;
 pub const MAX_HOLD_DEPTH_M: f32 = 0.002;
 /// How far a hand that is away (resting) stays from the object (metres): it must not touch it.
 pub const AWAY_CLEARANCE_M: f32 = 0.01;
+/// The least distance between the grasped points of two hands on one object (metres): two
+/// palms side by side need about this much.
+const TWO_HAND_SPACING_M: f32 = 0.05;
+/// The same for the grasps of a handover (metres).
+const HANDOVER_SPACING_M: f32 = 0.08;
+/// The same for two palms on one face, side by side (metres): a palm is about 9 cm wide.
+const PALMS_SIDE_BY_SIDE_M: f32 = 0.1;
 /// The closest two hands may come (metres).
 const MIN_HAND_GAP_M: f32 = 0.004;
 /// Attempts per sequence before it is given up as impossible.
 pub const MAX_ATTEMPTS: u32 = 40;
+/// Grasps drawn from a bank for one hand before it is given up: each is refitted to the
+/// sequence's hand shape, which some do not fit.
+const REFIT_TRIES: usize = 6;
 /// Grasps per bank, and candidates searched to fill it.
 const BANK_SIZE: usize = 24;
 const BANK_TRIES: usize = 600;
@@ -246,9 +279,18 @@ impl Banks {
     /// Every bank the objects need for `modes`, searched in parallel; deterministic given `seed`.
     /// After an interrupt ([`crate::interrupt::requested`]) the banks not yet begun are left
     /// empty, so the caller must check for it before using them.
-    pub fn build(objects: &[SynthObject], kins: &[HandKinematics<'_>; 2], modes: &[Mode], seed: u64) -> Self {
+    /// `handlings[o]` are the motions object `o`'s verbs ask for: a press bank is searched only
+    /// for objects moved along the table, a hold bank only for objects lifted.
+    pub fn build(
+        objects: &[SynthObject],
+        kins: &[HandKinematics<'_>; 2],
+        modes: &[Mode],
+        handlings: &[Vec<Handling>],
+        seed: u64,
+    ) -> Self {
         let mut keys = Vec::new();
         for (o, object) in objects.iter().enumerate() {
+            let rigid_modes = modes.iter().any(|m| !m.articulated());
             for side in SIDES {
                 if object.articulated() && modes.iter().any(|m| m.articulated()) {
                     keys.push((o, side, Role::Actuate));
@@ -256,8 +298,11 @@ impl Banks {
                         keys.push((o, side, Role::Steady));
                     }
                 }
-                if modes.iter().any(|m| !m.articulated()) {
+                if rigid_modes && handlings[o].iter().any(|h| !h.on_table()) {
                     keys.push((o, side, Role::Hold));
+                }
+                if rigid_modes && handlings[o].iter().any(|h| h.on_table()) {
+                    keys.push((o, side, Role::Press));
                 }
             }
         }
@@ -290,11 +335,21 @@ impl Banks {
                 SIDES.iter().any(|&s| has(s, Role::Actuate) && has(s.mirrored(), Role::Steady))
                     || SIDES.iter().all(|&s| has(s, Role::Actuate))
             }
-            Mode::SingleRigid => {
-                let opposed = |side| self.get(object, side, Role::Hold).iter().any(|g| g.opposed);
-                SIDES.iter().any(|&s| opposed(s)) && verbs.iter().any(|&h| h != Handling::Pass)
-            }
-            Mode::BimanualRigid => SIDES.iter().all(|&s| has(s, Role::Hold)) && !verbs.is_empty(),
+            Mode::SingleRigid | Mode::BimanualRigid => verbs.iter().any(|&h| self.can_show(object, mode, h)),
+        }
+    }
+
+    /// Whether the banks hold what `handling` needs in the rigid `mode`: an opposed hold for one
+    /// hand lifting, holds on both sides for two, presses where it stays on the table.
+    pub fn can_show(&self, object: usize, mode: Mode, handling: Handling) -> bool {
+        let role = if handling.on_table() { Role::Press } else { Role::Hold };
+        let fits = |side: Side| {
+            self.get(object, side, role).iter().any(|g| role == Role::Press || mode.bimanual() || g.opposed)
+        };
+        match mode {
+            Mode::SingleRigid => handling != Handling::Pass && SIDES.iter().any(|&s| fits(s)),
+            Mode::BimanualRigid => SIDES.iter().all(|&s| fits(s)),
+            _ => false,
         }
     }
 
@@ -390,6 +445,17 @@ struct HandPlan {
     times: Times,
     rest_start: Pose,
     rest_end: Pose,
+    follow: Follow,
+}
+
+/// How a holding hand moves with what it holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Follow {
+    /// Rigidly attached to its part.
+    Part,
+    /// Carried along with the object's translation only: a palm on a rolling ball stays on
+    /// top while the ball turns under it.
+    Translation,
 }
 
 impl Scripter<'_> {
@@ -449,11 +515,7 @@ impl Scripter<'_> {
             Mode::SingleRigid | Mode::BimanualRigid => {
                 let usable: Vec<&String> = verbs
                     .iter()
-                    .filter(|v| match Handling::of(v) {
-                        Some(Handling::Pass) => mode == Mode::BimanualRigid,
-                        Some(_) => true,
-                        None => false,
-                    })
+                    .filter(|v| Handling::of(v).is_some_and(|h| self.banks.can_show(o, mode, h)))
                     .collect();
                 if usable.is_empty() {
                     return Err(Failure::NoVerb);
@@ -469,6 +531,14 @@ impl Scripter<'_> {
                 self.rigid(o, mode, &verb, yaw, budget, draw)
             }
         }
+    }
+
+    /// The times of the first of two hands on a rigid object: it arrives 0.2–0.35 s before the
+    /// second, so the two open hands do not reach into the same space at once.
+    fn staggered(&self, times: Times, draw: &mut Draw) -> Times {
+        let stagger = self.frames_of(draw.range(0.2, 0.35));
+        let contact = times.contact.saturating_sub(stagger).max(1);
+        Times { reach: times.reach.min(contact - 1), contact, ..times }
     }
 
     /// Durations (seconds) scaled to fit `budget`.
@@ -516,7 +586,7 @@ impl Scripter<'_> {
             ArticulationHands::BothOnPart => SIDES.iter().map(|&s| (s, Role::Actuate)).collect(),
         };
         let lateral = Mat3::from_rotation_y(yaw) * Vec3::X;
-        let mut grasps: Vec<&Grasp> = Vec::new();
+        let mut grasps: Vec<Grasp> = Vec::new();
         for &(side, role) in &roles {
             let at = |g: &Grasp| object.object.part_transform(g.part, &start_state).transform_point3(g.point);
             let first = grasps.first().map(|g| (at(g), g.side, g.role));
@@ -627,7 +697,7 @@ impl Scripter<'_> {
             }
         }
         let plan = Plan::Articulate { increase, hands };
-        self.finish(o, mode, plan, states, &plans, &grasps, yaw, draw)
+        self.finish(o, mode, plan, states, &plans, &grasps, yaw, Follow::Part, draw)
     }
 
     fn rigid(
@@ -641,6 +711,9 @@ impl Scripter<'_> {
     ) -> Result<Scripted, Failure> {
         let object = &self.objects[o];
         let handling = Handling::of(verb).ok_or(Failure::NoVerb)?;
+        if handling.on_table() {
+            return self.along_table(o, mode, verb, handling, yaw, budget, draw);
+        }
         let start_state = object.object.canonical_state(0.0);
         let start = Pose::new(start_state.rotation(), start_state.translation);
         let facing = Mat3::from_rotation_y(yaw);
@@ -718,8 +791,21 @@ impl Scripter<'_> {
                     },
                 ),
             ];
+            // The receiving hand takes the object from the other side of the giving hand.
+            let given =
+                self.pick(o, from, Role::Hold, &states[contact], yaw, draw).ok_or(Failure::NoGrasp)?;
+            let at = &states[handover];
+            let normal_of =
+                |g: &Grasp| object.object.part_transform(g.part, at).transform_vector3(g.normal).normalize();
+            let taken = self
+                .pick_where(o, from.mirrored(), Role::Hold, at, yaw, draw, |g| {
+                    g.opposed
+                        && normal_of(g).dot(normal_of(&given)) < 0.5
+                        && handover_apart(object, at, &given, g)
+                })
+                .ok_or(Failure::NoGrasp)?;
             let plan = Plan::Handle { verb: verb.to_owned(), hands: HandlingHands::Pass { from } };
-            return self.finish(o, mode, plan, states, &plans, &[], yaw, draw);
+            return self.finish(o, mode, plan, states, &plans, &[given, taken], yaw, Follow::Part, draw);
         }
 
         let mut d = [draw.range(0.0, 0.3), draw.range(0.75, 1.0), draw.range(1.2, 1.6), draw.range(0.5, 0.7)];
@@ -738,47 +824,42 @@ impl Scripter<'_> {
         let end = place(draw, 0.0);
         let keys = match handling {
             Handling::Lift => vec![(m0, start), (at(0.45), up), (at(0.55), up), (m1, end)],
+            // Raised while tipped, so that a pour fits the 1.2–1.6 s of a clip's manipulation
+            // at the speed limits of `move_seconds`.
             Handling::Tilt => {
                 let axis = if draw.chance(0.5) { towards_person } else { lateral };
-                let mut tipped = raised(draw, 0.18, 0.26);
-                tipped.rotation = (glam::Quat::from_axis_angle(axis, draw.sign() * draw.range(0.9, 1.5))
+                let mut tipped = raised(draw, 0.08, 0.14);
+                tipped.rotation = (glam::Quat::from_axis_angle(axis, draw.sign() * draw.range(0.7, 1.1))
                     * tipped.rotation)
                     .normalize();
-                let mut upright = tipped;
-                upright.rotation = start.rotation;
-                vec![
-                    (m0, start),
-                    (at(0.3), upright),
-                    (at(0.5), tipped),
-                    (at(0.65), tipped),
-                    (at(0.82), upright),
-                    (m1, end),
-                ]
+                vec![(m0, start), (at(0.45), tipped), (at(0.55), tipped), (m1, end)]
             }
             Handling::Turn => {
-                let mut turned = raised(draw, 0.16, 0.24);
-                let turn = glam::Quat::from_rotation_y(draw.sign() * draw.range(0.8, 1.6));
-                let tip = glam::Quat::from_axis_angle(lateral, draw.range(-0.5, 0.5));
+                let mut turned = raised(draw, 0.12, 0.2);
+                let turn = glam::Quat::from_rotation_y(draw.sign() * draw.range(0.6, 1.2));
+                let tip = glam::Quat::from_axis_angle(lateral, draw.range(-0.4, 0.4));
                 turned.rotation = (tip * turn * turned.rotation).normalize();
                 let mut landing = end;
                 landing.rotation = (turn * start.rotation).normalize();
-                let mut up2 = turned;
-                up2.rotation = landing.rotation;
-                vec![(m0, start), (at(0.35), up), (at(0.6), turned), (at(0.75), up2), (m1, landing)]
+                vec![(m0, start), (at(0.5), turned), (m1, landing)]
             }
             Handling::Shake => {
-                let amp = draw.range(0.03, 0.05);
+                let amp = draw.range(0.025, 0.04);
                 let mut keys = vec![(m0, start), (at(0.3), up)];
-                for (k, f) in [0.4f32, 0.5, 0.6, 0.7].into_iter().enumerate() {
+                for (k, f) in [0.45f32, 0.6, 0.75].into_iter().enumerate() {
                     let mut p = up;
                     p.translation.y += if k % 2 == 0 { amp } else { -amp };
                     keys.push((at(f), p));
                 }
-                keys.push((at(0.8), up));
                 keys.push((m1, end));
                 keys
             }
-            Handling::Pass => unreachable!("handled above"),
+            Handling::Pass
+            | Handling::Push
+            | Handling::Pull
+            | Handling::Slide
+            | Handling::Spin
+            | Handling::Roll => unreachable!("handled above"),
         };
         let mut keys = keys;
         if !retime(&mut keys, self.fps) {
@@ -789,25 +870,128 @@ impl Scripter<'_> {
         let times = Times { reach: lead, contact, release, done };
         let mut preset = Vec::new();
         let (plans, hands) = if mode == Mode::BimanualRigid {
-            let shift = self.frames_of(draw.range(0.0, 0.15));
-            let later = Times { reach: lead + shift, ..times };
-            let first = draw.side(0.5);
+            let (earlier, first) = (self.staggered(times, draw), draw.side(0.5));
             // Two hands may also squeeze the object between their palms, on opposite faces.
             let at = &states[contact];
             let a = self.pick_where(o, first, Role::Hold, at, yaw, draw, |_| true).ok_or(Failure::NoGrasp)?;
+            let apart = |g: &Grasp| hands_apart(object, at, &a, g);
             let b = self
                 .pick_where(o, first.mirrored(), Role::Hold, at, yaw, draw, |g| {
-                    (a.opposed && g.opposed) || g.normal.dot(a.normal) < -0.7
+                    ((a.opposed && g.opposed) || g.normal.dot(a.normal) < -0.7) && apart(g)
                 })
                 .ok_or(Failure::NoGrasp)?;
             preset.extend([a, b]);
-            (vec![(first, Role::Hold, times), (first.mirrored(), Role::Hold, later)], HandlingHands::Both)
+            (vec![(first, Role::Hold, earlier), (first.mirrored(), Role::Hold, times)], HandlingHands::Both)
         } else {
             let side = draw.side(0.62);
             (vec![(side, Role::Hold, times)], HandlingHands::One(side))
         };
         let plan = Plan::Handle { verb: verb.to_owned(), hands };
-        self.finish(o, mode, plan, states, &plans, &preset, yaw, draw)
+        self.finish(o, mode, plan, states, &plans, &preset, yaw, Follow::Part, draw)
+    }
+
+    /// An object moved along the table by one or two pressing palms: pushed away from the
+    /// person, pulled towards them, slid any way, turned where it stands, or rolled. It stays
+    /// on the table (upright, closed) and moves in one minimum-jerk motion while held; a palm
+    /// on a side face only pushes into that face, one on top moves it any way.
+    #[allow(clippy::too_many_arguments)]
+    fn along_table(
+        &self,
+        o: usize,
+        mode: Mode,
+        verb: &str,
+        handling: Handling,
+        yaw: f32,
+        budget: f32,
+        draw: &mut Draw,
+    ) -> Result<Scripted, Failure> {
+        let object = &self.objects[o];
+        let start_state = object.object.canonical_state(object.object.joint_range().min);
+        let facing = Mat3::from_rotation_y(yaw);
+        let (lateral, towards_person) = (facing * Vec3::X, facing * Vec3::Z);
+        let roll_axis = (handling == Handling::Roll)
+            .then(|| rolling_axes(object))
+            .and_then(|axes| (!axes.is_empty()).then(|| axes[draw.index(axes.len())]));
+        let spread = Mat3::from_rotation_y(draw.range(-0.6, 0.6));
+        let sign = draw.sign();
+        let direction = match (handling, roll_axis) {
+            (Handling::Push, _) => spread * -towards_person,
+            (Handling::Pull, _) => spread * towards_person,
+            (Handling::Spin, _) => Vec3::ZERO,
+            // Rolling goes across the axis the object is round about.
+            (Handling::Roll, Some((axis, _))) => axis.cross(Vec3::Y).normalize() * sign,
+            _ if draw.chance(0.5) => spread * lateral * sign,
+            _ => spread * towards_person * sign,
+        };
+        let (distance, turn) = match handling {
+            Handling::Spin => (0.0, sign * draw.range(0.6, 1.4)),
+            Handling::Roll if roll_axis.is_some() => (draw.range(0.06, 0.15), 0.0),
+            Handling::Push | Handling::Pull => (draw.range(0.06, 0.12), draw.range(-0.3, 0.3)),
+            _ => (draw.range(0.06, 0.15), draw.range(-0.3, 0.3)),
+        };
+        // Reaches start early: the hands rest out beyond a big object's footprint.
+        let mut d = [draw.range(0.0, 0.15), draw.range(0.9, 1.2), draw.range(1.0, 1.4), draw.range(0.5, 0.7)];
+        Self::fit(&mut d, budget - 0.2);
+        let lead = self.frames_of(d[0]);
+        let contact = lead + self.frames_of(d[1]);
+        let m0 = contact + self.frames_of(0.1);
+        let m1 = m0 + self.frames_of(d[2]).max(self.frames_of(move_seconds(distance, turn.abs())));
+        let release = m1 + self.frames_of(0.05);
+        let done = (release + self.frames_of(d[3])).min(self.frames);
+        if release + 2 >= self.frames {
+            return Err(Failure::NoTime);
+        }
+        let start = start_state.translation;
+        let states: Vec<ObjectState> = (0..self.frames)
+            .map(|i| {
+                let s = min_jerk(progress(i, m0, m1));
+                let rotation = match roll_axis {
+                    // Turned by the distance over the radius, so the point on the table stays put.
+                    Some((axis, radius)) => {
+                        let _ = axis;
+                        Mat3::from_axis_angle(Vec3::Y.cross(direction).normalize(), s * distance / radius)
+                    }
+                    None => Mat3::from_rotation_y(s * turn),
+                };
+                // A turn spins about the object's centre, which sits over the canonical origin.
+                ObjectState::new(start + direction * (s * distance), rotation, start_state.articulation)
+            })
+            .collect();
+        // Grasps that can move the object this way: a palm on top moves it any way, one on a
+        // side face pushes into that face; a rolled object is pressed from above.
+        let at = &states[contact];
+        let moves_it = |g: &Grasp| {
+            let n = object.object.part_transform(g.part, at).transform_vector3(g.normal).normalize();
+            let top = n.y > 0.6;
+            match handling {
+                Handling::Roll if roll_axis.is_some() => top,
+                Handling::Spin => true,
+                _ => top || (n.y.abs() < 0.5 && (-n).dot(direction) > 0.5),
+            }
+        };
+        let times = Times { reach: lead, contact, release, done };
+        let follow = if roll_axis.is_some() { Follow::Translation } else { Follow::Part };
+        let (plans, hands, preset) = if mode == Mode::BimanualRigid {
+            let (earlier, first) = (self.staggered(times, draw), draw.side(0.5));
+            let a =
+                self.pick_where(o, first, Role::Press, at, yaw, draw, moves_it).ok_or(Failure::NoGrasp)?;
+            let b = self
+                .pick_where(o, first.mirrored(), Role::Press, at, yaw, draw, |g| {
+                    moves_it(g) && hands_apart(object, at, &a, g)
+                })
+                .ok_or(Failure::NoGrasp)?;
+            (
+                vec![(first, Role::Press, earlier), (first.mirrored(), Role::Press, times)],
+                HandlingHands::Both,
+                vec![a, b],
+            )
+        } else {
+            let side = draw.side(0.62);
+            let g = self.pick_where(o, side, Role::Press, at, yaw, draw, moves_it).ok_or(Failure::NoGrasp)?;
+            (vec![(side, Role::Press, times)], HandlingHands::One(side), vec![g])
+        };
+        let plan = Plan::Handle { verb: verb.to_owned(), hands };
+        self.finish(o, mode, plan, states, &plans, &preset, yaw, follow, draw)
     }
 
     /// Picks grasps for `plans`, builds the hands' frames and checks the whole sequence.
@@ -819,23 +1003,23 @@ impl Scripter<'_> {
         plan: Plan,
         states: Vec<ObjectState>,
         plans: &[(Side, Role, Times)],
-        preset: &[&Grasp],
+        preset: &[Grasp],
         yaw: f32,
+        follow: Follow,
         draw: &mut Draw,
     ) -> Result<Scripted, Failure> {
         let object = &self.objects[o];
         let last = &states[self.frames - 1];
         let mut chosen: Vec<HandPlan> = Vec::new();
         for (k, &(side, role, times)) in plans.iter().enumerate() {
-            let banked = match preset.get(k) {
-                Some(g) => *g,
+            let grasp = match preset.get(k) {
+                Some(g) => g.clone(),
                 None => self
                     .pick(o, side, role, &states[times.contact.min(self.frames - 1)], yaw, draw)
                     .ok_or(Failure::NoGrasp)?,
             };
-            // The bank's grasps are the mean hand's; this sequence's hand closes onto the same
-            // site anew, and must stay clear over the articulations it holds the part through.
-            let grasp = refit(object, &self.kins[slot(side)], banked).map_err(|_| Failure::Shape)?;
+            // The grasp is refitted for this sequence's hand shape; it must stay clear over the
+            // articulations it holds the part through.
             let held = &states[times.contact.min(self.frames - 1)..times.release.min(self.frames)];
             let (lo, hi) = held.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), s| {
                 (lo.min(s.articulation), hi.max(s.articulation))
@@ -846,12 +1030,25 @@ impl Scripter<'_> {
             let rest_start = self.rest_pose(o, side, &states[0], yaw, draw);
             let rest_end = self.rest_pose(o, side, last, yaw, draw);
             // Reaches and returns take long enough for their distance (see `move_seconds`).
-            let part_at =
-                |i: usize| object.object.part_transform(grasp.part, &states[i.min(self.frames - 1)]);
+            let part_at = |i: usize| self.carrier(o, grasp.part, follow, &states, times.contact, i);
             // The curved path runs up to about a third longer than the straight line.
             let needed = |from: Vec3, to: Vec3| self.frames_of(move_seconds(1.35 * from.distance(to), 0.0));
             let mut times = times;
-            let reach = needed(rest_start.translation, grasp.placed(&part_at(times.contact)).0);
+            let mut rest_start = rest_start;
+            let target = grasp.placed(&part_at(times.contact)).0;
+            // A hand resting too far out for the time before contact starts nearer (a big
+            // object's footprint pushes the rest poses out).
+            let available = times.contact as f32 / self.fps;
+            let reachable = ((available - 0.1) / 1.25 / 1.35).max(0.0);
+            let distance = rest_start.translation.distance(target);
+            if distance > reachable {
+                if reachable < 0.6 * distance {
+                    return Err(Failure::NoTime);
+                }
+                rest_start.translation =
+                    target + (rest_start.translation - target) * (0.97 * reachable / distance);
+            }
+            let reach = needed(rest_start.translation, target);
             if times.contact - times.reach < reach {
                 times.reach = times.contact.checked_sub(reach).ok_or(Failure::NoTime)?;
             }
@@ -870,7 +1067,7 @@ impl Scripter<'_> {
             let back = needed(out, rest_end.translation).max(self.frames_of(move_seconds(polygon, 0.0)));
             // A return that outlasts the clip is cut by its end, not hurried.
             times.done = times.done.max(times.release + back);
-            chosen.push(HandPlan { side, grasp, times, rest_start, rest_end });
+            chosen.push(HandPlan { side, grasp, times, rest_start, rest_end, follow });
         }
         // Two hands on one object sit on their own sides of it.
         if let [a, b] = chosen.as_slice() {
@@ -896,8 +1093,31 @@ impl Scripter<'_> {
         Ok(scripted)
     }
 
+    /// The frame a holding hand's grasp is placed in at frame `i`: its part's frame, or, for a
+    /// hand that follows the object's translation only, the part's frame at `contact` moved as
+    /// the object has moved since.
+    fn carrier(
+        &self,
+        o: usize,
+        part: crate::object::PartId,
+        follow: Follow,
+        states: &[ObjectState],
+        contact: usize,
+        i: usize,
+    ) -> glam::Affine3A {
+        let object = &self.objects[o].object;
+        let state = |i: usize| &states[i.min(self.frames - 1)];
+        match follow {
+            Follow::Part => object.part_transform(part, state(i)),
+            Follow::Translation => {
+                glam::Affine3A::from_translation(state(i).translation - state(contact).translation)
+                    * object.part_transform(part, state(contact))
+            }
+        }
+    }
+
     /// A grasp from the bank of (`o`, `side`, `role`) whose forearm comes from the person's
-    /// shoulder with the object at `state`.
+    /// shoulder with the object at `state`, fitted to this sequence's hand shape.
     fn pick(
         &self,
         o: usize,
@@ -906,11 +1126,13 @@ impl Scripter<'_> {
         state: &ObjectState,
         yaw: f32,
         draw: &mut Draw,
-    ) -> Option<&Grasp> {
+    ) -> Option<Grasp> {
         self.pick_where(o, side, role, state, yaw, draw, |g| role != Role::Hold || g.opposed)
     }
 
-    /// [`Self::pick`] among the grasps that pass `keep`.
+    /// [`Self::pick`] among the grasps that pass `keep`. The bank's grasps are the mean hand's:
+    /// this sequence's hand closes onto the same site anew ([`refit`]), and a drawn grasp it
+    /// does not fit gives way to another, up to [`REFIT_TRIES`].
     #[allow(clippy::too_many_arguments)]
     fn pick_where(
         &self,
@@ -921,10 +1143,10 @@ impl Scripter<'_> {
         yaw: f32,
         draw: &mut Draw,
         keep: impl Fn(&Grasp) -> bool,
-    ) -> Option<&Grasp> {
+    ) -> Option<Grasp> {
         let object = &self.objects[o];
         let kin = &self.kins[slot(side)];
-        let fitting: Vec<&Grasp> = self
+        let mut fitting: Vec<&Grasp> = self
             .banks
             .get(o, side, role)
             .iter()
@@ -941,7 +1163,19 @@ impl Scripter<'_> {
                     && across > -0.04
             })
             .collect();
-        (!fitting.is_empty()).then(|| fitting[draw.index(fitting.len())])
+        for _ in 0..REFIT_TRIES {
+            if fitting.is_empty() {
+                break;
+            }
+            let banked = fitting.swap_remove(draw.index(fitting.len()));
+            if let Ok(grasp) = refit(object, kin, banked) {
+                // The refitted hand must still hold the way the role asks (`keep`).
+                if keep(&grasp) {
+                    return Some(grasp);
+                }
+            }
+        }
+        None
     }
 
     /// A resting hand in front of the person on `side`, around the object where it is at
@@ -999,9 +1233,8 @@ impl Scripter<'_> {
 
     /// One hand's frames for its plan over the object states.
     fn hand_frames(&self, h: &HandPlan, states: &[ObjectState], o: usize) -> Vec<HandFrame> {
-        let object = &self.objects[o];
         let kin = &self.kins[slot(h.side)];
-        let part_at = |i: usize| object.object.part_transform(h.grasp.part, &states[i.min(self.frames - 1)]);
+        let part_at = |i: usize| self.carrier(o, h.grasp.part, h.follow, states, h.times.contact, i);
         let relaxed = kin.flex_fraction(RELAXED.0, RELAXED.1);
         let open = [[0.0; 3]; 5];
         let t = h.times;
@@ -1100,6 +1333,52 @@ fn swept_bounds(object: &SynthObject) -> (Vec3, Vec3) {
     let (c, d) = object.object.bounds(range.max);
     let (e, f) = object.object.bounds(0.5 * (range.min + range.max));
     (a.min(c).min(e), b.max(d).max(f))
+}
+
+/// Whether two grasps on an object at `state` are far enough apart for two hands: their
+/// grasped points at least [`TWO_HAND_SPACING_M`] apart, or [`PALMS_SIDE_BY_SIDE_M`] on
+/// faces that look the same way.
+fn hands_apart(object: &SynthObject, state: &ObjectState, a: &Grasp, b: &Grasp) -> bool {
+    let at = |g: &Grasp| object.object.part_transform(g.part, state).transform_point3(g.point);
+    // Two palms on the same face lie side by side; on opposite faces the object is between.
+    let spacing = if a.normal.dot(b.normal) > 0.5 { PALMS_SIDE_BY_SIDE_M } else { TWO_HAND_SPACING_M };
+    at(a).distance(at(b)) >= spacing
+}
+
+/// Whether the grasps of a giving and a taking hand at the handover are at least
+/// [`HANDOVER_SPACING_M`] apart: the taking hand closes while the giving one still holds.
+fn handover_apart(object: &SynthObject, state: &ObjectState, a: &Grasp, b: &Grasp) -> bool {
+    let at = |g: &Grasp| object.object.part_transform(g.part, state).transform_point3(g.point);
+    at(a).distance(at(b)) >= HANDOVER_SPACING_M
+}
+
+/// The horizontal axes of its own frame (X, Z) an object standing canonical is round about, with
+/// the radius: turned about the axis through the middle of its height by any angle, its lowest
+/// point stays within 2 mm of the table (a ball about both, a rolling pin lying along X about X).
+pub(crate) fn rolling_axes(object: &SynthObject) -> Vec<(Vec3, f32)> {
+    let state = object.object.canonical_state(object.object.joint_range().min);
+    let points: Vec<Vec3> = object
+        .hull
+        .iter()
+        .flat_map(|(id, points)| {
+            let to_world = object.object.part_transform(*id, &state);
+            points.iter().map(move |&p| to_world.transform_point3(p))
+        })
+        .collect();
+    let (lo, hi) = object.object.bounds(state.articulation);
+    let centre = Vec3::new(0.0, 0.5 * (lo.y + hi.y), 0.0);
+    [Vec3::X, Vec3::Z]
+        .into_iter()
+        .filter(|&axis| {
+            (0..12).all(|k| {
+                let turn = Mat3::from_axis_angle(axis, k as f32 * std::f32::consts::TAU / 12.0);
+                let lowest =
+                    points.iter().map(|&p| (turn * (p - centre)).y + centre.y).fold(f32::INFINITY, f32::min);
+                lowest.abs() <= 0.002
+            })
+        })
+        .map(|axis| (axis, centre.y))
+        .collect()
 }
 
 /// Whether a hand at `grasp` is on the far side of the object at `state` from `rest` (seen from

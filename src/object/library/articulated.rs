@@ -49,7 +49,7 @@ pub(super) fn laptop() -> Result<ArticulatedObject> {
         "A laptop, 34 × 2.5 × 23.5 cm closed; the lid (screen) hinges about the back edge of the \
          base (axis −X) and opens from 0 (closed) to 135°.",
         ("lid", "open", "close"),
-        &["lift", "carry", "pass", "move"],
+        &["lift", "carry", "pass", "move", "rotate"],
     );
     assemble(info, base, Some((lid, hinge(Vec3::NEG_X, Vec3::new(0.0, base_h, -d / 2.0), 135.0))))
 }
@@ -77,7 +77,7 @@ pub(super) fn microwave() -> Result<ArticulatedObject> {
         "A microwave oven, 48 × 28 × 41.3 cm with the door handle, with a control panel on the right; its door hinges \
          about the vertical front left edge (axis −Y) and swings out from 0 (closed) to 110°.",
         ("door", "open", "close"),
-        &["push", "pull", "move"],
+        &["push", "pull", "move", "rotate"],
     );
     assemble(info, base, Some((door, hinge(Vec3::NEG_Y, Vec3::new(left, 0.0, front), 110.0))))
 }
@@ -96,7 +96,7 @@ pub(super) fn notebook() -> Result<ArticulatedObject> {
         "A paper notebook, 15 × 1.2 × 21 cm; the front cover hinges about the spine on the left \
          edge (axis +Z) and opens from 0 (closed) to 180° (flat to the left).",
         ("cover", "open", "close"),
-        &["lift", "pass", "flip", "hold"],
+        &["lift", "pass", "flip", "hold", "slide", "rotate"],
     );
     assemble(info, base, Some((front, hinge(Vec3::Z, Vec3::new(-w / 2.0, cover + pages, 0.0), 180.0))))
 }
@@ -113,7 +113,7 @@ pub(super) fn phone() -> Result<ArticulatedObject> {
         "A flip phone, 5 × 1.8 × 9.5 cm closed; the screen half hinges about the back edge of the \
          keypad half (axis −X) and flips open from 0 (closed) to 160°.",
         ("screen", "flip open", "flip closed"),
-        &["pick up", "hold", "pass", "call with"],
+        &["pick up", "hold", "pass", "call with", "slide", "rotate"],
     );
     assemble(info, base, Some((screen, hinge(Vec3::NEG_X, Vec3::new(0.0, keys_h, -d / 2.0), 160.0))))
 }
@@ -232,7 +232,7 @@ pub(super) fn waffle_iron() -> Result<ArticulatedObject> {
         "A waffle iron, 26 × 11 × 34.5 cm with its handles; the top plate hinges about the back \
          edge (axis −X) and opens from 0 (closed) to 110°.",
         ("top plate", "open", "close"),
-        &["lift", "move", "carry"],
+        &["lift", "move", "carry", "push"],
     );
     assemble(info, base, Some((top, hinge(Vec3::NEG_X, Vec3::new(0.0, base_h, -d / 2.0), 110.0))))
 }
@@ -275,7 +275,7 @@ pub(super) fn scissors() -> Result<ArticulatedObject> {
         "Scissors, 7.8 × 0.7 × 17.5 cm, lying flat; the upper blade turns about the vertical pivot \
          screw (axis −Y) and opens from 0 (closed) to 45°.",
         ("blades", "open", "close"),
-        &["pick up", "cut with", "pass", "hold"],
+        &["pick up", "cut with", "pass", "hold", "slide", "rotate"],
     );
     assemble(info, base, Some((moving, hinge(Vec3::NEG_Y, Vec3::ZERO, 45.0))))
 }
@@ -321,7 +321,7 @@ pub(super) fn drawer() -> Result<ArticulatedObject> {
         "A drawer unit, 40 × 20 × 45 cm with its knob; the drawer slides along +Z from 0 (pushed \
          in) to 30 cm out.",
         ("drawer", "pull out", "push in"),
-        &["push", "pull", "move"],
+        &["push", "pull", "move", "rotate"],
     );
     let joint = Joint::Prismatic { axis: Vec3::Z, range: JointRange { min: 0.0, max: 0.30 } };
     assemble(info, base, Some((drawer, joint)))
@@ -359,7 +359,7 @@ pub(super) fn oven() -> Result<ArticulatedObject> {
          about its bottom edge (axis +X) and folds down from 0 (closed) to 90°. The unseen \
          category: kept out of training.",
         ("door", "open", "close"),
-        &["push", "pull", "move"],
+        &["push", "pull", "move", "rotate"],
     );
     info.unseen = true;
     assemble(info, base, Some((door, hinge(Vec3::X, Vec3::new(0.0, door_bottom, front), 90.0))))

@@ -73,7 +73,7 @@ pub(super) fn cube() -> Result<ArticulatedObject> {
     let info = rigid_info(
         "cube",
         "A wooden cube, 6 cm on each side, edges rounded by 4 mm.",
-        &["lift", "pass", "inspect", "turn"],
+        &["lift", "pass", "inspect", "turn", "push", "slide"],
     );
     rigid(info, vec![rounded_block(Vec3::splat(0.06), 0.004, Vec3::ZERO)?])
 }
@@ -198,11 +198,13 @@ pub(super) fn teapot() -> Result<ArticulatedObject> {
         swept_tube(&in_xy_plane(&spout), 0.009, 16)?,
         swept_tube(&in_xy_plane(&handle), 0.008, 16)?,
     ];
-    let info = rigid_info(
+    let mut info = rigid_info(
         "teapot",
-        "A teapot, 16 cm across the body, 26.9 cm from handle to spout and 14.4 cm tall, spout on +X and handle on −X.",
+        "A teapot, 16 cm across the body, 26.9 cm from handle to spout and 14.4 cm tall, spout on +X and handle on −X. \
+         An unseen category: kept out of training.",
         &["pour from", "lift", "pass", "inspect"],
     );
+    info.unseen = true;
     rigid(info, shells)
 }
 
@@ -236,11 +238,13 @@ pub(super) fn toy_car() -> Result<ArticulatedObject> {
 
 /// A torus (ring) lying flat, 12 cm across and 3 cm thick.
 pub(super) fn torus() -> Result<ArticulatedObject> {
-    let info = rigid_info(
+    let mut info = rigid_info(
         "torus",
-        "A ring lying flat, 12 cm across with a 3 cm thick tube.",
+        "A ring lying flat, 12 cm across with a 3 cm thick tube. An unseen category: kept out of \
+         training.",
         &["lift", "pass", "inspect", "turn"],
     );
+    info.unseen = true;
     rigid(info, vec![shapes::torus(0.045, 0.015, ROUND, 24)?])
 }
 
