@@ -38,6 +38,13 @@ pub struct HandPose {
 }
 
 impl HandPose {
+    /// The same pose with global orientation `rotation` (a rotation matrix; unchecked).
+    pub fn with_global(&self, rotation: Mat3) -> Self {
+        let mut rotations = self.rotations;
+        rotations[0] = rotation;
+        Self { rotations }
+    }
+
     /// The rest pose: every rotation the identity.
     pub fn identity() -> Self {
         Self { rotations: [Mat3::IDENTITY; NUM_JOINTS] }
@@ -270,6 +277,27 @@ impl HandRig {
         })
     }
 
+    /// The 21 posed joints (world, metres) of [`HandRig::pose`] without the other vertices: the
+    /// 16 from the kinematic chain and the five fingertip vertices. Same contract as
+    /// [`HandRig::pose_vertices`].
+    pub fn pose_joints(
+        &self,
+        shaped: &ShapedHand,
+        pose: &HandPose,
+        wrist_m: Vec3,
+    ) -> [Vec3; NUM_OUTPUT_JOINTS] {
+        let p = self.parts();
+        let record = SkinningRecord::new(&shaped.rest_joints_m, &pose.rotations, wrist_m);
+        std::array::from_fn(|j| match j.checked_sub(NUM_JOINTS) {
+            None => record.joints[j] + record.offset,
+            Some(k) => {
+                let v = p.tip_vertex_ids[k] as usize;
+                let dirs = &p.posedirs[v * 3 * NUM_POSE_FEATURES..(v + 1) * 3 * NUM_POSE_FEATURES];
+                record.skin(shaped.vertices_m[v], dirs, &p.weights[v * NUM_JOINTS..(v + 1) * NUM_JOINTS])
+            }
+        })
+    }
+
     /// The posed positions (world, metres) of the vertices `ids` only, as [`HandRig::pose`] would
     /// place them, written into `out` (cleared first): the cheap forward for contact searches that
     /// test a few vertices many times. `shaped` must come from this rig and every id must be below
@@ -376,8 +404,6 @@ struct SkinningRecord {
     /// `A_j = [R^G_j | t^G_j − R^G_j J_j]`.
     transforms: [(Mat3, Vec3); NUM_JOINTS],
     features: [f32; NUM_POSE_FEATURES],
-    /// The indices of the non-zero features (joints at rest contribute none).
-    active: Vec<u8>,
     /// `t^G_j`, the posed joints before placement.
     joints: [Vec3; NUM_JOINTS],
     offset: Vec3,
@@ -400,11 +426,9 @@ impl SkinningRecord {
                 *f = r.col(col)[row] - if row == col { 1.0 } else { 0.0 };
             }
         }
-        let active = (0..NUM_POSE_FEATURES).filter(|&k| features[k] != 0.0).map(|k| k as u8).collect();
         Self {
             transforms: std::array::from_fn(|j| (global[j].0, global[j].1 - global[j].0 * rest_joints[j])),
             features,
-            active,
             joints: global.map(|(_, t)| t),
             offset: wrist - rest_joints[0],
         }
@@ -413,12 +437,11 @@ impl SkinningRecord {
     /// One vertex at rest `rest` with pose dirs `dirs: [3, 135]` and weights `w: [16]`, skinned
     /// and placed (rig space).
     fn skin(&self, rest: Vec3, dirs: &[f32], w: &[f32]) -> Vec3 {
-        let mut posed = rest;
-        // A zero feature adds nothing, so only the non-zero ones are summed.
-        for &k in &self.active {
-            let (k, f) = (k as usize, self.features[k as usize]);
-            posed += f * Vec3::new(dirs[k], dirs[NUM_POSE_FEATURES + k], dirs[2 * NUM_POSE_FEATURES + k]);
-        }
+        // Each coordinate's corrective is a dot product over all the features (zeros add
+        // nothing), in eight independent lanes so the compiler vectorises it.
+        let corrective =
+            |c: usize| dot(&dirs[c * NUM_POSE_FEATURES..(c + 1) * NUM_POSE_FEATURES], &self.features);
+        let posed = rest + Vec3::new(corrective(0), corrective(1), corrective(2));
         let (mut r, mut t) = (Mat3::ZERO, Vec3::ZERO);
         for (&wj, (rj, tj)) in w.iter().zip(&self.transforms) {
             if wj != 0.0 {
@@ -428,6 +451,20 @@ impl SkinningRecord {
         }
         r * posed + t + self.offset
     }
+}
+
+/// `a · b` summed in eight lanes, then the lanes pairwise.
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut lanes = [0.0f32; 8];
+    let (a8, b8) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = a8.remainder().iter().zip(b8.remainder()).map(|(x, y)| x * y).sum();
+    for (x, y) in a8.zip(b8) {
+        for l in 0..8 {
+            lanes[l] += x[l] * y[l];
+        }
+    }
+    let quads = [lanes[0] + lanes[4], lanes[1] + lanes[5], lanes[2] + lanes[6], lanes[3] + lanes[7]];
+    (quads[0] + quads[2]) + (quads[1] + quads[3]) + tail
 }
 
 /// Gram–Schmidt decode of 16 rot6d rotations (`rot6d: [96]`).

@@ -394,11 +394,15 @@ fn approach(
     point: Vec3,
     normal: Vec3,
 ) -> Option<Vec3> {
+    // The pose is fixed while the hand moves in: skinned once, then only moved.
     let pose = kin.pose(rotation, &[[0.0; 3]; 5]);
-    let mut vertices = Vec::new();
+    let mut at_origin = Vec::new();
+    kin.vertices(&pose, Vec3::ZERO, &kin.coarse, &mut at_origin);
+    let mut vertices = Vec::with_capacity(at_origin.len());
     let mut inside = |offset: f32| {
         let wrist = kin.wrist_for_palm_at(rotation, point + normal * offset);
-        kin.vertices(&pose, wrist, &kin.coarse, &mut vertices);
+        vertices.clear();
+        vertices.extend(at_origin.iter().map(|&v| v + wrist));
         posed.max_depth(&vertices) > TOUCH_DEPTH_M
     };
     if inside(APPROACH_FROM_M) {

@@ -197,6 +197,57 @@ impl<'r> HandKinematics<'r> {
     pub fn vertices(&self, pose: &HandPose, wrist: Vec3, ids: &[u32], out: &mut Vec<Vec3>) {
         self.rig.pose_vertices(&self.shaped, pose, wrist, ids, out);
     }
+
+    /// [`Self::vertices`] through `cache`: a hand's vertices relative to its wrist are its
+    /// global orientation applied to those of the same finger pose with the identity orientation
+    /// (the pose correctives leave out joint 0), so a hand that holds, or rests, with unchanged
+    /// fingers is skinned once and then only turned and moved. Equal to [`Self::vertices`] up to
+    /// rounding (about 1e-7 m).
+    pub fn vertices_cached(
+        &self,
+        cache: &mut VertexCache,
+        pose: &HandPose,
+        wrist: Vec3,
+        ids: &[u32],
+        out: &mut Vec<Vec3>,
+    ) {
+        cache.vertices(self.rig, &self.shaped, pose, wrist, ids, out);
+    }
+}
+
+impl VertexCache {
+    /// [`HandRig::pose_vertices`] of `rig` and `shaped` through this cache (see
+    /// [`HandKinematics::vertices_cached`]).
+    pub fn vertices(
+        &mut self,
+        rig: &HandRig,
+        shaped: &ShapedHand,
+        pose: &HandPose,
+        wrist: Vec3,
+        ids: &[u32],
+        out: &mut Vec<Vec3>,
+    ) {
+        let fingers = &pose.rotations()[1..];
+        if self.fingers.as_deref() != Some(fingers) || self.ids != ids {
+            let local = pose.with_global(Mat3::IDENTITY);
+            rig.pose_vertices(shaped, &local, Vec3::ZERO, ids, &mut self.local);
+            self.fingers = Some(fingers.to_vec());
+            self.ids.clear();
+            self.ids.extend_from_slice(ids);
+        }
+        let global = pose.rotations()[0];
+        out.clear();
+        out.extend(self.local.iter().map(|&u| global * u + wrist));
+    }
+}
+
+/// The last finger pose [`HandKinematics::vertices_cached`] skinned, with its vertices at the
+/// identity orientation and the origin.
+#[derive(Default)]
+pub(crate) struct VertexCache {
+    fingers: Option<Vec<Mat3>>,
+    ids: Vec<u32>,
+    local: Vec<Vec3>,
 }
 
 /// For every second vertex, the vertex carried by the same joint that lies most nearly straight

@@ -6,7 +6,7 @@ use std::collections::HashMap;
 
 use glam::Vec3;
 
-use super::kinematics::HandKinematics;
+use super::kinematics::{HandKinematics, VertexCache};
 use super::scene::SynthObject;
 use super::script::Scripted;
 use crate::error::Result;
@@ -71,10 +71,11 @@ pub(crate) fn label(
         let Some((_, frames)) = hand else { continue };
         let rig = kins[k].rig;
         let shaped = rig.shaped(&s.betas[k])?;
+        let (mut cache, mut vertices) = (VertexCache::default(), Vec::new());
         for (f, state) in frames.iter().zip(&s.states) {
-            let posed = rig.pose(&shaped, &f.pose, f.wrist)?;
-            joints[k].push(posed.joints_m);
-            grid.mark(object, state, &posed.vertices_m, f.wrist, &mut contact);
+            joints[k].push(rig.pose_joints(&shaped, &f.pose, f.wrist));
+            cache.vertices(rig, &shaped, &f.pose, f.wrist, &kins[k].all, &mut vertices);
+            grid.mark(object, state, &vertices, f.wrist, &mut contact);
         }
     }
     Ok(Labels { joints, contact })

@@ -13,7 +13,7 @@ use glam::{Mat3, Vec3};
 use rayon::prelude::*;
 
 use super::grasp::{forearm_alignment, refit, search, shoulder, Grasp, Role};
-use super::kinematics::{Flex, HandKinematics};
+use super::kinematics::{Flex, HandKinematics, VertexCache};
 use super::language::{ArticulationHands, HandlingHands};
 use super::scene::SynthObject;
 use super::timing::{bezier, min_jerk, move_seconds, progress, retime, window, Pose, Track};
@@ -1287,13 +1287,20 @@ impl Scripter<'_> {
     fn check(&self, s: &Scripted) -> Result<(), Failure> {
         let object = &self.objects[s.object];
         let mut vertices = [Vec::new(), Vec::new()];
+        let mut caches = [VertexCache::default(), VertexCache::default()];
         for (i, state) in s.states.iter().enumerate() {
             let posed = object.posed(state, true);
             for (k, hand) in s.hands.iter().enumerate() {
                 vertices[k].clear();
                 let Some((_, frames)) = hand else { continue };
                 let f = &frames[i];
-                self.kins[k].vertices(&f.pose, f.wrist, &self.kins[k].all, &mut vertices[k]);
+                self.kins[k].vertices_cached(
+                    &mut caches[k],
+                    &f.pose,
+                    f.wrist,
+                    &self.kins[k].all,
+                    &mut vertices[k],
+                );
                 let limit = if f.phase == Phase::Hold { MAX_HOLD_DEPTH_M } else { MAX_SEQUENCE_DEPTH_M };
                 if posed.hand_depth(&vertices[k], &self.kins[k].across) > limit {
                     return Err(Failure::Penetration);
