@@ -14,7 +14,7 @@ use common::tiny_model::rig;
 use common::TempDir;
 
 /// Starts `duethoi args` and returns it with a channel of its stderr, split at `\n` and `\r`
-/// (progress lines end in `\r`).
+/// (a progress bar's lines end in `\r`; without a terminal, as here, progress is plain lines).
 fn start(args: &[&str]) -> (Child, mpsc::Receiver<String>) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_duethoi"))
         .args(args)
@@ -98,7 +98,7 @@ fn an_interrupted_synth_leaves_nothing() {
         let dir = TempDir::new("interrupt", &format!("synth_{sig}"));
         let out = dir.file("data");
         let (mut child, rx) = start(&synth_args(out.to_str().unwrap()));
-        wait_for(&rx, "sequences 8/400");
+        wait_for(&rx, "/400 (5 %)");
         signal(&child, sig);
         let status = child.wait().unwrap();
         assert_eq!(status.code(), Some(130), "SIG{sig}: {status:?}");
@@ -112,7 +112,7 @@ fn a_killed_synth_leaves_a_partial_folder_that_the_next_run_removes() {
     let out = dir.file("data");
     let out_s = out.to_str().unwrap();
     let (mut child, rx) = start(&synth_args(out_s));
-    wait_for(&rx, "sequences 8/400");
+    wait_for(&rx, "/400 (5 %)");
     signal(&child, "KILL");
     child.wait().unwrap();
     let left = entries(dir.path());

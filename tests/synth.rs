@@ -439,6 +439,9 @@ fn the_cli_generates_reports_and_refuses_bad_arguments() {
     assert!(report.status.success(), "{}", String::from_utf8_lossy(&report.stderr));
     assert!(text.contains("mug") && text.contains("hold in contact"), "{text}");
     assert_eq!(&std::fs::read(&sheet).unwrap()[..8], b"\x89PNG\r\n\x1a\n");
+    // Without a terminal the progress is plain lines with the rate and the time left.
+    let stderr = String::from_utf8_lossy(&made.stderr);
+    assert!(stderr.contains("sequences 5/5 (100 %), ") && stderr.contains(" seq/s, ETA 0s"), "{stderr}");
     let bad = run(&["synth", "--out", dir.file("x").to_str().unwrap(), "--modes", "juggling"]);
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown mode 'juggling'"));

@@ -331,7 +331,8 @@ struct Sample {
 }
 
 /// Generates the dataset of `options` with the hand `model`; `embed` turns instructions into
-/// embeddings (`[texts][dim]`), `progress(done, total)` is called as sequences finish.
+/// embeddings (`[texts][dim]`); `progress(stage, done, total)` is called as each stage starts
+/// and, for the stage `sequences`, with 0 and then as sequences finish.
 pub fn synthesize(
     options: &SynthOptions,
     model: &HandModel,
@@ -528,18 +529,26 @@ fn synthesize_into(
     let mut embeddings: HashMap<String, Vec<f32>> = HashMap::new();
     let mut text_dim = 0;
     let mut done = 0;
+    progress("sequences", 0, options.sequences);
     for (shard, first) in (0..options.sequences).step_by(options.shard_size).enumerate() {
         let count = options.shard_size.min(options.sequences - first);
-        let samples: Vec<Sample> = (first..first + count)
-            .into_par_iter()
-            .map(|id| {
-                sample(options, &scripter, &grids, &pairs, &verbs, id).map(|mut s| {
-                    s.entry.shard = shard;
-                    s.entry.row = id - first;
-                    s
-                })
-            })
-            .collect::<Result<_>>()?;
+        // Progress per finished sequence; the samples are the same with or without it.
+        let samples: Vec<Sample> = super::progress::counting(
+            |finished| {
+                (first..first + count)
+                    .into_par_iter()
+                    .map(|id| {
+                        sample(options, &scripter, &grids, &pairs, &verbs, id).map(|mut s| {
+                            s.entry.shard = shard;
+                            s.entry.row = id - first;
+                            s
+                        })
+                    })
+                    .inspect(|_| _ = finished.fetch_add(1, std::sync::atomic::Ordering::Relaxed))
+                    .collect::<Result<_>>()
+            },
+            &mut |n| progress("sequences", done + n, options.sequences),
+        )?;
         let missing: Vec<&str> = {
             let mut m: Vec<&str> = samples
                 .iter()

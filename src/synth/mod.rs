@@ -6,6 +6,7 @@ pub mod grasp;
 pub(crate) mod kinematics;
 pub(crate) mod labels;
 pub mod language;
+mod progress;
 pub mod report;
 pub(crate) mod scene;
 pub mod script;
