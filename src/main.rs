@@ -310,8 +310,9 @@ struct SynthArgs {
     #[arg(long, value_name = "DIR", required_unless_present = "report", conflicts_with = "report")]
     out: Option<PathBuf>,
     /// Measure the dataset in DIR instead: penetration, contact and articulation statistics per
-    /// mode and object, and a contact sheet of sampled frames (DIR/contact_sheet.png unless
-    /// --sheet says otherwise).
+    /// mode and object, the distribution of grasp depths in holds (per mode and over all: a
+    /// histogram in mm with p50/p95/p99/max), and a contact sheet of sampled frames
+    /// (DIR/contact_sheet.png unless --sheet says otherwise).
     #[arg(long, value_name = "DIR")]
     report: Option<PathBuf>,
     /// Where the report writes its contact sheet (PNG).

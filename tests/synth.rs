@@ -308,8 +308,17 @@ fn the_report_finds_shallow_contact_and_hands_in_contact_while_holding() {
         report.rows.iter().filter(|r| r.mode.ends_with("articulated") && !r.mode.contains("rigid")).collect();
     assert!(art.iter().all(|r| r.travel_mean > 10.0), "articulations move: {art:?}");
     assert!(report.sheet.width > 0 && !report.sheet_sequences.is_empty());
+    // The grasp-depth histogram counts the table's hold frames with the table's depths.
+    let every = report.hold_depths.last().unwrap();
+    assert_eq!(every.mode, "all");
+    assert_eq!(every.total(), all.hold_frames);
+    assert_eq!((every.p95_mm, every.max_mm), (all.hold_depth_p95_mm, all.hold_depth_max_mm));
+    assert!(every.p50_mm <= every.p95_mm && every.p95_mm <= every.p99_mm && every.p99_mm <= every.max_mm);
+    let per_mode: usize = report.hold_depths[..report.hold_depths.len() - 1].iter().map(|h| h.total()).sum();
+    assert_eq!(per_mode, all.hold_frames);
     let table = report.table();
     assert!(table.contains(&dataset().1.sequences[0].object) && table.contains("all"));
+    assert!(table.contains("grasp depth in holds") && table.contains("2.0-3.0"), "{table}");
 }
 
 #[test]
@@ -438,6 +447,7 @@ fn the_cli_generates_reports_and_refuses_bad_arguments() {
     let text = String::from_utf8_lossy(&report.stdout);
     assert!(report.status.success(), "{}", String::from_utf8_lossy(&report.stderr));
     assert!(text.contains("mug") && text.contains("hold in contact"), "{text}");
+    assert!(text.contains("grasp depth in holds") && text.contains(">3.0") && text.contains("p99"), "{text}");
     assert_eq!(&std::fs::read(&sheet).unwrap()[..8], b"\x89PNG\r\n\x1a\n");
     // Without a terminal the progress is plain lines with the rate and the time left.
     let stderr = String::from_utf8_lossy(&made.stderr);

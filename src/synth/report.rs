@@ -1,7 +1,8 @@
 //! The quality report of a dataset (`duethoi synth --report DIR`): per mode and object, how deep
 //! hands go into objects, whether every manipulation frame is in contact, how large the contact
 //! maps are and how far and fast articulations move, measured from the stored sequences (the
-//! shards, not the generator's own bookkeeping), and a contact sheet of sampled frames.
+//! shards, not the generator's own bookkeeping), the distribution of grasp depths in holds, and
+//! a contact sheet of sampled frames.
 
 use std::collections::BTreeMap;
 use std::fs;
@@ -211,10 +212,67 @@ pub struct ReportRow {
     pub units: &'static str,
 }
 
-/// The report: rows per (mode, object), an overall row, and the contact sheet.
+/// The upper edges (mm) of the bins of a [`DepthHistogram`]: a depth falls in the first bin
+/// whose upper edge it does not pass, so a depth on an edge counts in the bin below it; 0 (no
+/// penetration) is a bin of its own and depths past the last edge make the last bin.
+pub const DEPTH_BIN_EDGES_MM: [f32; 6] = [0.0, 0.5, 1.0, 1.5, 2.0, 3.0];
+
+/// The bins' names, in order: `0`, `0-0.5` (above 0 up to 0.5 mm), …, `2.0-3.0`, `>3.0`.
+pub const DEPTH_BIN_LABELS: [&str; 7] = ["0", "0-0.5", "0.5-1.0", "1.0-1.5", "1.5-2.0", "2.0-3.0", ">3.0"];
+
+/// How deep holding hands are in their object: over the hand-frames of one mode (or of all)
+/// with `hand_phase` = hold, the hand-as-solid depth the report measures for `hold mm p95/max`,
+/// binned by [`DEPTH_BIN_EDGES_MM`], with percentiles.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct DepthHistogram {
+    /// A mode's name, or `all`.
+    pub mode: String,
+    /// Hand-frames per bin of [`DEPTH_BIN_LABELS`].
+    pub counts: [usize; 7],
+    /// Percentiles (nearest rank, as the table's p95) and the maximum, mm; 0 without frames.
+    pub p50_mm: f32,
+    pub p95_mm: f32,
+    pub p99_mm: f32,
+    pub max_mm: f32,
+}
+
+impl DepthHistogram {
+    /// The histogram of `depths_mm` (mm, any order).
+    pub fn of(mode: &str, depths_mm: &[f32]) -> Self {
+        let mut sorted = depths_mm.to_vec();
+        sorted.sort_by(f32::total_cmp);
+        let mut counts = [0; 7];
+        for &d in &sorted {
+            counts[DEPTH_BIN_EDGES_MM.iter().position(|&edge| d <= edge).unwrap_or(6)] += 1;
+        }
+        Self {
+            mode: mode.to_owned(),
+            counts,
+            p50_mm: quantile(&sorted, 0.50),
+            p95_mm: quantile(&sorted, 0.95),
+            p99_mm: quantile(&sorted, 0.99),
+            max_mm: quantile(&sorted, 1.0),
+        }
+    }
+
+    /// The hand-frames counted.
+    pub fn total(&self) -> usize {
+        self.counts.iter().sum()
+    }
+
+    /// The share of bin `bin` in percent (0 without frames).
+    pub fn percent(&self, bin: usize) -> f32 {
+        100.0 * self.counts[bin] as f32 / self.total().max(1) as f32
+    }
+}
+
+/// The report: rows per (mode, object), an overall row, the grasp depths in holds, and the
+/// contact sheet.
 pub struct Report {
     pub rows: Vec<ReportRow>,
     pub overall: ReportRow,
+    /// Grasp depths in holds per mode present (in the table's order), then over all (`all`).
+    pub hold_depths: Vec<DepthHistogram>,
     pub sheet: Image,
     /// The sequences on the contact sheet, one row each: id and instruction.
     pub sheet_sequences: Vec<(usize, String)>,
@@ -271,6 +329,7 @@ impl Report {
                 art
             ));
         }
+        out.push_str(&self.hold_depth_table());
         if !self.coverage.is_empty() {
             let scripted = self.coverage.iter().filter(|c| c.sequences > 0).count();
             out.push_str(&format!(
@@ -291,6 +350,30 @@ impl Report {
                     c.left_out.as_deref().unwrap_or("")
                 ));
             }
+        }
+        out
+    }
+
+    /// The grasp depths in holds ([`Report::hold_depths`]) as a text table: per mode and over
+    /// all, hand-frames per bin with their share, and the percentiles.
+    pub fn hold_depth_table(&self) -> String {
+        let mut out = format!(
+            "\ngrasp depth in holds: hand-frames holding (hand_phase = hold) per depth of the hand as a solid, mm\n{:<22} {:>11}",
+            "mode", "hand-frames"
+        );
+        for label in DEPTH_BIN_LABELS {
+            out.push_str(&format!(" {label:>15}"));
+        }
+        out.push_str(&format!(" {:>5} {:>5} {:>5} {:>5}\n", "p50", "p95", "p99", "max"));
+        for h in &self.hold_depths {
+            out.push_str(&format!("{:<22} {:>11}", h.mode, h.total()));
+            for (bin, count) in h.counts.iter().enumerate() {
+                out.push_str(&format!(" {:>15}", format!("{count} ({:.1}%)", h.percent(bin))));
+            }
+            out.push_str(&format!(
+                " {:>5.2} {:>5.2} {:>5.2} {:>5.2}\n",
+                h.p50_mm, h.p95_mm, h.p99_mm, h.max_mm
+            ));
         }
         out
     }
@@ -385,14 +468,29 @@ pub fn report(dir: &Path, model: &HandModel, progress: &mut dyn FnMut(usize, usi
         .collect();
     let all: Vec<&Measured> = measured.iter().map(|(_, m)| m).collect();
     let overall = summarise("all", "all", &all, "");
+    // The depths of the table's `hold mm` columns, binned per mode (the table's order) and over all.
+    let mut hold_mm: BTreeMap<&str, Vec<f32>> = BTreeMap::new();
+    for (id, m) in &measured {
+        let depths = hold_mm.entry(index.sequences[*id].mode.as_str()).or_default();
+        depths.extend(m.hold_depths.iter().map(|d| d * 1e3));
+    }
+    let every: Vec<f32> = hold_mm.values().flatten().copied().collect();
+    let mut hold_depths: Vec<DepthHistogram> =
+        hold_mm.iter().map(|(mode, depths)| DepthHistogram::of(mode, depths)).collect();
+    hold_depths.push(DepthHistogram::of("all", &every));
     let sheet = render_sheet(&index, &objects, &object_of, model, &sheet_rows)?;
     let sheet_sequences = sampled.iter().map(|e| (e.id, e.text.clone())).collect();
-    Ok(Report { rows, overall, sheet, sheet_sequences, coverage: index.coverage.clone() })
+    Ok(Report { rows, overall, hold_depths, sheet, sheet_sequences, coverage: index.coverage.clone() })
 }
 
-/// The quantile `q` of sorted `values`, in mm (0 when empty).
+/// The quantile `q` of sorted `values` (nearest rank; 0 when empty).
+fn quantile(values: &[f32], q: f32) -> f32 {
+    values.get(((values.len() as f32 - 1.0) * q).round() as usize).copied().unwrap_or(0.0)
+}
+
+/// The quantile `q` of sorted `values` (metres), in mm.
 fn quantile_mm(values: &[f32], q: f32) -> f32 {
-    values.get(((values.len() as f32 - 1.0) * q).round() as usize).copied().unwrap_or(0.0) * 1e3
+    quantile(values, q) * 1e3
 }
 
 fn summarise(mode: &str, object: &str, ms: &[&Measured], units: &'static str) -> ReportRow {
@@ -476,4 +574,38 @@ fn render_sheet(
         return Err(Error::invalid("synth report", "the dataset has no sequences to draw"));
     }
     contact_sheet(&tiles, 4)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn depths_on_a_bin_edge_count_in_the_bin_below_it() {
+        // 0 has a bin of its own; each edge belongs to the bin it closes; past 3 mm is the last.
+        let depths = [0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 3.01, 0.25, 0.0, 2.5];
+        let h = DepthHistogram::of("single_rigid", &depths);
+        assert_eq!(h.mode, "single_rigid");
+        assert_eq!(h.counts, [2, 2, 1, 1, 1, 2, 1]);
+        assert_eq!(h.total(), depths.len());
+        assert_eq!(h.percent(0), 20.0);
+        assert_eq!(h.percent(6), 10.0);
+        // Sorted: 0 0 0.25 0.5 1 1.5 2 2.5 3 3.01; nearest ranks 4.5 → 5, 8.55 → 9, 8.91 → 9.
+        assert_eq!((h.p50_mm, h.p95_mm, h.p99_mm, h.max_mm), (1.5, 3.01, 3.01, 3.01));
+    }
+
+    #[test]
+    fn percentiles_pick_the_nearest_rank_in_any_order() {
+        let depths: Vec<f32> = (0..=100).rev().map(|i| i as f32 / 10.0).collect();
+        let h = DepthHistogram::of("all", &depths);
+        assert_eq!((h.p50_mm, h.p95_mm, h.p99_mm, h.max_mm), (5.0, 9.5, 9.9, 10.0));
+        // 0, then 5 per half millimetre up to 2 mm, 10 up to 3 mm, and 70 past it.
+        assert_eq!(h.counts, [1, 5, 5, 5, 5, 10, 70]);
+    }
+
+    #[test]
+    fn no_hold_frames_make_an_empty_histogram() {
+        let h = DepthHistogram::of("bimanual_rigid", &[]);
+        assert_eq!((h.total(), h.percent(3), h.p50_mm, h.max_mm), (0, 0.0, 0.0, 0.0));
+    }
 }
