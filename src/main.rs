@@ -30,8 +30,8 @@ enum Command {
     /// unless --model says otherwise.
     Generate(Box<GenerateArgs>),
     /// Generate a synthetic dataset of scripted hand–object sequences with instructions (progress
-    /// with the rate and time left on stderr), or (`--report DIR`) measure one and draw a contact
-    /// sheet. See docs/synth.md.
+    /// with the rate and time left on stderr), or (`--report DIR`) measure one and draw contact
+    /// sheets. See docs/synth.md.
     Synth(Box<SynthArgs>),
     /// Draw a motion (`duethoi.motion/1` JSON or a `.glb` scene, as `generate` writes either) as a
     /// contact sheet PNG: evenly spaced frames under one camera, with frame numbers and the
@@ -311,11 +311,13 @@ struct SynthArgs {
     out: Option<PathBuf>,
     /// Measure the dataset in DIR instead: penetration, contact and articulation statistics per
     /// mode and object, the distribution of grasp depths in holds (per mode and over all: a
-    /// histogram in mm with p50/p95/p99/max), and a contact sheet of sampled frames
-    /// (DIR/contact_sheet.png unless --sheet says otherwise).
+    /// histogram in mm with p50/p95/p99/max), and contact sheets of sampled frames: one over all
+    /// modes (DIR/contact_sheet.png unless --sheet says otherwise) and one per mode beside it
+    /// (DIR/contact_sheet_<mode>.png), with their rows' instructions listed on stdout.
     #[arg(long, value_name = "DIR")]
     report: Option<PathBuf>,
-    /// Where the report writes its contact sheet (PNG).
+    /// Where the report writes its overall contact sheet (PNG); each mode's goes beside it, its
+    /// name the stem with `_<mode>` added (`--sheet img/synth.png`: img/synth_single_rigid.png).
     #[arg(long, value_name = "PNG", requires = "report")]
     sheet: Option<PathBuf>,
     /// Sequences to generate.
@@ -595,9 +597,17 @@ fn synth(args: &SynthArgs) -> Result<()> {
         let sheet = args.sheet.clone().unwrap_or_else(|| dir.join("contact_sheet.png"));
         report.sheet.write_png(&sheet)?;
         let mut text = report.table();
-        text.push_str(&format!("\ncontact sheet: {} (rows, top to bottom):\n", sheet.display()));
-        for (id, instruction) in &report.sheet_sequences {
-            text.push_str(&format!("  #{id}: {instruction}\n"));
+        let mut list = |what: String, path: &std::path::Path, rows: &[(usize, String)]| {
+            text.push_str(&format!("\n{what}: {} (rows, top to bottom):\n", path.display()));
+            for (id, instruction) in rows {
+                text.push_str(&format!("  #{id}: {instruction}\n"));
+            }
+        };
+        list("contact sheet".to_owned(), &sheet, &report.sheet_sequences);
+        for m in &report.mode_sheets {
+            let path = duethoi::synth::report::mode_sheet_path(&sheet, &m.mode);
+            m.image.write_png(&path)?;
+            list(format!("contact sheet of {}", m.mode), &path, &m.sequences);
         }
         text.push_str(&format!("measured in {:.1} s\n", started.elapsed().as_secs_f32()));
         return print_stdout(&text);

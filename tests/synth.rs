@@ -316,6 +316,24 @@ fn the_report_finds_shallow_contact_and_hands_in_contact_while_holding() {
     assert!(every.p50_mm <= every.p95_mm && every.p95_mm <= every.p99_mm && every.p99_mm <= every.max_mm);
     let per_mode: usize = report.hold_depths[..report.hold_depths.len() - 1].iter().map(|h| h.total()).sum();
     assert_eq!(per_mode, all.hold_frames);
+    // One sheet per mode present, up to six sequences of it, each of its objects first.
+    let index = &dataset().1;
+    let present: Vec<&String> =
+        index.modes.iter().filter(|m| index.sequences.iter().any(|e| &e.mode == *m)).collect();
+    assert_eq!(report.mode_sheets.iter().map(|m| &m.mode).collect::<Vec<_>>(), present);
+    for sheet in &report.mode_sheets {
+        let of_mode: Vec<_> = index.sequences.iter().filter(|e| e.mode == sheet.mode).collect();
+        let objects: std::collections::BTreeSet<&str> = of_mode.iter().map(|e| e.object.as_str()).collect();
+        let shown: std::collections::BTreeSet<&str> =
+            sheet.sequences.iter().map(|(id, _)| index.sequences[*id].object.as_str()).collect();
+        assert_eq!(sheet.sequences.len(), of_mode.len().min(6), "{}", sheet.mode);
+        assert_eq!(shown.len(), objects.len().min(6), "{}: every object, up to six", sheet.mode);
+        assert!(sheet
+            .sequences
+            .iter()
+            .all(|(id, text)| index.sequences[*id].mode == sheet.mode && &index.sequences[*id].text == text));
+        assert_eq!(sheet.image.width, report.sheet.width, "four frames a row");
+    }
     let table = report.table();
     assert!(table.contains(&dataset().1.sequences[0].object) && table.contains("all"));
     assert!(table.contains("grasp depth in holds") && table.contains("2.0-3.0"), "{table}");
@@ -448,7 +466,17 @@ fn the_cli_generates_reports_and_refuses_bad_arguments() {
     assert!(report.status.success(), "{}", String::from_utf8_lossy(&report.stderr));
     assert!(text.contains("mug") && text.contains("hold in contact"), "{text}");
     assert!(text.contains("grasp depth in holds") && text.contains(">3.0") && text.contains("p99"), "{text}");
-    assert_eq!(&std::fs::read(&sheet).unwrap()[..8], b"\x89PNG\r\n\x1a\n");
+    let png = |path: &Path| std::fs::read(path).map(|b| b.starts_with(b"\x89PNG\r\n\x1a\n")).unwrap_or(false);
+    assert!(png(&sheet));
+    // A sheet per mode of the dataset, beside --sheet, each listed with its rows.
+    let index = DatasetIndex::read(&out).unwrap();
+    let modes: std::collections::BTreeSet<&str> = index.sequences.iter().map(|e| e.mode.as_str()).collect();
+    assert!(!modes.is_empty());
+    for mode in modes {
+        let path = dir.file(&format!("sheet_{mode}.png"));
+        assert!(png(&path), "{} missing", path.display());
+        assert!(text.contains(&format!("contact sheet of {mode}: {}", path.display())), "{text}");
+    }
     // Without a terminal the progress is plain lines with the rate and the time left.
     let stderr = String::from_utf8_lossy(&made.stderr);
     assert!(stderr.contains("sequences 5/5 (100 %), ") && stderr.contains(" seq/s, ETA 0s"), "{stderr}");

@@ -2,11 +2,11 @@
 //! hands go into objects, whether every manipulation frame is in contact, how large the contact
 //! maps are and how far and fast articulations move, measured from the stored sequences (the
 //! shards, not the generator's own bookkeeping), the distribution of grasp depths in holds, and
-//! a contact sheet of sampled frames.
+//! contact sheets of sampled frames (one over all modes, and one per mode).
 
 use std::collections::BTreeMap;
 use std::fs;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use glam::Vec3;
 use rayon::prelude::*;
@@ -266,16 +266,41 @@ impl DepthHistogram {
     }
 }
 
+/// A contact sheet: the picture, and the sequences on it, one row each (id and instruction),
+/// top to bottom.
+#[derive(Clone, Debug)]
+pub struct ModeSheet {
+    /// The mode whose sequences it shows.
+    pub mode: String,
+    pub image: Image,
+    pub sequences: Vec<(usize, String)>,
+}
+
+/// Rows of a mode's own contact sheet ([`Report::mode_sheets`]).
+pub const MODE_SHEET_ROWS: usize = 6;
+
+/// Where the contact sheet of `mode` goes when the overall one goes to `sheet`: beside it, its
+/// stem with `_<mode>` added (`contact_sheet.png` → `contact_sheet_bimanual_rigid.png`).
+pub fn mode_sheet_path(sheet: &Path, mode: &str) -> PathBuf {
+    let stem = sheet.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let ext = sheet.extension().map_or_else(|| "png".to_owned(), |e| e.to_string_lossy().into_owned());
+    sheet.with_file_name(format!("{stem}_{mode}.{ext}"))
+}
+
 /// The report: rows per (mode, object), an overall row, the grasp depths in holds, and the
-/// contact sheet.
+/// contact sheets.
 pub struct Report {
     pub rows: Vec<ReportRow>,
     pub overall: ReportRow,
     /// Grasp depths in holds per mode present (in the table's order), then over all (`all`).
     pub hold_depths: Vec<DepthHistogram>,
+    /// The overall contact sheet: per mode the first sequences of two objects.
     pub sheet: Image,
     /// The sequences on the contact sheet, one row each: id and instruction.
     pub sheet_sequences: Vec<(usize, String)>,
+    /// One contact sheet per mode present (in the index's order of modes): up to
+    /// [`MODE_SHEET_ROWS`] sequences, a sequence of each object first.
+    pub mode_sheets: Vec<ModeSheet>,
     /// The run's coverage of (object, mode) pairs, from the index.
     pub coverage: Vec<CoverageEntry>,
 }
@@ -433,23 +458,71 @@ pub fn report(dir: &Path, model: &HandModel, progress: &mut dyn FnMut(usize, usi
         measured.extend(results);
         progress(measured.len(), index.sequences.len());
     }
-    // The contact sheet shows, per mode, the first sequences of two different objects.
-    let mut sampled: Vec<&SequenceEntry> = Vec::new();
-    for mode in &index.modes {
-        for e in index.sequences.iter().filter(|e| &e.mode == mode) {
-            let of_mode = sampled.iter().filter(|s| &s.mode == mode).count();
-            if of_mode < 2 && !sampled.iter().any(|s| s.mode == *mode && s.object == e.object) {
-                sampled.push(e);
+    // Per mode, the first sequence of each object in id order: the overall sheet takes the
+    // first two, the mode's own sheet up to MODE_SHEET_ROWS, filled up with the mode's next
+    // sequences where it has fewer objects.
+    let present: Vec<&String> =
+        index.modes.iter().filter(|m| index.sequences.iter().any(|e| &e.mode == *m)).collect();
+    let mut overall_rows: Vec<usize> = Vec::new();
+    let mut mode_rows: Vec<(String, Vec<usize>)> = Vec::new();
+    for mode in &present {
+        let of_mode: Vec<&SequenceEntry> = index.sequences.iter().filter(|e| &e.mode == *mode).collect();
+        let mut picked: Vec<&SequenceEntry> = Vec::new();
+        for e in &of_mode {
+            if !picked.iter().any(|p| p.object == e.object) {
+                picked.push(e);
             }
         }
+        overall_rows.extend(picked.iter().take(2).map(|e| e.id));
+        picked.truncate(MODE_SHEET_ROWS);
+        for e in &of_mode {
+            if picked.len() == MODE_SHEET_ROWS {
+                break;
+            }
+            if !picked.iter().any(|p| p.id == e.id) {
+                picked.push(e);
+            }
+        }
+        mode_rows.push(((*mode).clone(), picked.iter().map(|e| e.id).collect()));
     }
-    let mut sheet_rows: Vec<(usize, Stored)> = Vec::new();
-    for e in &sampled {
-        let shard_entry = &index.shards[e.shard];
+    // Each sequence drawn is rendered once, its shard read once.
+    let mut drawn: Vec<usize> =
+        overall_rows.iter().chain(mode_rows.iter().flat_map(|(_, r)| r)).copied().collect();
+    drawn.sort_unstable();
+    drawn.dedup();
+    let mut stored: Vec<(usize, Stored)> = Vec::with_capacity(drawn.len());
+    for (k, shard_entry) in index.shards.iter().enumerate() {
+        let rows: Vec<usize> = drawn.iter().copied().filter(|&id| index.sequences[id].shard == k).collect();
+        if rows.is_empty() {
+            continue;
+        }
         let shard =
             Shard::read(&dir.join(&shard_entry.file), shard_entry.sequences, index.frames, index.points)?;
-        sheet_rows.push((e.id, Stored::from_shard(&shard, e.row, index.frames, index.points)?));
+        for id in rows {
+            stored
+                .push((id, Stored::from_shard(&shard, index.sequences[id].row, index.frames, index.points)?));
+        }
     }
+    let tiles: BTreeMap<usize, Vec<(Image, String)>> = stored
+        .par_iter()
+        .map(|(id, s)| Ok((*id, sequence_tiles(&index, &objects[object_of[*id]], model, *id, s)?)))
+        .collect::<Result<_>>()?;
+    let sheet_of = |ids: &[usize]| -> Result<(Image, Vec<(usize, String)>)> {
+        let picture: Vec<(Image, String)> = ids.iter().flat_map(|id| tiles[id].iter().cloned()).collect();
+        if picture.is_empty() {
+            return Err(Error::invalid("synth report", "the dataset has no sequences to draw"));
+        }
+        let rows = ids.iter().map(|&id| (id, index.sequences[id].text.clone())).collect();
+        Ok((contact_sheet(&picture, 4)?, rows))
+    };
+    let (sheet, sheet_sequences) = sheet_of(&overall_rows)?;
+    let mode_sheets = mode_rows
+        .iter()
+        .map(|(mode, ids)| {
+            let (image, sequences) = sheet_of(ids)?;
+            Ok(ModeSheet { mode: mode.clone(), image, sequences })
+        })
+        .collect::<Result<_>>()?;
     let mut groups: BTreeMap<(String, String), Vec<&Measured>> = BTreeMap::new();
     for (id, m) in &measured {
         let e = &index.sequences[*id];
@@ -478,9 +551,15 @@ pub fn report(dir: &Path, model: &HandModel, progress: &mut dyn FnMut(usize, usi
     let mut hold_depths: Vec<DepthHistogram> =
         hold_mm.iter().map(|(mode, depths)| DepthHistogram::of(mode, depths)).collect();
     hold_depths.push(DepthHistogram::of("all", &every));
-    let sheet = render_sheet(&index, &objects, &object_of, model, &sheet_rows)?;
-    let sheet_sequences = sampled.iter().map(|e| (e.id, e.text.clone())).collect();
-    Ok(Report { rows, overall, hold_depths, sheet, sheet_sequences, coverage: index.coverage.clone() })
+    Ok(Report {
+        rows,
+        overall,
+        hold_depths,
+        sheet,
+        sheet_sequences,
+        mode_sheets,
+        coverage: index.coverage.clone(),
+    })
 }
 
 /// The quantile `q` of sorted `values` (nearest rank; 0 when empty).
@@ -528,52 +607,46 @@ fn summarise(mode: &str, object: &str, ms: &[&Measured], units: &'static str) ->
     }
 }
 
-/// Four frames of each sampled sequence (mid-reach, the grasp, mid-manipulation, mid-release).
-fn render_sheet(
+/// Four frames of a sampled sequence (mid-reach, the grasp, mid-manipulation, mid-release),
+/// labelled.
+fn sequence_tiles(
     index: &DatasetIndex,
-    objects: &[SynthObject],
-    object_of: &[usize],
+    object: &SynthObject,
     model: &HandModel,
-    rows: &[(usize, Stored)],
-) -> Result<Image> {
-    let mut tiles = Vec::new();
-    for (id, s) in rows {
-        let e = &index.sequences[*id];
-        let object = &objects[object_of[*id]];
-        let phase_frames = |phase: Phase| -> Vec<usize> {
-            (0..index.frames).filter(|&i| s.hands.iter().flatten().any(|f| f[i].2 == phase as u8)).collect()
-        };
-        let mid = |v: &[usize]| v.get(v.len() / 2).copied();
-        let reach = phase_frames(Phase::Reach);
-        let hold = phase_frames(Phase::Hold);
-        let release = phase_frames(Phase::Release);
-        let picks = [
-            ("reach", mid(&reach)),
-            ("grasp", hold.first().copied()),
-            ("manipulate", hold.get(hold.len() * 3 / 4).copied()),
-            ("release", mid(&release)),
-        ];
-        for (what, frame) in picks {
-            let frame = frame.unwrap_or(0);
-            let hands: Vec<SceneHand<'_>> = s
-                .hands
-                .iter()
-                .enumerate()
-                .filter_map(|(k, h)| {
-                    let (wrist, pose, _) = &h.as_ref()?[frame];
-                    let side = if k == 0 { Side::Left } else { Side::Right };
-                    Some(SceneHand { side, betas: &s.betas[k], pose, wrist: *wrist })
-                })
-                .collect();
-            let image = render_frame(&object.object, &s.states[frame], &hands, model, 320, 250)?;
-            let label = format!("{} {} {} f{frame}", e.id, e.object, what);
-            tiles.push((image, label));
-        }
+    id: usize,
+    s: &Stored,
+) -> Result<Vec<(Image, String)>> {
+    let e = &index.sequences[id];
+    let phase_frames = |phase: Phase| -> Vec<usize> {
+        (0..index.frames).filter(|&i| s.hands.iter().flatten().any(|f| f[i].2 == phase as u8)).collect()
+    };
+    let mid = |v: &[usize]| v.get(v.len() / 2).copied();
+    let reach = phase_frames(Phase::Reach);
+    let hold = phase_frames(Phase::Hold);
+    let release = phase_frames(Phase::Release);
+    let picks = [
+        ("reach", mid(&reach)),
+        ("grasp", hold.first().copied()),
+        ("manipulate", hold.get(hold.len() * 3 / 4).copied()),
+        ("release", mid(&release)),
+    ];
+    let mut tiles = Vec::with_capacity(picks.len());
+    for (what, frame) in picks {
+        let frame = frame.unwrap_or(0);
+        let hands: Vec<SceneHand<'_>> = s
+            .hands
+            .iter()
+            .enumerate()
+            .filter_map(|(k, h)| {
+                let (wrist, pose, _) = &h.as_ref()?[frame];
+                let side = if k == 0 { Side::Left } else { Side::Right };
+                Some(SceneHand { side, betas: &s.betas[k], pose, wrist: *wrist })
+            })
+            .collect();
+        let image = render_frame(&object.object, &s.states[frame], &hands, model, 320, 250)?;
+        tiles.push((image, format!("{} {} {} f{frame}", e.id, e.object, what)));
     }
-    if tiles.is_empty() {
-        return Err(Error::invalid("synth report", "the dataset has no sequences to draw"));
-    }
-    contact_sheet(&tiles, 4)
+    Ok(tiles)
 }
 
 #[cfg(test)]
@@ -607,5 +680,18 @@ mod tests {
     fn no_hold_frames_make_an_empty_histogram() {
         let h = DepthHistogram::of("bimanual_rigid", &[]);
         assert_eq!((h.total(), h.percent(3), h.p50_mm, h.max_mm), (0, 0.0, 0.0, 0.0));
+    }
+
+    #[test]
+    fn a_modes_sheet_sits_beside_the_overall_one() {
+        assert_eq!(
+            mode_sheet_path(Path::new("data/contact_sheet.png"), "bimanual_articulated"),
+            Path::new("data/contact_sheet_bimanual_articulated.png")
+        );
+        assert_eq!(
+            mode_sheet_path(Path::new("docs/img/synth.png"), "single_rigid"),
+            Path::new("docs/img/synth_single_rigid.png")
+        );
+        assert_eq!(mode_sheet_path(Path::new("sheet"), "single_rigid"), Path::new("sheet_single_rigid.png"));
     }
 }
