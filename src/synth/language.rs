@@ -906,6 +906,7 @@ mod tests {
             ("see", "seeing", "sees"),
             ("argue", "arguing", "argues"),
             ("reach", "reaching", "reaches"),
+            ("slide", "sliding", "slides"),
             ("buzz", "buzzing", "buzzes"),
             ("go", "going", "goes"),
             ("have", "having", "has"),
