@@ -679,6 +679,13 @@ fn synth(args: &SynthArgs) -> Result<()> {
     for (object, mode, why) in &summary.unsupported {
         text.push_str(&format!("note: {} on '{object}' has no sequence: {why}\n", mode.name()));
     }
+    for (object, verbs) in &summary.skipped_verbs {
+        let verbs: Vec<String> = verbs.iter().map(|v| format!("'{v}'")).collect();
+        text.push_str(&format!(
+            "note: '{object}': skipped the verbs {} (no motion the generator can show)\n",
+            verbs.join(", ")
+        ));
+    }
     print_stdout(&text)
 }
 

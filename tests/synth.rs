@@ -13,7 +13,7 @@ use duethoi::hand::{HandModel, HandPose, Side, NUM_BETAS};
 use duethoi::object::library::builtin;
 use duethoi::object::{ObjectState, PartId};
 use duethoi::pipeline::{DEFAULT_HAND_RIG, TEXT_ENCODER_DIR};
-use duethoi::synth::{report, synthesize, DatasetIndex, Split, SynthOptions, SYNTH_FORMAT};
+use duethoi::synth::{report, synthesize, DatasetIndex, Mode, Split, SynthOptions, SYNTH_FORMAT};
 use duethoi::text::{MiniLm, TextEncoder};
 use duethoi::CpuBackend;
 use safetensors::SafeTensors;
@@ -676,4 +676,98 @@ fn contact_maps_match_a_brute_force_labelling_on_opened_parts() {
             }
         }
     }
+}
+
+/// Pushing, pulling, sliding, turning and rolling along the table: the object stays on the
+/// table, upright unless it rolls, a rolled ball turns by its travel over its radius, and the
+/// palm that rolls it moves with the ball's centre; verbs no motion shows are reported.
+#[test]
+fn objects_move_along_the_table_under_pressing_palms() {
+    let dir = TempDir::new("synth", "along_table");
+    let mut o = options(&dir.file("data"), 5);
+    o.objects = vec!["microwave".into(), "sphere".into(), "phone".into()];
+    o.modes = vec![Mode::SingleRigid];
+    o.sequences = 24;
+    let cpu = CpuBackend::new();
+    let encoder = MiniLm::load_dir(&cpu, &duethoi::weights::default_dir().join(TEXT_ENCODER_DIR)).unwrap();
+    let embed = |texts: &[&str]| -> duethoi::Result<Vec<Vec<f32>>> {
+        let e = encoder.embed(&cpu, texts)?;
+        Ok(e.data().chunks_exact(e.shape()[1]).map(<[f32]>::to_vec).collect())
+    };
+    let summary = synthesize(&o, hands(), "rig", &embed, &mut |_, _, _| {}).unwrap();
+    let index = &summary.index;
+    // The phone is called with, which no motion shows: reported, never used.
+    let phone = summary.skipped_verbs.iter().find(|(o, _)| o == "phone").expect("the phone's skipped verbs");
+    assert_eq!(phone.1, ["call with"]);
+    assert!(index.sequences.iter().all(|e| e.verb != "call with"));
+    // The microwave has no lifting verb: every one of its sequences moves it along the table.
+    let on_table = ["push", "pull", "move", "rotate", "slide", "roll"];
+    let microwave: Vec<_> = index.sequences.iter().filter(|e| e.object == "microwave").collect();
+    assert!(!microwave.is_empty(), "{:?}", index.coverage);
+    assert!(microwave.iter().all(|e| on_table.contains(&e.verb.as_str())), "{microwave:?}");
+    let mut rolled = 0;
+    for shard in &index.shards {
+        let bytes = std::fs::read(dir.file("data").join(&shard.file)).unwrap();
+        let st = SafeTensors::deserialize(&bytes).unwrap();
+        let (_, states) = f32s(&st, "object_state");
+        let (_, wrist) = f32s(&st, "hand_wrist");
+        let (_, phase) = u8s(&st, "hand_phase");
+        for row in 0..shard.sequences {
+            let e = &index.sequences[shard.first + row];
+            if !on_table.contains(&e.verb.as_str()) {
+                continue;
+            }
+            let state = |i: usize| {
+                ObjectState::from_array(
+                    states[(row * 64 + i) * 10..(row * 64 + i) * 10 + 10].try_into().unwrap(),
+                )
+            };
+            let (first, last) = (state(0), state(63));
+            for i in 0..64 {
+                // On the table all along: a rolled ball's centre stays at its radius.
+                let height = if e.verb == "roll" {
+                    (state(i).translation + state(i).rotation() * glam::Vec3::new(0.0, 0.035, 0.0)).y - 0.035
+                } else {
+                    state(i).translation.y
+                };
+                assert!(height.abs() < 1e-4, "sequence {} leaves the table at frame {i}", e.id);
+                if e.verb != "roll" {
+                    let up = state(i).rotation() * glam::Vec3::Y;
+                    assert!(up.dot(glam::Vec3::Y) > 0.9999, "sequence {} tips over at frame {i}", e.id);
+                }
+            }
+            let centre_of = |s: &ObjectState| s.translation + s.rotation() * glam::Vec3::new(0.0, 0.035, 0.0);
+            let travel = centre_of(&last) - centre_of(&first);
+            if e.verb == "roll" {
+                rolled += 1;
+                // The sphere (7 cm across) turns by its travel over its radius.
+                let angle = glam::Quat::from_mat3(&last.rotation()).angle_between(glam::Quat::IDENTITY);
+                let expected = travel.length() / 0.035;
+                assert!(
+                    (angle - expected.rem_euclid(std::f32::consts::TAU)).abs() < 0.05
+                        || (angle - (std::f32::consts::TAU - expected.rem_euclid(std::f32::consts::TAU)))
+                            .abs()
+                            < 0.05,
+                    "sequence {}: turned {angle} rad for {} m",
+                    e.id,
+                    travel.length()
+                );
+                // The holding palm moves with the centre, not with the turning surface.
+                let k = usize::from(e.right.is_some());
+                let held: Vec<usize> = (0..64).filter(|&i| phase[(row * 64 + i) * 2 + k] == 2).collect();
+                let w = |i: usize| glam::Vec3::from_slice(&wrist[((row * 64 + i) * 2 + k) * 3..][..3]);
+                let (a, b) = (held[0], *held.last().unwrap());
+                let moved = w(b) - w(a);
+                let centre =
+                    |i: usize| state(i).translation + state(i).rotation() * glam::Vec3::new(0.0, 0.035, 0.0);
+                let carried = centre(b) - centre(a);
+                assert!(moved.distance(carried) < 1e-4, "sequence {}: the palm slides off the ball", e.id);
+            }
+        }
+    }
+    assert!(
+        rolled > 0,
+        "no sphere was rolled: {:?}",
+        index.sequences.iter().map(|e| &e.verb).collect::<Vec<_>>()
+    );
 }

@@ -308,6 +308,11 @@ pub(crate) fn scriptable_verbs(object: &SynthObject) -> Vec<String> {
     object.object.info().wording.handling.iter().filter(|v| Handling::of(v).is_some()).cloned().collect()
 }
 
+/// The handling verbs of `object`'s wording that no scripted motion shows.
+fn skipped_verbs(object: &SynthObject) -> Vec<String> {
+    object.object.info().wording.handling.iter().filter(|v| Handling::of(v).is_none()).cloned().collect()
+}
+
 /// Turns instructions into embeddings, `[texts][dim]` (the CLI passes the MiniLM text encoder).
 pub type Embedder<'a> = dyn Fn(&[&str]) -> Result<Vec<Vec<f32>>> + 'a;
 
@@ -317,6 +322,9 @@ pub struct SynthSummary {
     pub index: DatasetIndex,
     /// (object, mode) pairs without a sequence, with the reason.
     pub unsupported: Vec<(String, Mode, String)>,
+    /// Per object, the handling verbs of its wording the generator cannot show (a screw cap
+    /// opened, a phone called with), which no sequence uses.
+    pub skipped_verbs: Vec<(String, Vec<String>)>,
     pub unique_texts: usize,
 }
 
@@ -657,7 +665,14 @@ fn synthesize_into(
     let json =
         serde_json::to_string_pretty(&index).map_err(|e| Error::invalid("synth", format!("index: {e}")))?;
     crate::export::write_atomically(&staging.join(INDEX_FILE), json.as_bytes())?;
-    Ok(SynthSummary { unique_texts: embeddings.len(), index, unsupported })
+    let skipped_verbs = objects
+        .iter()
+        .filter_map(|object| {
+            let skipped = skipped_verbs(object);
+            (!skipped.is_empty()).then(|| (object.name().to_owned(), skipped))
+        })
+        .collect();
+    Ok(SynthSummary { unique_texts: embeddings.len(), index, unsupported, skipped_verbs })
 }
 
 /// Scripts and labels sequence `id`.

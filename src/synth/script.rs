@@ -18,7 +18,7 @@ use super::language::{ArticulationHands, HandlingHands};
 use super::scene::SynthObject;
 use super::timing::{bezier, min_jerk, move_seconds, progress, retime, window, Pose, Track};
 use crate::hand::{HandPose, Side, NUM_BETAS};
-use crate::object::ObjectState;
+use crate::object::{ObjectState, PartId};
 use crate::rng;
 
 /// The four modes of the paper.
@@ -449,13 +449,14 @@ struct HandPlan {
 }
 
 /// How a holding hand moves with what it holds.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 enum Follow {
     /// Rigidly attached to its part.
     Part,
-    /// Carried along with the object's translation only: a palm on a rolling ball stays on
-    /// top while the ball turns under it.
-    Translation,
+    /// Carried along with the travel of the object's point at this place (its frame) only: a
+    /// palm on a rolling ball moves with the ball's centre and stays on top while the ball
+    /// turns under it.
+    Translation(Vec3),
 }
 
 impl Scripter<'_> {
@@ -945,16 +946,26 @@ impl Scripter<'_> {
         let states: Vec<ObjectState> = (0..self.frames)
             .map(|i| {
                 let s = min_jerk(progress(i, m0, m1));
-                let rotation = match roll_axis {
-                    // Turned by the distance over the radius, so the point on the table stays put.
-                    Some((axis, radius)) => {
-                        let _ = axis;
-                        Mat3::from_axis_angle(Vec3::Y.cross(direction).normalize(), s * distance / radius)
+                match roll_axis {
+                    // Turned about its centre by the distance over the radius, so the point on
+                    // the table stays put; the object frame's origin (its lowest point at rest)
+                    // goes round the centre.
+                    Some((_, radius)) => {
+                        let rotation = Mat3::from_axis_angle(
+                            Vec3::Y.cross(direction).normalize(),
+                            s * distance / radius,
+                        );
+                        let centre = Vec3::Y * radius;
+                        let origin = start + direction * (s * distance) + centre - rotation * centre;
+                        ObjectState::new(origin, rotation, start_state.articulation)
                     }
-                    None => Mat3::from_rotation_y(s * turn),
-                };
-                // A turn spins about the object's centre, which sits over the canonical origin.
-                ObjectState::new(start + direction * (s * distance), rotation, start_state.articulation)
+                    // A turn spins about the object's centre, which sits over the canonical origin.
+                    None => ObjectState::new(
+                        start + direction * (s * distance),
+                        Mat3::from_rotation_y(s * turn),
+                        start_state.articulation,
+                    ),
+                }
             })
             .collect();
         // Grasps that can move the object this way: a palm on top moves it any way, one on a
@@ -970,7 +981,10 @@ impl Scripter<'_> {
             }
         };
         let times = Times { reach: lead, contact, release, done };
-        let follow = if roll_axis.is_some() { Follow::Translation } else { Follow::Part };
+        let follow = match roll_axis {
+            Some((_, radius)) => Follow::Translation(Vec3::Y * radius),
+            None => Follow::Part,
+        };
         let (plans, hands, preset) = if mode == Mode::BimanualRigid {
             let (earlier, first) = (self.staggered(times, draw), draw.side(0.5));
             let a =
@@ -1099,7 +1113,7 @@ impl Scripter<'_> {
     fn carrier(
         &self,
         o: usize,
-        part: crate::object::PartId,
+        part: PartId,
         follow: Follow,
         states: &[ObjectState],
         contact: usize,
@@ -1109,8 +1123,9 @@ impl Scripter<'_> {
         let state = |i: usize| &states[i.min(self.frames - 1)];
         match follow {
             Follow::Part => object.part_transform(part, state(i)),
-            Follow::Translation => {
-                glam::Affine3A::from_translation(state(i).translation - state(contact).translation)
+            Follow::Translation(centre) => {
+                let at = |i: usize| object.part_transform(PartId::Base, state(i)).transform_point3(centre);
+                glam::Affine3A::from_translation(at(i) - at(contact))
                     * object.part_transform(part, state(contact))
             }
         }
