@@ -13,7 +13,9 @@ use duethoi::hand::{HandModel, HandPose, Side, NUM_BETAS};
 use duethoi::object::library::builtin;
 use duethoi::object::{ObjectState, PartId};
 use duethoi::pipeline::{DEFAULT_HAND_RIG, TEXT_ENCODER_DIR};
-use duethoi::synth::{report, synthesize, DatasetIndex, Mode, Split, SynthOptions, SYNTH_FORMAT};
+use duethoi::synth::{
+    report, synthesize, DatasetIndex, Mode, Split, SynthOptions, SynthSummary, SYNTH_FORMAT,
+};
 use duethoi::text::{MiniLm, TextEncoder};
 use duethoi::CpuBackend;
 use safetensors::SafeTensors;
@@ -43,13 +45,18 @@ fn options(out: &Path, seed: u64) -> SynthOptions {
 }
 
 fn generate(options: &SynthOptions) -> duethoi::Result<DatasetIndex> {
+    Ok(generate_with_summary(options)?.index)
+}
+
+/// [`synthesize`] with the shipped text encoder, and what the run reports.
+fn generate_with_summary(options: &SynthOptions) -> duethoi::Result<SynthSummary> {
     let cpu = CpuBackend::new();
     let encoder = MiniLm::load_dir(&cpu, &duethoi::weights::default_dir().join(TEXT_ENCODER_DIR))?;
     let embed = |texts: &[&str]| -> duethoi::Result<Vec<Vec<f32>>> {
         let e = encoder.embed(&cpu, texts)?;
         Ok(e.data().chunks_exact(e.shape()[1]).map(<[f32]>::to_vec).collect())
     };
-    Ok(synthesize(options, hands(), "rig", &embed, &mut |_, _, _| {})?.index)
+    synthesize(options, hands(), "rig", &embed, &mut |_, _, _| {})
 }
 
 /// One dataset shared by the tests that only read it.
@@ -688,13 +695,7 @@ fn objects_move_along_the_table_under_pressing_palms() {
     o.objects = vec!["microwave".into(), "sphere".into(), "phone".into()];
     o.modes = vec![Mode::SingleRigid];
     o.sequences = 24;
-    let cpu = CpuBackend::new();
-    let encoder = MiniLm::load_dir(&cpu, &duethoi::weights::default_dir().join(TEXT_ENCODER_DIR)).unwrap();
-    let embed = |texts: &[&str]| -> duethoi::Result<Vec<Vec<f32>>> {
-        let e = encoder.embed(&cpu, texts)?;
-        Ok(e.data().chunks_exact(e.shape()[1]).map(<[f32]>::to_vec).collect())
-    };
-    let summary = synthesize(&o, hands(), "rig", &embed, &mut |_, _, _| {}).unwrap();
+    let summary = generate_with_summary(&o).unwrap();
     let index = &summary.index;
     // The phone is called with, which no motion shows: reported, never used.
     let phone = summary.skipped_verbs.iter().find(|(o, _)| o == "phone").expect("the phone's skipped verbs");

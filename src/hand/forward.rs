@@ -18,7 +18,7 @@
 use glam::{Mat3, Vec3};
 use rayon::prelude::*;
 
-use super::rig::{HandModel, HandRig, Side};
+use super::rig::{HandModel, HandRig, HandRigParts, Side};
 use super::{parent, NUM_BETAS, NUM_JOINTS, NUM_OUTPUT_JOINTS, NUM_POSE_FEATURES, POSE_ROT6D_LEN};
 use crate::error::{Error, Result};
 use crate::geometry::mirror::{mirror_matrix, mirror_point};
@@ -290,11 +290,7 @@ impl HandRig {
         let record = SkinningRecord::new(&shaped.rest_joints_m, &pose.rotations, wrist_m);
         std::array::from_fn(|j| match j.checked_sub(NUM_JOINTS) {
             None => record.joints[j] + record.offset,
-            Some(k) => {
-                let v = p.tip_vertex_ids[k] as usize;
-                let dirs = &p.posedirs[v * 3 * NUM_POSE_FEATURES..(v + 1) * 3 * NUM_POSE_FEATURES];
-                record.skin(shaped.vertices_m[v], dirs, &p.weights[v * NUM_JOINTS..(v + 1) * NUM_JOINTS])
-            }
+            Some(k) => record.skin_vertex(p, shaped, p.tip_vertex_ids[k] as usize),
         })
     }
 
@@ -315,11 +311,7 @@ impl HandRig {
         let p = self.parts();
         let record = SkinningRecord::new(&shaped.rest_joints_m, &pose.rotations, wrist_m);
         out.clear();
-        out.extend(ids.iter().map(|&v| {
-            let v = v as usize;
-            let dirs = &p.posedirs[v * 3 * NUM_POSE_FEATURES..(v + 1) * 3 * NUM_POSE_FEATURES];
-            record.skin(shaped.vertices_m[v], dirs, &p.weights[v * NUM_JOINTS..(v + 1) * NUM_JOINTS])
-        }));
+        out.extend(ids.iter().map(|&v| record.skin_vertex(p, shaped, v as usize)));
     }
 
     /// [`HandRig::shaped`] then [`HandRig::pose`]: one hand with shape `betas`, `pose`, and its
@@ -432,6 +424,12 @@ impl SkinningRecord {
             joints: global.map(|(_, t)| t),
             offset: wrist - rest_joints[0],
         }
+    }
+
+    /// Vertex `v` of the rig `parts` in the shape `shaped`, skinned and placed (rig space).
+    fn skin_vertex(&self, parts: &HandRigParts, shaped: &ShapedHand, v: usize) -> Vec3 {
+        let dirs = &parts.posedirs[v * 3 * NUM_POSE_FEATURES..(v + 1) * 3 * NUM_POSE_FEATURES];
+        self.skin(shaped.vertices_m[v], dirs, &parts.weights[v * NUM_JOINTS..(v + 1) * NUM_JOINTS])
     }
 
     /// One vertex at rest `rest` with pose dirs `dirs: [3, 135]` and weights `w: [16]`, skinned

@@ -227,11 +227,11 @@ impl VertexCache {
         ids: &[u32],
         out: &mut Vec<Vec3>,
     ) {
-        let fingers = &pose.rotations()[1..];
-        if self.fingers.as_deref() != Some(fingers) || self.ids != ids {
+        let fingers: [Mat3; NUM_JOINTS - 1] = std::array::from_fn(|j| pose.rotations()[j + 1]);
+        if self.fingers != Some(fingers) || self.ids != ids {
             let local = pose.with_global(Mat3::IDENTITY);
             rig.pose_vertices(shaped, &local, Vec3::ZERO, ids, &mut self.local);
-            self.fingers = Some(fingers.to_vec());
+            self.fingers = Some(fingers);
             self.ids.clear();
             self.ids.extend_from_slice(ids);
         }
@@ -245,7 +245,7 @@ impl VertexCache {
 /// identity orientation and the origin.
 #[derive(Default)]
 pub(crate) struct VertexCache {
-    fingers: Option<Vec<Mat3>>,
+    fingers: Option<[Mat3; NUM_JOINTS - 1]>,
     ids: Vec<u32>,
     local: Vec<Vec3>,
 }

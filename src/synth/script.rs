@@ -802,7 +802,7 @@ impl Scripter<'_> {
                 .pick_where(o, from.mirrored(), Role::Hold, at, yaw, draw, |g| {
                     g.opposed
                         && normal_of(g).dot(normal_of(&given)) < 0.5
-                        && handover_apart(object, at, &given, g)
+                        && grasps_apart(object, at, &given, g, HANDOVER_SPACING_M)
                 })
                 .ok_or(Failure::NoGrasp)?;
             let plan = Plan::Handle { verb: verb.to_owned(), hands: HandlingHands::Pass { from } };
@@ -875,7 +875,7 @@ impl Scripter<'_> {
             // Two hands may also squeeze the object between their palms, on opposite faces.
             let at = &states[contact];
             let a = self.pick_where(o, first, Role::Hold, at, yaw, draw, |_| true).ok_or(Failure::NoGrasp)?;
-            let apart = |g: &Grasp| hands_apart(object, at, &a, g);
+            let apart = |g: &Grasp| grasps_apart(object, at, &a, g, two_hand_spacing(&a, g));
             let b = self
                 .pick_where(o, first.mirrored(), Role::Hold, at, yaw, draw, |g| {
                     ((a.opposed && g.opposed) || g.normal.dot(a.normal) < -0.7) && apart(g)
@@ -991,7 +991,7 @@ impl Scripter<'_> {
                 self.pick_where(o, first, Role::Press, at, yaw, draw, moves_it).ok_or(Failure::NoGrasp)?;
             let b = self
                 .pick_where(o, first.mirrored(), Role::Press, at, yaw, draw, |g| {
-                    moves_it(g) && hands_apart(object, at, &a, g)
+                    moves_it(g) && grasps_apart(object, at, &a, g, two_hand_spacing(&a, g))
                 })
                 .ok_or(Failure::NoGrasp)?;
             (
@@ -1357,21 +1357,22 @@ fn swept_bounds(object: &SynthObject) -> (Vec3, Vec3) {
     (a.min(c).min(e), b.max(d).max(f))
 }
 
-/// Whether two grasps on an object at `state` are far enough apart for two hands: their
-/// grasped points at least [`TWO_HAND_SPACING_M`] apart, or [`PALMS_SIDE_BY_SIDE_M`] on
-/// faces that look the same way.
-fn hands_apart(object: &SynthObject, state: &ObjectState, a: &Grasp, b: &Grasp) -> bool {
+/// Whether two grasps on an object at `state` are at least `spacing` apart (their grasped
+/// points; see [`two_hand_spacing`]).
+fn grasps_apart(object: &SynthObject, state: &ObjectState, a: &Grasp, b: &Grasp, spacing: f32) -> bool {
     let at = |g: &Grasp| object.object.part_transform(g.part, state).transform_point3(g.point);
-    // Two palms on the same face lie side by side; on opposite faces the object is between.
-    let spacing = if a.normal.dot(b.normal) > 0.5 { PALMS_SIDE_BY_SIDE_M } else { TWO_HAND_SPACING_M };
     at(a).distance(at(b)) >= spacing
 }
 
-/// Whether the grasps of a giving and a taking hand at the handover are at least
-/// [`HANDOVER_SPACING_M`] apart: the taking hand closes while the giving one still holds.
-fn handover_apart(object: &SynthObject, state: &ObjectState, a: &Grasp, b: &Grasp) -> bool {
-    let at = |g: &Grasp| object.object.part_transform(g.part, state).transform_point3(g.point);
-    at(a).distance(at(b)) >= HANDOVER_SPACING_M
+/// How far apart two hands holding an object at once grasp it: [`TWO_HAND_SPACING_M`], or
+/// [`PALMS_SIDE_BY_SIDE_M`] on faces that look the same way (two palms side by side; on
+/// opposite faces the object is between them).
+fn two_hand_spacing(a: &Grasp, b: &Grasp) -> f32 {
+    if a.normal.dot(b.normal) > 0.5 {
+        PALMS_SIDE_BY_SIDE_M
+    } else {
+        TWO_HAND_SPACING_M
+    }
 }
 
 /// The horizontal axes of its own frame (X, Z) an object standing canonical is round about, with
