@@ -290,7 +290,7 @@ impl HandRig {
         let record = SkinningRecord::new(&shaped.rest_joints_m, &pose.rotations, wrist_m);
         std::array::from_fn(|j| match j.checked_sub(NUM_JOINTS) {
             None => record.joints[j] + record.offset,
-            Some(k) => record.skin_vertex(p, shaped, p.tip_vertex_ids[k] as usize),
+            Some(k) => record.skin_vertex(self, shaped, p.tip_vertex_ids[k] as usize),
         })
     }
 
@@ -308,10 +308,9 @@ impl HandRig {
         out: &mut Vec<Vec3>,
     ) {
         debug_assert_eq!(shaped.vertices_m.len(), self.vertex_count());
-        let p = self.parts();
         let record = SkinningRecord::new(&shaped.rest_joints_m, &pose.rotations, wrist_m);
         out.clear();
-        out.extend(ids.iter().map(|&v| record.skin_vertex(p, shaped, v as usize)));
+        out.extend(ids.iter().map(|&v| record.skin_vertex(self, shaped, v as usize)));
     }
 
     /// [`HandRig::shaped`] then [`HandRig::pose`]: one hand with shape `betas`, `pose`, and its
@@ -338,12 +337,8 @@ impl HandRig {
         for (j, world) in record.joints.iter().enumerate() {
             joints[3 * j..3 * j + 3].copy_from_slice(&out(*world + record.offset));
         }
-        let dirs = p.posedirs.chunks_exact(3 * NUM_POSE_FEATURES);
-        let weights = p.weights.chunks_exact(NUM_JOINTS);
-        for (((dst, &rest), dirs), w) in
-            vertices.chunks_exact_mut(3).zip(&shaped.vertices_m).zip(dirs).zip(weights)
-        {
-            dst.copy_from_slice(&out(record.skin(rest, dirs, w)));
+        for (v, dst) in vertices.chunks_exact_mut(3).enumerate() {
+            dst.copy_from_slice(&out(record.skin_vertex(self, shaped, v)));
         }
         for (k, &tip) in p.tip_vertex_ids.iter().enumerate() {
             let (dst, src) = (3 * (NUM_JOINTS + k), 3 * tip as usize);
@@ -426,28 +421,84 @@ impl SkinningRecord {
         }
     }
 
-    /// Vertex `v` of the rig `parts` in the shape `shaped`, skinned and placed (rig space).
-    fn skin_vertex(&self, parts: &HandRigParts, shaped: &ShapedHand, v: usize) -> Vec3 {
+    /// Vertex `v` of `rig` in the shape `shaped`, skinned and placed (rig space).
+    fn skin_vertex(&self, rig: &HandRig, shaped: &ShapedHand, v: usize) -> Vec3 {
+        let (parts, terms) = (rig.parts(), rig.terms());
         let dirs = &parts.posedirs[v * 3 * NUM_POSE_FEATURES..(v + 1) * 3 * NUM_POSE_FEATURES];
-        self.skin(shaped.vertices_m[v], dirs, &parts.weights[v * NUM_JOINTS..(v + 1) * NUM_JOINTS])
-    }
-
-    /// One vertex at rest `rest` with pose dirs `dirs: [3, 135]` and weights `w: [16]`, skinned
-    /// and placed (rig space).
-    fn skin(&self, rest: Vec3, dirs: &[f32], w: &[f32]) -> Vec3 {
-        // Each coordinate's corrective is a dot product over all the features (zeros add
-        // nothing), in eight independent lanes so the compiler vectorises it.
-        let corrective =
-            |c: usize| dot(&dirs[c * NUM_POSE_FEATURES..(c + 1) * NUM_POSE_FEATURES], &self.features);
-        let posed = rest + Vec3::new(corrective(0), corrective(1), corrective(2));
-        let (mut r, mut t) = (Mat3::ZERO, Vec3::ZERO);
-        for (&wj, (rj, tj)) in w.iter().zip(&self.transforms) {
-            if wj != 0.0 {
-                r += *rj * wj;
-                t += *tj * wj;
+        let blocks = terms.blocks(v);
+        // Each coordinate's corrective is a dot product over the features. Where a vertex
+        // depends on only a few joints (most vertices of the procedural rig: none), only their
+        // blocks are read; a dense vertex (a MANO rig) sums all of them in eight independent
+        // lanes so the compiler vectorises it.
+        let corrective = |c: usize| {
+            let dirs = &dirs[c * NUM_POSE_FEATURES..(c + 1) * NUM_POSE_FEATURES];
+            if blocks.len() == NUM_JOINTS - 1 {
+                dot(dirs, &self.features)
+            } else {
+                blocks
+                    .iter()
+                    .map(|&b| {
+                        let k = 9 * b as usize;
+                        dot(&dirs[k..k + 9], &self.features[k..k + 9])
+                    })
+                    .sum()
             }
+        };
+        let posed = shaped.vertices_m[v] + Vec3::new(corrective(0), corrective(1), corrective(2));
+        let (mut r, mut t) = (Mat3::ZERO, Vec3::ZERO);
+        for &(j, wj) in terms.weights(v) {
+            let (rj, tj) = &self.transforms[j as usize];
+            r += *rj * wj;
+            t += *tj * wj;
         }
         r * posed + t + self.offset
+    }
+}
+
+/// Per vertex of a rig, the terms its skinning reads: the joints (0 for joint 1) whose
+/// 9-feature pose-corrective block is not all zeros, and the joints with a nonzero skin weight.
+/// Skipping the zeros changes nothing but the time (the procedural rig's vertices read 0.3
+/// corrective blocks and 1.3 weights on average, of 15 and 16).
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct SkinTerms {
+    block_start: Vec<u32>,
+    blocks: Vec<u8>,
+    weight_start: Vec<u32>,
+    weights: Vec<(u8, f32)>,
+}
+
+impl SkinTerms {
+    pub(crate) fn of(parts: &HandRigParts) -> Self {
+        let mut terms = SkinTerms {
+            block_start: vec![0],
+            blocks: Vec::new(),
+            weight_start: vec![0],
+            weights: Vec::new(),
+        };
+        let dirs = parts.posedirs.chunks_exact(3 * NUM_POSE_FEATURES);
+        for (dirs, w) in dirs.zip(parts.weights.chunks_exact(NUM_JOINTS)) {
+            for b in 0..NUM_JOINTS - 1 {
+                let used = (0..3).any(|c| {
+                    let k = c * NUM_POSE_FEATURES + 9 * b;
+                    dirs[k..k + 9].iter().any(|&x| x != 0.0)
+                });
+                if used {
+                    terms.blocks.push(b as u8);
+                }
+            }
+            terms.block_start.push(terms.blocks.len() as u32);
+            terms.weights.extend(w.iter().enumerate().filter(|(_, &x)| x != 0.0).map(|(j, &x)| (j as u8, x)));
+            terms.weight_start.push(terms.weights.len() as u32);
+        }
+        terms
+    }
+
+    fn blocks(&self, v: usize) -> &[u8] {
+        &self.blocks[self.block_start[v] as usize..self.block_start[v + 1] as usize]
+    }
+
+    fn weights(&self, v: usize) -> &[(u8, f32)] {
+        &self.weights[self.weight_start[v] as usize..self.weight_start[v + 1] as usize]
     }
 }
 
@@ -483,6 +534,52 @@ fn check_finite(what: &'static str, values: &[f32]) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Skinning through the per-vertex terms equals the formula over every feature and every
+    /// weight, for the procedural rig (sparse) and for one whose pose dirs are dense in some
+    /// vertices and absent in others (as a MANO rig's are dense everywhere).
+    #[test]
+    fn skinning_through_the_sparse_terms_equals_the_dense_formula() {
+        let sparse = crate::hand::procedural::procedural_right_rig().unwrap();
+        let mut parts = sparse.parts().clone();
+        let width = 3 * NUM_POSE_FEATURES;
+        for (v, dirs) in parts.posedirs.chunks_exact_mut(width).enumerate() {
+            for (k, d) in dirs.iter_mut().enumerate() {
+                *d = match v % 3 {
+                    0 => 0.01 * (crate::rng::uniform(11, v as u64, k as u64) - 0.5),
+                    1 => 0.0,
+                    // One joint's block only, in one coordinate.
+                    _ if k / 9 == (v / 3) % 15 && k < NUM_POSE_FEATURES => 0.02,
+                    _ => 0.0,
+                };
+            }
+        }
+        let dense = HandRig::new(parts).unwrap();
+        let rotations: [Mat3; NUM_JOINTS] = std::array::from_fn(|j| {
+            Mat3::from_axis_angle(Vec3::new(0.3, 1.0, -0.2 * j as f32).normalize(), 0.1 + 0.07 * j as f32)
+        });
+        let wrist = Vec3::new(0.1, -0.2, 0.3);
+        for rig in [&sparse, &dense] {
+            let shaped = rig.shaped(&[0.5; NUM_BETAS]).unwrap();
+            let record = SkinningRecord::new(&shaped.rest_joints_m, &rotations, wrist);
+            let p = rig.parts();
+            for v in 0..rig.vertex_count() {
+                let dirs = &p.posedirs[v * width..(v + 1) * width];
+                let corrective = |c: usize| -> f32 {
+                    (0..NUM_POSE_FEATURES).map(|k| dirs[c * NUM_POSE_FEATURES + k] * record.features[k]).sum()
+                };
+                let posed = shaped.vertices_m[v] + Vec3::new(corrective(0), corrective(1), corrective(2));
+                let (mut r, mut t) = (Mat3::ZERO, Vec3::ZERO);
+                for j in 0..NUM_JOINTS {
+                    r += record.transforms[j].0 * p.weights[v * NUM_JOINTS + j];
+                    t += record.transforms[j].1 * p.weights[v * NUM_JOINTS + j];
+                }
+                let expected = r * posed + t + record.offset;
+                let got = record.skin_vertex(rig, &shaped, v);
+                assert!(got.distance(expected) < 1e-6, "vertex {v}: {got} against {expected}");
+            }
+        }
+    }
 
     #[test]
     fn pose_features_are_r_minus_identity_row_major() {

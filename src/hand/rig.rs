@@ -4,6 +4,7 @@
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
+use super::forward::SkinTerms;
 use super::{FINGER_AXIS_ANGLE_LEN, NUM_BETAS, NUM_JOINTS, NUM_POSE_FEATURES, NUM_TIPS};
 use crate::error::{Error, Result};
 use crate::geometry::mirror::{mirror_axis_angle, mirror_point};
@@ -88,6 +89,8 @@ pub struct HandRigParts {
 #[derive(Clone, Debug, PartialEq)]
 pub struct HandRig {
     parts: HandRigParts,
+    /// What skinning reads per vertex, derived from `parts`.
+    terms: SkinTerms,
 }
 
 impl HandRig {
@@ -95,10 +98,19 @@ impl HandRig {
     pub fn new(parts: HandRigParts) -> Result<Self> {
         let problems = rig_problems(&parts);
         if problems.is_empty() {
-            Ok(Self { parts })
+            Ok(Self::validated(parts))
         } else {
             Err(Error::invalid("hand rig", format!("`{}`: {}", parts.name, problems.join("; "))))
         }
+    }
+
+    fn validated(parts: HandRigParts) -> Self {
+        Self { terms: SkinTerms::of(&parts), parts }
+    }
+
+    /// The per-vertex terms skinning reads.
+    pub(super) fn terms(&self) -> &SkinTerms {
+        &self.terms
     }
 
     /// The rig's arrays.
@@ -173,21 +185,19 @@ impl HandRig {
             components: pca.components.chunks_exact(3).flat_map(mirror_axis_angle_slice).collect(),
             mean: pca.mean.chunks_exact(3).flat_map(mirror_axis_angle_slice).collect(),
         });
-        HandRig {
-            parts: HandRigParts {
-                side: p.side.mirrored(),
-                name: p.name.clone(),
-                source: p.source.clone(),
-                v_template: p.v_template.iter().map(|&v| mirror_point(v)).collect(),
-                shapedirs,
-                posedirs,
-                j_regressor: p.j_regressor.clone(),
-                weights: p.weights.clone(),
-                faces: p.faces.iter().map(|&[a, b, c]| [a, c, b]).collect(),
-                tip_vertex_ids: p.tip_vertex_ids,
-                pose_pca,
-            },
-        }
+        HandRig::validated(HandRigParts {
+            side: p.side.mirrored(),
+            name: p.name.clone(),
+            source: p.source.clone(),
+            v_template: p.v_template.iter().map(|&v| mirror_point(v)).collect(),
+            shapedirs,
+            posedirs,
+            j_regressor: p.j_regressor.clone(),
+            weights: p.weights.clone(),
+            faces: p.faces.iter().map(|&[a, b, c]| [a, c, b]).collect(),
+            tip_vertex_ids: p.tip_vertex_ids,
+            pose_pca,
+        })
     }
 
     /// The finger pose (axis-angle of joints 1..15, radians) of MANO PCA `coefficients` (at most

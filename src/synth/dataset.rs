@@ -488,8 +488,14 @@ fn synthesize_into(
             }
         }
     }
-    let scripter =
-        Scripter { objects: &objects, kins: &kins, banks: &banks, frames: options.frames, fps: options.fps };
+    let scripter = Scripter {
+        objects: &objects,
+        kins: &kins,
+        banks: &banks,
+        frames: options.frames,
+        fps: options.fps,
+        refits: Default::default(),
+    };
     // A pair whose trial scripts all fail the checks is left out rather than stalling the run.
     let trials: Vec<std::result::Result<(), Failure>> = pairs
         .par_iter()

@@ -403,7 +403,7 @@ fn approach(
         let wrist = kin.wrist_for_palm_at(rotation, point + normal * offset);
         vertices.clear();
         vertices.extend(at_origin.iter().map(|&v| v + wrist));
-        posed.max_depth(&vertices) > TOUCH_DEPTH_M
+        posed.any_deeper(&vertices, TOUCH_DEPTH_M)
     };
     if inside(APPROACH_FROM_M) {
         return None;
@@ -443,19 +443,18 @@ fn close_digit(
     let mut frozen = [false; 3];
     let mut touching = [false; 3];
     let mut vertices = Vec::new();
-    // The depth of each segment of digit `d` at flexion `angles`.
-    // The depth of each segment of digit `d` at flexion `angles`; segments before the first
-    // joint that moves stay where they were (clear) and are not measured.
-    let mut depths = |flex: &Flex, angles: [f32; 3], first_moving: usize| -> [f32; 3] {
+    // Which segments of digit `d` go in at flexion `angles`; segments before the first joint
+    // that moves stay where they were (clear) and are not measured.
+    let mut went_in = |flex: &Flex, angles: [f32; 3], first_moving: usize| -> [bool; 3] {
         let mut trial = *flex;
         trial[d] = angles;
         let pose = kin.pose(rotation, &trial);
         std::array::from_fn(|k| {
             if k < first_moving {
-                return 0.0;
+                return false;
             }
             kin.vertices(&pose, wrist, &kin.segments[d][k], &mut vertices);
-            posed.max_depth(&vertices)
+            posed.any_deeper(&vertices, TOUCH_DEPTH_M)
         })
     };
     loop {
@@ -474,26 +473,26 @@ fn close_digit(
             })
         };
         let first_moving = active[0];
-        let step = depths(flex, at(1.0), first_moving);
-        if step.iter().all(|&x| x <= TOUCH_DEPTH_M) {
+        let step = went_in(flex, at(1.0), first_moving);
+        if !step.contains(&true) {
             flex[d] = at(1.0);
             continue;
         }
         let (mut lo, mut hi, mut hit) = (0.0f32, 1.0f32, step);
         for _ in 0..BISECT_STEPS {
             let mid = 0.5 * (lo + hi);
-            let depth = depths(flex, at(mid), first_moving);
-            if depth.iter().all(|&x| x <= TOUCH_DEPTH_M) {
+            let inside = went_in(flex, at(mid), first_moving);
+            if !inside.contains(&true) {
                 lo = mid;
             } else {
                 hi = mid;
-                hit = depth;
+                hit = inside;
             }
         }
         flex[d] = at(lo);
-        let first = (0..3).find(|&k| hit[k] > TOUCH_DEPTH_M).expect("a segment went in");
+        let first = (0..3).find(|&k| hit[k]).expect("a segment went in");
         for (k, t) in touching.iter_mut().enumerate() {
-            *t |= hit[k] > TOUCH_DEPTH_M;
+            *t |= hit[k];
         }
         for f in frozen.iter_mut().take(first + 1) {
             *f = true;

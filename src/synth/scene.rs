@@ -143,6 +143,23 @@ impl Posed<'_> {
         points.iter().fold(0.0, |d, &p| d.max(self.depth(p)))
     }
 
+    /// Whether some point of `points` lies deeper than `limit`: [`Self::max_depth`] `> limit`,
+    /// stopping at the first such point.
+    pub fn any_deeper(&self, points: &[Vec3], limit: f32) -> bool {
+        points.iter().any(|&p| self.depth(p) > limit)
+    }
+
+    /// Whether the hand is deeper than `limit`: [`Self::hand_depth`] `> limit`, stopping at the
+    /// first vertex or pair that shows it.
+    pub fn hand_deeper(&self, vertices: &[Vec3], across: &[[u32; 2]], limit: f32) -> bool {
+        self.any_deeper(vertices, limit)
+            || across.iter().any(|&[a, b]| {
+                let (a, b) = (vertices[a as usize], vertices[b as usize]);
+                let inside = self.depth(0.5 * (a + b));
+                inside > 0.0 && inside + 0.5 * a.distance(b) > limit
+            })
+    }
+
     /// How deep a hand whose posed vertices are `vertices` is in the object or the table, for
     /// the hand as a solid: the deepest vertex, or, where the midpoint of a pair of vertices
     /// facing each other across the hand (`across`) is inside, that midpoint's depth plus half

@@ -8,6 +8,7 @@
 //! along the normal and returns to a rest pose) → rest.
 
 use std::collections::HashMap;
+use std::sync::Mutex;
 
 use glam::{Mat3, Vec3};
 use rayon::prelude::*;
@@ -427,6 +428,9 @@ pub(crate) struct Scripter<'a> {
     pub banks: &'a Banks,
     pub frames: usize,
     pub fps: f32,
+    /// The bank grasps refitted for these hands, by the banked grasp's address: a sequence's
+    /// attempts draw the same grasps again, and a refit depends only on the grasp and the hand.
+    pub refits: Mutex<HashMap<usize, Option<Grasp>>>,
 }
 
 /// When a hand does what, in frames.
@@ -486,6 +490,7 @@ impl Scripter<'_> {
             banks: self.banks,
             frames: self.frames,
             fps: self.fps,
+            refits: Mutex::default(),
         };
         let mut failures: HashMap<Failure, u32> = HashMap::new();
         for attempt in 1..=MAX_ATTEMPTS {
@@ -1183,11 +1188,16 @@ impl Scripter<'_> {
                 break;
             }
             let banked = fitting.swap_remove(draw.index(fitting.len()));
-            if let Ok(grasp) = refit(object, kin, banked) {
-                // The refitted hand must still hold the way the role asks (`keep`).
-                if keep(&grasp) {
-                    return Some(grasp);
-                }
+            let key = banked as *const Grasp as usize;
+            let cached = self.refits.lock().expect("refit cache").get(&key).cloned();
+            let fitted = cached.unwrap_or_else(|| {
+                let fitted = refit(object, kin, banked).ok();
+                self.refits.lock().expect("refit cache").insert(key, fitted.clone());
+                fitted
+            });
+            // The refitted hand must still hold the way the role asks (`keep`).
+            if let Some(grasp) = fitted.filter(|g| keep(g)) {
+                return Some(grasp);
             }
         }
         None
@@ -1317,7 +1327,7 @@ impl Scripter<'_> {
                     &mut vertices[k],
                 );
                 let limit = if f.phase == Phase::Hold { MAX_HOLD_DEPTH_M } else { MAX_SEQUENCE_DEPTH_M };
-                if posed.hand_depth(&vertices[k], &self.kins[k].across) > limit {
+                if posed.hand_deeper(&vertices[k], &self.kins[k].across, limit) {
                     return Err(Failure::Penetration);
                 }
                 if f.phase == Phase::Away
