@@ -308,6 +308,9 @@ fn the_report_finds_shallow_contact_and_hands_in_contact_while_holding() {
     // Holds are shallow contact, well under the 3 mm limit of reaches and releases.
     assert!(all.hold_depth_max_mm <= 2.0 + 1e-3, "deepest hold {} mm", all.hold_depth_max_mm);
     assert_eq!(all.away_touching, 0, "a hand at rest touches the object");
+    // A thumb closing over a small object stops on the curled fingers instead of passing
+    // through them (the generator before: thousands of such hand-frames in 512 sequences).
+    assert_eq!(all.self_colliding, 0, "fingers pass into each other:\n{}", report.table());
     assert!(all.hold_frames > 0);
     assert_eq!(all.hold_in_contact, all.hold_frames, "every manipulation frame is in contact");
     assert!(all.contact_points_min > 0);

@@ -142,6 +142,7 @@ pub struct SearchStats {
     pub too_deep: usize,
     pub loose: usize,
     pub blocked: usize,
+    pub self_collision: usize,
 }
 
 /// Why a candidate grasp was turned down.
@@ -151,6 +152,8 @@ pub(crate) enum Reject {
     TooDeep,
     Loose,
     Blocked,
+    /// Two fingers of the closed hand pass into each other.
+    SelfCollision,
 }
 
 /// Searches up to `tries` candidates for at most `want` grasps of `role` by the hand `kin`,
@@ -211,6 +214,7 @@ pub(crate) fn search(
             Err(Reject::TooDeep) => stats.too_deep += 1,
             Err(Reject::Loose) => stats.loose += 1,
             Err(Reject::Blocked) => stats.blocked += 1,
+            Err(Reject::SelfCollision) => stats.self_collision += 1,
         }
     }
     (found, stats)
@@ -250,6 +254,9 @@ fn fit(
         *t = close_digit(kin, &posed, rotation, wrist, &mut flex, d);
     }
     let pose = kin.pose(rotation, &flex);
+    if kin.fingers_collide(&pose) {
+        return Err(Reject::SelfCollision);
+    }
     let mut vertices = Vec::new();
     kin.vertices(&pose, wrist, &kin.all, &mut vertices);
     let depth = posed.hand_depth(&vertices, &kin.across);
@@ -443,15 +450,20 @@ fn close_digit(
     let mut frozen = [false; 3];
     let mut touching = [false; 3];
     let mut vertices = Vec::new();
-    // Which segments of digit `d` go in at flexion `angles`; segments before the first joint
-    // that moves stay where they were (clear) and are not measured.
+    // Which segments of digit `d` go in at flexion `angles`, into the obstacles or into another
+    // finger (a thumb closing over a small object stops on the curled index finger); segments
+    // before the first joint that moves stay where they were (clear) and are not measured.
     let mut went_in = |flex: &Flex, angles: [f32; 3], first_moving: usize| -> [bool; 3] {
         let mut trial = *flex;
         trial[d] = angles;
         let pose = kin.pose(rotation, &trial);
+        let joints = kin.rig.pose_joints(&kin.shaped, &pose, wrist);
         std::array::from_fn(|k| {
             if k < first_moving {
                 return false;
+            }
+            if kin.capsules.segment_collides(&joints, d, k) {
+                return true;
             }
             kin.vertices(&pose, wrist, &kin.segments[d][k], &mut vertices);
             posed.any_deeper(&vertices, TOUCH_DEPTH_M)

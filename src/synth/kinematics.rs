@@ -6,7 +6,7 @@
 use glam::{Mat3, Quat, Vec3};
 
 use crate::error::{Error, Result};
-use crate::hand::{HandPose, HandRig, ShapedHand, Side, NUM_BETAS, NUM_JOINTS};
+use crate::hand::{HandPose, HandRig, ShapedHand, Side, NUM_BETAS, NUM_JOINTS, NUM_OUTPUT_JOINTS};
 
 /// The digits in MANO order (index, middle, pinky, ring, thumb): their three joints.
 pub(crate) const DIGIT_JOINTS: [[usize; 3]; 5] =
@@ -58,6 +58,8 @@ pub(crate) struct HandKinematics<'r> {
     /// lies inside the hand, so a thin part between the two skins is found though neither
     /// vertex is inside it (see [`super::scene::Posed::hand_depth`]).
     pub across: Vec<[u32; 2]>,
+    /// The finger segments as capsules, for the self-collision check.
+    pub capsules: FingerCapsules,
 }
 
 impl<'r> HandKinematics<'r> {
@@ -137,6 +139,7 @@ impl<'r> HandKinematics<'r> {
             Digit { joints: js, axes, max }
         });
         let across = facing_pairs(vertices, &normals, &dominant);
+        let capsules = FingerCapsules::new(&joints, vertices, &tips, &segments);
         let mut coarse: Vec<u32> = (0..vertices.len() as u32).step_by(3).collect();
         coarse.extend(&palm);
         coarse.extend(tips);
@@ -155,8 +158,14 @@ impl<'r> HandKinematics<'r> {
             coarse,
             all: (0..vertices.len() as u32).collect(),
             across,
+            capsules,
             shaped,
         })
+    }
+
+    /// Whether two fingers of the hand at `pose` pass into each other (see [`FingerCapsules`]).
+    pub fn fingers_collide(&self, pose: &HandPose) -> bool {
+        self.capsules.collide(&self.rig.pose_joints(&self.shaped, pose, self.rest_wrist))
     }
 
     /// The rotation taking the rest hand to one whose fingers point along `fingers` with the palm
@@ -272,10 +281,181 @@ fn facing_pairs(vertices: &[Vec3], normals: &[Vec3], dominant: &dyn Fn(usize) ->
         .collect()
 }
 
+/// How far two finger capsules may overlap beyond what they do at rest (metres): the rig's
+/// skin bulges at the knuckles, and a capsule is only an estimate of a segment's thickness.
+const SELF_OVERLAP_M: f32 = 0.0015;
+
+/// Each finger segment (the bone from its joint to the next joint, or to the fingertip) as a
+/// capsule whose radius is the median distance of the segment's vertices from the bone, at rest
+/// for the hand's shape. Two segments of different digits collide when their bones come closer
+/// than the sum of their radii, less [`SELF_OVERLAP_M`]; where they are closer than that at rest
+/// already (fingers side by side in the flat rest pose), closer than at rest, less the same
+/// margin. Calibrated on the rest pose, so the rest pose never collides.
+#[derive(Clone, Debug)]
+pub(crate) struct FingerCapsules {
+    radius: [[f32; 3]; 5],
+    /// Per pair of segments of different digits (`(d, k)` flattened to `3·d + k`), the least
+    /// distance their bones may have.
+    min_gap: Vec<(usize, usize, f32)>,
+}
+
+impl FingerCapsules {
+    fn new(
+        rest: &[Vec3; NUM_JOINTS],
+        vertices: &[Vec3],
+        tips: &[u32; 5],
+        segments: &[[Vec<u32>; 3]; 5],
+    ) -> Self {
+        let mut joints = [Vec3::ZERO; NUM_OUTPUT_JOINTS];
+        joints[..NUM_JOINTS].copy_from_slice(rest);
+        for (d, &t) in tips.iter().enumerate() {
+            joints[NUM_JOINTS + d] = vertices[t as usize];
+        }
+        let radius = std::array::from_fn(|d| {
+            std::array::from_fn(|k| {
+                let (a, b) = bone(&joints, d, k);
+                let mut r: Vec<f32> = segments[d][k]
+                    .iter()
+                    .map(|&v| point_segment_distance(vertices[v as usize], a, b))
+                    .collect();
+                r.sort_by(f32::total_cmp);
+                r.get(r.len() / 2).copied().unwrap_or(0.0)
+            })
+        });
+        let mut capsules = Self { radius, min_gap: Vec::new() };
+        for i in 0..15 {
+            for j in i + 1..15 {
+                let ((di, ki), (dj, kj)) = ((i / 3, i % 3), (j / 3, j % 3));
+                if di == dj {
+                    continue;
+                }
+                let touching = capsules.radius[di][ki] + capsules.radius[dj][kj];
+                let at_rest = capsules.distance(&joints, (di, ki), (dj, kj));
+                capsules.min_gap.push((i, j, touching.min(at_rest) - SELF_OVERLAP_M));
+            }
+        }
+        capsules
+    }
+
+    fn distance(
+        &self,
+        joints: &[Vec3; NUM_OUTPUT_JOINTS],
+        (di, ki): (usize, usize),
+        (dj, kj): (usize, usize),
+    ) -> f32 {
+        let (a, b) = bone(joints, di, ki);
+        let (c, d) = bone(joints, dj, kj);
+        segment_distance(a, b, c, d)
+    }
+
+    /// Whether two fingers of a hand with posed `joints` (the rig's 21) pass into each other.
+    /// Whether segment `k` of digit `d` passes into a segment of another digit.
+    pub fn segment_collides(&self, joints: &[Vec3; NUM_OUTPUT_JOINTS], d: usize, k: usize) -> bool {
+        let i = 3 * d + k;
+        self.min_gap
+            .iter()
+            .filter(|&&(a, b, _)| a == i || b == i)
+            .any(|&(a, b, gap)| self.distance(joints, (a / 3, a % 3), (b / 3, b % 3)) < gap)
+    }
+
+    pub fn collide(&self, joints: &[Vec3; NUM_OUTPUT_JOINTS]) -> bool {
+        self.min_gap.iter().any(|&(i, j, gap)| self.distance(joints, (i / 3, i % 3), (j / 3, j % 3)) < gap)
+    }
+}
+
+/// The bone of segment `k` of digit `d` among the 21 joints: from its joint to the next one, or
+/// to the fingertip.
+fn bone(joints: &[Vec3; NUM_OUTPUT_JOINTS], d: usize, k: usize) -> (Vec3, Vec3) {
+    let js = DIGIT_JOINTS[d];
+    let end = if k < 2 { js[k + 1] } else { NUM_JOINTS + d };
+    (joints[js[k]], joints[end])
+}
+
+fn point_segment_distance(p: Vec3, a: Vec3, b: Vec3) -> f32 {
+    let ab = b - a;
+    let t = ((p - a).dot(ab) / ab.length_squared().max(1e-12)).clamp(0.0, 1.0);
+    p.distance(a + ab * t)
+}
+
+/// The least distance between the segments `ab` and `cd` (Ericson, Real-Time Collision
+/// Detection, 5.1.9).
+pub(crate) fn segment_distance(a: Vec3, b: Vec3, c: Vec3, d: Vec3) -> f32 {
+    let (u, v, w) = (b - a, d - c, a - c);
+    let (uu, uv, vv, uw, vw) = (u.dot(u), u.dot(v), v.dot(v), u.dot(w), v.dot(w));
+    let eps = 1e-12;
+    let (s, t) = if uu <= eps && vv <= eps {
+        (0.0, 0.0)
+    } else if uu <= eps {
+        (0.0, (vw / vv).clamp(0.0, 1.0))
+    } else if vv <= eps {
+        ((-uw / uu).clamp(0.0, 1.0), 0.0)
+    } else {
+        let denom = uu * vv - uv * uv;
+        let mut s = if denom > eps { ((uv * vw - vv * uw) / denom).clamp(0.0, 1.0) } else { 0.0 };
+        let mut t = (uv * s + vw) / vv;
+        if t < 0.0 {
+            t = 0.0;
+            s = (-uw / uu).clamp(0.0, 1.0);
+        } else if t > 1.0 {
+            t = 1.0;
+            s = ((uv - uw) / uu).clamp(0.0, 1.0);
+        }
+        (s, t)
+    };
+    (a + u * s).distance(c + v * t)
+}
+
 /// Flexion angles (radians) per digit and joint, [`DIGIT_JOINTS`] order.
 pub(crate) type Flex = [[f32; 3]; 5];
 
 /// `m` re-orthonormalised (Gram–Schmidt on its first two columns), for rotations built by products.
 pub(crate) fn orthonormal(m: Mat3) -> Mat3 {
     Mat3::from_quat(Quat::from_mat3(&m).normalize())
+}
+
+#[cfg(test)]
+mod tests {
+    use glam::{Mat3, Vec3};
+
+    use super::{segment_distance, HandKinematics, DIGIT_JOINTS};
+    use crate::hand::{HandModel, HandPose, NUM_JOINTS};
+
+    fn model() -> HandModel {
+        HandModel::load(crate::weights::default_dir().join(crate::pipeline::DEFAULT_HAND_RIG)).unwrap()
+    }
+
+    #[test]
+    fn segment_distance_covers_crossing_parallel_and_end_cases() {
+        let d = |a: [f32; 3], b: [f32; 3], c: [f32; 3], e: [f32; 3]| {
+            segment_distance(Vec3::from(a), Vec3::from(b), Vec3::from(c), Vec3::from(e))
+        };
+        assert!((d([-1., 0., 0.], [1., 0., 0.], [0., -1., 0.5], [0., 1., 0.5]) - 0.5).abs() < 1e-6);
+        assert!((d([0., 0., 0.], [1., 0., 0.], [0., 0.3, 0.], [1., 0.3, 0.]) - 0.3).abs() < 1e-6);
+        assert!((d([0., 0., 0.], [1., 0., 0.], [2., 0., 0.], [3., 0., 0.]) - 1.0).abs() < 1e-6);
+        assert!((d([0., 0., 0.], [0., 0., 0.], [0., 2., 0.], [0., 2., 0.]) - 2.0).abs() < 1e-6);
+    }
+
+    /// The rest pose, open and half-closed hands are clear; a thumb flexed through the curled
+    /// index finger, and an index finger swung sideways across the middle finger, collide.
+    #[test]
+    fn fingers_passing_into_each_other_are_found() {
+        let model = model();
+        for rig in [model.right(), model.left()] {
+            let kin =
+                HandKinematics::shaped(rig, &[1.5, -1.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]).unwrap();
+            let clear = |flex| !kin.fingers_collide(&kin.pose(Mat3::IDENTITY, &flex));
+            assert!(clear(kin.flex_fraction(0.0, 0.0)));
+            assert!(clear(kin.flex_fraction(0.4, 0.3)));
+            assert!(clear(kin.flex_fraction(1.0, 0.0)), "a fist with the thumb out");
+            // Fingers curled, thumb at its limits: the thumb tip goes into the index finger.
+            assert!(!clear(kin.flex_fraction(1.0, 1.0)), "the thumb passes through the curled index");
+            // The index finger swung 35° about the palm normal towards the middle finger.
+            let mut rotations = [Mat3::IDENTITY; NUM_JOINTS];
+            let towards_middle = if rig.side() == crate::hand::Side::Right { 1.0 } else { -1.0 };
+            rotations[DIGIT_JOINTS[0][0]] =
+                Mat3::from_axis_angle(kin.palm_normal, towards_middle * 35f32.to_radians());
+            let pose = HandPose::from_matrices(rotations).unwrap();
+            assert!(kin.fingers_collide(&pose), "the index swung across the middle finger");
+        }
+    }
 }

@@ -138,6 +138,8 @@ struct Measured {
     hold_depths: Vec<f32>,
     /// (frame, hand) pairs away (phase 0) with a vertex within [`CONTACT_REPORT_M`] of the object.
     away_touching: usize,
+    /// Hand-frames with two fingers passing into each other ([`HandKinematics::fingers_collide`]).
+    self_colliding: usize,
     hold_frames: usize,
     hold_in_contact: usize,
     contact_points: usize,
@@ -147,13 +149,14 @@ struct Measured {
 }
 
 /// Measures one stored sequence. The depth of a hand as a solid uses the facing vertex pairs
-/// ([`HandKinematics::across`]) of the hand's stored shape, the pairs the generator checked.
+/// ([`HandKinematics::across`]) of the hand's stored shape, the pairs the generator checked, and
+/// the self-collision check its finger capsules.
 fn measure(object: &SynthObject, model: &HandModel, s: &Stored, fps: f32) -> Result<Measured> {
     let mut m = Measured { contact_points: s.contact_points, ..Default::default() };
-    let mut across: [Vec<[u32; 2]>; 2] = Default::default();
+    let mut kins: [Option<HandKinematics<'_>>; 2] = [None, None];
     for (k, side) in [Side::Left, Side::Right].into_iter().enumerate() {
         if s.hands[k].is_some() {
-            across[k] = HandKinematics::shaped(model.rig(side), &s.betas[k])?.across;
+            kins[k] = Some(HandKinematics::shaped(model.rig(side), &s.betas[k])?);
         }
     }
     for (i, state) in s.states.iter().enumerate() {
@@ -164,7 +167,11 @@ fn measure(object: &SynthObject, model: &HandModel, s: &Stored, fps: f32) -> Res
             let (wrist, pose, phase) = &frames[i];
             let side = if k == 0 { Side::Left } else { Side::Right };
             let hand = model.rig(side).forward(&s.betas[k], pose, *wrist)?;
-            let depth = posed.hand_depth(&hand.vertices_m, &across[k]);
+            let kin = kins[k].as_ref().expect("a present hand has kinematics");
+            let depth = posed.hand_depth(&hand.vertices_m, &kin.across);
+            if kin.capsules.collide(&hand.joints_m) {
+                m.self_colliding += 1;
+            }
             deepest = Some(deepest.map_or(depth, |d: f32| d.max(depth)));
             if *phase == Phase::Hold as u8 {
                 m.hold_frames += 1;
@@ -201,6 +208,9 @@ pub struct ReportRow {
     pub hold_depth_max_mm: f32,
     /// Hand-frames away from the object (phase 0) yet within [`CONTACT_REPORT_M`] of it.
     pub away_touching: usize,
+    /// Hand-frames with two fingers passing into each other (finger capsules, see the
+    /// generator's self-collision check in docs/synth.md).
+    pub self_colliding: usize,
     pub hold_frames: usize,
     pub hold_in_contact: usize,
     pub contact_points_mean: f32,
@@ -309,13 +319,14 @@ impl Report {
     /// The report as a text table.
     pub fn table(&self) -> String {
         let mut out = format!(
-            "{:<22} {:<17} {:>5} {:>24} {:>14} {:>5} {:>16} {:>17} {:>22}\n",
+            "{:<22} {:<17} {:>5} {:>24} {:>14} {:>5} {:>5} {:>16} {:>17} {:>22}\n",
             "mode",
             "object",
             "seqs",
             "penetration mm mean/p95/max",
             "hold mm p95/max",
             "away",
+            "self",
             "hold in contact",
             "contact pts mean/min/max",
             "articulation travel / max speed"
@@ -337,7 +348,7 @@ impl Report {
                 format!("{:.1} {u} / {:.1} {u}/s", row.travel_mean, row.speed_max, u = row.units)
             };
             out.push_str(&format!(
-                "{:<22} {:<17} {:>5} {:>8.2}/{:>5.2}/{:>5.2} {:>9.2}/{:>5.2} {:>5} {:>26} {:>8.1}/{:>4}/{:>4} {:>24}\n",
+                "{:<22} {:<17} {:>5} {:>8.2}/{:>5.2}/{:>5.2} {:>9.2}/{:>5.2} {:>5} {:>5} {:>26} {:>8.1}/{:>4}/{:>4} {:>24}\n",
                 row.mode,
                 row.object,
                 row.sequences,
@@ -347,6 +358,7 @@ impl Report {
                 row.hold_depth_p95_mm,
                 row.hold_depth_max_mm,
                 row.away_touching,
+                row.self_colliding,
                 contact,
                 row.contact_points_mean,
                 row.contact_points_min,
@@ -596,6 +608,7 @@ fn summarise(mode: &str, object: &str, ms: &[&Measured], units: &'static str) ->
         hold_depth_p95_mm: quantile_mm(&hold_depths, 0.95),
         hold_depth_max_mm: quantile_mm(&hold_depths, 1.0),
         away_touching: ms.iter().map(|m| m.away_touching).sum(),
+        self_colliding: ms.iter().map(|m| m.self_colliding).sum(),
         hold_frames: ms.iter().map(|m| m.hold_frames).sum(),
         hold_in_contact: ms.iter().map(|m| m.hold_in_contact).sum(),
         contact_points_mean: contact.iter().sum::<usize>() as f32 / contact.len().max(1) as f32,

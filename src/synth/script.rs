@@ -200,6 +200,8 @@ pub enum Failure {
     Penetration,
     /// The two hands come too close.
     HandsTouch,
+    /// Two fingers of a hand pass into each other.
+    SelfCollision,
     /// A hand away from the object (resting, or absent from the manipulation) touches it.
     AwayTouching,
     /// The object goes into the table.
@@ -219,6 +221,7 @@ impl Failure {
             Failure::Shape => "the grasps do not fit the drawn hand shapes",
             Failure::Penetration => "hands go deeper than 3 mm into the object or table",
             Failure::HandsTouch => "the two hands collide",
+            Failure::SelfCollision => "two fingers of a hand pass into each other",
             Failure::AwayTouching => "a resting hand touches the object",
             Failure::BelowTable => "the object goes into the table",
             Failure::NoContact => "no label point is touched",
@@ -1326,6 +1329,9 @@ impl Scripter<'_> {
                     &self.kins[k].all,
                     &mut vertices[k],
                 );
+                if self.kins[k].fingers_collide(&f.pose) {
+                    return Err(Failure::SelfCollision);
+                }
                 let limit = if f.phase == Phase::Hold { MAX_HOLD_DEPTH_M } else { MAX_SEQUENCE_DEPTH_M };
                 if posed.hand_deeper(&vertices[k], &self.kins[k].across, limit) {
                     return Err(Failure::Penetration);
