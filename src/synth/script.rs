@@ -256,6 +256,9 @@ const HANDOVER_SPACING_M: f32 = 0.08;
 const PALMS_SIDE_BY_SIDE_M: f32 = 0.1;
 /// The closest two hands may come (metres).
 const MIN_HAND_GAP_M: f32 = 0.004;
+/// The gap between the sparse hand proxies of [`Scripter::approach_clear`] (metres): about
+/// their vertex spacing.
+const APPROACH_GAP_M: f32 = 0.005;
 /// Attempts per sequence before it is given up as impossible.
 pub const MAX_ATTEMPTS: u32 = 40;
 /// Grasps drawn from a bank for one hand before it is given up: each is refitted to the
@@ -453,6 +456,8 @@ struct HandPlan {
     rest_start: Pose,
     rest_end: Pose,
     follow: Follow,
+    /// How far its fingers close on the way in (see [`PRESHAPE`]).
+    preshape: f32,
 }
 
 /// How a holding hand moves with what it holds.
@@ -806,11 +811,17 @@ impl Scripter<'_> {
             let at = &states[handover];
             let normal_of =
                 |g: &Grasp| object.object.part_transform(g.part, at).transform_vector3(g.normal).normalize();
+            // On another face, or a palm's width apart on the same one (a flat ring held by two
+            // sides from above); nearer on a small object, which has no room for 8 cm.
+            let (lo, hi) = object.object.bounds(0.0);
+            let spacing = HANDOVER_SPACING_M.min(0.7 * (hi - lo).max_element());
             let taken = self
                 .pick_where(o, from.mirrored(), Role::Hold, at, yaw, draw, |g| {
                     g.opposed
-                        && normal_of(g).dot(normal_of(&given)) < 0.5
-                        && grasps_apart(object, at, &given, g, HANDOVER_SPACING_M)
+                        && grasps_apart(object, at, &given, g, spacing)
+                        && (normal_of(g).dot(normal_of(&given)) < 0.5
+                            || grasps_apart(object, at, &given, g, PALMS_SIDE_BY_SIDE_M))
+                        && self.approach_clear(o, from.mirrored(), at, &given, g)
                 })
                 .ok_or(Failure::NoGrasp)?;
             let plan = Plan::Handle { verb: verb.to_owned(), hands: HandlingHands::Pass { from } };
@@ -886,7 +897,9 @@ impl Scripter<'_> {
             let apart = |g: &Grasp| grasps_apart(object, at, &a, g, two_hand_spacing(&a, g));
             let b = self
                 .pick_where(o, first.mirrored(), Role::Hold, at, yaw, draw, |g| {
-                    ((a.opposed && g.opposed) || g.normal.dot(a.normal) < -0.7) && apart(g)
+                    ((a.opposed && g.opposed) || g.normal.dot(a.normal) < -0.7)
+                        && apart(g)
+                        && self.approach_clear(o, first.mirrored(), at, &a, g)
                 })
                 .ok_or(Failure::NoGrasp)?;
             preset.extend([a, b]);
@@ -999,7 +1012,9 @@ impl Scripter<'_> {
                 self.pick_where(o, first, Role::Press, at, yaw, draw, moves_it).ok_or(Failure::NoGrasp)?;
             let b = self
                 .pick_where(o, first.mirrored(), Role::Press, at, yaw, draw, |g| {
-                    moves_it(g) && grasps_apart(object, at, &a, g, two_hand_spacing(&a, g))
+                    moves_it(g)
+                        && grasps_apart(object, at, &a, g, two_hand_spacing(&a, g))
+                        && self.approach_clear(o, first.mirrored(), at, &a, g)
                 })
                 .ok_or(Failure::NoGrasp)?;
             (
@@ -1089,7 +1104,14 @@ impl Scripter<'_> {
             let back = needed(out, rest_end.translation).max(self.frames_of(move_seconds(polygon, 0.0)));
             // A return that outlasts the clip is cut by its end, not hurried.
             times.done = times.done.max(times.release + back);
-            chosen.push(HandPlan { side, grasp, times, rest_start, rest_end, follow });
+            chosen.push(HandPlan { side, grasp, times, rest_start, rest_end, follow, preshape: 0.0 });
+        }
+        // A hand arriving while the other already holds the object shapes its grip on the way.
+        if let [a, b] = chosen.as_mut_slice() {
+            if !mode.articulated() {
+                let later = if a.times.contact > b.times.contact { a } else { b };
+                later.preshape = PRESHAPE;
+            }
         }
         // Two hands on one object sit on their own sides of it.
         if let [a, b] = chosen.as_slice() {
@@ -1141,6 +1163,40 @@ impl Scripter<'_> {
 
     /// A grasp from the bank of (`o`, `side`, `role`) whose forearm comes from the person's
     /// shoulder with the object at `state`, fitted to this sequence's hand shape.
+    /// Whether the hand on `side` can come in to `incoming` along its normal, open as it
+    /// arrives, without coming near the other hand already holding `holding` (both with the
+    /// object at `state`): the second of two hands must not sweep through the first one's
+    /// fingers. Sparse proxies of both hands (about one vertex in nine) and a 1 cm gap; the frame
+    /// check measures the real gap afterwards.
+    fn approach_clear(
+        &self,
+        o: usize,
+        side: Side,
+        state: &ObjectState,
+        holding: &Grasp,
+        incoming: &Grasp,
+    ) -> bool {
+        let object = &self.objects[o];
+        let proxy = |kin: &HandKinematics<'_>, g: &Grasp, offset: f32, flex: &Flex| {
+            let to_world = object.object.part_transform(g.part, state);
+            let (wrist, rotation) = g.placed(&to_world);
+            let normal = to_world.transform_vector3(g.normal).normalize();
+            let ids: Vec<u32> = kin.coarse.iter().step_by(3).copied().collect();
+            let mut out = Vec::new();
+            kin.vertices(&kin.pose(rotation, flex), wrist + normal * offset, &ids, &mut out);
+            out
+        };
+        let (held_kin, kin) = (&self.kins[slot(side.mirrored())], &self.kins[slot(side)]);
+        let held = proxy(held_kin, holding, 0.0, &holding.flex);
+        // The reach's last stretch as `hand_frames` draws it: in along the normal from 9 cm out
+        // while the open fingers close onto the grasp.
+        [0.6, 0.8, 0.85, 0.9, 0.95].iter().all(|&s| {
+            let offset = 0.09 * (1.0 - min_jerk(s));
+            let flex = mix(&preshaped(incoming), &incoming.flex, window(s, 0.8, 1.0));
+            !within(&held, &proxy(kin, incoming, offset, &flex), APPROACH_GAP_M)
+        })
+    }
+
     fn pick(
         &self,
         o: usize,
@@ -1286,8 +1342,11 @@ impl Scripter<'_> {
                     }
                     let wrist = bezier(p0, p1, p2, gw_in, min_jerk(s));
                     let rot = h.rest_start.towards(&Pose::new(gr_in, gw_in), window(s, 0.0, 0.75)).matrix();
-                    let flex =
-                        mix(&mix(&relaxed, &open, window(s, 0.0, 0.5)), &h.grasp.flex, window(s, 0.8, 1.0));
+                    let flex = mix(
+                        &mix(&relaxed, &mix(&open, &h.grasp.flex, h.preshape), window(s, 0.0, 0.5)),
+                        &h.grasp.flex,
+                        window(s, 0.8, 1.0),
+                    );
                     (wrist, rot, flex, Phase::Reach)
                 } else if i < t.release {
                     let (wrist, rot) = h.grasp.placed(&part_at(i));
@@ -1380,14 +1439,14 @@ fn grasps_apart(object: &SynthObject, state: &ObjectState, a: &Grasp, b: &Grasp,
     at(a).distance(at(b)) >= spacing
 }
 
-/// How far apart two hands holding an object at once grasp it: [`TWO_HAND_SPACING_M`], or
-/// [`PALMS_SIDE_BY_SIDE_M`] on faces that look the same way (two palms side by side; on
-/// opposite faces the object is between them).
+/// How far apart two hands holding an object at once grasp it: [`TWO_HAND_SPACING_M`] on
+/// opposite faces (the object between the palms), else [`PALMS_SIDE_BY_SIDE_M`] (two hands side
+/// by side, or round a bar from both sides, whose fingers would meet nearer than a palm's width).
 fn two_hand_spacing(a: &Grasp, b: &Grasp) -> f32 {
-    if a.normal.dot(b.normal) > 0.5 {
-        PALMS_SIDE_BY_SIDE_M
-    } else {
+    if a.normal.dot(b.normal) < -0.7 {
         TWO_HAND_SPACING_M
+    } else {
+        PALMS_SIDE_BY_SIDE_M
     }
 }
 
@@ -1437,6 +1496,18 @@ fn rigid_states(track: &Track, frames: usize) -> Vec<ObjectState> {
         .collect()
 }
 
+/// How far the fingers of a hand reaching for an object the other hand already holds are closed
+/// towards its grasp as it comes in: it shapes its grip on the way rather than arriving flat (a
+/// flat hand's fingers stick out past a small object into the space of the holding hand). A
+/// hand reaching alone comes in open, which clears lids and handles best.
+const PRESHAPE: f32 = 0.4;
+
+/// The fingers of a hand reaching for `grasp` next to a holding hand, before they close onto it
+/// (see [`PRESHAPE`]).
+fn preshaped(grasp: &Grasp) -> Flex {
+    mix(&[[0.0; 3]; 5], &grasp.flex, PRESHAPE)
+}
+
 /// `a` blended towards `b` by `s`.
 fn mix(a: &Flex, b: &Flex, s: f32) -> Flex {
     std::array::from_fn(|d| std::array::from_fn(|k| a[d][k] + (b[d][k] - a[d][k]) * s))
@@ -1444,6 +1515,11 @@ fn mix(a: &Flex, b: &Flex, s: f32) -> Flex {
 
 /// Whether two hands' proxy vertices come closer than [`MIN_HAND_GAP_M`].
 fn hands_touch(a: &[Vec3], b: &[Vec3]) -> bool {
+    within(a, b, MIN_HAND_GAP_M)
+}
+
+/// Whether some point of `a` is closer than `gap` to some point of `b`.
+fn within(a: &[Vec3], b: &[Vec3], gap: f32) -> bool {
     let bounds = |v: &[Vec3]| {
         v.iter().fold((Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)), |(lo, hi), &p| {
             (lo.min(p), hi.max(p))
@@ -1451,11 +1527,11 @@ fn hands_touch(a: &[Vec3], b: &[Vec3]) -> bool {
     };
     let (alo, ahi) = bounds(a);
     let (blo, bhi) = bounds(b);
-    if (alo - MIN_HAND_GAP_M).cmpgt(bhi).any() || (blo - MIN_HAND_GAP_M).cmpgt(ahi).any() {
+    if (alo - gap).cmpgt(bhi).any() || (blo - gap).cmpgt(ahi).any() {
         return false;
     }
-    let gap2 = MIN_HAND_GAP_M * MIN_HAND_GAP_M;
+    let gap2 = gap * gap;
     a.iter()
-        .filter(|p| p.cmpge(blo - MIN_HAND_GAP_M).all() && p.cmple(bhi + MIN_HAND_GAP_M).all())
+        .filter(|p| p.cmpge(blo - gap).all() && p.cmple(bhi + gap).all())
         .any(|p| b.iter().any(|q| p.distance_squared(*q) < gap2))
 }
