@@ -311,6 +311,7 @@ fn the_report_finds_shallow_contact_and_hands_in_contact_while_holding() {
     // A thumb closing over a small object stops on the curled fingers instead of passing
     // through them (the generator before: thousands of such hand-frames in 512 sequences).
     assert_eq!(all.self_colliding, 0, "fingers pass into each other:\n{}", report.table());
+    assert_eq!(all.unheld_moves, 0, "the object moves with no hand on it:\n{}", report.table());
     assert!(all.hold_frames > 0);
     assert_eq!(all.hold_in_contact, all.hold_frames, "every manipulation frame is in contact");
     assert!(all.contact_points_min > 0);

@@ -163,9 +163,12 @@ impl<'r> HandKinematics<'r> {
         })
     }
 
-    /// Whether two fingers of the hand at `pose` pass into each other (see [`FingerCapsules`]).
+    /// Whether two fingers of the hand at `pose` pass into each other, or come within
+    /// [`GENERATION_MARGIN_M`] of it (see [`FingerCapsules`]): the generator's check, a little
+    /// stricter than the report's so that a pose stored as rot6d and posed again in the world
+    /// still passes.
     pub fn fingers_collide(&self, pose: &HandPose) -> bool {
-        self.capsules.collide(&self.rig.pose_joints(&self.shaped, pose, self.rest_wrist))
+        self.capsules.collide(&self.rig.pose_joints(&self.shaped, pose, self.rest_wrist), GENERATION_MARGIN_M)
     }
 
     /// The rotation taking the rest hand to one whose fingers point along `fingers` with the palm
@@ -284,6 +287,10 @@ fn facing_pairs(vertices: &[Vec3], normals: &[Vec3], dominant: &dyn Fn(usize) ->
 /// How far two finger capsules may overlap beyond what they do at rest (metres): the rig's
 /// skin bulges at the knuckles, and a capsule is only an estimate of a segment's thickness.
 const SELF_OVERLAP_M: f32 = 0.0015;
+/// How much farther apart the generator keeps finger capsules than the report requires
+/// (metres): f32 rounding of a pose stored as rot6d and posed again at its world place moves
+/// the bones by about a micrometre, and one hand-frame in 20 000 sequences sat on the line.
+const GENERATION_MARGIN_M: f32 = 0.0002;
 
 /// Each finger segment (the bone from its joint to the next joint, or to the fingertip) as a
 /// capsule whose radius is the median distance of the segment's vertices from the bone, at rest
@@ -349,17 +356,21 @@ impl FingerCapsules {
     }
 
     /// Whether two fingers of a hand with posed `joints` (the rig's 21) pass into each other.
-    /// Whether segment `k` of digit `d` passes into a segment of another digit.
+    /// Whether segment `k` of digit `d` passes into a segment of another digit
+    /// (with the generator's margin, as [`HandKinematics::fingers_collide`]).
     pub fn segment_collides(&self, joints: &[Vec3; NUM_OUTPUT_JOINTS], d: usize, k: usize) -> bool {
         let i = 3 * d + k;
-        self.min_gap
-            .iter()
-            .filter(|&&(a, b, _)| a == i || b == i)
-            .any(|&(a, b, gap)| self.distance(joints, (a / 3, a % 3), (b / 3, b % 3)) < gap)
+        self.min_gap.iter().filter(|&&(a, b, _)| a == i || b == i).any(|&(a, b, gap)| {
+            self.distance(joints, (a / 3, a % 3), (b / 3, b % 3)) < gap + GENERATION_MARGIN_M
+        })
     }
 
-    pub fn collide(&self, joints: &[Vec3; NUM_OUTPUT_JOINTS]) -> bool {
-        self.min_gap.iter().any(|&(i, j, gap)| self.distance(joints, (i / 3, i % 3), (j / 3, j % 3)) < gap)
+    /// Whether two fingers of a hand with posed `joints` (the rig's 21) pass into each other, or
+    /// come within `margin` (metres) of it.
+    pub fn collide(&self, joints: &[Vec3; NUM_OUTPUT_JOINTS], margin: f32) -> bool {
+        self.min_gap
+            .iter()
+            .any(|&(i, j, gap)| self.distance(joints, (i / 3, i % 3), (j / 3, j % 3)) < gap + margin)
     }
 }
 

@@ -140,6 +140,8 @@ struct Measured {
     away_touching: usize,
     /// Hand-frames with two fingers passing into each other ([`HandKinematics::fingers_collide`]).
     self_colliding: usize,
+    /// Frames at which the object moves with no hand holding it (see [`object_moved`]).
+    unheld_moves: usize,
     hold_frames: usize,
     hold_in_contact: usize,
     contact_points: usize,
@@ -169,7 +171,7 @@ fn measure(object: &SynthObject, model: &HandModel, s: &Stored, fps: f32) -> Res
             let hand = model.rig(side).forward(&s.betas[k], pose, *wrist)?;
             let kin = kins[k].as_ref().expect("a present hand has kinematics");
             let depth = posed.hand_depth(&hand.vertices_m, &kin.across);
-            if kin.capsules.collide(&hand.joints_m) {
+            if kin.capsules.collide(&hand.joints_m, 0.0) {
                 m.self_colliding += 1;
             }
             deepest = Some(deepest.map_or(depth, |d: f32| d.max(depth)));
@@ -188,10 +190,23 @@ fn measure(object: &SynthObject, model: &HandModel, s: &Stored, fps: f32) -> Res
             m.depths.push(d);
         }
     }
+    let holding = |i: usize| s.hands.iter().flatten().any(|frames| frames[i].2 == Phase::Hold as u8);
+    m.unheld_moves = (1..s.states.len())
+        .filter(|&i| object_moved(&s.states[i - 1], &s.states[i]) && !holding(i - 1) && !holding(i))
+        .count();
     let gammas: Vec<f32> = s.states.iter().map(|x| x.articulation).collect();
     m.travel = (gammas[gammas.len() - 1] - gammas[0]).abs();
     m.speed = gammas.windows(2).map(|w| (w[1] - w[0]).abs() * fps).fold(0.0, f32::max);
     Ok(m)
+}
+
+/// Whether the object moves between two stored frames: its place by more than 0.1 mm, its
+/// rotation (rot6d) by more than 1e-4 in an element (about 0.006°), or its articulation by more
+/// than 1e-4 (rad or m). A still object's stored states are equal.
+fn object_moved(a: &ObjectState, b: &ObjectState) -> bool {
+    a.translation.distance(b.translation) > 1e-4
+        || a.rot6d.iter().zip(&b.rot6d).any(|(x, y)| (x - y).abs() > 1e-4)
+        || (a.articulation - b.articulation).abs() > 1e-4
 }
 
 /// A row of the report: one (mode, object) pair.
@@ -211,6 +226,9 @@ pub struct ReportRow {
     /// Hand-frames with two fingers passing into each other (finger capsules, see the
     /// generator's self-collision check in docs/synth.md).
     pub self_colliding: usize,
+    /// Frames at which the object moves while no hand holds it (in that frame or the one
+    /// before).
+    pub unheld_moves: usize,
     pub hold_frames: usize,
     pub hold_in_contact: usize,
     pub contact_points_mean: f32,
@@ -319,7 +337,7 @@ impl Report {
     /// The report as a text table.
     pub fn table(&self) -> String {
         let mut out = format!(
-            "{:<22} {:<17} {:>5} {:>24} {:>14} {:>5} {:>5} {:>16} {:>17} {:>22}\n",
+            "{:<22} {:<17} {:>5} {:>24} {:>14} {:>5} {:>5} {:>7} {:>16} {:>17} {:>22}\n",
             "mode",
             "object",
             "seqs",
@@ -327,6 +345,7 @@ impl Report {
             "hold mm p95/max",
             "away",
             "self",
+            "unheld",
             "hold in contact",
             "contact pts mean/min/max",
             "articulation travel / max speed"
@@ -348,7 +367,7 @@ impl Report {
                 format!("{:.1} {u} / {:.1} {u}/s", row.travel_mean, row.speed_max, u = row.units)
             };
             out.push_str(&format!(
-                "{:<22} {:<17} {:>5} {:>8.2}/{:>5.2}/{:>5.2} {:>9.2}/{:>5.2} {:>5} {:>5} {:>26} {:>8.1}/{:>4}/{:>4} {:>24}\n",
+                "{:<22} {:<17} {:>5} {:>8.2}/{:>5.2}/{:>5.2} {:>9.2}/{:>5.2} {:>5} {:>5} {:>7} {:>26} {:>8.1}/{:>4}/{:>4} {:>24}\n",
                 row.mode,
                 row.object,
                 row.sequences,
@@ -359,6 +378,7 @@ impl Report {
                 row.hold_depth_max_mm,
                 row.away_touching,
                 row.self_colliding,
+                row.unheld_moves,
                 contact,
                 row.contact_points_mean,
                 row.contact_points_min,
@@ -609,6 +629,7 @@ fn summarise(mode: &str, object: &str, ms: &[&Measured], units: &'static str) ->
         hold_depth_max_mm: quantile_mm(&hold_depths, 1.0),
         away_touching: ms.iter().map(|m| m.away_touching).sum(),
         self_colliding: ms.iter().map(|m| m.self_colliding).sum(),
+        unheld_moves: ms.iter().map(|m| m.unheld_moves).sum(),
         hold_frames: ms.iter().map(|m| m.hold_frames).sum(),
         hold_in_contact: ms.iter().map(|m| m.hold_in_contact).sum(),
         contact_points_mean: contact.iter().sum::<usize>() as f32 / contact.len().max(1) as f32,
