@@ -246,19 +246,27 @@ fn the_retrieval_baseline_gives_each_prompt_the_nearest_training_sequence_of_its
     ]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
-    assert!(stdout.starts_with("retrieval baseline: 2 prompts"), "{stdout}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    // Test prompt 9 moves the laptop with the left hand alone, which no training sequence does.
+    assert!(stdout.starts_with("retrieval baseline: 1 prompts"), "{stdout}");
+    assert!(stdout.contains("(1 without a training sequence of their object and hands)"), "{stdout}");
+    assert!(
+        stderr.contains("prompt 9 has no retrieval: no training sequence of 'laptop' with its hands"),
+        "{stderr}"
+    );
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    // Test prompt 2 ("grab the mug with your right hand and lift it") has the same words as
-    // training sequence 11; test prompt 9 (the laptop, right hand) has one training sequence of
-    // the laptop with the right hand only, sequence 1.
+    // Test prompt 2 ("the left and right hands drink from the mug together") is answered by a
+    // training sequence of the mug in both hands: the nearest instruction among sequences 4, 6
+    // and 7 by the text encoder is 7's ("pass the mug from the left hand to the right hand").
     let retrieved: Vec<(u64, u64)> = report["retrieved"]
         .as_array()
         .unwrap()
         .iter()
         .map(|r| (r["id"].as_u64().unwrap(), r["retrieved"].as_u64().unwrap()))
         .collect();
-    assert_eq!(retrieved, [(2, 11), (9, 1)]);
-    assert!((report["retrieved"][0]["similarity"].as_f64().unwrap() - 1.0).abs() < 1e-4);
+    assert_eq!(retrieved, [(2, 7)]);
+    let similarity = report["retrieved"][0]["similarity"].as_f64().unwrap();
+    assert!(similarity > 0.5 && similarity < 0.99, "{similarity}");
     // A retrieved motion is a training sequence: its nearest training sequence is itself.
     let all = report["rows"].as_array().unwrap().iter().find(|r| r["name"] == "all").unwrap();
     assert!(all["metrics"]["nn_rel_m"].as_f64().unwrap() < 1e-6, "{all}");

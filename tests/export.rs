@@ -437,12 +437,12 @@ fn export_sequence_writes_a_dataset_sequence_as_json_and_glb_and_refuses_unknown
     };
     let (json, glb) = (dir.file("seq.json"), dir.file("seq.glb"));
     for out in [&json, &glb] {
-        let o = duethoi(&["export-sequence", data, "3", "-o", out.to_str().unwrap()]);
+        let o = duethoi(&["export-sequence", data, "4", "-o", out.to_str().unwrap()]);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     }
     // The JSON is the stored sequence, with the joint positions of the rig's forward added.
     let mut reader = SequenceReader::open(std::path::Path::new(data)).unwrap();
-    let entry = reader.index().sequences.iter().find(|s| s.id == 3).unwrap().clone();
+    let entry = reader.index().sequences.iter().find(|s| s.id == 4).unwrap().clone();
     let want = reader.motion(&entry).unwrap();
     let got = Motion::read_json(&json).unwrap();
     assert_eq!((got.fps, got.frames(), got.text.as_str()), (want.fps, want.frames(), entry.text.as_str()));

@@ -385,11 +385,7 @@ fn motion_files_never_panic() {
 /// A copy of the fixture dataset in `dir/name`.
 fn dataset_copy(dir: &TempDir, name: &str) -> PathBuf {
     let to = dir.file(name);
-    std::fs::create_dir_all(&to).unwrap();
-    for f in std::fs::read_dir(repo("tests/fixtures/synth")).unwrap() {
-        let f = f.unwrap();
-        std::fs::copy(f.path(), to.join(f.file_name())).unwrap();
-    }
+    common::copy_dir(&repo("tests/fixtures/synth"), &to);
     to
 }
 

@@ -84,16 +84,12 @@ fn a_config_far_larger_than_its_file_stops_before_allocating_it() {
     assert!(text.contains("stopped at") && text.contains("MAX_PLACEHOLDER_BYTES"), "{text}");
 }
 
-/// A copy of the fixture dataset (mug, laptop, oven; 10 sequences in 3 shards) with its index
+/// A copy of the fixture dataset (mug, laptop, oven; 12 sequences in 3 shards) with its index
 /// changed by `tamper`.
 fn tampered_dataset(dir: &TempDir, name: &str, tamper: impl FnOnce(&mut Value)) -> PathBuf {
     let src = repo("tests/fixtures/synth");
     let to = dir.file(name);
-    std::fs::create_dir_all(&to).unwrap();
-    for f in std::fs::read_dir(&src).unwrap() {
-        let f = f.unwrap();
-        std::fs::copy(f.path(), to.join(f.file_name())).unwrap();
-    }
+    common::copy_dir(&src, &to);
     let mut index: Value =
         serde_json::from_str(&std::fs::read_to_string(to.join("index.json")).unwrap()).unwrap();
     tamper(&mut index);

@@ -148,6 +148,21 @@ pub fn laptop_motion(frames: usize, hands: (bool, bool)) -> duethoi::pipeline::M
     }
 }
 
+/// Copies the directory `from` into `to` (created), with its subdirectories (a dataset's
+/// `objects/`).
+#[allow(dead_code)]
+pub fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for f in std::fs::read_dir(from).unwrap() {
+        let f = f.unwrap();
+        if f.file_type().unwrap().is_dir() {
+            copy_dir(&f.path(), &to.join(f.file_name()));
+        } else {
+            std::fs::copy(f.path(), to.join(f.file_name())).unwrap();
+        }
+    }
+}
+
 /// A fresh directory per test under the system temp dir, removed when the test ends.
 pub struct TempDir(std::path::PathBuf);
 

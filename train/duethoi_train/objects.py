@@ -209,8 +209,10 @@ def nearest_on_mesh(p: torch.Tensor, tri: torch.Tensor, samples: torch.Tensor, s
     ``samples [L, P, 3]`` are surface points posed like the triangles, ``sample_tri [P]`` the
     triangle of each (:meth:`ObjectGeometry.surface_samples`): the exact closest-point test runs on
     the triangles of each query's ``candidates`` nearest samples. It is exact whenever the nearest
-    triangle holds one of them, which dense samples give for joints near the surface (the ones
-    whose cues matter); farther away it can miss by about the sample spacing."""
+    triangle holds one of them, which dense samples give for joints in touch (within 5 mm on the
+    fixture dataset); farther out the samples can all lie on a face next to the nearest one (1–3
+    cm out on the fixture: a point up to 1.3 mm off, its distance up to 0.4 mm too long), and
+    beyond that it can miss by about the sample spacing."""
     p64, tri64 = p.double(), tri.double()
     near = torch.cdist(p64, samples.double()).topk(min(candidates, samples.shape[1]), dim=-1, largest=False).indices
     ids = sample_tri[near]  # [L, Q, k]

@@ -20,10 +20,8 @@ REPO = Path(__file__).resolve().parents[2]
 FIXTURE = REPO / "tests" / "fixtures" / "synth"
 # The rig the index names (`hand_rig`: duethoi-procedural-right-v1), the trainer's default `--rig`.
 RIG = REPO / "weights" / "hand" / "duethoi_right.safetensors"
-# The dataset's own `objects/` (docs/synth.md, Format) when it has one. The committed fixture
-# predates that folder, so its objects come from `duethoi objects mug laptop oven --write
-# tests/fixtures/synth_objects` (the built-ins at articulation 0, as `objects/` holds them).
-OBJECTS = FIXTURE / "objects" if (FIXTURE / "objects").is_dir() else REPO / "tests" / "fixtures" / "synth_objects"
+# The dataset's own `objects/` (docs/synth.md, Format): each object's joint spec and part meshes.
+OBJECTS = FIXTURE / "objects"
 # src/synth/labels.rs: CONTACT_RADIUS_M.
 CONTACT_RADIUS_M = 0.01
 SEQUENCE_IDS = [e["id"] for e in json.loads((FIXTURE / "index.json").read_text())["sequences"]]
