@@ -16,7 +16,7 @@ use common::TempDir;
 const VIEWER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/viewer");
 const SYNTH: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/synth");
 /// A two-handed sequence of the fixture dataset: the mug passed from the right hand to the left.
-const HANDOVER: &str = "3";
+const HANDOVER: &str = "4";
 
 fn duethoi(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_duethoi")).args(args).output().expect("the duethoi binary runs")
