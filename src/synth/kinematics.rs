@@ -51,6 +51,9 @@ pub(crate) struct HandKinematics<'r> {
     /// Every third vertex plus the palm and fingertip vertices: the collision proxy for
     /// trajectory checks.
     pub coarse: Vec<u32>,
+    /// Every third vertex of [`Self::coarse`] (about one in nine): the sparse proxy for the
+    /// two-hand approach check.
+    pub sparse: Vec<u32>,
     /// Every vertex.
     pub all: Vec<u32>,
     /// Pairs of vertices facing each other across the hand (a vertex and the one straight
@@ -155,6 +158,7 @@ impl<'r> HandKinematics<'r> {
             digits,
             segments,
             palm,
+            sparse: coarse.iter().step_by(3).copied().collect(),
             coarse,
             all: (0..vertices.len() as u32).collect(),
             across,
@@ -355,22 +359,31 @@ impl FingerCapsules {
         segment_distance(a, b, c, d)
     }
 
-    /// Whether two fingers of a hand with posed `joints` (the rig's 21) pass into each other.
-    /// Whether segment `k` of digit `d` passes into a segment of another digit
-    /// (with the generator's margin, as [`HandKinematics::fingers_collide`]).
+    /// Whether the pair `(i, j, gap)` of [`Self::min_gap`] comes within `margin` of passing
+    /// into each other.
+    fn too_close(
+        &self,
+        joints: &[Vec3; NUM_OUTPUT_JOINTS],
+        &(i, j, gap): &(usize, usize, f32),
+        margin: f32,
+    ) -> bool {
+        self.distance(joints, (i / 3, i % 3), (j / 3, j % 3)) < gap + margin
+    }
+
+    /// Whether segment `k` of digit `d` passes into a segment of another digit (with the
+    /// generator's margin, as [`HandKinematics::fingers_collide`]).
     pub fn segment_collides(&self, joints: &[Vec3; NUM_OUTPUT_JOINTS], d: usize, k: usize) -> bool {
         let i = 3 * d + k;
-        self.min_gap.iter().filter(|&&(a, b, _)| a == i || b == i).any(|&(a, b, gap)| {
-            self.distance(joints, (a / 3, a % 3), (b / 3, b % 3)) < gap + GENERATION_MARGIN_M
-        })
+        self.min_gap
+            .iter()
+            .filter(|&&(a, b, _)| a == i || b == i)
+            .any(|pair| self.too_close(joints, pair, GENERATION_MARGIN_M))
     }
 
     /// Whether two fingers of a hand with posed `joints` (the rig's 21) pass into each other, or
     /// come within `margin` (metres) of it.
     pub fn collide(&self, joints: &[Vec3; NUM_OUTPUT_JOINTS], margin: f32) -> bool {
-        self.min_gap
-            .iter()
-            .any(|&(i, j, gap)| self.distance(joints, (i / 3, i % 3), (j / 3, j % 3)) < gap + margin)
+        self.min_gap.iter().any(|pair| self.too_close(joints, pair, margin))
     }
 }
 

@@ -815,13 +815,14 @@ impl Scripter<'_> {
             // sides from above); nearer on a small object, which has no room for 8 cm.
             let (lo, hi) = object.object.bounds(0.0);
             let spacing = HANDOVER_SPACING_M.min(0.7 * (hi - lo).max_element());
+            let held = self.holding_proxy(o, from, at, &given);
             let taken = self
                 .pick_where(o, from.mirrored(), Role::Hold, at, yaw, draw, |g| {
                     g.opposed
                         && grasps_apart(object, at, &given, g, spacing)
                         && (normal_of(g).dot(normal_of(&given)) < 0.5
                             || grasps_apart(object, at, &given, g, PALMS_SIDE_BY_SIDE_M))
-                        && self.approach_clear(o, from.mirrored(), at, &given, g)
+                        && self.approach_clear(o, from.mirrored(), at, &held, g)
                 })
                 .ok_or(Failure::NoGrasp)?;
             let plan = Plan::Handle { verb: verb.to_owned(), hands: HandlingHands::Pass { from } };
@@ -895,11 +896,12 @@ impl Scripter<'_> {
             let at = &states[contact];
             let a = self.pick_where(o, first, Role::Hold, at, yaw, draw, |_| true).ok_or(Failure::NoGrasp)?;
             let apart = |g: &Grasp| grasps_apart(object, at, &a, g, two_hand_spacing(&a, g));
+            let held = self.holding_proxy(o, first, at, &a);
             let b = self
                 .pick_where(o, first.mirrored(), Role::Hold, at, yaw, draw, |g| {
                     ((a.opposed && g.opposed) || g.normal.dot(a.normal) < -0.7)
                         && apart(g)
-                        && self.approach_clear(o, first.mirrored(), at, &a, g)
+                        && self.approach_clear(o, first.mirrored(), at, &held, g)
                 })
                 .ok_or(Failure::NoGrasp)?;
             preset.extend([a, b]);
@@ -1010,11 +1012,12 @@ impl Scripter<'_> {
             let (earlier, first) = (self.staggered(times, draw), draw.side(0.5));
             let a =
                 self.pick_where(o, first, Role::Press, at, yaw, draw, moves_it).ok_or(Failure::NoGrasp)?;
+            let held = self.holding_proxy(o, first, at, &a);
             let b = self
                 .pick_where(o, first.mirrored(), Role::Press, at, yaw, draw, |g| {
                     moves_it(g)
                         && grasps_apart(object, at, &a, g, two_hand_spacing(&a, g))
-                        && self.approach_clear(o, first.mirrored(), at, &a, g)
+                        && self.approach_clear(o, first.mirrored(), at, &held, g)
                 })
                 .ok_or(Failure::NoGrasp)?;
             (
@@ -1163,37 +1166,52 @@ impl Scripter<'_> {
 
     /// A grasp from the bank of (`o`, `side`, `role`) whose forearm comes from the person's
     /// shoulder with the object at `state`, fitted to this sequence's hand shape.
-    /// Whether the hand on `side` can come in to `incoming` along its normal, open as it
-    /// arrives, without coming near the other hand already holding `holding` (both with the
-    /// object at `state`): the second of two hands must not sweep through the first one's
-    /// fingers. Sparse proxies of both hands (about one vertex in nine) and a 1 cm gap; the frame
-    /// check measures the real gap afterwards.
+    /// Sparse proxy vertices ([`HandKinematics::sparse`]) of the hand on `side` holding `grasp`
+    /// with fingers `flex`, its wrist `offset` out along the grasp's normal, the object at `state`.
+    #[allow(clippy::too_many_arguments)]
+    fn proxy(
+        &self,
+        o: usize,
+        side: Side,
+        state: &ObjectState,
+        grasp: &Grasp,
+        offset: f32,
+        flex: &Flex,
+    ) -> Vec<Vec3> {
+        let kin = &self.kins[slot(side)];
+        let to_world = self.objects[o].object.part_transform(grasp.part, state);
+        let (wrist, rotation) = grasp.placed(&to_world);
+        let normal = to_world.transform_vector3(grasp.normal).normalize();
+        let mut out = Vec::new();
+        kin.vertices(&kin.pose(rotation, flex), wrist + normal * offset, &kin.sparse, &mut out);
+        out
+    }
+
+    /// The proxy of the hand on `side` holding `grasp` (object at `state`), for
+    /// [`Self::approach_clear`].
+    fn holding_proxy(&self, o: usize, side: Side, state: &ObjectState, grasp: &Grasp) -> Vec<Vec3> {
+        self.proxy(o, side, state, grasp, 0.0, &grasp.flex)
+    }
+
+    /// Whether the hand on `side` can come in to `incoming` without coming near the other hand,
+    /// which already holds the object (`held`, its [`Self::holding_proxy`]) at `state`: the
+    /// second of two hands must not sweep through the first one's fingers. The reach's last
+    /// stretch as [`Self::hand_frames`] draws it (in along the normal from 9 cm out while the
+    /// preshaped fingers close onto the grasp) is posed at five points, and the sparse proxies
+    /// must stay [`APPROACH_GAP_M`] apart; the frame check measures the real gap afterwards.
     fn approach_clear(
         &self,
         o: usize,
         side: Side,
         state: &ObjectState,
-        holding: &Grasp,
+        held: &[Vec3],
         incoming: &Grasp,
     ) -> bool {
-        let object = &self.objects[o];
-        let proxy = |kin: &HandKinematics<'_>, g: &Grasp, offset: f32, flex: &Flex| {
-            let to_world = object.object.part_transform(g.part, state);
-            let (wrist, rotation) = g.placed(&to_world);
-            let normal = to_world.transform_vector3(g.normal).normalize();
-            let ids: Vec<u32> = kin.coarse.iter().step_by(3).copied().collect();
-            let mut out = Vec::new();
-            kin.vertices(&kin.pose(rotation, flex), wrist + normal * offset, &ids, &mut out);
-            out
-        };
-        let (held_kin, kin) = (&self.kins[slot(side.mirrored())], &self.kins[slot(side)]);
-        let held = proxy(held_kin, holding, 0.0, &holding.flex);
-        // The reach's last stretch as `hand_frames` draws it: in along the normal from 9 cm out
-        // while the open fingers close onto the grasp.
+        let relaxed = self.kins[slot(side)].flex_fraction(RELAXED.0, RELAXED.1);
         [0.6, 0.8, 0.85, 0.9, 0.95].iter().all(|&s| {
             let offset = 0.09 * (1.0 - min_jerk(s));
-            let flex = mix(&preshaped(incoming), &incoming.flex, window(s, 0.8, 1.0));
-            !within(&held, &proxy(kin, incoming, offset, &flex), APPROACH_GAP_M)
+            let flex = reach_flex(&relaxed, incoming, PRESHAPE, s);
+            !within(held, &self.proxy(o, side, state, incoming, offset, &flex), APPROACH_GAP_M)
         })
     }
 
@@ -1342,12 +1360,7 @@ impl Scripter<'_> {
                     }
                     let wrist = bezier(p0, p1, p2, gw_in, min_jerk(s));
                     let rot = h.rest_start.towards(&Pose::new(gr_in, gw_in), window(s, 0.0, 0.75)).matrix();
-                    let flex = mix(
-                        &mix(&relaxed, &mix(&open, &h.grasp.flex, h.preshape), window(s, 0.0, 0.5)),
-                        &h.grasp.flex,
-                        window(s, 0.8, 1.0),
-                    );
-                    (wrist, rot, flex, Phase::Reach)
+                    (wrist, rot, reach_flex(&relaxed, &h.grasp, h.preshape, s), Phase::Reach)
                 } else if i < t.release {
                     let (wrist, rot) = h.grasp.placed(&part_at(i));
                     (wrist, rot, h.grasp.flex, Phase::Hold)
@@ -1502,10 +1515,12 @@ fn rigid_states(track: &Track, frames: usize) -> Vec<ObjectState> {
 /// hand reaching alone comes in open, which clears lids and handles best.
 const PRESHAPE: f32 = 0.4;
 
-/// The fingers of a hand reaching for `grasp` next to a holding hand, before they close onto it
-/// (see [`PRESHAPE`]).
-fn preshaped(grasp: &Grasp) -> Flex {
-    mix(&[[0.0; 3]; 5], &grasp.flex, PRESHAPE)
+/// The fingers of a hand reaching for `grasp` at progress `s` of its reach: from `relaxed` they
+/// open during the first half, to flat or `preshape` of the way to the grasp ([`PRESHAPE`]), and
+/// close onto the grasp in the last 20 %.
+fn reach_flex(relaxed: &Flex, grasp: &Grasp, preshape: f32, s: f32) -> Flex {
+    let opened = mix(&[[0.0; 3]; 5], &grasp.flex, preshape);
+    mix(&mix(relaxed, &opened, window(s, 0.0, 0.5)), &grasp.flex, window(s, 0.8, 1.0))
 }
 
 /// `a` blended towards `b` by `s`.
