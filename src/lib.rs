@@ -6,6 +6,7 @@
 //! ([`weights`]). Model code is written once against [`Backend`].
 
 pub mod backend;
+pub mod batch;
 pub mod diffusion;
 pub mod error;
 pub mod export;

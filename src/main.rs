@@ -7,6 +7,7 @@ use std::process::ExitCode;
 use std::sync::Arc;
 
 use clap::{Parser, Subcommand, ValueEnum};
+use duethoi::batch::MotionFormat;
 use duethoi::diffusion::Sampler;
 use duethoi::object::{library, summary_table, ArticulatedObject, ObjectSummary};
 use duethoi::pipeline::{
@@ -29,6 +30,11 @@ enum Command {
     /// scene or a `duethoi.motion/1` JSON file. Uses the trained weights/duethoi-small.safetensors
     /// unless --model says otherwise.
     Generate(Box<GenerateArgs>),
+    /// Generate the motions of a jobs file (JSON Lines, one object per line with generate's options
+    /// as fields; docs/batch.md), one output per job in --out, written atomically, with a manifest of
+    /// what is done: a rerun after a kill generates only what is missing. --shard I/N (by default
+    /// from a Slurm array task or a Kubernetes Indexed Job) runs the I-th of N disjoint parts.
+    Batch(Box<BatchArgs>),
     /// Generate a synthetic dataset of scripted hand–object sequences with instructions (progress
     /// with the rate and time left on stderr), or (`--report DIR`) measure one and draw contact
     /// sheets. See docs/synth.md.
@@ -434,6 +440,27 @@ struct GenerateArgs {
     out: PathBuf,
 }
 
+/// `duethoi batch`'s options.
+#[derive(clap::Args)]
+struct BatchArgs {
+    /// The jobs file: one JSON object per line (docs/formats.md, "Batch jobs"); object files in it
+    /// are relative to its folder.
+    jobs: PathBuf,
+    /// The folder the outputs (`ID.glb` or `ID.json`) and manifests go to; created if missing.
+    #[arg(long)]
+    out: PathBuf,
+    /// This run's part of the jobs, I/N (0 ≤ I < N): job k (0-based, in file order) is in part
+    /// k mod N. Default: from SLURM_ARRAY_TASK_ID − SLURM_ARRAY_TASK_MIN of SLURM_ARRAY_TASK_COUNT,
+    /// or Kubernetes' JOB_COMPLETION_INDEX of --shards; else all jobs.
+    #[arg(long, value_name = "I/N", conflicts_with = "shards")]
+    shard: Option<duethoi::batch::Shard>,
+    /// How many parts there are, with the part's index from the scheduler's environment.
+    #[arg(long, value_name = "N")]
+    shards: Option<usize>,
+    #[command(flatten)]
+    run: ModelArgs,
+}
+
 /// `--hands`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 enum HandsChoice {
@@ -524,6 +551,10 @@ fn run(cli: Cli) -> Result<()> {
             // Everything the arguments alone decide is checked before a backend starts.
             let job = GenerateJob::new(&args)?;
             with_backend!(args.run.backend, |b| generate(b, &job))
+        }
+        Command::Batch(args) => {
+            let (jobs, shard) = batch_jobs(&args)?;
+            with_backend!(args.run.backend, |b| batch(b, &args, &jobs, shard))
         }
         Command::Synth(args) => synth(&args),
         Command::Preview(args) => preview(&args),
@@ -1079,13 +1110,6 @@ fn embed<B: Backend>(b: &B, dir: &std::path::Path, text: &str) -> Result<()> {
     print_stdout(&format!("{json}\n"))
 }
 
-/// What `generate` writes, by the output's extension.
-#[derive(Clone, Copy, PartialEq, Eq)]
-enum MotionFormat {
-    Glb,
-    Json,
-}
-
 /// A `generate` run, its arguments checked: the requests, the object, the files and outputs.
 struct GenerateJob {
     format: MotionFormat,
@@ -1099,14 +1123,7 @@ struct GenerateJob {
 
 /// The motion format a path names by its extension: `.glb` or `.json`; `what` names the argument.
 fn motion_format(what: &'static str, path: &std::path::Path) -> Result<MotionFormat> {
-    match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
-        Some("glb") => Ok(MotionFormat::Glb),
-        Some("json") => Ok(MotionFormat::Json),
-        _ => Err(Error::InvalidArgument {
-            what,
-            message: format!("{}: the file must end in .glb or .json", path.display()),
-        }),
-    }
+    MotionFormat::of_path(what, path)
 }
 
 impl GenerateJob {
@@ -1184,22 +1201,16 @@ impl GenerateJob {
 /// `--hands` if given (warning when the text names other hands), else the hands the text
 /// names, else both.
 fn resolve_hands(choice: Option<HandsChoice>, text: &str) -> Hands {
-    let named = Hands::named_in(text);
-    let Some(choice) = choice else { return named.unwrap_or_default() };
-    let chosen = match choice {
+    let chosen = choice.map(|c| match c {
         HandsChoice::Both => Hands::Both,
         HandsChoice::Left => Hands::Left,
         HandsChoice::Right => Hands::Right,
-    };
-    if let Some(named) = named.filter(|&n| n != chosen) {
-        eprintln!(
-            "duethoi: warning: the text names {} hand(s) but --hands is {}; generating with --hands {}",
-            named.name(),
-            chosen.name(),
-            chosen.name()
-        );
+    });
+    let (hands, warning) = duethoi::batch::resolve_hands("--hands", chosen, text);
+    if let Some(w) = warning {
+        eprintln!("duethoi: warning: {w}");
     }
-    chosen
+    hands
 }
 
 fn generate<B: ModelBackend>(b: &B, job: &GenerateJob) -> Result<()> {
@@ -1218,11 +1229,7 @@ fn generate<B: ModelBackend>(b: &B, job: &GenerateJob) -> Result<()> {
     let mut progress = ProgressLine::default();
     let mut outputs = duethoi::export::PartialOutputs::new(&job.outputs)?;
     let written = model.generate_each(b, requests, &mut |p| progress.report(p), &mut |i, motion| {
-        let bytes = match job.format {
-            MotionFormat::Json => motion.to_json().into_bytes(),
-            MotionFormat::Glb => duethoi::export::motion_glb(&motion, object, model.hand_model())?,
-        };
-        outputs.write(i, &bytes)
+        outputs.write(i, &job.format.encode(&motion, object, &model)?)
     });
     // All samples or none: the partial files are renamed into place only once every one is done.
     written.and_then(|()| outputs.commit())?;
@@ -1232,29 +1239,71 @@ fn generate<B: ModelBackend>(b: &B, job: &GenerateJob) -> Result<()> {
     Ok(())
 }
 
-/// DDPM runs every one of the model's `steps`; `--steps` with it must say that number.
 /// The sampler `--sampler` and `--steps` ask for, and the step count DDPM was given (checked
 /// against the model's schedule by [`check_ddpm_steps`] once it is loaded).
 fn sampler_of(choice: SamplerChoice, steps: Option<usize>) -> (Sampler, Option<usize>) {
-    match choice {
-        SamplerChoice::Ddpm => (Sampler::Ddpm, steps),
-        SamplerChoice::Ddim => {
-            (Sampler::Ddim { steps: steps.unwrap_or(duethoi::pipeline::DEFAULT_DDIM_STEPS) }, None)
-        }
-    }
+    let name = match choice {
+        SamplerChoice::Ddpm => duethoi::batch::SamplerName::Ddpm,
+        SamplerChoice::Ddim => duethoi::batch::SamplerName::Ddim,
+    };
+    duethoi::batch::sampler_of(name, steps)
 }
 
-fn check_ddpm_steps(asked: Option<usize>, steps: usize) -> Result<()> {
-    match asked {
-        Some(k) if k != steps => Err(Error::InvalidArgument {
-            what: "--steps",
-            message: format!(
-                "DDPM runs all {steps} steps of this model's schedule, not {k}; give --steps {steps} \
-                 or leave it out, or use --sampler ddim --steps {k}"
-            ),
-        }),
-        _ => Ok(()),
+/// The jobs of `duethoi batch` and the shard to run, checked before a backend starts.
+fn batch_jobs(args: &BatchArgs) -> Result<(Vec<duethoi::batch::Job>, duethoi::batch::Shard)> {
+    use duethoi::batch::{parse_jobs, Shard};
+    let text = std::fs::read_to_string(&args.jobs)
+        .map_err(|source| Error::Io { path: args.jobs.clone(), source })?;
+    let jobs = parse_jobs(&args.jobs.display().to_string(), &text)?;
+    let shard = match args.shard {
+        Some(shard) => shard,
+        None => Shard::from_env(args.shards, |name| std::env::var(name).ok())?.unwrap_or_default(),
+    };
+    Ok((jobs, shard))
+}
+
+fn batch<B: ModelBackend>(
+    b: &B,
+    args: &BatchArgs,
+    jobs: &[duethoi::batch::Job],
+    shard: duethoi::batch::Shard,
+) -> Result<()> {
+    let files = args.run.files();
+    eprintln!("duethoi: loading {} on {}", files.model.display(), b.name());
+    let model = Model::load(b, &files)?;
+    let base = args.jobs.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+    let mut progress: Option<CountProgress> = None;
+    let result = duethoi::batch::run(
+        &model,
+        b,
+        jobs,
+        base,
+        &args.out,
+        shard,
+        &mut |done, total| progress.get_or_insert_with(|| CountProgress::new("jobs")).update(done, total),
+        &mut |w| eprintln!("duethoi: warning: {w}"),
+    );
+    if let Some(p) = &progress {
+        p.finish();
     }
+    let s = result?;
+    let rate = if s.seconds > 0.0 { s.generated as f64 / s.seconds } else { 0.0 };
+    eprintln!(
+        "batch shard {shard}: {} of the file's {} jobs; {} already done, {} generated in {:.1} s ({rate:.2} sequences/s); outputs and {} in {}",
+        s.in_shard,
+        s.jobs,
+        s.already_done,
+        s.generated,
+        s.seconds,
+        shard.manifest_name(),
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// DDPM runs every one of the model's `steps`; `--steps` with it must say that number.
+fn check_ddpm_steps(asked: Option<usize>, steps: usize) -> Result<()> {
+    duethoi::batch::check_ddpm_steps("--steps", asked, steps)
 }
 
 /// `out` itself for one sample; `stem_0.ext`, `stem_1.ext`, … for several.
