@@ -341,10 +341,11 @@ impl Shard {
     }
 
     /// The shard a scheduler's environment names (`var` looks a variable up), `count` given or
-    /// not: a Slurm array task (`SLURM_ARRAY_TASK_ID` less `SLURM_ARRAY_TASK_MIN`, of
-    /// `SLURM_ARRAY_TASK_COUNT`), else a Kubernetes Indexed Job's `JOB_COMPLETION_INDEX` (whose
-    /// count Kubernetes does not export: give it). `None` where neither is set and no count is
-    /// given (one shard of everything).
+    /// not: a Slurm array task (`SLURM_ARRAY_TASK_ID`), else a Kubernetes Indexed Job's
+    /// `JOB_COMPLETION_INDEX`. The count is `count`, else for a Slurm array numbered 0 to N − 1
+    /// its `SLURM_ARRAY_TASK_COUNT`; an array numbered otherwise (a task submitted again on its
+    /// own, `--array=2`) and Kubernetes (which does not export it) need it given. `None` where
+    /// neither scheduler is seen and no count is given (one shard of everything).
     pub fn from_env(count: Option<usize>, var: impl Fn(&str) -> Option<String>) -> Result<Option<Shard>> {
         let number = |name: &str| -> Result<Option<usize>> {
             var(name)
@@ -356,14 +357,13 @@ impl Shard {
                 .transpose()
         };
         let (index, env_count) = if let Some(id) = number("SLURM_ARRAY_TASK_ID")? {
-            let min = number("SLURM_ARRAY_TASK_MIN")?.unwrap_or(0);
-            let index = id.checked_sub(min).ok_or_else(|| {
-                Error::invalid(
-                    "--shard",
-                    format!("SLURM_ARRAY_TASK_ID {id} is below SLURM_ARRAY_TASK_MIN {min}"),
-                )
-            })?;
-            (Some(index), number("SLURM_ARRAY_TASK_COUNT")?)
+            let (min, max, n) = (
+                number("SLURM_ARRAY_TASK_MIN")?,
+                number("SLURM_ARRAY_TASK_MAX")?,
+                number("SLURM_ARRAY_TASK_COUNT")?,
+            );
+            let whole = matches!((min, max, n), (Some(0), Some(max), Some(n)) if max + 1 == n);
+            (Some(id), n.filter(|_| whole))
         } else {
             (number("JOB_COMPLETION_INDEX")?, None)
         };
@@ -372,15 +372,19 @@ impl Shard {
             (None, None) => Ok(None),
             (None, Some(n)) => Err(Error::invalid(
                 "--shards",
-                format!("{n} shards, but no shard index: give --shard I/{n}, or run as a Slurm array task or a Kubernetes Indexed Job"),
+                format!(
+                    "{n} shards, but no shard index: give --shard I/{n}, or run as a Slurm array task or \
+                     a Kubernetes Indexed Job"
+                ),
             )),
             (Some(i), None) => Err(Error::invalid(
                 "--shards",
-                format!("the scheduler names shard {i} but not how many there are: give --shards N"),
+                format!(
+                    "the scheduler names shard {i} but not how many there are (a Slurm array not numbered \
+                     0 to N-1, or a Kubernetes Indexed Job): give --shards N"
+                ),
             )),
-            (Some(i), Some(n)) => Shard::new(i, n)
-                .map(Some)
-                .map_err(|m| Error::invalid("--shard", format!("{m} (a Slurm array with a step other than 1? give --shard I/N)"))),
+            (Some(i), Some(n)) => Shard::new(i, n).map(Some).map_err(|m| Error::invalid("--shard", m)),
         }
     }
 
@@ -640,12 +644,29 @@ mod tests {
             move |name: &str| vars.iter().find(|(k, _)| *k == name).map(|(_, v)| v.to_string())
         };
         assert_eq!(Shard::from_env(None, env(&[])).unwrap(), None);
-        let slurm = env(&[
-            ("SLURM_ARRAY_TASK_ID", "5"),
-            ("SLURM_ARRAY_TASK_MIN", "3"),
-            ("SLURM_ARRAY_TASK_COUNT", "4"),
-        ]);
-        assert_eq!(Shard::from_env(None, slurm).unwrap(), Some(Shard { index: 2, count: 4 }));
+        let array = |id: &'static str, min: &'static str, max: &'static str, n: &'static str| {
+            let vars: &'static [(&'static str, &'static str)] = Box::leak(Box::new([
+                ("SLURM_ARRAY_TASK_ID", id),
+                ("SLURM_ARRAY_TASK_MIN", min),
+                ("SLURM_ARRAY_TASK_MAX", max),
+                ("SLURM_ARRAY_TASK_COUNT", n),
+            ]));
+            env(vars)
+        };
+        // `--array=0-3`, and task 2 submitted again on its own (`--array=2`) with the count given.
+        assert_eq!(
+            Shard::from_env(None, array("2", "0", "3", "4")).unwrap(),
+            Some(Shard { index: 2, count: 4 })
+        );
+        assert_eq!(
+            Shard::from_env(Some(4), array("2", "2", "2", "1")).unwrap(),
+            Some(Shard { index: 2, count: 4 })
+        );
+        assert!(Shard::from_env(None, array("2", "2", "2", "1"))
+            .unwrap_err()
+            .to_string()
+            .contains("--shards N"));
+        assert!(Shard::from_env(None, array("5", "4", "6", "3")).is_err());
         let k8s = env(&[("JOB_COMPLETION_INDEX", "1")]);
         assert_eq!(Shard::from_env(Some(3), k8s).unwrap(), Some(Shard { index: 1, count: 3 }));
         assert!(Shard::from_env(None, env(&[("JOB_COMPLETION_INDEX", "1")]))

@@ -450,8 +450,8 @@ struct BatchArgs {
     #[arg(long)]
     out: PathBuf,
     /// This run's part of the jobs, I/N (0 ≤ I < N): job k (0-based, in file order) is in part
-    /// k mod N. Default: from SLURM_ARRAY_TASK_ID − SLURM_ARRAY_TASK_MIN of SLURM_ARRAY_TASK_COUNT,
-    /// or Kubernetes' JOB_COMPLETION_INDEX of --shards; else all jobs.
+    /// k mod N. Default: SLURM_ARRAY_TASK_ID (of SLURM_ARRAY_TASK_COUNT for an array numbered 0 to
+    /// N − 1, else of --shards), or Kubernetes' JOB_COMPLETION_INDEX of --shards; else all jobs.
     #[arg(long, value_name = "I/N", conflicts_with = "shards")]
     shard: Option<duethoi::batch::Shard>,
     /// How many parts there are, with the part's index from the scheduler's environment.

@@ -14,8 +14,13 @@ use common::TempDir;
 fn duethoi() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_duethoi"));
     // The scheduler's variables of an outer job must not pick the shard.
-    for v in ["SLURM_ARRAY_TASK_ID", "SLURM_ARRAY_TASK_MIN", "SLURM_ARRAY_TASK_COUNT", "JOB_COMPLETION_INDEX"]
-    {
+    for v in [
+        "SLURM_ARRAY_TASK_ID",
+        "SLURM_ARRAY_TASK_MIN",
+        "SLURM_ARRAY_TASK_MAX",
+        "SLURM_ARRAY_TASK_COUNT",
+        "JOB_COMPLETION_INDEX",
+    ] {
         c.env_remove(v);
     }
     c
@@ -145,18 +150,26 @@ fn batch_resumes_after_a_kill_and_its_shards_merge_into_the_single_run() {
     assert!(skipped.is_some_and(|n| n >= recorded), "{done}");
     same_outputs(&single, &killed);
 
-    // Three shards, one given, two from a Slurm array's variables (task ids 4 to 6).
+    // Three shards: one given, one from a Slurm array's variables (`--array=0-2`), one from a
+    // Kubernetes Indexed Job's index with the count given.
     let sharded = dir.file("sharded");
     let out = sharded.to_str().unwrap();
     let o = run(&["batch", jobs, "--out", out, "--backend", "cpu", "--shard", "0/3"], &[]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("batch shard 0/3: 3 of the file's 8 jobs"), "{}", stderr(&o));
-    for id in ["5", "6"] {
-        let slurm =
-            [("SLURM_ARRAY_TASK_ID", id), ("SLURM_ARRAY_TASK_MIN", "4"), ("SLURM_ARRAY_TASK_COUNT", "3")];
-        let o = run(&["batch", jobs, "--out", out, "--backend", "cpu"], &slurm);
-        assert!(o.status.success(), "{}", stderr(&o));
-    }
+    let slurm = [
+        ("SLURM_ARRAY_TASK_ID", "1"),
+        ("SLURM_ARRAY_TASK_MIN", "0"),
+        ("SLURM_ARRAY_TASK_MAX", "2"),
+        ("SLURM_ARRAY_TASK_COUNT", "3"),
+    ];
+    let o = run(&["batch", jobs, "--out", out, "--backend", "cpu"], &slurm);
+    assert!(o.status.success() && stderr(&o).contains("batch shard 1/3"), "{}", stderr(&o));
+    let o = run(
+        &["batch", jobs, "--out", out, "--backend", "cpu", "--shards", "3"],
+        &[("JOB_COMPLETION_INDEX", "2")],
+    );
+    assert!(o.status.success() && stderr(&o).contains("batch shard 2/3"), "{}", stderr(&o));
     same_outputs(&single, &sharded);
     assert_eq!(manifest_lines(&sharded), 8);
 }
