@@ -527,6 +527,10 @@ fn clear_over_range(
     gamma: f32,
 ) -> (f32, f32) {
     let range = object.object.joint_range();
+    // A rigid object has no range to step over (a zero step would never end).
+    if range.span() <= 0.0 {
+        return (range.min, range.max);
+    }
     let mut vertices = Vec::new();
     kin.vertices(pose, wrist, &kin.all, &mut vertices);
     let to_part = part_to_world.inverse();
@@ -546,4 +550,27 @@ fn clear_over_range(
         until = (until + step).min(range.max);
     }
     (from, until)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{search, Role};
+    use crate::hand::{HandModel, Side};
+    use crate::synth::kinematics::HandKinematics;
+
+    /// A hand steadying or actuating a rigid object (no joint range) is searched to the end, its
+    /// grasps clear over the whole (empty) range; the range walk once stepped by zero forever.
+    #[test]
+    fn roles_with_a_joint_range_search_rigid_objects_to_the_end() {
+        let model =
+            HandModel::load(crate::weights::default_dir().join(crate::pipeline::DEFAULT_HAND_RIG)).unwrap();
+        let objects = crate::synth::dataset::load_objects(&["cube".to_owned()], 256).unwrap();
+        let kin = HandKinematics::new(model.rig(Side::Right)).unwrap();
+        let (grasps, _) = search(&objects[0], &kin, Role::Steady, 3, 4, 60);
+        assert!(!grasps.is_empty(), "no steadying grasp on the cube");
+        assert!(grasps.iter().all(|g| g.clear_from == 0.0 && g.clear_until == 0.0));
+        // A rigid object has no moving part to actuate.
+        let (grasps, stats) = search(&objects[0], &kin, Role::Actuate, 3, 4, 60);
+        assert!(grasps.is_empty() && stats.no_site == 60);
+    }
 }
