@@ -184,9 +184,10 @@ fn default_guidance() -> f32 {
     DEFAULT_GUIDANCE
 }
 
-/// Objects loaded once per spec file.
+/// Objects built or loaded once: built-ins by name, user objects by spec file.
 #[derive(Default)]
 pub struct ObjectCache {
+    builtins: HashMap<String, Arc<ArticulatedObject>>,
     files: HashMap<PathBuf, Arc<ArticulatedObject>>,
 }
 
@@ -200,10 +201,21 @@ pub struct Resolved {
 }
 
 impl JobSpec {
-    /// The request this spec asks for, object files relative to `base`.
-    pub fn resolve(&self, base: &Path, objects: &mut ObjectCache) -> Result<Resolved> {
+    /// The request this spec asks for, object files relative to `base`; `hands_option` names the
+    /// `hands` option in the warning when the text names other hands.
+    pub fn resolve(&self, base: &Path, objects: &mut ObjectCache, hands_option: &str) -> Result<Resolved> {
         let (source, object) = match (&self.object, &self.object_file) {
-            (Some(name), None) => (ObjectSource::Builtin(name.clone()), Arc::new(library::builtin(name)?)),
+            (Some(name), None) => {
+                let object = match objects.builtins.get(name) {
+                    Some(o) => o.clone(),
+                    None => {
+                        let o = Arc::new(library::builtin(name)?);
+                        objects.builtins.insert(name.clone(), o.clone());
+                        o
+                    }
+                };
+                (ObjectSource::Builtin(name.clone()), object)
+            }
             (None, Some(spec)) => {
                 let path = if spec.is_absolute() { spec.clone() } else { base.join(spec) };
                 let object = match objects.files.get(&path) {
@@ -218,7 +230,7 @@ impl JobSpec {
             }
             _ => return Err(Error::invalid("object", "give exactly one of object and object_file")),
         };
-        let (hands, warning) = resolve_hands("hands", self.hands.map(Hands::from), &self.text);
+        let (hands, warning) = resolve_hands(hands_option, self.hands.map(Hands::from), &self.text);
         let (sampler, ddpm_steps) = sampler_of(self.sampler, self.steps);
         let mut request = Request::new(source, self.text.clone());
         request.hands = hands;
@@ -491,7 +503,7 @@ pub fn run<B: ModelBackend>(
     for job in &mine {
         let r = job
             .spec
-            .resolve(base, &mut objects)
+            .resolve(base, &mut objects, "hands")
             .map_err(|e| Error::invalid("jobs", format!("{}: {e}", about(job))))?;
         check_ddpm_steps("steps", r.ddpm_steps, model.config().diffusion.steps)
             .map_err(|e| Error::invalid("jobs", format!("{}: {e}", about(job))))?;

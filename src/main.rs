@@ -7,12 +7,10 @@ use std::process::ExitCode;
 use std::sync::Arc;
 
 use clap::{Parser, Subcommand, ValueEnum};
-use duethoi::batch::MotionFormat;
+use duethoi::batch::{HandsName, MotionFormat, SamplerName};
 use duethoi::diffusion::Sampler;
 use duethoi::object::{library, summary_table, ArticulatedObject, ObjectSummary};
-use duethoi::pipeline::{
-    Hands, Model, ModelBackend, ModelFiles, ObjectSource, Placement, Progress, Request, Stage,
-};
+use duethoi::pipeline::{Model, ModelBackend, ModelFiles, Progress, Request, Stage};
 use duethoi::text::{MiniLm, TextEncoder};
 use duethoi::{hand, limits, Backend, CpuBackend, Error, GpuBackend, Result, WeightFile};
 
@@ -1116,7 +1114,7 @@ struct GenerateJob {
     outputs: Vec<PathBuf>,
     /// `--steps` given with DDPM: checked against the model's T once it is loaded.
     ddpm_steps: Option<usize>,
-    object: ArticulatedObject,
+    object: Arc<ArticulatedObject>,
     requests: Vec<Request>,
     files: ModelFiles,
 }
@@ -1139,17 +1137,6 @@ impl GenerateJob {
             return Err(invalid("--samples", "at least one sample".to_string()));
         }
         limits::check("--samples", args.samples, limits::MAX_SAMPLES, "MAX_SAMPLES")?;
-        let (sampler, ddpm_steps) = sampler_of(args.sampler, args.steps);
-        let (source, object) = match (&args.object, &args.object_file) {
-            (Some(name), _) => (ObjectSource::Builtin(name.clone()), library::builtin(name)?),
-            (None, Some(spec)) => {
-                let object = ArticulatedObject::load(spec)?;
-                (ObjectSource::Object(Arc::new(object.clone())), object)
-            }
-            (None, None) => {
-                return Err(invalid("--object", "give --object NAME or --object-file SPEC".into()))
-            }
-        };
         let mut files = args.run.files();
         match &args.hand_rig {
             Some(rig) => files.hand_rig = rig.clone(),
@@ -1166,51 +1153,57 @@ impl GenerateJob {
             }
             None => {}
         }
-        let position = match args.place.as_deref() {
-            None => glam::Vec3::ZERO,
-            Some(&[x, y, z]) => glam::Vec3::new(x, y, z),
+        let place = match args.place.as_deref() {
+            None => None,
+            Some(&[x, y, z]) => Some([x, y, z]),
             Some(other) => {
                 return Err(invalid("--place", format!("{} numbers; give X,Y,Z in metres", other.len())))
             }
         };
-        let placement = Placement::on_table(position, args.yaw.to_radians());
-        let hands = resolve_hands(args.hands, &args.text);
         let outputs = output_paths(&args.out, args.samples);
         if let Some(folder) = outputs.iter().find(|p| p.is_dir()) {
             return Err(invalid("--out", format!("{} is a folder; it cannot be written", folder.display())));
         }
+        // The options as a batch job, resolved by the same code as `duethoi batch`'s.
+        let spec = duethoi::batch::JobSpec {
+            id: None,
+            object: args.object.clone(),
+            object_file: args.object_file.clone(),
+            text: args.text.clone(),
+            hands: args.hands.map(|h| match h {
+                HandsChoice::Both => HandsName::Both,
+                HandsChoice::Left => HandsName::Left,
+                HandsChoice::Right => HandsName::Right,
+            }),
+            frames: args.frames,
+            seed: args.seed,
+            sampler: match args.sampler {
+                SamplerChoice::Ddpm => SamplerName::Ddpm,
+                SamplerChoice::Ddim => SamplerName::Ddim,
+            },
+            steps: args.steps,
+            guidance: args.guidance,
+            articulation: args.articulation,
+            stochastic_art: args.stochastic_art,
+            no_contact_fit: args.no_contact_fit,
+            place,
+            yaw: args.yaw,
+            format,
+        };
+        let resolved = spec.resolve(std::path::Path::new(""), &mut Default::default(), "--hands")?;
+        if let Some(w) = &resolved.warning {
+            eprintln!("duethoi: warning: {w}");
+        }
         let requests = (0..args.samples as u64)
             .map(|i| {
-                let mut r = Request::new(source.clone(), args.text.clone());
-                r.hands = hands;
-                r.frames = args.frames;
+                let mut r = resolved.request.clone();
                 r.seed = args.seed.wrapping_add(i);
-                r.sampler = sampler;
-                r.guidance = args.guidance;
-                r.initial_articulation = args.articulation;
-                r.stochastic_art = args.stochastic_art;
-                r.contact_fit = !args.no_contact_fit;
-                r.placement = placement;
                 r
             })
             .collect();
+        let (object, ddpm_steps) = (resolved.object, resolved.ddpm_steps);
         Ok(Self { format, outputs, ddpm_steps, object, requests, files })
     }
-}
-
-/// `--hands` if given (warning when the text names other hands), else the hands the text
-/// names, else both.
-fn resolve_hands(choice: Option<HandsChoice>, text: &str) -> Hands {
-    let chosen = choice.map(|c| match c {
-        HandsChoice::Both => Hands::Both,
-        HandsChoice::Left => Hands::Left,
-        HandsChoice::Right => Hands::Right,
-    });
-    let (hands, warning) = duethoi::batch::resolve_hands("--hands", chosen, text);
-    if let Some(w) = warning {
-        eprintln!("duethoi: warning: {w}");
-    }
-    hands
 }
 
 fn generate<B: ModelBackend>(b: &B, job: &GenerateJob) -> Result<()> {
@@ -1243,8 +1236,8 @@ fn generate<B: ModelBackend>(b: &B, job: &GenerateJob) -> Result<()> {
 /// against the model's schedule by [`check_ddpm_steps`] once it is loaded).
 fn sampler_of(choice: SamplerChoice, steps: Option<usize>) -> (Sampler, Option<usize>) {
     let name = match choice {
-        SamplerChoice::Ddpm => duethoi::batch::SamplerName::Ddpm,
-        SamplerChoice::Ddim => duethoi::batch::SamplerName::Ddim,
+        SamplerChoice::Ddpm => SamplerName::Ddpm,
+        SamplerChoice::Ddim => SamplerName::Ddim,
     };
     duethoi::batch::sampler_of(name, steps)
 }
