@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::diffusion::Sampler;
 use crate::error::{Error, Result};
-use crate::export::write_atomically;
+use crate::files::write_atomically;
 use crate::object::{library, ArticulatedObject};
 use crate::pipeline::{
     Hands, Model, ModelBackend, ObjectSource, Placement, Request, DEFAULT_DDIM_STEPS, DEFAULT_GUIDANCE,
@@ -517,7 +517,7 @@ pub fn run<B: ModelBackend>(
     }
     let outputs: Vec<PathBuf> = mine.iter().map(|j| out.join(j.output_name())).collect();
     if out.is_dir() {
-        crate::export::remove_stale_partials(&outputs)?;
+        crate::files::remove_stale_partials(&outputs)?;
     }
     let done = read_manifests(out)?;
     let mut pending = Vec::new();

@@ -3,7 +3,7 @@
 //! generation requests) call [`check`] between units of work, and the caller's error path removes
 //! what was half-written. A second signal ends the process at once (exit 130); what it leaves
 //! behind is a hidden `.NAME.partial-PID` output that the next run in the same folder removes
-//! ([`crate::export::remove_stale_partials`]). A library host that installs no handler keeps its
+//! ([`crate::files::remove_stale_partials`]). A library host that installs no handler keeps its
 //! own signal handling, and [`check`] never fails there.
 
 use std::sync::atomic::{AtomicBool, Ordering};

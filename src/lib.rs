@@ -10,6 +10,7 @@ pub mod batch;
 pub mod diffusion;
 pub mod error;
 pub mod export;
+pub mod files;
 pub mod geometry;
 pub mod hand;
 pub mod interrupt;

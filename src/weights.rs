@@ -619,7 +619,25 @@ pub fn save_weights_with_indices<C: Serialize + ?Sized>(
         .map_err(format_error)?;
     let metadata = HashMap::from([(CONFIG_KEY.to_owned(), config_json)]);
     let bytes = safetensors::serialize(views, Some(metadata)).map_err(format_error)?;
-    crate::export::write_atomically(path, &bytes)
+    crate::files::write_atomically(path, &bytes)
+}
+
+/// The whole-model file in the weights folder: the trained `duethoi-small` (`weights/README.md`).
+pub const DEFAULT_MODEL_FILE: &str = "duethoi-small.safetensors";
+
+/// The shipped procedural hand rig, relative to the weights folder.
+pub const DEFAULT_HAND_RIG: &str = "hand/duethoi_right.safetensors";
+
+/// The text encoder's folder, relative to the weights folder.
+pub const TEXT_ENCODER_DIR: &str = "text";
+
+/// The hand rig to load: `rig` if given, else the shipped one ([`DEFAULT_HAND_RIG`]) in the
+/// weights folder `weights` (by default [`default_dir`]).
+pub fn hand_rig_path(rig: Option<&Path>, weights: Option<&Path>) -> PathBuf {
+    match rig {
+        Some(rig) => rig.to_path_buf(),
+        None => weights.map_or_else(default_dir, Path::to_path_buf).join(DEFAULT_HAND_RIG),
+    }
 }
 
 /// The folder with the shipped weights: `$DUETHOI_WEIGHTS` if set, otherwise this checkout's
@@ -628,4 +646,20 @@ pub fn default_dir() -> PathBuf {
     std::env::var_os("DUETHOI_WEIGHTS")
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/weights")))
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    #[test]
+    fn the_hand_rig_is_the_given_file_or_the_shipped_one_in_the_weights_folder() {
+        let given = Path::new("/data/mano_right.safetensors");
+        assert_eq!(super::hand_rig_path(Some(given), Some(Path::new("/w"))), given);
+        assert_eq!(
+            super::hand_rig_path(None, Some(Path::new("/w"))),
+            Path::new("/w/hand/duethoi_right.safetensors")
+        );
+        assert_eq!(super::hand_rig_path(None, None), super::default_dir().join(super::DEFAULT_HAND_RIG));
+    }
 }

@@ -34,18 +34,41 @@ fn exports_validate_and_bad_arguments_write_nothing() {
             assert!(text.lines().filter(|l| l.starts_with("f ")).count() > 100, "{file} has its faces");
         }
     }
+    // A pose file: 16 axis-angle triples; the same file cut short, and one that is not JSON.
+    let (pose, short_pose, not_json, missing) =
+        (path("pose.json"), path("short.json"), path("pose.txt"), path("missing.json"));
+    let mut triples = vec!["[0,0,0]"; 16];
+    triples[2] = "[0.9,0,0]";
+    std::fs::write(&pose, format!("[{}]", triples.join(","))).unwrap();
+    std::fs::write(&short_pose, "[[0,0,0]]").unwrap();
+    std::fs::write(&not_json, "rest").unwrap();
+    let posed = path("posed.obj");
+    let out = duethoi(&["export-hand", "--pose-file", &pose, "-o", &posed]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let rest = path("rest.obj");
+    assert!(duethoi(&["export-hand", "-o", &rest]).status.success());
+    assert_ne!(std::fs::read(&posed).unwrap(), std::fs::read(&rest).unwrap(), "the pose file bends a finger");
     for (args, needle) in [
         (vec!["export-object", "laptop", "--articulation", "9", "-o", "x.glb"], "outside the joint range"),
         (vec!["export-object", "no_such_thing", "-o", "x.glb"], "no_such_thing"),
         (vec!["export-object", "laptop", "-o", "x.stl"], ".glb or .obj"),
         (vec!["export-hand", "--pose", "wave", "-o", "x.glb"], "unknown pose"),
         (vec!["export-hand", "--betas", "1,2,3,4,5,6,7,8,9,10,11", "-o", "x.glb"], "at most 10"),
+        (vec!["export-hand", "--pose-file", &not_json, "-o", "x.glb"], "16 [x, y, z] axis-angle triples"),
+        (
+            vec!["export-hand", "--pose-file", &short_pose, "-o", "x.glb"],
+            "1 rotations, the hand has 16 joints",
+        ),
+        (vec!["export-hand", "--pose-file", &missing, "-o", "x.glb"], "missing.json"),
+        (vec!["render-objects", "--open", "1.5", "-o", "x.png"], "not a fraction in [0, 1]"),
     ] {
         let out = duethoi(&args);
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success() && err.contains(needle), "{args:?}: {err}");
     }
-    assert!(!std::path::Path::new("x.glb").exists() && !std::path::Path::new("x.stl").exists());
+    for left in ["x.glb", "x.stl", "x.png"] {
+        assert!(!std::path::Path::new(left).exists(), "{left} written");
+    }
 
     let png = path("objects.png");
     let out = duethoi(&["render-objects", "-o", &png]);

@@ -3,7 +3,8 @@
 
 mod common;
 
-use duethoi::export::{write_atomically, AnimationChannel, GlbScene, MeshData, NodeData, SkinData};
+use duethoi::export::{AnimationChannel, GlbScene, MeshData, NodeData, SkinData};
+use duethoi::files::write_atomically;
 use glam::{Mat4, Quat, Vec3};
 
 /// A two-joint skinned strip plus a static box-like mesh on an animated hinge.

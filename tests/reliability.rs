@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use common::TempDir;
-use duethoi::export::{partial_path, remove_stale_partials, PartialOutputs};
+use duethoi::files::{partial_path, remove_stale_partials, PartialOutputs};
 use duethoi::hand::HandModel;
 use duethoi::object::{library, ArticulatedObject};
 use duethoi::pipeline::{Model, ModelFiles, DEFAULT_HAND_RIG};

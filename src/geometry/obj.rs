@@ -188,7 +188,7 @@ pub fn obj_text(mesh: &TriMesh, comment: &str) -> String {
 /// Writes `mesh` as an OBJ file (see [`obj_text`]) atomically: a failed write leaves `path` as
 /// it was.
 pub fn write_obj(path: &Path, mesh: &TriMesh, comment: &str) -> Result<()> {
-    crate::export::write_atomically(path, obj_text(mesh, comment).as_bytes())
+    crate::files::write_atomically(path, obj_text(mesh, comment).as_bytes())
 }
 
 #[cfg(test)]

@@ -88,6 +88,30 @@ impl HandPose {
         Ok(Self { rotations: axis_angle.map(axis_angle_to_matrix) })
     }
 
+    /// A pose from a JSON file holding 16 `[x, y, z]` axis-angle triples (radians, joint 0 first,
+    /// MANO order); `what` names the file's option in the errors.
+    pub fn read_axis_angle_json(what: &'static str, path: &std::path::Path) -> Result<Self> {
+        let text =
+            std::fs::read_to_string(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+        let triples: Vec<[f32; 3]> = serde_json::from_str(&text).map_err(|e| Error::InvalidArgument {
+            what,
+            message: format!(
+                "{}: expected a JSON array of 16 [x, y, z] axis-angle triples: {e}",
+                path.display()
+            ),
+        })?;
+        let triples: [[f32; 3]; NUM_JOINTS] =
+            triples.try_into().map_err(|t: Vec<[f32; 3]>| Error::InvalidArgument {
+                what,
+                message: format!(
+                    "{}: {} rotations, the hand has {NUM_JOINTS} joints",
+                    path.display(),
+                    t.len()
+                ),
+            })?;
+        Self::from_axis_angle(&triples.map(Vec3::from))
+    }
+
     /// The 16 rotations, joint 0 first.
     pub fn rotations(&self) -> &[Mat3; NUM_JOINTS] {
         &self.rotations

@@ -22,6 +22,6 @@ pub use model::{
     ArticulatedObject, ArticulationWords, Joint, JointRange, ObjectInfo, ObjectState, Part, PartId, Wording,
 };
 pub use problem::{MeshProblem, ObjectProblem};
-pub use sampling::{SurfaceSamples, DEFAULT_SAMPLE_COUNT, SURFACE_SAMPLE_STREAM};
+pub use sampling::{SurfaceSamples, DEFAULT_SAMPLE_COUNT, SURFACE_POINTS_SEED, SURFACE_SAMPLE_STREAM};
 pub use spec::SPEC_FORMAT;
 pub use summary::{summary_table, JointSummary, ObjectSummary};

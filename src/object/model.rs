@@ -436,6 +436,23 @@ impl ArticulatedObject {
         self.joint.range()
     }
 
+    /// Fails unless `articulation` lies inside the joint range; `what` names it in the error.
+    pub fn check_articulation(&self, what: &'static str, articulation: f32) -> Result<()> {
+        let range = self.joint_range();
+        if range.contains(articulation) {
+            return Ok(());
+        }
+        Err(Error::InvalidArgument {
+            what,
+            message: format!(
+                "{articulation} lies outside the joint range [{}, {}] of '{}'",
+                range.min,
+                range.max,
+                self.name()
+            ),
+        })
+    }
+
     /// The part `id`, if the object has it (a rigid object has no moving part).
     pub fn part(&self, id: PartId) -> Option<&Part> {
         match id {

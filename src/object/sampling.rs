@@ -24,6 +24,10 @@ pub struct SurfaceSamples {
     pub part_ids: Vec<PartId>,
 }
 
+/// The seed of an object's surface points as the engine and the data generator sample them:
+/// fixed, so an object always gives the model the same M points (DESIGN.md §5: deterministic),
+/// whatever the request's seed.
+pub const SURFACE_POINTS_SEED: u64 = 0;
 impl ArticulatedObject {
     /// `count` points on the surface of the object at rest (object frame, articulation 0),
     /// distributed by area over all triangles of all parts, with their part ids.

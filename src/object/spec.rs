@@ -264,7 +264,7 @@ impl ArticulatedObject {
         let mut json = serde_json::to_string_pretty(&spec)
             .map_err(|e| Error::Io { path: spec_path.clone(), source: e.into() })?;
         json.push('\n');
-        crate::export::write_atomically(&spec_path, json.as_bytes())?;
+        crate::files::write_atomically(&spec_path, json.as_bytes())?;
         Ok(spec_path)
     }
 }

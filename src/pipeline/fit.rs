@@ -696,7 +696,7 @@ mod motion_tests {
     const FRAMES: usize = 24;
 
     fn hands() -> HandModel {
-        HandModel::load(crate::weights::default_dir().join(crate::pipeline::DEFAULT_HAND_RIG)).unwrap()
+        HandModel::load(crate::weights::hand_rig_path(None, None)).unwrap()
     }
 
     /// The cube resting, lifted 1 cm a frame in frames 9..=15, then held.

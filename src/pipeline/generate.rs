@@ -20,9 +20,7 @@ use crate::models::{slot_widths, ProxiRefine, SlotPresence, CUE_WIDTH, INITIAL_N
 use crate::object::{ArticulatedObject, Joint, ObjectState, PartId, SurfaceSamples};
 use crate::tensor::HostTensor;
 
-/// The seed of the object's surface points: fixed, so an object always gives the model the same
-/// M points (DESIGN.md §5: deterministic), whatever the request's seed.
-pub const SURFACE_POINTS_SEED: u64 = 0;
+pub use crate::object::SURFACE_POINTS_SEED;
 
 /// The hands in ProxiRefine's role order (slot 0 left, 1 right) and the motion's.
 const SIDES: [Side; 2] = [Side::Left, Side::Right];

@@ -12,14 +12,7 @@ use crate::pointnet::PointCloudOps;
 use crate::text::{MiniLm, TextEncoder};
 use crate::weights::{WeightFile, WeightLoader};
 
-/// The whole-model file in the weights folder: the trained `duethoi-small` (`weights/README.md`).
-pub const DEFAULT_MODEL_FILE: &str = "duethoi-small.safetensors";
-
-/// The shipped procedural hand rig, relative to the weights folder.
-pub const DEFAULT_HAND_RIG: &str = "hand/duethoi_right.safetensors";
-
-/// The text encoder's folder, relative to the weights folder.
-pub const TEXT_ENCODER_DIR: &str = "text";
+pub use crate::weights::{DEFAULT_HAND_RIG, DEFAULT_MODEL_FILE, TEXT_ENCODER_DIR};
 
 /// What the model runs on: a backend with the point-cloud and diffusion ops (both
 /// [`crate::CpuBackend`] and [`crate::GpuBackend`]).

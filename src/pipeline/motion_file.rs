@@ -168,7 +168,7 @@ impl Motion {
 
     /// Writes the motion's JSON to `path` atomically.
     pub fn write_json(&self, path: &Path) -> Result<()> {
-        crate::export::write_atomically(path, self.to_json().as_bytes())
+        crate::files::write_atomically(path, self.to_json().as_bytes())
     }
 
     /// Reads a motion file.

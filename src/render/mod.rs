@@ -32,7 +32,7 @@ impl Image {
             writer.write_image_data(&self.rgb).map_err(png_err)?;
             writer.finish().map_err(png_err)?;
         }
-        crate::export::write_atomically(path, &bytes)
+        crate::files::write_atomically(path, &bytes)
     }
 }
 
@@ -76,6 +76,38 @@ fn fit_label(label: &str, width: u32) -> String {
         chars.pop();
     }
     format!("{}..", chars.into_iter().collect::<String>())
+}
+
+/// A contact sheet of `objects`, each opened to the fraction `open` of its joint range (0 closed,
+/// 1 fully open) and framed alone, five to a row, each named below (`duethoi render-objects`).
+pub fn object_sheet(objects: &[crate::object::ArticulatedObject], open: f32) -> Result<Image> {
+    if !(0.0..=1.0).contains(&open) {
+        return Err(Error::InvalidArgument {
+            what: "--open",
+            message: format!("{open} is not a fraction in [0, 1]"),
+        });
+    }
+    let tiles = objects
+        .iter()
+        .map(|object| {
+            let range = object.joint_range();
+            let state = object.canonical_state(range.min + range.span() * open);
+            let posed = object.posed_meshes(&state);
+            let colors = [crate::export::BASE_COLOR, crate::export::MOVING_COLOR];
+            let meshes: Vec<RenderMesh> = posed
+                .iter()
+                .zip(colors)
+                .map(|((_, mesh), c)| RenderMesh { mesh, color: [c[0], c[1], c[2]] })
+                .collect();
+            let (lo, hi) = posed.iter().map(|(_, m)| m.bounds()).fold(
+                (glam::Vec3::splat(f32::INFINITY), glam::Vec3::splat(f32::NEG_INFINITY)),
+                |(lo, hi), (a, b)| (lo.min(a), hi.max(b)),
+            );
+            let camera = Camera::framing(lo, hi, 35f32.to_radians(), 25f32.to_radians());
+            (render(&meshes, &camera, 240, 200), object.name().replace('_', " "))
+        })
+        .collect::<Vec<_>>();
+    contact_sheet(&tiles, 5)
 }
 
 #[cfg(test)]

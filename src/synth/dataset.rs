@@ -443,8 +443,8 @@ fn prepare_out(out: &Path) -> Result<PathBuf> {
         ));
     }
     // A killed run could not remove its staging folder; the next run in the same place does.
-    crate::export::remove_stale_partials(&[out.to_path_buf()])?;
-    let staging = crate::export::partial_path(out);
+    crate::files::remove_stale_partials(&[out.to_path_buf()])?;
+    let staging = crate::files::partial_path(out);
     if staging.exists() {
         fs::remove_dir_all(&staging).map_err(io(&staging))?;
     }
@@ -670,7 +670,7 @@ fn synthesize_into(
     }
     let json =
         serde_json::to_string_pretty(&index).map_err(|e| Error::invalid("synth", format!("index: {e}")))?;
-    crate::export::write_atomically(&staging.join(INDEX_FILE), json.as_bytes())?;
+    crate::files::write_atomically(&staging.join(INDEX_FILE), json.as_bytes())?;
     let skipped_verbs = objects
         .iter()
         .filter_map(|object| {
@@ -862,5 +862,5 @@ fn write_shard(
     // and a dataset must be the same bytes for the same seed. The index has the rest.
     let metadata = HashMap::from([("format".to_owned(), SYNTH_FORMAT.to_owned())]);
     let data = safetensors::serialize(views, Some(metadata)).map_err(format_error)?;
-    crate::export::write_atomically(path, &data)
+    crate::files::write_atomically(path, &data)
 }

@@ -562,8 +562,7 @@ mod tests {
     /// grasps clear over the whole (empty) range; the range walk once stepped by zero forever.
     #[test]
     fn roles_with_a_joint_range_search_rigid_objects_to_the_end() {
-        let model =
-            HandModel::load(crate::weights::default_dir().join(crate::pipeline::DEFAULT_HAND_RIG)).unwrap();
+        let model = HandModel::load(crate::weights::hand_rig_path(None, None)).unwrap();
         let objects = crate::synth::dataset::load_objects(&["cube".to_owned()], 256).unwrap();
         let kin = HandKinematics::new(model.rig(Side::Right)).unwrap();
         let (grasps, _) = search(&objects[0], &kin, Role::Steady, 3, 4, 60);

@@ -445,7 +445,7 @@ mod tests {
     use crate::hand::{HandModel, HandPose, NUM_JOINTS};
 
     fn model() -> HandModel {
-        HandModel::load(crate::weights::default_dir().join(crate::pipeline::DEFAULT_HAND_RIG)).unwrap()
+        HandModel::load(crate::weights::hand_rig_path(None, None)).unwrap()
     }
 
     #[test]

@@ -6,8 +6,8 @@ use glam::{Affine3A, Vec3};
 
 use crate::error::{Error, Result};
 use crate::geometry::proximity::ProximityScene;
+use crate::object::SURFACE_POINTS_SEED;
 use crate::object::{ArticulatedObject, ObjectState, PartId, SurfaceSamples};
-use crate::pipeline::SURFACE_POINTS_SEED;
 
 /// Surface samples the grasp search draws its targets from.
 const SITE_SAMPLES: usize = 2048;
@@ -267,8 +267,7 @@ mod tests {
     /// right through it; the hand as a solid reads the fingers' half thickness more.
     #[test]
     fn fingers_through_a_thin_plate_read_deeper_than_half_its_thickness() {
-        let model =
-            HandModel::load(crate::weights::default_dir().join(crate::pipeline::DEFAULT_HAND_RIG)).unwrap();
+        let model = HandModel::load(crate::weights::hand_rig_path(None, None)).unwrap();
         let kin = HandKinematics::new(model.right()).unwrap();
         let thickness = 0.007;
         let plate = crate::geometry::shapes::cuboid(Vec3::new(0.3, thickness, 0.3)).unwrap();

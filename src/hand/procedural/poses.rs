@@ -44,6 +44,14 @@ impl RigPose {
         }
     }
 
+    /// The pose named `name` ([`Self::name`]); `what` names the option in the error.
+    pub fn from_name(what: &'static str, name: &str) -> crate::Result<RigPose> {
+        RigPose::ALL.into_iter().find(|p| p.name() == name).ok_or_else(|| crate::Error::InvalidArgument {
+            what,
+            message: format!("unknown pose {name:?}; one of {:?}", RigPose::ALL.map(|p| p.name())),
+        })
+    }
+
     /// Joint angles per digit ([`Digit::ALL`] order).
     fn angles(self) -> [DigitAngles; 5] {
         match self {

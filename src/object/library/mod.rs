@@ -85,6 +85,15 @@ pub fn builtin_or_spec(name: &str) -> Result<(ArticulatedObject, Option<std::pat
     ))
 }
 
+/// The objects `names` name ([`builtin_or_spec`]: built-in names or spec paths), or the whole
+/// library when there are none.
+pub fn builtins_or_specs(names: &[String]) -> Result<Vec<ArticulatedObject>> {
+    if names.is_empty() {
+        return library();
+    }
+    names.iter().map(|name| builtin_or_spec(name).map(|(object, _)| object)).collect()
+}
+
 /// All built-in objects, in listing order.
 pub fn library() -> Result<Vec<ArticulatedObject>> {
     BUILTINS.iter().map(|(_, build)| build()).collect()
