@@ -47,13 +47,13 @@ fn key_valid(seq: u32, pos: u32) -> bool {
     return true;
 }
 
-@compute @workgroup_size(64, 1, 1)
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
 fn attention_small(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_id) lid: vec3<u32>,
 ) {
-    let t = (wg.y * nwg.x + wg.x) * 64u + lid.x;
+    let t = flat_index(wg, nwg, lid);
     if (t >= p.sequences * p.heads * p.len) {
         return;
     }

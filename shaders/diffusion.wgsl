@@ -15,13 +15,13 @@ struct StepParams {
 @group(0) @binding(3) var<storage, read_write> x_prev: array<f32>;
 @group(0) @binding(4) var<uniform> step_params: StepParams;
 
-@compute @workgroup_size(256, 1, 1)
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
 fn diffusion_step(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_id) lid: vec3<u32>,
 ) {
-    let i = (wg.y * nwg.x + wg.x) * 256u + lid.x;
+    let i = flat_index(wg, nwg, lid);
     if (i >= step_params.n) {
         return;
     }

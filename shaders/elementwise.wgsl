@@ -1,16 +1,10 @@
-// Elementwise kernels, one thread per output element, 256 per workgroup, on a 2-D grid of
-// workgroups when one axis would exceed the dispatch limit. Composed after activation.wgsl.
+// Elementwise kernels, one thread per output element, WORKGROUP_SIZE per workgroup, on a 2-D grid
+// of workgroups when one axis would exceed the dispatch limit (prelude.wgsl). Composed after activation.wgsl.
 //   unary:          y = act(x)                                   (ACT: 1 GELU, 2 SiLU)
 //   binary:         y = a op b with NumPy broadcasting          (OP: 0 add, 1 sub, 2 mul)
 //   modulate:       y = x · (1 + scale) + shift                 (adaLN, grouped rows)
 //   gated_residual: y = x + gate · r                            (adaLN-Zero, grouped rows)
 //   copy_columns:   a column block of one row-major matrix into another (concat and split)
-
-const WG: u32 = 256u;
-
-fn flat_index(wg: vec3<u32>, nwg: vec3<u32>, lid: vec3<u32>) -> u32 {
-    return (wg.y * nwg.x + wg.x) * WG + lid.x;
-}
 
 // ---- unary ----------------------------------------------------------------------------------
 
@@ -27,7 +21,7 @@ override ACT: u32 = 1u;
 @group(0) @binding(1) var<storage, read_write> u_y: array<f32>;
 @group(0) @binding(2) var<uniform> u_p: CountParams;
 
-@compute @workgroup_size(256, 1, 1)
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
 fn unary(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
@@ -60,7 +54,7 @@ override OP: u32 = 0u;
 @group(0) @binding(2) var<storage, read_write> b_y: array<f32>;
 @group(0) @binding(3) var<uniform> b_p: BinaryParams;
 
-@compute @workgroup_size(256, 1, 1)
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
 fn binary(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
@@ -113,7 +107,7 @@ fn modulation_index(i: u32, dim: u32, rows_per_group: u32) -> u32 {
     return (row / max(rows_per_group, 1u)) * dim + i % dim;
 }
 
-@compute @workgroup_size(256, 1, 1)
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
 fn modulate(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
@@ -132,7 +126,7 @@ fn modulate(
 @group(0) @binding(3) var<storage, read_write> g_y: array<f32>;
 @group(0) @binding(4) var<uniform> g_p: GroupParams;
 
-@compute @workgroup_size(256, 1, 1)
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
 fn gated_residual(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
@@ -163,7 +157,7 @@ struct CopyParams {
 @group(0) @binding(1) var<storage, read_write> c_dst: array<f32>;
 @group(0) @binding(2) var<uniform> c_p: CopyParams;
 
-@compute @workgroup_size(256, 1, 1)
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
 fn copy_columns(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,

@@ -13,13 +13,13 @@ struct SinusoidalParams {
 @group(0) @binding(1) var<storage, read_write> out: array<f32>;
 @group(0) @binding(2) var<uniform> p: SinusoidalParams;
 
-@compute @workgroup_size(256, 1, 1)
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
 fn sinusoidal(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_id) lid: vec3<u32>,
 ) {
-    let e = (wg.y * nwg.x + wg.x) * 256u + lid.x;
+    let e = flat_index(wg, nwg, lid);
     if (e >= p.n * p.dim) {
         return;
     }

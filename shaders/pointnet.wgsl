@@ -97,13 +97,13 @@ fn farthest_point_sample(
 @group(0) @binding(2) var<storage, read_write> q_out: array<f32>;
 @group(0) @binding(3) var<uniform> q_p: PointParams;
 
-@compute @workgroup_size(64, 1, 1)
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
 fn ball_query(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_id) lid: vec3<u32>,
 ) {
-    let t = (wg.y * nwg.x + wg.x) * 64u + lid.x;
+    let t = flat_index(wg, nwg, lid);
     if (t >= q_p.batch * q_p.m) {
         return;
     }
@@ -132,13 +132,13 @@ fn ball_query(
 @group(0) @binding(2) var<storage, read_write> g_out: array<f32>;
 @group(0) @binding(3) var<uniform> g_p: PointParams;
 
-@compute @workgroup_size(256, 1, 1)
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
 fn gather_rows(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_id) lid: vec3<u32>,
 ) {
-    let e = (wg.y * nwg.x + wg.x) * 256u + lid.x;
+    let e = flat_index(wg, nwg, lid);
     if (e >= g_p.batch * g_p.per_batch * g_p.c) {
         return;
     }
@@ -159,13 +159,13 @@ fn gather_rows(
 @group(0) @binding(1) var<storage, read_write> m_out: array<f32>;
 @group(0) @binding(2) var<uniform> m_p: PointParams;
 
-@compute @workgroup_size(256, 1, 1)
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
 fn max_pool(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_id) lid: vec3<u32>,
 ) {
-    let e = (wg.y * nwg.x + wg.x) * 256u + lid.x;
+    let e = flat_index(wg, nwg, lid);
     if (e >= m_p.batch * m_p.c) {
         return;
     }

@@ -1,5 +1,5 @@
 // Proximity between query points and a posed object's triangle soup (DESIGN.md §4, §5).
-//   nearest_triangle: one thread per query point, WG per workgroup. The workgroup walks the soup
+//   nearest_triangle: one thread per query point, WORKGROUP_SIZE (= TILE) per workgroup. The workgroup walks the soup
 //     in tiles of TILE triangles staged in workgroup memory (each thread loads one triangle),
 //     and each thread keeps the closest point found so far: closest point on a triangle by its
 //     Voronoi regions (Ericson, Real-Time Collision Detection, §5.1.5). Ties keep the lowest
@@ -9,13 +9,9 @@
 //     the mask d < threshold.
 // A triangle is three vec4: (a, part id), (b, face id), (c, unused); ids are exact f32 integers.
 
-const WG: u32 = 64u;
-// Equal to WG: thread `lid` stages triangle `lid` of every tile.
+// Triangles staged per tile. The engine launches these kernels with WORKGROUP_SIZE equal to it
+// (`POINTS_PER_GROUP`): thread `lid` stages triangle `lid` of every tile.
 const TILE: u32 = 64u;
-
-fn flat_index(wg: vec3<u32>, nwg: vec3<u32>, lid: vec3<u32>) -> u32 {
-    return (wg.y * nwg.x + wg.x) * WG + lid.x;
-}
 
 // ---- nearest_triangle ------------------------------------------------------------------------
 
@@ -96,7 +92,7 @@ fn closest_on_triangle(p: vec3<f32>, a: vec3<f32>, b: vec3<f32>, c: vec3<f32>) -
     return closest_on_segment(p, b, c);
 }
 
-@compute @workgroup_size(64, 1, 1)
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
 fn nearest_triangle(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
@@ -160,7 +156,7 @@ struct CueParams {
 @group(0) @binding(4) var<storage, read_write> c_mask: array<f32>;
 @group(0) @binding(5) var<uniform> c_p: CueParams;
 
-@compute @workgroup_size(64, 1, 1)
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
 fn proxi_cue(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,

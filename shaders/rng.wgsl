@@ -54,13 +54,13 @@ fn philox_normal(index: u32, stream: vec2<u32>, seed: vec2<u32>) -> f32 {
     return sqrt(-2.0 * log(u1)) * cos(6.283185307179586 * u2);
 }
 
-@compute @workgroup_size(256, 1, 1)
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
 fn randn(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_id) lid: vec3<u32>,
 ) {
-    let i = (wg.y * nwg.x + wg.x) * 256u + lid.x;
+    let i = flat_index(wg, nwg, lid);
     if (i >= p.n) {
         return;
     }

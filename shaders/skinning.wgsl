@@ -32,7 +32,6 @@ const RECORD: u32 = 331u;
 const FEATURE_BASE: u32 = 192u;
 const OFFSET_BASE: u32 = 327u;
 const COLUMN: u32 = 52u;
-const WG: u32 = 64u;
 
 const MANO_PARENTS = array<u32, 16>(0u, 0u, 1u, 2u, 0u, 4u, 5u, 0u, 7u, 8u, 0u, 10u, 11u, 0u, 13u, 14u);
 
@@ -78,13 +77,13 @@ fn rot6d_to_matrix(base: u32) -> mat3x3<f32> {
     return mat3x3<f32>(c0, c1, cross(c0, c1));
 }
 
-@compute @workgroup_size(64, 1, 1)
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
 fn hand_fk(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_id) lid: vec3<u32>,
 ) {
-    let i = (wg.y * nwg.x + wg.x) * WG + lid.x;
+    let i = flat_index(wg, nwg, lid);
     if (i >= fk_p.instances) {
         return;
     }
@@ -161,7 +160,7 @@ struct SkinParams {
 var<workgroup> sk_record: array<f32, 331>;
 
 // Grid: x covers the vertices in groups of 64; (y, z) fold the instances.
-@compute @workgroup_size(64, 1, 1)
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
 fn hand_skin(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
@@ -172,11 +171,11 @@ fn hand_skin(
     if (instance >= sk_p.instances) {
         return;
     }
-    for (var e = lid.x; e < RECORD; e += WG) {
+    for (var e = lid.x; e < RECORD; e += WORKGROUP_SIZE) {
         sk_record[e] = sk_records[instance * RECORD + e];
     }
     workgroupBarrier();
-    let v = wg.x * WG + lid.x;
+    let v = wg.x * WORKGROUP_SIZE + lid.x;
     let nv = sk_p.vertices;
     if (v >= nv) {
         return;
@@ -221,13 +220,13 @@ struct TipParams {
 @group(0) @binding(1) var<storage, read_write> tp_joints: array<f32>;
 @group(0) @binding(2) var<uniform> tp_p: TipParams;
 
-@compute @workgroup_size(64, 1, 1)
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
 fn hand_tips(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_id) lid: vec3<u32>,
 ) {
-    let t = (wg.y * nwg.x + wg.x) * WG + lid.x;
+    let t = flat_index(wg, nwg, lid);
     if (t >= tp_p.instances * TIPS) {
         return;
     }

@@ -3,7 +3,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use crate::backend::cpu::{CpuBackend, CpuTensor};
-use crate::backend::gpu::{grid_1d, GpuBackend, GpuTensor, Kernel, PipelineKey};
+use crate::backend::gpu::{GpuBackend, GpuTensor, Grid, Kernel, Launch, THREADS_PER_GROUP};
 use crate::backend::{check_same, Backend};
 use crate::error::{Error, Result};
 use crate::tensor::HostTensor;
@@ -88,12 +88,14 @@ impl DiffusionOps for GpuBackend {
             seed_hi: (seed >> 32) as u32,
         };
         let out = self.empty(x_t.shape())?;
-        self.dispatch(
-            &PipelineKey { kernel: Kernel::Diffusion, entry: "diffusion_step", constants: Vec::new() },
-            &[x_t.buffer(), x0.buffer(), table.buffer(), out.buffer()],
-            bytemuck::bytes_of(&params),
-            grid_1d(n, 256)?,
-        );
+        self.launch(&Launch {
+            kernel: Kernel::Diffusion,
+            entry: "diffusion_step",
+            constants: &[],
+            bindings: &[x_t.buffer(), x0.buffer(), table.buffer(), out.buffer()],
+            params: bytemuck::bytes_of(&params),
+            grid: Grid::Threads { threads: n, per_group: THREADS_PER_GROUP },
+        })?;
         Ok(out)
     }
 }

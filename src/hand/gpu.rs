@@ -13,7 +13,7 @@ use bytemuck::{Pod, Zeroable};
 use super::forward::{HandBatch, HandOutput, HandTrack};
 use super::rig::{HandModel, Side};
 use super::{NUM_JOINTS, NUM_OUTPUT_JOINTS, NUM_POSE_FEATURES, NUM_TIPS, POSE_ROT6D_LEN};
-use crate::backend::gpu::{grid_1d, GpuBackend, GpuTensor, Kernel, PipelineKey, MAX_GROUPS_PER_AXIS};
+use crate::backend::gpu::{u32_of, GpuBackend, GpuTensor, Grid, Kernel, Launch, MAX_GROUPS_PER_AXIS};
 use crate::error::{Error, Result};
 use crate::tensor::HostTensor;
 
@@ -102,7 +102,7 @@ impl GpuHandModel {
         let rig = model.right();
         let p = rig.parts();
         let v = rig.vertex_count();
-        check_u32("hand rig vertices", v * 3 * NUM_POSE_FEATURES)?;
+        u32_of("hand rig vertices", v * 3 * NUM_POSE_FEATURES)?;
         // [V, 3, 135] → [135, V, 3] and [V, 16] → [16, V].
         let mut posedirs_t = vec![0.0; v * 3 * NUM_POSE_FEATURES];
         for (row, dirs) in p.posedirs.chunks_exact(NUM_POSE_FEATURES).enumerate() {
@@ -189,43 +189,47 @@ impl GpuHandModel {
             }
         }
         let n = frames * hands;
-        let instances = check_u32("hand instances", n)?;
-        check_u32("hand forward output", n * v * 3)?;
-        check_u32("hand forward records", n * RECORD_LEN)?;
+        let instances = u32_of("hand instances", n)?;
+        u32_of("hand forward output", n * v * 3)?;
+        u32_of("hand forward records", n * RECORD_LEN)?;
         let gpu = &self.gpu;
         let records = gpu.empty(&[n, RECORD_LEN])?;
         let vertices = gpu.empty(&[frames, hands, v, 3])?;
         let joints = gpu.empty(&[frames, hands, NUM_OUTPUT_JOINTS, 3])?;
-        let hands_u32 = check_u32("hands", hands)?;
-        let v_u32 = check_u32("hand rig vertices", v)?;
+        let hands_u32 = u32_of("hands", hands)?;
+        let v_u32 = u32_of("hand rig vertices", v)?;
 
         let fk = FkParams { instances, hands: hands_u32, _pad: [0; 2] };
-        gpu.dispatch(
-            &key("hand_fk"),
-            &[
+        gpu.launch(&Launch {
+            kernel: Kernel::Skinning,
+            entry: "hand_fk",
+            constants: &[],
+            bindings: &[
                 pose_rot6d.buffer(),
                 wrist_m.buffer(),
                 shapes.columns.buffer(),
                 records.buffer(),
                 joints.buffer(),
             ],
-            bytemuck::bytes_of(&fk),
-            grid_1d(n, WORKGROUP)?,
-        );
+            params: bytemuck::bytes_of(&fk),
+            grid: Grid::Threads { threads: n, per_group: WORKGROUP },
+        })?;
 
         let skin = SkinParams { instances, hands: hands_u32, vertices: v_u32, _pad: 0 };
-        gpu.dispatch(
-            &key("hand_skin"),
-            &[
+        gpu.launch(&Launch {
+            kernel: Kernel::Skinning,
+            entry: "hand_skin",
+            constants: &[],
+            bindings: &[
                 shapes.shaped.buffer(),
                 self.posedirs_t.buffer(),
                 self.weights_t.buffer(),
                 records.buffer(),
                 vertices.buffer(),
             ],
-            bytemuck::bytes_of(&skin),
-            skin_grid(n, v)?,
-        );
+            params: bytemuck::bytes_of(&skin),
+            grid: Grid::Groups { groups: skin_grid(n, v)?, per_group: Some(WORKGROUP) },
+        })?;
 
         let tip = self.model.right().tip_vertex_ids();
         let tips = TipParams {
@@ -235,12 +239,14 @@ impl GpuHandModel {
             _pad: 0,
             tips_0123: [tip[0], tip[1], tip[2], tip[3]],
         };
-        gpu.dispatch(
-            &key("hand_tips"),
-            &[vertices.buffer(), joints.buffer()],
-            bytemuck::bytes_of(&tips),
-            grid_1d(n * NUM_TIPS, WORKGROUP)?,
-        );
+        gpu.launch(&Launch {
+            kernel: Kernel::Skinning,
+            entry: "hand_tips",
+            constants: &[],
+            bindings: &[vertices.buffer(), joints.buffer()],
+            params: bytemuck::bytes_of(&tips),
+            grid: Grid::Threads { threads: n * NUM_TIPS, per_group: WORKGROUP },
+        })?;
         Ok(GpuHandOutput { vertices_m: vertices, joints_m: joints })
     }
 
@@ -257,11 +263,6 @@ impl GpuHandModel {
         })
     }
 }
-
-fn key(entry: &'static str) -> PipelineKey {
-    PipelineKey { kernel: Kernel::Skinning, entry, constants: Vec::new() }
-}
-
 /// `hand_skin`'s grid: vertices in groups of 64 on x, instances folded onto (y, z).
 fn skin_grid(instances: usize, vertices: usize) -> Result<[u32; 3]> {
     let max = MAX_GROUPS_PER_AXIS as usize;
@@ -275,10 +276,4 @@ fn skin_grid(instances: usize, vertices: usize) -> Result<[u32; 3]> {
         ));
     }
     Ok([x as u32, y as u32, z as u32])
-}
-
-/// `v` as the kernels' 32-bit index type, or an error naming `what`.
-fn check_u32(what: &'static str, v: usize) -> Result<u32> {
-    u32::try_from(v)
-        .map_err(|_| Error::invalid(what, format!("{v} exceeds the GPU kernels' 32-bit indexing")))
 }

@@ -4,13 +4,15 @@ use bytemuck::{Pod, Zeroable};
 use rayon::prelude::*;
 
 use crate::backend::cpu::{CpuBackend, CpuTensor};
-use crate::backend::gpu::{grid_1d, GpuBackend, GpuTensor, Kernel, PipelineKey};
+use crate::backend::gpu::{grid_1d, GpuBackend, GpuTensor, Grid, Kernel, Launch, THREADS_PER_GROUP};
 use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::tensor::HostTensor;
 
 /// Largest index a point-cloud op handles (exact in `f32`).
 const MAX_POINTS: usize = 1 << 24;
+/// Threads per workgroup of `ball_query` (one per centre).
+const BALL_QUERY_THREADS: u32 = 64;
 
 /// The point-cloud ops of PointNet++.
 pub trait PointCloudOps: Backend {
@@ -219,11 +221,6 @@ fn params(
         _pad: 0,
     })
 }
-
-fn key(entry: &'static str) -> PipelineKey {
-    PipelineKey { kernel: Kernel::PointNet, entry, constants: Vec::new() }
-}
-
 impl PointCloudOps for GpuBackend {
     fn farthest_point_sample(&self, points: &GpuTensor, m: usize) -> Result<GpuTensor> {
         let (b, n) = check_fps(points.shape(), m)?;
@@ -231,12 +228,15 @@ impl PointCloudOps for GpuBackend {
         let p = params(b, n, m, 0, 0, 0, 0.0)?;
         // Distances to the chosen set persist across iterations, one per point.
         let nearest = self.empty(&[b, n])?;
-        self.dispatch(
-            &key("farthest_point_sample"),
-            &[points.buffer(), nearest.buffer(), out.buffer()],
-            bytemuck::bytes_of(&p),
-            grid_1d(b, 1)?,
-        );
+        self.launch(&Launch {
+            kernel: Kernel::PointNet,
+            entry: "farthest_point_sample",
+            constants: &[],
+            bindings: &[points.buffer(), nearest.buffer(), out.buffer()],
+            params: bytemuck::bytes_of(&p),
+            // One workgroup per cloud, of the shader's own FPS_WG threads.
+            grid: Grid::Groups { groups: grid_1d(b, 1)?, per_group: None },
+        })?;
         Ok(out)
     }
 
@@ -249,12 +249,14 @@ impl PointCloudOps for GpuBackend {
     ) -> Result<GpuTensor> {
         let (b, n, m) = check_ball(points.shape(), centres.shape(), radius, k)?;
         let out = self.empty(&[b, m, k])?;
-        self.dispatch(
-            &key("ball_query"),
-            &[points.buffer(), centres.buffer(), out.buffer()],
-            bytemuck::bytes_of(&params(b, n, m, k, 0, 0, radius)?),
-            grid_1d(b * m, 64)?,
-        );
+        self.launch(&Launch {
+            kernel: Kernel::PointNet,
+            entry: "ball_query",
+            constants: &[],
+            bindings: &[points.buffer(), centres.buffer(), out.buffer()],
+            params: bytemuck::bytes_of(&params(b, n, m, k, 0, 0, radius)?),
+            grid: Grid::Threads { threads: b * m, per_group: BALL_QUERY_THREADS },
+        })?;
         Ok(out)
     }
 
@@ -262,24 +264,28 @@ impl PointCloudOps for GpuBackend {
         let (b, n, c, per_batch, shape) = check_gather(x.shape(), index.shape())?;
         let out = self.empty(&shape)?;
         let total = b * per_batch * c;
-        self.dispatch(
-            &key("gather_rows"),
-            &[x.buffer(), index.buffer(), out.buffer()],
-            bytemuck::bytes_of(&params(b, n, 0, 0, c, per_batch, 0.0)?),
-            grid_1d(total, 256)?,
-        );
+        self.launch(&Launch {
+            kernel: Kernel::PointNet,
+            entry: "gather_rows",
+            constants: &[],
+            bindings: &[x.buffer(), index.buffer(), out.buffer()],
+            params: bytemuck::bytes_of(&params(b, n, 0, 0, c, per_batch, 0.0)?),
+            grid: Grid::Threads { threads: total, per_group: THREADS_PER_GROUP },
+        })?;
         Ok(out)
     }
 
     fn max_pool(&self, x: &GpuTensor) -> Result<GpuTensor> {
         let (groups, k, c, shape) = check_pool(x.shape())?;
         let out = self.empty(&shape)?;
-        self.dispatch(
-            &key("max_pool"),
-            &[x.buffer(), out.buffer()],
-            bytemuck::bytes_of(&params(groups, 0, 0, k, c, 0, 0.0)?),
-            grid_1d(groups * c, 256)?,
-        );
+        self.launch(&Launch {
+            kernel: Kernel::PointNet,
+            entry: "max_pool",
+            constants: &[],
+            bindings: &[x.buffer(), out.buffer()],
+            params: bytemuck::bytes_of(&params(groups, 0, 0, k, c, 0, 0.0)?),
+            grid: Grid::Threads { threads: groups * c, per_group: THREADS_PER_GROUP },
+        })?;
         Ok(out)
     }
 }

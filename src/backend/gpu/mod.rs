@@ -48,6 +48,8 @@ pub(crate) enum Kernel {
     Proximity,
 }
 
+/// Prepended to every module: the `WORKGROUP_SIZE` override of the 1-D kernels and `flat_index`.
+const PRELUDE_WGSL: &str = include_str!("../../../shaders/prelude.wgsl");
 const ACTIVATION_WGSL: &str = include_str!("../../../shaders/activation.wgsl");
 const RNG_WGSL: &str = include_str!("../../../shaders/rng.wgsl");
 
@@ -89,15 +91,57 @@ impl Kernel {
         }
     }
 
+    /// The module's source: [`PRELUDE_WGSL`], then [`Self::files`] in order.
     fn source(self) -> String {
-        self.files().iter().map(|(_, src)| *src).collect::<Vec<_>>().join("\n")
+        std::iter::once(PRELUDE_WGSL)
+            .chain(self.files().iter().map(|(_, src)| *src))
+            .collect::<Vec<_>>()
+            .join("\n")
+    }
+
+    /// The module's files with the prelude, for messages and the validation test.
+    fn file_names(self) -> Vec<&'static str> {
+        std::iter::once("prelude.wgsl").chain(self.files().iter().map(|(name, _)| *name)).collect()
     }
 }
 
 /// Every WGSL module the engine compiles, as `(files it is made of, full source)`; the naga
 /// validation test checks each and that together they cover every file in `shaders/`.
 pub fn shader_modules() -> Vec<(Vec<&'static str>, String)> {
-    Kernel::ALL.iter().map(|k| (k.files().iter().map(|(name, _)| *name).collect(), k.source())).collect()
+    Kernel::ALL.iter().map(|k| (k.file_names(), k.source())).collect()
+}
+
+/// The name of the override that sets a 1-D kernel's threads per workgroup
+/// (`shaders/prelude.wgsl`).
+const WORKGROUP_SIZE: &str = "WORKGROUP_SIZE";
+
+/// Threads per workgroup of the 1-D kernels unless a family says otherwise.
+pub(crate) const THREADS_PER_GROUP: u32 = 256;
+
+/// How many workgroups a [`Launch`] runs.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Grid {
+    /// `threads` threads of a 1-D kernel, `per_group` to a workgroup: the shader's
+    /// `WORKGROUP_SIZE` is set to `per_group`, and the workgroups are folded onto two axes
+    /// when one would exceed the per-axis limit ([`grid_1d`]; `flat_index` in the shader undoes
+    /// it).
+    Threads { threads: usize, per_group: u32 },
+    /// Workgroup counts as given, for kernels whose grid has a shape of its own (a workgroup
+    /// per row, 2-D tiles, vertices × instances); `per_group` sets `WORKGROUP_SIZE` for those
+    /// that use it.
+    Groups { groups: [u32; 3], per_group: Option<u32> },
+}
+
+/// One kernel launch, the only way work reaches the GPU: the pipeline variant (kernel, entry,
+/// override constants), the storage buffers bound at 0.., the uniform parameters bound after
+/// them, and the grid.
+pub(crate) struct Launch<'a> {
+    pub kernel: Kernel,
+    pub entry: &'static str,
+    pub constants: &'a [(&'static str, u32)],
+    pub bindings: &'a [&'a wgpu::Buffer],
+    pub params: &'a [u8],
+    pub grid: Grid,
 }
 
 /// A pipeline variant: kernel, entry point and pipeline-overridable constants.
@@ -152,6 +196,13 @@ impl std::fmt::Debug for PooledBuffer {
     }
 }
 
+/// The shader modules and pipeline variants compiled so far.
+#[derive(Default)]
+struct KernelCache {
+    modules: HashMap<Kernel, wgpu::ShaderModule>,
+    pipelines: HashMap<PipelineKey, Arc<CachedPipeline>>,
+}
+
 #[derive(Default)]
 struct Pending {
     encoder: Option<wgpu::CommandEncoder>,
@@ -165,8 +216,8 @@ struct Context {
     /// The adapter is a software rasteriser (lavapipe, SwiftShader, WARP): correct, but slower
     /// than the CPU backend for this engine's work.
     software: bool,
-    modules: Mutex<HashMap<Kernel, wgpu::ShaderModule>>,
-    pipelines: Mutex<HashMap<PipelineKey, Arc<CachedPipeline>>>,
+    /// Compiled modules and pipelines, behind one lock.
+    kernels: Mutex<KernelCache>,
     pool: Arc<Mutex<BufferPool>>,
     pending: Mutex<Pending>,
     /// Bound in place of an absent optional input (no bias, no mask).
@@ -316,8 +367,7 @@ impl GpuBackend {
                 queue,
                 description,
                 software,
-                modules: Mutex::new(HashMap::new()),
-                pipelines: Mutex::new(HashMap::new()),
+                kernels: Mutex::new(KernelCache::default()),
                 pool: Arc::new(Mutex::new(BufferPool::default())),
                 pending: Mutex::new(Pending::default()),
                 dummy,
@@ -343,7 +393,7 @@ impl GpuBackend {
 
     /// Number of distinct pipelines compiled so far (each variant once).
     pub fn cached_pipelines(&self) -> usize {
-        lock(&self.ctx.pipelines).len()
+        lock(&self.ctx.kernels).pipelines.len()
     }
 
     /// Submits the pending encoder, if any, without waiting.
@@ -351,21 +401,25 @@ impl GpuBackend {
         submit_pending(&self.ctx.queue, &mut lock(&self.ctx.pending));
     }
 
-    fn pipeline(&self, key: &PipelineKey) -> Arc<CachedPipeline> {
-        if let Some(p) = lock(&self.ctx.pipelines).get(key) {
-            return p.clone();
+    /// The pipeline of `key`, compiled on first use. A module or pipeline the device refuses
+    /// (a validation error) is an [`Error::Gpu`] naming the shader files, the entry point and
+    /// the constants, not a wgpu panic; nothing is cached for it.
+    fn pipeline(&self, key: &PipelineKey) -> Result<Arc<CachedPipeline>> {
+        let mut cache = lock(&self.ctx.kernels);
+        if let Some(p) = cache.pipelines.get(key) {
+            return Ok(p.clone());
         }
-        let module = lock(&self.ctx.modules)
-            .entry(key.kernel)
-            .or_insert_with(|| {
-                self.ctx.device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                    label: Some(key.kernel.files().last().expect("one file").0),
-                    source: wgpu::ShaderSource::Wgsl(key.kernel.source().into()),
-                })
-            })
-            .clone();
+        let device = &self.ctx.device;
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let module = match cache.modules.get(&key.kernel) {
+            Some(module) => module.clone(),
+            None => device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(key.kernel.files().last().expect("one file").0),
+                source: wgpu::ShaderSource::Wgsl(key.kernel.source().into()),
+            }),
+        };
         let constants: Vec<(&str, f64)> = key.constants.iter().map(|&(n, v)| (n, f64::from(v))).collect();
-        let pipeline = self.ctx.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some(key.entry),
             layout: None,
             module: &module,
@@ -377,9 +431,18 @@ impl GpuBackend {
             cache: None,
         });
         let layout = pipeline.get_bind_group_layout(0);
+        if let Some(error) = pollster::block_on(scope.pop()) {
+            return Err(Error::Gpu(format!(
+                "compiling {} entry '{}' with {:?}: {error}",
+                key.kernel.file_names().join(" + "),
+                key.entry,
+                key.constants
+            )));
+        }
+        cache.modules.entry(key.kernel).or_insert(module);
         let cached = Arc::new(CachedPipeline { pipeline, layout });
-        lock(&self.ctx.pipelines).insert(key.clone(), cached.clone());
-        cached
+        cache.pipelines.insert(key.clone(), cached.clone());
+        Ok(cached)
     }
 
     /// A buffer of at least `bytes` from the pool.
@@ -421,18 +484,34 @@ impl GpuBackend {
         Ok(GpuTensor { shape: shape.to_vec(), buf: self.alloc(bytes)? })
     }
 
-    /// Records one dispatch of `key` with `inputs` bound at 0.., `params` as a uniform after them.
-    pub(crate) fn dispatch(
+    /// Records `launch` into the pending encoder (nothing for an empty grid).
+    pub(crate) fn launch(&self, launch: &Launch<'_>) -> Result<()> {
+        let mut constants = launch.constants.to_vec();
+        let (groups, per_group) = match launch.grid {
+            Grid::Threads { threads, per_group } => (grid_1d(threads, per_group)?, Some(per_group)),
+            Grid::Groups { groups, per_group } => (groups, per_group),
+        };
+        if let Some(per_group) = per_group {
+            constants.push((WORKGROUP_SIZE, per_group));
+        }
+        if groups.contains(&0) {
+            return Ok(());
+        }
+        let key = PipelineKey { kernel: launch.kernel, entry: launch.entry, constants };
+        let cached = self.pipeline(&key)?;
+        self.record(&key, &cached, launch.bindings, launch.params, groups);
+        Ok(())
+    }
+
+    /// Records one dispatch of `cached` with `inputs` bound at 0.., `params` as a uniform after them.
+    fn record(
         &self,
         key: &PipelineKey,
+        cached: &CachedPipeline,
         inputs: &[&wgpu::Buffer],
         params: &[u8],
         groups: [u32; 3],
     ) {
-        if groups.contains(&0) {
-            return;
-        }
-        let cached = self.pipeline(key);
         let uniform = self.ctx.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("duethoi.params"),
             contents: params,
@@ -576,6 +655,12 @@ fn describe_limit_failures(required: &wgpu::Limits, have: &wgpu::Limits) -> Stri
     failures.join("; ")
 }
 
+/// Sizes the kernels index with `u32`; larger tensors are refused rather than wrapped.
+pub(crate) fn u32_of(what: &'static str, v: usize) -> Result<u32> {
+    u32::try_from(v)
+        .map_err(|_| Error::invalid(what, format!("{v} exceeds the GPU kernels' 32-bit indexing")))
+}
+
 /// A 1-D grid of `threads` threads in workgroups of `per_group`, folded onto two axes when one
 /// would exceed the per-axis limit (kernels recover the flat index from `num_workgroups`).
 pub(crate) fn grid_1d(threads: usize, per_group: u32) -> Result<[u32; 3]> {
@@ -586,4 +671,54 @@ pub(crate) fn grid_1d(threads: usize, per_group: u32) -> Result<[u32; 3]> {
         return Err(Error::invalid("GPU dispatch", format!("{threads} threads exceed the dispatch limit")));
     }
     Ok([x as u32, y as u32, 1])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{GpuBackend, Grid, Kernel, Launch};
+    use crate::error::Error;
+
+    fn gpu() -> Option<GpuBackend> {
+        match GpuBackend::headless() {
+            Ok(gpu) => Some(gpu),
+            Err(e) if std::env::var_os("CI").is_some() => panic!("CI must run the GPU tests: {e}"),
+            Err(e) => {
+                eprintln!("\n*** SKIPPING a GPU test: {e} ***\n");
+                None
+            }
+        }
+    }
+
+    #[test]
+    fn a_pipeline_the_device_refuses_is_an_error_naming_its_shader_entry_and_constants() {
+        let Some(gpu) = gpu() else { return };
+        let out = gpu.empty(&[4]).unwrap();
+        let params = [4u32, 0, 0, 0, 0, 0, 0, 0]; // RngParams: n, seed, stream, padding
+        let launch = |entry: &'static str, constants: &'static [(&'static str, u32)]| {
+            gpu.launch(&Launch {
+                kernel: Kernel::Rng,
+                entry,
+                constants,
+                bindings: &[out.buffer()],
+                params: bytemuck::cast_slice(&params),
+                grid: Grid::Threads { threads: 4, per_group: 64 },
+            })
+        };
+        for (entry, constants, needle) in [
+            ("no_such_entry", &[][..], "no_such_entry"),
+            ("randn", &[("NO_SUCH_CONSTANT", 1)][..], "NO_SUCH_CONSTANT"),
+        ] {
+            match launch(entry, constants) {
+                Err(Error::Gpu(message)) => {
+                    assert!(message.contains("rng.wgsl") && message.contains(needle), "{message}");
+                }
+                other => panic!("{entry} {constants:?}: expected Error::Gpu, got {other:?}"),
+            }
+        }
+        assert_eq!(gpu.cached_pipelines(), 0, "nothing cached for a refused pipeline");
+        // The device is still usable: the real entry compiles and runs.
+        launch("randn", &[]).unwrap();
+        gpu.submit_and_wait().unwrap();
+        assert_eq!(gpu.cached_pipelines(), 1);
+    }
 }

@@ -3,7 +3,9 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::{grid_1d, GpuBackend, GpuTensor, Kernel, PipelineKey, MAX_GROUPS_PER_AXIS};
+use super::{
+    grid_1d, u32_of, GpuBackend, GpuTensor, Grid, Kernel, Launch, MAX_GROUPS_PER_AXIS, THREADS_PER_GROUP,
+};
 use crate::backend::{
     broadcast_shapes, broadcast_strides, check_affine, check_attention, check_concat, check_grouped,
     check_linear, check_same, check_sinusoidal, check_split, linear_out_shape, Activation, AttentionAxis,
@@ -14,6 +16,8 @@ use crate::tensor::{numel, rows_cols, HostTensor};
 
 /// Attention sequences up to this length use the one-thread-per-query kernel.
 const SMALL_ATTENTION_LEN: usize = 16;
+/// Threads per workgroup of `attention_small` (one per query).
+const SMALL_ATTENTION_THREADS: u32 = 64;
 /// Largest head dimension the attention kernels hold in registers (`MAX_HEAD_DIM` in the shader).
 const MAX_HEAD_DIM: usize = 128;
 /// Largest rank the broadcasting kernel takes (`BinaryParams` in the shader).
@@ -118,23 +122,12 @@ struct RngParams {
     stream_hi: u32,
     _pad: [u32; 3],
 }
-
-pub(super) fn key(kernel: Kernel, entry: &'static str, constants: &[(&'static str, u32)]) -> PipelineKey {
-    PipelineKey { kernel, entry, constants: constants.to_vec() }
-}
-
 fn act_code(act: Activation) -> u32 {
     match act {
         Activation::None => 0,
         Activation::Gelu => 1,
         Activation::Silu => 2,
     }
-}
-
-/// Sizes the kernels index with `u32`; larger tensors are refused rather than wrapped.
-pub(super) fn u32_of(what: &'static str, v: usize) -> Result<u32> {
-    u32::try_from(v)
-        .map_err(|_| Error::invalid(what, format!("{v} exceeds the GPU kernels' 32-bit indexing")))
 }
 
 /// A grid with one workgroup per row, folded onto two axes.
@@ -159,12 +152,14 @@ impl GpuBackend {
             rows_per_group: u32_of("rows", g.rows_per_group)?,
             _pad: 0,
         };
-        self.dispatch(
-            &key(Kernel::Elementwise, entry, &[]),
-            &[x.buffer(), a.buffer(), b.buffer(), out.buffer()],
-            bytemuck::bytes_of(&params),
-            grid_1d(n, 256)?,
-        );
+        self.launch(&Launch {
+            kernel: Kernel::Elementwise,
+            entry,
+            constants: &[],
+            bindings: &[x.buffer(), a.buffer(), b.buffer(), out.buffer()],
+            params: bytemuck::bytes_of(&params),
+            grid: Grid::Threads { threads: n, per_group: THREADS_PER_GROUP },
+        })?;
         Ok(out)
     }
 
@@ -186,12 +181,22 @@ impl GpuBackend {
             eps,
         };
         let unused = self.unused_binding();
-        self.dispatch(
-            &key(Kernel::Norm, "layer_norm", constants),
-            &[x.buffer(), p0.map_or(unused, |t| t.buffer()), p1.map_or(unused, |t| t.buffer()), out.buffer()],
-            bytemuck::bytes_of(&params),
-            if dim == 0 { [0, 0, 0] } else { row_grid(rows)? },
-        );
+        self.launch(&Launch {
+            kernel: Kernel::Norm,
+            entry: "layer_norm",
+            constants,
+            bindings: &[
+                x.buffer(),
+                p0.map_or(unused, |t| t.buffer()),
+                p1.map_or(unused, |t| t.buffer()),
+                out.buffer(),
+            ],
+            params: bytemuck::bytes_of(&params),
+            grid: Grid::Groups {
+                groups: if dim == 0 { [0, 0, 0] } else { row_grid(rows)? },
+                per_group: None,
+            },
+        })?;
         Ok(out)
     }
 
@@ -199,12 +204,14 @@ impl GpuBackend {
         let out = self.empty(&x.shape)?;
         let n = numel(&x.shape);
         let params = CountParams { n: u32_of("tensor size", n)?, _pad: [0; 3] };
-        self.dispatch(
-            &key(Kernel::Elementwise, "unary", &[("ACT", act_code(act))]),
-            &[x.buffer(), out.buffer()],
-            bytemuck::bytes_of(&params),
-            grid_1d(n, 256)?,
-        );
+        self.launch(&Launch {
+            kernel: Kernel::Elementwise,
+            entry: "unary",
+            constants: &[("ACT", act_code(act))],
+            bindings: &[x.buffer(), out.buffer()],
+            params: bytemuck::bytes_of(&params),
+            grid: Grid::Threads { threads: n, per_group: THREADS_PER_GROUP },
+        })?;
         Ok(out)
     }
 
@@ -230,12 +237,14 @@ impl GpuBackend {
             _pad: [0; 2],
         };
         u32_of("tensor size", rows * width)?;
-        self.dispatch(
-            &key(Kernel::Elementwise, "copy_columns", &[]),
-            &[src.buffer(), dst.buffer()],
-            bytemuck::bytes_of(&params),
-            grid_1d(rows * width, 256)?,
-        );
+        self.launch(&Launch {
+            kernel: Kernel::Elementwise,
+            entry: "copy_columns",
+            constants: &[],
+            bindings: &[src.buffer(), dst.buffer()],
+            params: bytemuck::bytes_of(&params),
+            grid: Grid::Threads { threads: rows * width, per_group: THREADS_PER_GROUP },
+        })?;
         Ok(())
     }
 }
@@ -293,16 +302,19 @@ impl Backend for GpuBackend {
                 format!("{} rows × {} outputs exceed the dispatch limit", d.rows, d.out),
             ));
         }
-        self.dispatch(
-            &key(
-                Kernel::Linear,
-                "linear",
-                &[("HAS_BIAS", u32::from(bias.is_some())), ("ACT", act_code(act))],
-            ),
-            &[x.buffer(), weight.buffer(), bias.map_or(self.unused_binding(), |b| b.buffer()), out.buffer()],
-            bytemuck::bytes_of(&params),
-            [groups[0] as u32, groups[1] as u32, 1],
-        );
+        self.launch(&Launch {
+            kernel: Kernel::Linear,
+            entry: "linear",
+            constants: &[("HAS_BIAS", u32::from(bias.is_some())), ("ACT", act_code(act))],
+            bindings: &[
+                x.buffer(),
+                weight.buffer(),
+                bias.map_or(self.unused_binding(), |b| b.buffer()),
+                out.buffer(),
+            ],
+            params: bytemuck::bytes_of(&params),
+            grid: Grid::Groups { groups: [groups[0] as u32, groups[1] as u32, 1], per_group: None },
+        })?;
         Ok(out)
     }
 
@@ -375,8 +387,11 @@ impl Backend for GpuBackend {
             scale: 1.0 / (l.head_dim as f32).sqrt(),
             _pad: [0; 3],
         };
-        let (entry, groups) = if l.len <= SMALL_ATTENTION_LEN {
-            ("attention_small", grid_1d(l.sequences * l.heads * l.len, 64)?)
+        let (entry, grid) = if l.len <= SMALL_ATTENTION_LEN {
+            (
+                "attention_small",
+                Grid::Threads { threads: l.sequences * l.heads * l.len, per_group: SMALL_ATTENTION_THREADS },
+            )
         } else {
             let pairs = l.sequences * l.heads;
             let (y, z) =
@@ -385,23 +400,25 @@ impl Backend for GpuBackend {
             if z > MAX_GROUPS_PER_AXIS as usize || x > MAX_GROUPS_PER_AXIS as usize {
                 return Err(Error::invalid("attention", "too many sequences for one dispatch"));
             }
-            ("attention_tiled", [x as u32, y as u32, z as u32])
+            ("attention_tiled", Grid::Groups { groups: [x as u32, y as u32, z as u32], per_group: None })
         };
         if l.head_dim == 0 || l.len == 0 {
             return Ok(out);
         }
-        self.dispatch(
-            &key(Kernel::Attention, entry, &[("HAS_MASK", u32::from(key_mask.is_some()))]),
-            &[
+        self.launch(&Launch {
+            kernel: Kernel::Attention,
+            entry,
+            constants: &[("HAS_MASK", u32::from(key_mask.is_some()))],
+            bindings: &[
                 q.buffer(),
                 k.buffer(),
                 v.buffer(),
                 key_mask.map_or(self.unused_binding(), |m| m.buffer()),
                 out.buffer(),
             ],
-            bytemuck::bytes_of(&params),
-            groups,
-        );
+            params: bytemuck::bytes_of(&params),
+            grid,
+        })?;
         Ok(out)
     }
 
@@ -410,12 +427,17 @@ impl Backend for GpuBackend {
         let (rows, dim) = rows_cols(&x.shape);
         let out = self.empty(&x.shape)?;
         let params = RowsParams { rows: u32_of("rows", rows)?, dim: u32_of("dim", dim)?, _pad: [0; 2] };
-        self.dispatch(
-            &key(Kernel::Norm, "softmax", &[]),
-            &[x.buffer(), out.buffer()],
-            bytemuck::bytes_of(&params),
-            if dim == 0 { [0, 0, 0] } else { row_grid(rows)? },
-        );
+        self.launch(&Launch {
+            kernel: Kernel::Norm,
+            entry: "softmax",
+            constants: &[],
+            bindings: &[x.buffer(), out.buffer()],
+            params: bytemuck::bytes_of(&params),
+            grid: Grid::Groups {
+                groups: if dim == 0 { [0, 0, 0] } else { row_grid(rows)? },
+                per_group: None,
+            },
+        })?;
         Ok(out)
     }
 
@@ -457,12 +479,14 @@ impl Backend for GpuBackend {
             BinaryOp::Mul => 2,
         };
         let out = self.empty(&shape)?;
-        self.dispatch(
-            &key(Kernel::Elementwise, "binary", &[("OP", code)]),
-            &[a.buffer(), b.buffer(), out.buffer()],
-            bytemuck::bytes_of(&params),
-            grid_1d(n, 256)?,
-        );
+        self.launch(&Launch {
+            kernel: Kernel::Elementwise,
+            entry: "binary",
+            constants: &[("OP", code)],
+            bindings: &[a.buffer(), b.buffer(), out.buffer()],
+            params: bytemuck::bytes_of(&params),
+            grid: Grid::Threads { threads: n, per_group: THREADS_PER_GROUP },
+        })?;
         Ok(out)
     }
 
@@ -505,12 +529,14 @@ impl Backend for GpuBackend {
             ln_max_period: max_period.ln(),
         };
         u32_of("tensor size", n * dim)?;
-        self.dispatch(
-            &key(Kernel::Embedding, "sinusoidal", &[]),
-            &[positions.buffer(), out.buffer()],
-            bytemuck::bytes_of(&params),
-            grid_1d(n * dim, 256)?,
-        );
+        self.launch(&Launch {
+            kernel: Kernel::Embedding,
+            entry: "sinusoidal",
+            constants: &[],
+            bindings: &[positions.buffer(), out.buffer()],
+            params: bytemuck::bytes_of(&params),
+            grid: Grid::Threads { threads: n * dim, per_group: THREADS_PER_GROUP },
+        })?;
         Ok(out)
     }
 
@@ -525,12 +551,14 @@ impl Backend for GpuBackend {
             stream_hi: (stream >> 32) as u32,
             _pad: [0; 3],
         };
-        self.dispatch(
-            &key(Kernel::Rng, "randn", &[]),
-            &[out.buffer()],
-            bytemuck::bytes_of(&params),
-            grid_1d(n, 256)?,
-        );
+        self.launch(&Launch {
+            kernel: Kernel::Rng,
+            entry: "randn",
+            constants: &[],
+            bindings: &[out.buffer()],
+            params: bytemuck::bytes_of(&params),
+            grid: Grid::Threads { threads: n, per_group: THREADS_PER_GROUP },
+        })?;
         Ok(out)
     }
 }

@@ -5,8 +5,7 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::ops::{key, u32_of};
-use super::{grid_1d, GpuBackend, GpuTensor, Kernel, MAX_GROUPS_PER_AXIS};
+use super::{grid_1d, u32_of, GpuBackend, GpuTensor, Grid, Kernel, Launch, MAX_GROUPS_PER_AXIS};
 use crate::error::{Error, Result};
 use crate::geometry::proximity::{points_lead_shape, ProxiCueParams, CUE_WIDTH};
 use crate::geometry::TriMesh;
@@ -171,18 +170,20 @@ impl GpuBackend {
                 format!("{batch} soups exceed the dispatch limit"),
             ));
         }
-        self.dispatch(
-            &key(Kernel::Proximity, "nearest_triangle", &[]),
-            &[
+        self.launch(&Launch {
+            kernel: Kernel::Proximity,
+            entry: "nearest_triangle",
+            constants: &[],
+            bindings: &[
                 points_m.buffer(),
                 triangles.soup.buffer(),
                 out.point.buffer(),
                 out.distance.buffer(),
                 out.part_face.buffer(),
             ],
-            bytemuck::bytes_of(&params),
-            [x, y, z as u32],
-        );
+            params: bytemuck::bytes_of(&params),
+            grid: Grid::Groups { groups: [x, y, z as u32], per_group: Some(POINTS_PER_GROUP) },
+        })?;
         Ok(out)
     }
 
@@ -204,18 +205,20 @@ impl GpuBackend {
         u32_of("joints", n * CUE_WIDTH)?;
         let uniform =
             CueParams { n: n as u32, eta: params.eta_per_m, threshold: params.mask_below_m, _pad: 0 };
-        self.dispatch(
-            &key(Kernel::Proximity, "proxi_cue", &[]),
-            &[
+        self.launch(&Launch {
+            kernel: Kernel::Proximity,
+            entry: "proxi_cue",
+            constants: &[],
+            bindings: &[
                 joints_m.buffer(),
                 nearest.point.buffer(),
                 nearest.distance.buffer(),
                 cue.buffer(),
                 mask.buffer(),
             ],
-            bytemuck::bytes_of(&uniform),
-            grid_1d(n, POINTS_PER_GROUP)?,
-        );
+            params: bytemuck::bytes_of(&uniform),
+            grid: Grid::Threads { threads: n, per_group: POINTS_PER_GROUP },
+        })?;
         Ok(GpuProxiCue { cue, mask, nearest })
     }
 }
