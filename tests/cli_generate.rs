@@ -173,3 +173,41 @@ fn no_contact_fit_gives_the_model_output_with_the_same_object_track() {
     assert_eq!(fitted.object_states, raw.object_states, "the fit moved the object");
     assert_ne!((&fitted.left, &fitted.right), (&raw.left, &raw.right), "--no-contact-fit changed nothing");
 }
+
+#[test]
+fn timings_name_every_stage_and_leave_the_output_unchanged() {
+    let dir = TempDir::new("cli_generate", "timings");
+    let rig = rig();
+    let rig = rig.to_str().unwrap();
+    let (plain, timed) = (dir.file("plain.json"), dir.file("timed.json"));
+    let o = duethoi(&generate_args(rig, plain.to_str().unwrap()));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!stderr.contains("timings on"), "timings only when asked: {stderr}");
+    let mut args = generate_args(rig, timed.to_str().unwrap());
+    args.extend(["--timings", "--samples", "1"]);
+    let o = duethoi(&args);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    let line = stderr.lines().find(|l| l.contains("timings on cpu")).unwrap_or_else(|| panic!("{stderr}"));
+    for stage in
+        ["loading", "conditioning", "denoising", "(2 steps,", "ms/step", "refinement", "writing", "total"]
+    {
+        assert!(line.contains(stage), "{stage} missing from {line}");
+    }
+    // Each stage's seconds are numbers, and they add up to the total.
+    let seconds: Vec<f64> = ["loading", "conditioning", "denoising", "refinement", "writing", "total"]
+        .iter()
+        .map(|stage| {
+            let after = &line[line.find(&format!("{stage} ")).unwrap() + stage.len() + 1..];
+            after.split(' ').next().unwrap().parse().unwrap_or_else(|_| panic!("{stage}: {line}"))
+        })
+        .collect();
+    let sum: f64 = seconds[..5].iter().sum();
+    assert!((sum - seconds[5]).abs() < 0.005, "{line}");
+    assert_eq!(
+        std::fs::read(&plain).unwrap(),
+        std::fs::read(&timed).unwrap(),
+        "--timings changed the motion"
+    );
+}

@@ -11,7 +11,7 @@
 mod common;
 
 use common::gpu;
-use duethoi::geometry::proximity::{ProxiCueParams, ProximityScene, SurfacePoint, CUE_WIDTH};
+use duethoi::geometry::proximity::{ProxiCueParams, ProximityScene, SurfacePoint, JOINT_CUE_WIDTH};
 use duethoi::geometry::TriMesh;
 use duethoi::{Backend, Error, GpuBackend, HostTensor};
 use glam::{Affine3A, Quat, Vec3};
@@ -496,7 +496,7 @@ fn the_proxi_cue_is_offset_distance_and_weight_with_a_two_centimetre_mask() {
     let params = ProxiCueParams::default();
     assert_eq!((params.eta_per_m, params.mask_below_m), (100.0, 0.02));
     let cue = scene.proxi_cue(&joints_t, &params).unwrap();
-    assert_eq!(cue.cue.shape(), [2, 2, CUE_WIDTH]);
+    assert_eq!(cue.cue.shape(), [2, 2, JOINT_CUE_WIDTH]);
     assert_eq!(cue.mask.shape(), [2, 2]);
     // d is unsigned: the joint 0.1 m inside the cube has d = 0.1.
     let want: [[f32; 5]; 4] = [
@@ -505,7 +505,7 @@ fn the_proxi_cue_is_offset_distance_and_weight_with_a_two_centimetre_mask() {
         [0.005, 0.0, 0.0, 0.005, (-0.5f32).exp()],
         [0.0, 0.0, -0.1, 0.1, (-10.0f32).exp()],
     ];
-    let want = HostTensor::new(&[2, 2, CUE_WIDTH], want.concat()).unwrap();
+    let want = HostTensor::new(&[2, 2, JOINT_CUE_WIDTH], want.concat()).unwrap();
     // 1e-6: offsets of ~1 m coordinates carry an ulp of 1 (1.2e-7), exp adds one of its own.
     common::assert_close("cue", &cue.cue, &want, 1e-6, 1e-6);
     assert_eq!(cue.mask.data(), [1.0, 0.0, 1.0, 0.0]);
@@ -675,13 +675,14 @@ fn gpu_proxi_cue_matches_the_cpu() {
     let triangles = gpu.upload_triangles(&[&object]).unwrap();
     let got = gpu.proxi_cue(&triangles, &gpu.upload(&host).unwrap(), &params).unwrap();
     let (cue, mask) = (gpu.to_host(&got.cue).unwrap(), gpu.to_host(&got.mask).unwrap());
-    assert_eq!(cue.shape(), [5, 2, 21, CUE_WIDTH]);
+    assert_eq!(cue.shape(), [5, 2, 21, JOINT_CUE_WIDTH]);
     assert_eq!(mask.shape(), [5, 2, 21]);
     // Offsets and d carry the nearest-point tolerance; exp(−η d) moves by η·TOL_M = 5e-5 at
     // most (its slope is η·exp(−η d) ≤ η), plus an ulp of the device's exp.
     let columns = |t: &HostTensor, cols: std::ops::Range<usize>| {
-        let data: Vec<f32> = t.data().chunks(CUE_WIDTH).flat_map(|r| r[cols.clone()].to_vec()).collect();
-        HostTensor::new(&[t.numel() / CUE_WIDTH, cols.len()], data).unwrap()
+        let data: Vec<f32> =
+            t.data().chunks(JOINT_CUE_WIDTH).flat_map(|r| r[cols.clone()].to_vec()).collect();
+        HostTensor::new(&[t.numel() / JOINT_CUE_WIDTH, cols.len()], data).unwrap()
     };
     common::assert_close("cue offsets and d", &columns(&cue, 0..4), &columns(&want.cue, 0..4), TOL_M, 0.0);
     let weight_tol = params.eta_per_m * TOL_M + 1e-6;

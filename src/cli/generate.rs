@@ -9,7 +9,7 @@ use duethoi::object::ArticulatedObject;
 use duethoi::pipeline::{Model, ModelBackend, ModelFiles, Request};
 use duethoi::{limits, Error, Result};
 
-use super::progress::ProgressLine;
+use super::progress::{ProgressLine, StageTimes};
 use super::{check_ddpm_steps, ModelArgs, SamplerChoice};
 
 /// `duethoi generate`'s options.
@@ -76,6 +76,11 @@ pub(crate) struct GenerateArgs {
     /// Output: `.glb` (object and hands, animated) or `.json` (duethoi.motion/1).
     #[arg(short, long)]
     pub(crate) out: PathBuf,
+    /// Print the wall time of each stage on stderr at the end: loading, conditioning, denoising
+    /// (with the mean per step), refinement and writing, summed over the samples. On the GPU
+    /// backend each stage then waits for its work to finish, so that it is timed, not queued.
+    #[arg(long)]
+    pub(crate) timings: bool,
 }
 
 /// `--hands`.
@@ -95,6 +100,8 @@ pub(crate) struct GenerateJob {
     pub(crate) object: Arc<ArticulatedObject>,
     pub(crate) requests: Vec<Request>,
     pub(crate) files: ModelFiles,
+    /// `--timings`.
+    pub(crate) timings: bool,
 }
 
 impl GenerateJob {
@@ -175,14 +182,17 @@ impl GenerateJob {
             })
             .collect();
         let (object, ddpm_steps) = (resolved.object, resolved.ddpm_steps);
-        Ok(Self { format, outputs, ddpm_steps, object, requests, files })
+        Ok(Self { format, outputs, ddpm_steps, object, requests, files, timings: args.timings })
     }
 }
 
 pub(crate) fn generate<B: ModelBackend>(b: &B, job: &GenerateJob) -> Result<()> {
     let (files, object, requests) = (&job.files, &job.object, &job.requests);
     eprintln!("duethoi: loading {} on {}", files.model.display(), b.name());
+    let mut times = StageTimes::default();
+    let started = std::time::Instant::now();
     let model = Model::load(b, files)?;
+    times.loading = started.elapsed().as_secs_f64();
     eprintln!(
         "duethoi: model '{}' ({} frames at {} fps), {} sample(s) of '{}'",
         model.config().name,
@@ -194,13 +204,32 @@ pub(crate) fn generate<B: ModelBackend>(b: &B, job: &GenerateJob) -> Result<()> 
     check_ddpm_steps(job.ddpm_steps, model.config().diffusion.steps)?;
     let mut progress = ProgressLine::default();
     let mut outputs = duethoi::files::PartialOutputs::new(&job.outputs)?;
-    let written = model.generate_each(b, requests, &mut |p| progress.report(p), &mut |i, motion| {
-        outputs.write(i, &job.format.encode(&motion, object, &model)?)
+    let mut on_progress = |p: duethoi::pipeline::Progress| {
+        if job.timings {
+            // The stage's queued GPU work finishes inside its own time (a no-op on the CPU).
+            if let Err(e) = b.sync() {
+                eprintln!("duethoi: warning: timings: {e}");
+            }
+            times.report(p.stage);
+        }
+        progress.report(p);
+    };
+    let mut writing = 0.0;
+    let written = model.generate_each(b, requests, &mut on_progress, &mut |i, motion| {
+        let started = std::time::Instant::now();
+        let result = outputs.write(i, &job.format.encode(&motion, object, &model)?);
+        writing += started.elapsed().as_secs_f64();
+        result
     });
     // All samples or none: the partial files are renamed into place only once every one is done.
+    let started = std::time::Instant::now();
     written.and_then(|()| outputs.commit())?;
     for path in &job.outputs {
         eprintln!("wrote {}", path.display());
+    }
+    if job.timings {
+        times.writing = writing + started.elapsed().as_secs_f64();
+        eprintln!("duethoi: {}", times.line(&b.name(), requests.len()));
     }
     Ok(())
 }

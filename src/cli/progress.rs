@@ -14,6 +14,8 @@ impl ProgressLine {
     pub(crate) fn report(&mut self, p: Progress) {
         let what = match p.stage {
             Stage::Conditioning => "conditioning (text, contact map, articulation plan)".to_string(),
+            // Denoising's own lines follow.
+            Stage::Sampling { .. } => return,
             Stage::Denoising { step, steps } => {
                 let tenth = |s: usize| s * 10 / steps;
                 let previous = match self.last {
@@ -30,6 +32,52 @@ impl ProgressLine {
         };
         self.last = Some((p.request, p.stage));
         eprintln!("duethoi: sample {}/{}: {what}", p.request + 1, p.requests);
+    }
+}
+
+/// `generate --timings`: wall time per stage, summed over the samples, from the progress reports
+/// (each stage runs from its report to the next one's), plus loading and writing as the caller
+/// measures them.
+#[derive(Default)]
+pub(crate) struct StageTimes {
+    /// The previous report's stage and when it came.
+    last: Option<(Stage, std::time::Instant)>,
+    pub(crate) loading: f64,
+    conditioning: f64,
+    denoising: f64,
+    steps: usize,
+    refinement: f64,
+    pub(crate) writing: f64,
+}
+
+impl StageTimes {
+    /// Takes a progress report: the time since the previous one goes to the previous stage.
+    pub(crate) fn report(&mut self, stage: Stage) {
+        let now = std::time::Instant::now();
+        if let Some((previous, at)) = self.last {
+            let seconds = now.duration_since(at).as_secs_f64();
+            match previous {
+                Stage::Conditioning => self.conditioning += seconds,
+                Stage::Sampling { .. } | Stage::Denoising { .. } => self.denoising += seconds,
+                Stage::Refining => self.refinement += seconds,
+                Stage::Done => {}
+            }
+        }
+        if let Stage::Sampling { steps } = stage {
+            self.steps += steps;
+        }
+        self.last = Some((stage, now));
+    }
+
+    /// One line: each stage's seconds, the mean time per denoising step, and the total.
+    pub(crate) fn line(&self, backend: &str, samples: usize) -> String {
+        let per_step = if self.steps > 0 { 1e3 * self.denoising / self.steps as f64 } else { 0.0 };
+        let total = self.loading + self.conditioning + self.denoising + self.refinement + self.writing;
+        format!(
+            "timings on {backend}, {samples} sample(s): loading {:.3} s, conditioning {:.3} s, denoising {:.3} s \
+             ({} steps, {per_step:.1} ms/step), refinement {:.3} s, writing {:.3} s; total {total:.3} s",
+            self.loading, self.conditioning, self.denoising, self.steps, self.refinement, self.writing
+        )
     }
 }
 

@@ -25,7 +25,7 @@ use crate::error::{Error, Result};
 use crate::tensor::HostTensor;
 
 /// Numbers per joint in the ProxiRefine cue: `[joint − nearest (3), d, exp(−η d)]`.
-pub const CUE_WIDTH: usize = 5;
+pub const JOINT_CUE_WIDTH: usize = 5;
 
 /// Query points per rayon task: a BVH query takes a microsecond or two, so smaller tasks would be
 /// dominated by scheduling.
@@ -81,7 +81,7 @@ impl ProxiCueParams {
 
     /// The cue row `[joint − nearest (3), d, exp(−η d)]` of one joint and whether it is in the
     /// mask (`d < mask_below_m`). Positions in metres, world frame; `distance_m = |joint − nearest|`.
-    pub fn cue(&self, joint: Vec3, nearest: Vec3, distance_m: f32) -> ([f32; CUE_WIDTH], bool) {
+    pub fn cue(&self, joint: Vec3, nearest: Vec3, distance_m: f32) -> ([f32; JOINT_CUE_WIDTH], bool) {
         let offset = joint - nearest;
         let row = [offset.x, offset.y, offset.z, distance_m, (-self.eta_per_m * distance_m).exp()];
         (row, distance_m < self.mask_below_m)
@@ -91,7 +91,7 @@ impl ProxiCueParams {
 /// The ProxiRefine cue of a batch of joints.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ProxiCue {
-    /// `[.., CUE_WIDTH]`: per joint `[joint − nearest (3), d, exp(−η d)]`, metres.
+    /// `[.., JOINT_CUE_WIDTH]`: per joint `[joint − nearest (3), d, exp(−η d)]`, metres.
     pub cue: HostTensor,
     /// `[..]`: 1 where `d < mask_below_m`, else 0.
     pub mask: HostTensor,
@@ -287,7 +287,7 @@ impl ProximityScene {
             .map(|(proj, _)| proj.point)
     }
 
-    /// The ProxiRefine cue of `joints_m: [.., 3]` (world frame, metres): `cue [.., CUE_WIDTH]`,
+    /// The ProxiRefine cue of `joints_m: [.., 3]` (world frame, metres): `cue [.., JOINT_CUE_WIDTH]`,
     /// `mask [..]` and the nearest points. Fails on a shape whose last axis is not 3, invalid
     /// `params` or a non-finite joint.
     pub fn proxi_cue(&self, joints_m: &HostTensor, params: &ProxiCueParams) -> Result<ProxiCue> {
@@ -295,7 +295,7 @@ impl ProximityScene {
         let lead = points_lead_shape("proxi_cue", joints_m.shape())?;
         let joints: Vec<Vec3> = joints_m.data().chunks_exact(3).map(Vec3::from_slice).collect();
         let nearest = self.nearest(&joints)?;
-        let mut cue = Vec::with_capacity(joints.len() * CUE_WIDTH);
+        let mut cue = Vec::with_capacity(joints.len() * JOINT_CUE_WIDTH);
         let mut mask = Vec::with_capacity(joints.len());
         for (&joint, s) in joints.iter().zip(&nearest) {
             let (row, near) = params.cue(joint, s.point, s.distance);
@@ -303,7 +303,7 @@ impl ProximityScene {
             mask.push(if near { 1.0 } else { 0.0 });
         }
         let mut cue_shape = lead.to_vec();
-        cue_shape.push(CUE_WIDTH);
+        cue_shape.push(JOINT_CUE_WIDTH);
         Ok(ProxiCue { cue: HostTensor::new(&cue_shape, cue)?, mask: HostTensor::new(lead, mask)?, nearest })
     }
 

@@ -242,8 +242,12 @@ impl<B: PointCloudOps> DualFormer<B> {
         for block in &self.blocks {
             x = block.forward(b, &x, &c, key_mask)?;
         }
-        let m = b.split(&self.final_ada.forward(b, &b.silu(&c)?, Activation::None)?, &[d, d])?;
-        let h = b.layer_norm_modulate(&x, &m[0], &m[1], 1e-6)?;
+        // The final adaLN: (shift, scale) from the condition, then the per-slot output heads.
+        let [shift, scale]: [B::Tensor; 2] = b
+            .split(&self.final_ada.forward(b, &b.silu(&c)?, Activation::None)?, &[d, d])?
+            .try_into()
+            .map_err(|_| Error::invalid("DualFormer", "the final adaLN gives shift and scale"))?;
+        let h = b.layer_norm_modulate(&x, &shift, &scale, crate::nn::LAYER_NORM_EPS)?;
         let outs: Vec<B::Tensor> = if self.config.slot_restricted_heads {
             let per_slot = b.split(&b.reshape(&h, &[batch, frames, SLOT_NAMES.len() * d])?, &[d; 5])?;
             per_slot

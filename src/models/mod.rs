@@ -21,5 +21,5 @@ pub use dualformer::{
 };
 pub use mani_vae::ManiVae;
 pub use pointnet2::{PointNet2, PointNet2Config, SetAbstraction};
-pub use proxi_refine::{ProxiRefine, Refined, CUE_WIDTH};
+pub use proxi_refine::{ProxiRefine, Refined, HAND_CUE_WIDTH};
 pub use vae::{sigmoid, Gaussian};

@@ -8,8 +8,10 @@ use crate::error::{Error, Result};
 use crate::nn::{LayerNorm, Linear, LinearStack, ParamSource, SelfAttention};
 use crate::tensor::HostTensor;
 
-/// Width of a hand's proximity cue: 21 joints × `[offset (3), d, exp(−η d)]`.
-pub const CUE_WIDTH: usize = 105;
+/// Width of a hand's proximity cue: 21 joints × `[offset (3), d, exp(−η d)]`
+/// ([`crate::geometry::proximity::JOINT_CUE_WIDTH`] per joint), 105.
+pub const HAND_CUE_WIDTH: usize =
+    crate::hand::NUM_OUTPUT_JOINTS * crate::geometry::proximity::JOINT_CUE_WIDTH;
 
 struct RefineBlock<B: Backend> {
     norm1: LayerNorm<B>,
@@ -48,9 +50,9 @@ impl<B: Backend> ProxiRefine<B> {
             .map(|k| {
                 let q = |n: &str| p(&format!("blocks.{k}.{n}"));
                 Ok(RefineBlock {
-                    norm1: LayerNorm::load(b, src, &q("norm1"), d, 1e-6)?,
+                    norm1: LayerNorm::load(b, src, &q("norm1"), d, crate::nn::LAYER_NORM_EPS)?,
                     attn: SelfAttention::load(b, src, &q("attn"), d, c.heads, AttentionAxis::Full)?,
-                    norm2: LayerNorm::load(b, src, &q("norm2"), d, 1e-6)?,
+                    norm2: LayerNorm::load(b, src, &q("norm2"), d, crate::nn::LAYER_NORM_EPS)?,
                     mlp: LinearStack::load(
                         b,
                         src,
@@ -63,7 +65,7 @@ impl<B: Backend> ProxiRefine<B> {
             })
             .collect::<Result<_>>()?;
         Ok(Self {
-            in_proj: Linear::load(b, src, &p("in_proj"), 3 + 96 + CUE_WIDTH + 10, d, true)?,
+            in_proj: Linear::load(b, src, &p("in_proj"), 3 + 96 + HAND_CUE_WIDTH + 10, d, true)?,
             role_embed: b.upload(&src.param(&p("role_embed"), &[2, d])?)?,
             blocks,
             head_r: Linear::load(b, src, &p("head_r"), d, 3, true)?,

@@ -51,7 +51,7 @@ impl<B: Backend> DualBlock<B> {
             )?,
             mlp: Mlp::load(b, src, &format!("{prefix}.mlp"), dim, dim * mlp_ratio)?,
             dim,
-            eps: 1e-6,
+            eps: super::LAYER_NORM_EPS,
         })
     }
 
@@ -75,13 +75,46 @@ impl<B: Backend> DualBlock<B> {
                 ),
             });
         }
+        // [b, n, 9·d] → (shift, scale, gate) for slot attention, temporal attention and the MLP.
         let modulation = self.ada_ln.forward(b, &b.silu(cond)?, Activation::None)?;
-        let m = b.split(&modulation, &[self.dim; 9])?;
-        let h = b.layer_norm_modulate(x, &m[0], &m[1], self.eps)?;
-        let x = b.gated_residual(x, &m[2], &self.slot_attn.forward(b, &h, key_mask)?)?;
-        let h = b.layer_norm_modulate(&x, &m[3], &m[4], self.eps)?;
-        let x = b.gated_residual(&x, &m[5], &self.temporal_attn.forward(b, &h, key_mask)?)?;
-        let h = b.layer_norm_modulate(&x, &m[6], &m[7], self.eps)?;
-        b.gated_residual(&x, &m[8], &self.mlp.forward(b, &h)?)
+        let [slot, temporal, mlp] = AdaLn::split(b, &modulation, self.dim)?;
+        // x ← x + gate · f(LN(x)·(1 + scale) + shift), per sub-layer (the paper's Eq. for adaLN-Zero).
+        let x = slot.residual(b, x, self.eps, |h| self.slot_attn.forward(b, h, key_mask))?;
+        let x = temporal.residual(b, &x, self.eps, |h| self.temporal_attn.forward(b, h, key_mask))?;
+        mlp.residual(b, &x, self.eps, |h| self.mlp.forward(b, h))
+    }
+}
+
+/// The adaLN-Zero modulation of one sub-layer: `shift`, `scale` and `gate`, each
+/// `[batch, frames, dim]` (one row per frame for the frame's slots).
+struct AdaLn<T> {
+    shift: T,
+    scale: T,
+    gate: T,
+}
+
+impl<T> AdaLn<T> {
+    /// The three sub-layers' modulations from `ada_ln`'s `[.., 9·dim]` output, in its order:
+    /// slot attention, temporal attention, MLP; (shift, scale, gate) within each (the
+    /// reference's `chunk(9)`).
+    fn split<B: Backend<Tensor = T>>(b: &B, modulation: &T, dim: usize) -> Result<[AdaLn<T>; 3]> {
+        let mut m = b.split(modulation, &[dim; 9])?.into_iter();
+        let mut next = || {
+            let (shift, scale, gate) = (m.next(), m.next(), m.next());
+            AdaLn { shift: shift.expect("nine"), scale: scale.expect("nine"), gate: gate.expect("nine") }
+        };
+        Ok([next(), next(), next()])
+    }
+
+    /// `x + gate · f(LN(x)·(1 + scale) + shift)`.
+    fn residual<B: Backend<Tensor = T>>(
+        &self,
+        b: &B,
+        x: &T,
+        eps: f32,
+        f: impl FnOnce(&T) -> Result<T>,
+    ) -> Result<T> {
+        let h = b.layer_norm_modulate(x, &self.shift, &self.scale, eps)?;
+        b.gated_residual(x, &self.gate, &f(&h)?)
     }
 }

@@ -6,6 +6,10 @@ mod dual_block;
 mod layers;
 
 pub use dual_block::DualBlock;
+
+/// The epsilon of every layer norm in the models (`LAYER_NORM_EPS` of
+/// `train/duethoi_train/ops.py`).
+pub const LAYER_NORM_EPS: f32 = 1e-6;
 pub use layers::{LayerNorm, Linear, LinearStack, Mlp, SelfAttention};
 
 use crate::backend::Backend;

@@ -16,7 +16,9 @@ use crate::geometry::mirror::mirror_point;
 use crate::geometry::proximity::{ProxiCueParams, ProximityScene};
 use crate::geometry::rotation::rot6d_to_matrix;
 use crate::hand::{HandBatch, HandPose, HandTrack, Side, NUM_OUTPUT_JOINTS, POSE_ROT6D_LEN};
-use crate::models::{slot_widths, ProxiRefine, SlotPresence, CUE_WIDTH, INITIAL_NOISE_STREAM, SLOT_NAMES};
+use crate::models::{
+    slot_widths, ProxiRefine, SlotPresence, HAND_CUE_WIDTH, INITIAL_NOISE_STREAM, SLOT_NAMES,
+};
 use crate::object::{ArticulatedObject, Joint, ObjectState, PartId, SurfaceSamples};
 use crate::tensor::HostTensor;
 
@@ -33,6 +35,8 @@ const OBJECT_WIDTH: usize = 10;
 pub enum Stage {
     /// Text embedding, surface points, contact map and articulation plan.
     Conditioning,
+    /// Reverse diffusion is about to start: `steps` steps (conditioning is done).
+    Sampling { steps: usize },
     /// Reverse diffusion: `step` of `steps` recorded (from 1).
     Denoising { step: usize, steps: usize },
     /// ManiVAE decoding, hand forward, proximity cues, ProxiRefine and the contact fit.
@@ -164,6 +168,7 @@ impl<B: ModelBackend> Model<B> {
         };
         let plan = SamplingPlan::new(&self.schedule, request.sampler)?;
         let steps = plan.len();
+        report(Stage::Sampling { steps });
         let x_t = b.randn(&[1, frames, dual.width()], request.seed, INITIAL_NOISE_STREAM)?;
         let sample = dual.sample(
             b,
@@ -354,7 +359,7 @@ impl<B: ModelBackend> Model<B> {
         let (mut r, mut pose, mut cue, mut presence) = (
             vec![0.0; frames * 2 * 3],
             vec![0.0; frames * 2 * POSE_ROT6D_LEN],
-            vec![0.0; frames * 2 * CUE_WIDTH],
+            vec![0.0; frames * 2 * HAND_CUE_WIDTH],
             vec![0.0; frames * 2],
         );
         for (i, frame_cues) in cues.iter().enumerate() {
@@ -363,8 +368,8 @@ impl<B: ModelBackend> Model<B> {
                 r[3 * slot..3 * slot + 3].copy_from_slice(&hands.r[i][h].to_array());
                 pose[POSE_ROT6D_LEN * slot..][..POSE_ROT6D_LEN]
                     .copy_from_slice(&hands.poses[i][h].to_rot6d());
-                cue[CUE_WIDTH * slot..][..CUE_WIDTH]
-                    .copy_from_slice(&frame_cues.data()[CUE_WIDTH * h..][..CUE_WIDTH]);
+                cue[HAND_CUE_WIDTH * slot..][..HAND_CUE_WIDTH]
+                    .copy_from_slice(&frame_cues.data()[HAND_CUE_WIDTH * h..][..HAND_CUE_WIDTH]);
                 presence[slot] = 1.0;
             }
         }
@@ -374,7 +379,7 @@ impl<B: ModelBackend> Model<B> {
             b,
             &upload(&[1, frames, 2, 3], r)?,
             &upload(&[1, frames, 2, POSE_ROT6D_LEN], pose)?,
-            &upload(&[1, frames, 2, CUE_WIDTH], cue)?,
+            &upload(&[1, frames, 2, HAND_CUE_WIDTH], cue)?,
             &upload(&[1, frames, OBJECT_WIDTH], object_track)?,
             &upload(&[1, frames, 2], presence)?,
         )?;

@@ -210,13 +210,15 @@ class DualBlock(nn.Module):
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor, key_mask: torch.Tensor | None = None) -> torch.Tensor:
         """``x: [b, n, s, d]``, ``cond: [b, n, d]`` (per frame), ``key_mask: [b, n, s]`` → ``[b, n, s, d]``."""
-        m = self.ada_ln(F.silu(cond)).chunk(9, dim=-1)
-        h = modulate(layer_norm(x), m[0], m[1])
-        x = gated_residual(x, m[2], self.slot_attn(h, key_mask))
-        h = modulate(layer_norm(x), m[3], m[4])
-        x = gated_residual(x, m[5], self.temporal_attn(h, key_mask))
-        h = modulate(layer_norm(x), m[6], m[7])
-        return gated_residual(x, m[8], self.mlp(h))
+        (
+            shift_slot, scale_slot, gate_slot,
+            shift_temporal, scale_temporal, gate_temporal,
+            shift_mlp, scale_mlp, gate_mlp,
+        ) = self.ada_ln(F.silu(cond)).chunk(9, dim=-1)  # fmt: skip
+        x = gated_residual(x, gate_slot, self.slot_attn(modulate(layer_norm(x), shift_slot, scale_slot), key_mask))
+        h = modulate(layer_norm(x), shift_temporal, scale_temporal)
+        x = gated_residual(x, gate_temporal, self.temporal_attn(h, key_mask))
+        return gated_residual(x, gate_mlp, self.mlp(modulate(layer_norm(x), shift_mlp, scale_mlp)))
 
 
 def squared_distances(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

@@ -7,7 +7,7 @@ use bytemuck::{Pod, Zeroable};
 
 use super::{grid_1d, u32_of, GpuBackend, GpuTensor, Grid, Kernel, Launch, MAX_GROUPS_PER_AXIS};
 use crate::error::{Error, Result};
-use crate::geometry::proximity::{points_lead_shape, ProxiCueParams, CUE_WIDTH};
+use crate::geometry::proximity::{points_lead_shape, ProxiCueParams, JOINT_CUE_WIDTH};
 use crate::geometry::TriMesh;
 use crate::tensor::{numel, HostTensor};
 
@@ -77,7 +77,7 @@ pub struct GpuNearest {
 /// The ProxiRefine cue of a batch of joints `[.., 3]`, on the GPU.
 #[derive(Clone, Debug)]
 pub struct GpuProxiCue {
-    /// `[.., CUE_WIDTH]`: per joint `[joint − nearest (3), d, exp(−η d)]`, metres.
+    /// `[.., JOINT_CUE_WIDTH]`: per joint `[joint − nearest (3), d, exp(−η d)]`, metres.
     pub cue: GpuTensor,
     /// `[..]`: 1 where `d < mask_below_m`, else 0.
     pub mask: GpuTensor,
@@ -188,7 +188,7 @@ impl GpuBackend {
     }
 
     /// The ProxiRefine cue of `joints_m` (`[.., 3]` or `[batch, .., 3]`, world frame, metres;
-    /// see [`Self::nearest_surface`]): `cue [.., CUE_WIDTH]`, `mask [..]` and the nearest points,
+    /// see [`Self::nearest_surface`]): `cue [.., JOINT_CUE_WIDTH]`, `mask [..]` and the nearest points,
     /// all left on the device. Fails on invalid `params` or shapes.
     pub fn proxi_cue(
         &self,
@@ -200,9 +200,9 @@ impl GpuBackend {
         let nearest = self.nearest_surface(triangles, joints_m)?;
         let lead = nearest.distance.shape().to_vec();
         let n = numel(&lead);
-        let cue = self.empty(&[lead.as_slice(), &[CUE_WIDTH]].concat())?;
+        let cue = self.empty(&[lead.as_slice(), &[JOINT_CUE_WIDTH]].concat())?;
         let mask = self.empty(&lead)?;
-        u32_of("joints", n * CUE_WIDTH)?;
+        u32_of("joints", n * JOINT_CUE_WIDTH)?;
         let uniform =
             CueParams { n: n as u32, eta: params.eta_per_m, threshold: params.mask_below_m, _pad: 0 };
         self.launch(&Launch {
