@@ -5,6 +5,7 @@
 //   modulate:       y = x · (1 + scale) + shift                 (adaLN, grouped rows)
 //   gated_residual: y = x + gate · r                            (adaLN-Zero, grouped rows)
 //   copy_columns:   a column block of one row-major matrix into another (concat and split)
+//   ramp:           y = start + step · i                        (full, arange)
 
 // ---- unary ----------------------------------------------------------------------------------
 
@@ -168,5 +169,29 @@ fn copy_columns(
         let r = i / c_p.width;
         let c = i % c_p.width;
         c_dst[r * c_p.dst_width + c_p.dst_offset + c] = c_src[r * c_p.src_width + c_p.src_offset + c];
+    }
+}
+
+// ---- ramp -----------------------------------------------------------------------------------
+
+struct RampParams {
+    n: u32,
+    start: f32,
+    step: f32,
+    _pad: u32,
+}
+
+@group(0) @binding(0) var<storage, read_write> r_y: array<f32>;
+@group(0) @binding(1) var<uniform> r_p: RampParams;
+
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
+fn ramp(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_id) lid: vec3<u32>,
+) {
+    let i = flat_index(wg, nwg, lid);
+    if (i < r_p.n) {
+        r_y[i] = r_p.start + r_p.step * f32(i);
     }
 }

@@ -400,3 +400,38 @@ fn nan_inputs_propagate_row_by_row() {
         assert!(y.data()[..33].iter().chain(&y.data()[66..]).all(|v| v.is_finite()));
     }
 }
+
+struct Ramp {
+    shape: Vec<usize>,
+    start: f32,
+    step: f32,
+}
+
+impl Case for Ramp {
+    fn run<B: Backend>(&self, b: &B, _: &[B::Tensor]) -> Result<Vec<B::Tensor>> {
+        let (n, shape) = (self.shape.iter().product(), &self.shape);
+        Ok(vec![b.ramp(shape, self.start, self.step)?, b.full(shape, self.start)?, b.arange(n)?])
+    }
+}
+
+#[test]
+fn full_arange_and_ramps_are_made_on_the_device_as_on_the_cpu() {
+    // Integers below 2^24 and constants are exact on both; a fractional ramp may round once.
+    for (shape, start, step, atol) in [
+        (vec![64], 0.0, 1.0, 0.0),
+        (vec![3, 7, 11], -2.5, 0.0, 0.0),
+        (vec![0], 1.0, 1.0, 0.0),
+        (vec![70_000], 0.25, 0.5, 0.0),
+        (vec![1000], 1.0, 0.1, 1e-4),
+    ] {
+        parity(&format!("ramp {shape:?} {start} {step}"), &Ramp { shape, start, step }, &[], atol, 0.0);
+    }
+    let cpu = CpuBackend::new();
+    assert_eq!(cpu.to_host(&cpu.arange(5).unwrap()).unwrap().data(), &[0.0, 1.0, 2.0, 3.0, 4.0]);
+    assert_eq!(cpu.to_host(&cpu.full(&[2, 2], 7.0).unwrap()).unwrap().data(), &[7.0; 4]);
+    let err = cpu.ramp(&[3], f32::NAN, 1.0).unwrap_err().to_string();
+    assert!(err.contains("finite"), "{err}");
+    if let Some(gpu) = gpu() {
+        assert!(gpu.ramp(&[3], 0.0, f32::INFINITY).is_err());
+    }
+}

@@ -354,6 +354,17 @@ impl Backend for CpuBackend {
         Ok(CpuTensor::new(vec![n, dim], out))
     }
 
+    fn ramp(&self, shape: &[usize], start: f32, step: f32) -> Result<CpuTensor> {
+        crate::backend::check_ramp(start, step)?;
+        const CHUNK: usize = 4096;
+        let data = par_build(numel(shape), CHUNK, |i, out| {
+            for (j, o) in (i * CHUNK..).zip(out) {
+                *o = start + step * j as f32;
+            }
+        });
+        Ok(CpuTensor::new(shape.to_vec(), data))
+    }
+
     fn randn(&self, shape: &[usize], seed: u64, stream: u64) -> Result<CpuTensor> {
         const CHUNK: usize = 4096;
         let data = par_build(numel(shape), CHUNK, |i, out| {

@@ -182,6 +182,30 @@ pub trait Backend {
     /// Standard normal samples from the counter-based RNG of [`crate::rng`]: element `i` of the
     /// result is `crate::rng::normal(seed, stream, i)`, the same on every backend.
     fn randn(&self, shape: &[usize], seed: u64, stream: u64) -> Result<Self::Tensor>;
+
+    /// `start + step · i` at flat index `i` of `shape`, made on the device (no host upload).
+    /// Exact, and the same on every backend, where every value is an integer below 2²⁴ or `step`
+    /// is 0 ([`Self::full`], [`Self::arange`]).
+    fn ramp(&self, shape: &[usize], start: f32, step: f32) -> Result<Self::Tensor>;
+
+    /// A tensor of `shape` holding `value` everywhere (`torch.full`).
+    fn full(&self, shape: &[usize], value: f32) -> Result<Self::Tensor> {
+        self.ramp(shape, value, 0.0)
+    }
+
+    /// `[0, 1, …, n − 1]` (`torch.arange(n)`).
+    fn arange(&self, n: usize) -> Result<Self::Tensor> {
+        self.ramp(&[n], 0.0, 1.0)
+    }
+}
+
+/// The checks of [`Backend::ramp`]: a finite start and step.
+pub(crate) fn check_ramp(start: f32, step: f32) -> Result<()> {
+    if start.is_finite() && step.is_finite() {
+        Ok(())
+    } else {
+        Err(Error::invalid("ramp", format!("start {start} and step {step} must be finite")))
+    }
 }
 
 /// Validated dimensions of a [`Backend::linear`] call.

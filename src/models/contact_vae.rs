@@ -87,7 +87,7 @@ impl<B: PointCloudOps> ContactVae<B> {
         let (batch, m) = (ps[0], ps[1]);
         // Per-point copies of the per-sample inputs, by broadcasting onto zeros.
         let spread = |t: &B::Tensor, width: usize| -> Result<B::Tensor> {
-            let zeros = b.upload(&HostTensor::zeros(&[batch, m, width]))?;
+            let zeros = b.full(&[batch, m, width], 0.0)?;
             b.add(&zeros, &b.reshape(t, &[batch, 1, width])?)
         };
         let tp = self.text_proj.forward(b, text, Activation::None)?;

@@ -232,7 +232,7 @@ impl<B: PointCloudOps> DualFormer<B> {
             .collect::<Result<_>>()?;
         let refs: Vec<&B::Tensor> = projected.iter().collect();
         let grid = b.reshape(&b.concat(&refs)?, &[batch, frames, SLOT_NAMES.len(), d])?;
-        let frame_index = b.upload(&HostTensor::new(&[frames], (0..frames).map(|i| i as f32).collect())?)?;
+        let frame_index = b.arange(frames)?;
         let frame_pe = b.reshape(&b.sinusoidal(&frame_index, d, 10_000.0)?, &[1, frames, 1, d])?;
         let mut x = b.add(&b.add(&grid, &frame_pe)?, &self.slot_embed)?;
 
@@ -293,7 +293,7 @@ impl<B: PointCloudOps + DiffusionOps> DualFormer<B> {
         let g = b.upload(&HostTensor::new(&[1], vec![guidance])?)?;
         let mut x = x_t;
         for (step, &t) in plan.timesteps.iter().enumerate() {
-            let t = b.upload(&HostTensor::full(&[batch], t as f32))?;
+            let t = b.full(&[batch], t as f32)?;
             let x0_c = self.forward(b, &x, &t, conditional, presence)?;
             let x0 = match unconditional {
                 Some(u) if guidance != 1.0 => {

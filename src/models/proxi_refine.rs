@@ -6,7 +6,6 @@ use super::ModelConfig;
 use crate::backend::{Activation, AttentionAxis, Backend};
 use crate::error::{Error, Result};
 use crate::nn::{LayerNorm, Linear, LinearStack, ParamSource, SelfAttention};
-use crate::tensor::HostTensor;
 
 /// Width of a hand's proximity cue: 21 joints × `[offset (3), d, exp(−η d)]`
 /// ([`crate::geometry::proximity::JOINT_CUE_WIDTH`] per joint), 105.
@@ -99,13 +98,11 @@ impl<B: Backend> ProxiRefine<B> {
             ));
         }
         // The object state is the same for both hands of a frame.
-        let object_per_hand = b.add(
-            &b.upload(&HostTensor::zeros(&[batch, frames, 2, 10]))?,
-            &b.reshape(object, &[batch, frames, 1, 10])?,
-        )?;
+        let object_per_hand =
+            b.add(&b.full(&[batch, frames, 2, 10], 0.0)?, &b.reshape(object, &[batch, frames, 1, 10])?)?;
         let tokens =
             self.in_proj.forward(b, &b.concat(&[r, pose, cue, &object_per_hand])?, Activation::None)?;
-        let frame_index = b.upload(&HostTensor::new(&[frames], (0..frames).map(|i| i as f32).collect())?)?;
+        let frame_index = b.arange(frames)?;
         let frame_pe = b.reshape(&b.sinusoidal(&frame_index, d, 10_000.0)?, &[1, frames, 1, d])?;
         let mut x = b.add(&b.add(&tokens, &frame_pe)?, &self.role_embed)?;
         for block in &self.blocks {

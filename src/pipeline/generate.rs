@@ -156,7 +156,7 @@ impl<B: ModelBackend> Model<B> {
         let object_feature = dual.object_feature(b, &points, &contact)?;
         let conditional = dual.condition(b, &text, &object_feature, &art_reference)?;
         let unconditional = if request.guidance != 1.0 {
-            let zero_text = b.upload(&HostTensor::zeros(&[1, text_dim]))?;
+            let zero_text = b.full(&[1, text_dim], 0.0)?;
             Some(dual.condition(b, &zero_text, &object_feature, &art_reference)?)
         } else {
             None

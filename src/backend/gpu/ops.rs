@@ -51,6 +51,15 @@ struct RowsParams {
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
+struct RampParams {
+    n: u32,
+    start: f32,
+    step: f32,
+    _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
 struct CountParams {
     n: u32,
     _pad: [u32; 3],
@@ -536,6 +545,22 @@ impl Backend for GpuBackend {
             bindings: &[positions.buffer(), out.buffer()],
             params: bytemuck::bytes_of(&params),
             grid: Grid::Threads { threads: n * dim, per_group: THREADS_PER_GROUP },
+        })?;
+        Ok(out)
+    }
+
+    fn ramp(&self, shape: &[usize], start: f32, step: f32) -> Result<GpuTensor> {
+        crate::backend::check_ramp(start, step)?;
+        let n = numel(shape);
+        let out = self.empty(shape)?;
+        let params = RampParams { n: u32_of("tensor size", n)?, start, step, _pad: 0 };
+        self.launch(&Launch {
+            kernel: Kernel::Elementwise,
+            entry: "ramp",
+            constants: &[],
+            bindings: &[out.buffer()],
+            params: bytemuck::bytes_of(&params),
+            grid: Grid::Threads { threads: n, per_group: THREADS_PER_GROUP },
         })?;
         Ok(out)
     }
