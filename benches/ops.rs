@@ -1,13 +1,16 @@
 //! Kernel and block benchmarks on both backends: `cargo bench --bench ops`.
 //!
 //! Prints, per case and backend, the median wall time of one call (GPU: recorded, submitted and
-//! waited for, no read-back) and the GFLOP/s it implies. Shapes are the models': linear at the
-//! DualFormer token count (32 sequences · 64 frames · 5 slots = 10240 tokens, d = 128 → 384 for a
-//! fused qkv) and at the paper config's width (64 × 512 → 512), slot and temporal attention on
-//! the same grid, and one DualFormer block (slot attention + temporal attention + MLP with adaLN,
-//! d = 128, 4 heads, 64 frames, 5 slots, batch 32), and the proximity query of ProxiRefine: the
-//! 21 joints of 2 hands over 64 frames against a posed object of ~2k triangles (CPU: BVH queries
-//! on a prebuilt scene; GPU: brute force over an uploaded soup), reported in points per second.
+//! waited for, no read-back), and the GB/s and GFLOP/s it implies. The op rows are the op
+//! table's benchmark cases (`duethoi::backend::cases`, the same table the parity tests run):
+//! model-sized shapes of every op family, e.g. linear at the DualFormer token count (32
+//! sequences · 64 frames · 5 slots = 10240 tokens, d = 128 → 384 for a fused qkv) and at the
+//! paper config's width (64 × 512 → 512), slot and temporal attention on the same grid. After
+//! them come composites: one DualFormer block (slot attention + temporal attention + MLP with
+//! adaLN, d = 128, 4 heads, 64 frames, 5 slots, batch 32), a DualFormer denoising step of the
+//! shipped model, and the proximity query of ProxiRefine: the 21 joints of 2 hands over 64 frames
+//! against a posed object of ~2k triangles (CPU: BVH queries on a prebuilt scene; GPU: brute
+//! force over an uploaded soup), reported in points per second.
 //!
 //! Where PyTorch is importable, `benches/torch_ops.py` times the same cases on the CPU in the same
 //! run and the ratio torch-time / engine-time is printed (above 1: the engine is faster).
@@ -18,12 +21,12 @@ use std::collections::HashMap;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+use duethoi::backend::cases::{self, OpCase};
 use duethoi::geometry::proximity::ProximityScene;
 use duethoi::geometry::TriMesh;
 use duethoi::models::{DualFormer, ModelConfig};
 use duethoi::nn::{DualBlock, RandomParams};
-use duethoi::pointnet::PointCloudOps;
-use duethoi::{Activation, AttentionAxis, Backend, CpuBackend, GpuBackend, HostTensor, WeightFile};
+use duethoi::{Backend, CpuBackend, GpuBackend, HostTensor, WeightFile};
 use glam::Vec3;
 
 /// One benchmark case: a name, the work one call does, and how to run it.
@@ -40,16 +43,6 @@ enum Work {
 }
 
 enum Kind {
-    Linear {
-        rows: usize,
-        inp: usize,
-        out: usize,
-    },
-    Attention {
-        shape: [usize; 4],
-        heads: usize,
-        axis: AttentionAxis,
-    },
     Block {
         batch: usize,
         frames: usize,
@@ -67,24 +60,10 @@ enum Kind {
     },
 }
 
-fn cases() -> Vec<Case> {
-    let lin = |name, rows: usize, inp: usize, out: usize| Case {
-        name,
-        work: Work::Flops(2.0 * (rows * inp * out) as f64),
-        kind: Kind::Linear { rows, inp, out },
-    };
+/// The composite cases, after the op table's.
+fn composites() -> Vec<Case> {
     let (b, n, s, d, h) = (32, 64, 5, 128, 4);
-    let att = |name, axis, len: usize| Case {
-        name,
-        // QKᵀ and AV: 2·len·dim multiply-adds per token each.
-        work: Work::Flops(4.0 * (b * n * s * len * d) as f64),
-        kind: Kind::Attention { shape: [b, n, s, d], heads: h, axis },
-    };
     vec![
-        lin("linear 10240x128 . 128x384", 10240, 128, 384),
-        lin("linear 64x512 . 512x512", 64, 512, 512),
-        att("attention slot [32,64,5,128] h4", AttentionAxis::Slot, s),
-        att("attention temporal [32,64,5,128] h4", AttentionAxis::Temporal, n),
         Case {
             name: "dualformer block d128 n64 s5 b32",
             work: Work::Flops(block_flops(b, n, s, d)),
@@ -208,26 +187,32 @@ impl NearestBench for GpuBackend {
     }
 }
 
-fn run_case<B: PointCloudOps + NearestBench>(b: &B, case: &Case) -> f64 {
+/// An op table case on a backend: inputs uploaded once, then the call and a sync per run.
+trait OpBench: Backend {
+    fn time_op(&self, case: &OpCase) -> f64;
+}
+
+impl OpBench for CpuBackend {
+    fn time_op(&self, case: &OpCase) -> f64 {
+        let inputs = case.upload(self).unwrap();
+        time(|| {
+            case.call_cpu(self, &inputs).unwrap();
+        })
+    }
+}
+
+impl OpBench for GpuBackend {
+    fn time_op(&self, case: &OpCase) -> f64 {
+        let inputs = case.upload(self).unwrap();
+        time(|| {
+            case.call_gpu(self, &inputs).unwrap();
+            self.sync().unwrap();
+        })
+    }
+}
+
+fn run_case<B: duethoi::pointnet::PointCloudOps + NearestBench>(b: &B, case: &Case) -> f64 {
     match case.kind {
-        Kind::Linear { rows, inp, out } => {
-            let x = b.upload(&rand(&[rows, inp], 1)).unwrap();
-            let w = b.upload(&rand(&[out, inp], 2)).unwrap();
-            let bias = b.upload(&rand(&[out], 3)).unwrap();
-            time(|| {
-                b.linear(&x, &w, Some(&bias), Activation::None).unwrap();
-                b.sync().unwrap();
-            })
-        }
-        Kind::Attention { shape, heads, axis } => {
-            let q = b.upload(&rand(&shape, 4)).unwrap();
-            let k = b.upload(&rand(&shape, 5)).unwrap();
-            let v = b.upload(&rand(&shape, 6)).unwrap();
-            time(|| {
-                b.attention(&q, &k, &v, heads, axis, None).unwrap();
-                b.sync().unwrap();
-            })
-        }
         Kind::Block { batch, frames, slots, dim, heads } => {
             let block = DualBlock::load(b, &mut RandomParams::new(7), "block", dim, heads, 4, false).unwrap();
             let x = b.upload(&rand(&[batch, frames, slots, dim], 8)).unwrap();
@@ -285,30 +270,50 @@ fn torch_times() -> HashMap<String, f64> {
     }
 }
 
-fn report(backend: &str, case: &Case, secs: f64, torch: Option<f64>) {
+/// One row: name, backend, median time, throughput and the PyTorch ratio where there is one.
+fn row(name: &str, backend: &str, secs: f64, throughput: &str, torch: Option<f64>) {
     let ratio =
         torch.map(|t| format!("  torch-cpu {:>9.3} ms  x{:.2}", t * 1e3, t / secs)).unwrap_or_default();
+    println!("{name:<48} {backend:<28} {:>10.1} µs {throughput}{ratio}", secs * 1e6);
+}
+
+fn report_op(backend: &str, case: &OpCase, secs: f64, torch: Option<f64>) {
+    let gflops = if case.flops > 0.0 {
+        format!("{:>8.2} GFLOP/s", case.flops / secs / 1e9)
+    } else {
+        format!("{:>16}", "")
+    };
+    let throughput = format!("{:>8.2} GB/s {gflops}", case.bytes / secs / 1e9);
+    row(&case.name, backend, secs, &throughput, torch);
+}
+
+fn report(backend: &str, case: &Case, secs: f64, torch: Option<f64>) {
     let throughput = match case.work {
-        Work::Flops(flops) => format!("{:>8.2} GFLOP/s", flops / secs / 1e9),
-        Work::Points(points) => format!("{:>8.2} Mpoint/s", points / secs / 1e6),
+        Work::Flops(flops) => format!("{:>13} {:>8.2} GFLOP/s", "", flops / secs / 1e9),
+        Work::Points(points) => format!("{:>13} {:>8.2} Mpoint/s", "", points / secs / 1e6),
     };
     // A whole generation of the fast sampler is 50 such steps (twice that with guidance).
     let sequences = match case.kind {
         Kind::DualStep { batch } => format!("  {:.1} seq/s at DDIM-50", batch as f64 / (50.0 * secs)),
         _ => String::new(),
     };
-    println!("{:<40} {:<28} {:>9.3} ms {throughput}{sequences}{ratio}", case.name, backend, secs * 1e3);
+    row(case.name, backend, secs, &format!("{throughput}{sequences}"), torch);
 }
 
 fn main() {
     // `cargo bench` passes `--bench`; a filter argument selects cases by substring.
     let filter: Option<String> = std::env::args().skip(1).find(|a| !a.starts_with("--"));
-    let cases: Vec<Case> =
-        cases().into_iter().filter(|c| filter.as_deref().is_none_or(|f| c.name.contains(f))).collect();
+    let wanted = |name: &str| filter.as_deref().is_none_or(|f| name.contains(f));
+    let ops: Vec<OpCase> = cases::all().into_iter().filter(|c| c.bench && wanted(&c.name)).collect();
+    let cases: Vec<Case> = composites().into_iter().filter(|c| wanted(c.name)).collect();
     let torch = torch_times();
     let cpu = CpuBackend::new();
     let cpu_name = cpu.name();
-    println!("{:<40} {:<28} {:>12} {:>16}", "case", "backend", "median", "throughput");
+    println!("CPU: {}", cpu_model());
+    println!("{:<48} {:<28} {:>13} {:>13} {:>16}", "case", "backend", "median", "memory", "compute");
+    for case in &ops {
+        report_op(&cpu_name, case, cpu.time_op(case), torch.get(&case.name).copied());
+    }
     for case in &cases {
         report(&cpu_name, case, run_case(&cpu, case), torch.get(case.name).copied());
     }
@@ -320,10 +325,26 @@ fn main() {
             let name = gpu.name();
             let short: String = name.chars().take(28).collect();
             println!("GPU: {name}");
+            for case in &ops {
+                report_op(&short, case, gpu.time_op(case), torch.get(&case.name).copied());
+            }
             for case in &cases {
                 report(&short, case, run_case(&gpu, case), torch.get(case.name).copied());
             }
         }
         Err(e) => println!("GPU backend unavailable: {e}"),
     }
+}
+
+/// The CPU's model name as `lscpu` reports it (`/proc/cpuinfo` on Linux).
+fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|info| {
+            info.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, m)| m.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".into())
 }

@@ -124,8 +124,9 @@ fn gpu_motion_matches_cpu() {
         assert_eq!(g.len(), c.len());
         // Each op agrees to ~1e-5 (docs/engine.md). The pipeline chains a few guided DDIM steps
         // of DualFormer (guidance 2 doubles their differences), ManiVAE, Gram–Schmidt, the hand
-        // forward and ProxiRefine on values up to ~1.2; measured worst 1e-5 (lavapipe), so
-        // 2e-4 abs + 2e-4 rel leaves a 20× margin for other devices.
+        // forward and the proximity cues (both on their WGSL kernels on the GPU) and ProxiRefine
+        // on values up to ~1.2; measured worst 4.1e-5 absolute (lavapipe), so 2e-4 abs + 2e-4
+        // rel leaves a 5× margin for other devices.
         let worst =
             g.iter().zip(&c).map(|(g, c)| (g - c).abs() - 2e-4 * c.abs()).fold(f32::NEG_INFINITY, f32::max);
         assert!(worst <= 2e-4, "GPU and CPU motions differ by {worst} beyond 2e-4 rel");

@@ -8,7 +8,7 @@
 //! GPU the coefficients live in a device table and the step index in a uniform, so nothing is read
 //! back inside the sampling loop).
 
-mod ops;
+pub mod ops;
 
 pub use ops::DiffusionOps;
 

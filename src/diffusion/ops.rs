@@ -2,6 +2,7 @@
 
 use bytemuck::{Pod, Zeroable};
 
+use crate::backend::cases::{random, OpCall, OpCase, TableBackend};
 use crate::backend::cpu::{CpuBackend, CpuTensor};
 use crate::backend::gpu::{GpuBackend, GpuTensor, Grid, Kernel, Launch, THREADS_PER_GROUP};
 use crate::backend::{check_same, Backend};
@@ -98,4 +99,45 @@ impl DiffusionOps for GpuBackend {
         })?;
         Ok(out)
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Cases
+
+/// A step of a DDPM plan's table (`x[2]`) on `x_t = x[0]`, `x0 = x[1]`.
+struct StepCall {
+    step: usize,
+}
+
+impl OpCall for StepCall {
+    fn call<B: TableBackend>(&self, b: &B, x: &[B::Tensor]) -> Result<Vec<B::Tensor>> {
+        Ok(vec![b.diffusion_step(&x[0], &x[1], &x[2], self.step, 11)?])
+    }
+}
+
+pub(crate) fn cases() -> Vec<OpCase> {
+    let plan =
+        super::SamplingPlan::new(&super::Schedule::cosine(1000).expect("1000 steps"), super::Sampler::Ddpm)
+            .expect("a DDPM plan");
+    let mut cases = Vec::new();
+    for (shape, steps) in
+        [(&[3usize, 64, 5, 7][..], &[0usize, 1, 500, 998, 999][..]), (&[32, 64, 224], &[500])]
+    {
+        let (xt, x0) = (random(shape, 2, 1.0), random(shape, 3, 1.0));
+        for &step in steps {
+            let n = xt.numel();
+            // Same Philox integers; the device's log/cos in Box–Muller round differently (as in
+            // randn's cases), scaled by σ ≤ 1.
+            let case = OpCase::new(
+                "diffusion",
+                format!("diffusion_step {shape:?} step {step}"),
+                vec![xt.clone(), x0.clone(), plan.table()],
+                StepCall { step },
+            )
+            .tolerance(1e-5, 1e-5)
+            .work(4.0 * n as f64, 12.0 * n as f64);
+            cases.push(if n > 100_000 { case.bench() } else { case });
+        }
+    }
+    cases
 }

@@ -21,12 +21,14 @@
 mod format;
 mod forward;
 mod gpu;
+pub mod ops;
 pub mod procedural;
 mod rig;
 
 pub use format::{HandConfig, HAND_FORMAT, TRANSLATION_CONVENTION};
 pub use forward::{HandBatch, HandOutput, HandPose, HandTrack, PosedHand, ShapedHand};
 pub use gpu::{GpuHandModel, GpuHandOutput, GpuHandShapes};
+pub use ops::{HandOps, HandTensors};
 pub use rig::{HandModel, HandRig, HandRigParts, PosePca, Side};
 
 /// Joints of the rig, in MANO order: 0 wrist, 1–3 index, 4–6 middle, 7–9 pinky, 10–12 ring,

@@ -13,7 +13,7 @@ use super::request::{Hands, ObjectSource, Request};
 use crate::diffusion::SamplingPlan;
 use crate::error::{Error, Result};
 use crate::geometry::mirror::mirror_point;
-use crate::geometry::proximity::{ProxiCueParams, ProximityScene};
+use crate::geometry::proximity::ProxiCueParams;
 use crate::geometry::rotation::rot6d_to_matrix;
 use crate::hand::{HandBatch, HandPose, HandTrack, Side, NUM_OUTPUT_JOINTS, POSE_ROT6D_LEN};
 use crate::models::{
@@ -194,7 +194,7 @@ impl<B: ModelBackend> Model<B> {
             Some(refine) => self.refine_hands(b, refine, object, request, &states, decoded)?,
             None => decoded,
         };
-        let mut motion = self.assemble(object, request, states, hands)?;
+        let mut motion = self.assemble(b, object, request, states, hands)?;
         if request.contact_fit {
             super::fit::fit_contacts(&mut motion, object, &self.hands, &super::fit::FitParams::default())?;
         }
@@ -301,13 +301,15 @@ impl<B: ModelBackend> Model<B> {
         Ok(HandStates { sides: sides.to_vec(), r: wrists, poses })
     }
 
-    /// The world joints `[frames, hands, 21, 3]` of `hands` with the object track `states`.
+    /// The world joints `[frames, hands, 21, 3]` of `hands` with the object track `states`, on
+    /// the backend (the hand forward runs there).
     fn hand_joints(
         &self,
+        b: &B,
         request: &Request,
         states: &[ObjectState],
         hands: &HandStates,
-    ) -> Result<HostTensor> {
+    ) -> Result<B::Tensor> {
         let tracks: Vec<HandTrack> =
             hands.sides.iter().map(|&side| HandTrack { side, betas: *request.betas(side) }).collect();
         let frames = states.len();
@@ -319,16 +321,20 @@ impl<B: ModelBackend> Model<B> {
             .zip(states)
             .flat_map(|(frame, state)| frame.iter().flat_map(move |r| (state.translation + *r).to_array()))
             .collect();
+        // The host batch checks shapes and values (naming a non-finite frame and hand) for
+        // every backend.
         let batch = HandBatch::new(
             tracks,
             HostTensor::new(&[frames, count, POSE_ROT6D_LEN], pose)?,
             HostTensor::new(&[frames, count, 3], wrist)?,
         )?;
-        Ok(self.hands.forward(&batch)?.joints_m)
+        let (pose, wrist) = (b.upload(batch.pose_rot6d())?, b.upload(batch.wrist_m())?);
+        Ok(b.hand_forward(&self.rig, batch.tracks(), &pose, &wrist)?.joints_m)
     }
 
     /// ProxiRefine: the cues of the decoded hands against the posed object per frame, then the
-    /// residuals of R and P (world space, role slots 0 = left, 1 = right).
+    /// residuals of R and P (world space, role slots 0 = left, 1 = right). The hand forward and
+    /// the cues run on the backend; only ProxiRefine's output is read back.
     fn refine_hands(
         &self,
         b: &B,
@@ -342,34 +348,33 @@ impl<B: ModelBackend> Model<B> {
             eta_per_m: self.config.refine.eta,
             mask_below_m: self.config.refine.mask_distance,
         };
-        let joints = self.hand_joints(request, states, &hands)?;
+        let joints = self.hand_joints(b, request, states, &hands)?;
         let count = hands.sides.len();
-        let per_frame = count * NUM_OUTPUT_JOINTS * 3;
-        let cues: Vec<HostTensor> = states
-            .par_iter()
-            .zip(joints.data().par_chunks_exact(per_frame))
-            .map(|(state, frame_joints)| {
-                let parts: Vec<_> = object.posed_meshes(state).into_iter().map(|(_, mesh)| mesh).collect();
-                let scene = ProximityScene::new(&parts)?;
-                let joints = HostTensor::new(&[count, NUM_OUTPUT_JOINTS, 3], frame_joints.to_vec())?;
-                Ok(scene.proxi_cue(&joints, &params)?.cue)
-            })
-            .collect::<Result<_>>()?;
         let frames = states.len();
-        let (mut r, mut pose, mut cue, mut presence) = (
-            vec![0.0; frames * 2 * 3],
-            vec![0.0; frames * 2 * POSE_ROT6D_LEN],
-            vec![0.0; frames * 2 * HAND_CUE_WIDTH],
-            vec![0.0; frames * 2],
-        );
-        for (i, frame_cues) in cues.iter().enumerate() {
+        let posed: Vec<Vec<_>> = states
+            .par_iter()
+            .map(|state| object.posed_meshes(state).into_iter().map(|(_, mesh)| mesh).collect())
+            .collect();
+        let objects: Vec<&[_]> = posed.iter().map(Vec::as_slice).collect();
+        let soups = b.upload_soups(&objects)?;
+        let (cue, _) = b.proximity_cue(&soups, &joints, &params)?;
+        // [frames, hands, 21, 5] → the role slots [1, frames, 2, 105], zeros for an absent hand.
+        let per_hand =
+            b.split(&b.reshape(&cue, &[frames, count * HAND_CUE_WIDTH])?, &vec![HAND_CUE_WIDTH; count])?;
+        let absent = b.full(&[frames, HAND_CUE_WIDTH], 0.0)?;
+        let slots: Vec<&B::Tensor> = SIDES
+            .iter()
+            .map(|side| hands.sides.iter().position(|s| s == side).map_or(&absent, |h| &per_hand[h]))
+            .collect();
+        let cue = b.reshape(&b.concat(&slots)?, &[1, frames, 2, HAND_CUE_WIDTH])?;
+        let (mut r, mut pose, mut presence) =
+            (vec![0.0; frames * 2 * 3], vec![0.0; frames * 2 * POSE_ROT6D_LEN], vec![0.0; frames * 2]);
+        for i in 0..frames {
             for (h, &side) in hands.sides.iter().enumerate() {
                 let slot = 2 * i + side_slot(side);
                 r[3 * slot..3 * slot + 3].copy_from_slice(&hands.r[i][h].to_array());
                 pose[POSE_ROT6D_LEN * slot..][..POSE_ROT6D_LEN]
                     .copy_from_slice(&hands.poses[i][h].to_rot6d());
-                cue[HAND_CUE_WIDTH * slot..][..HAND_CUE_WIDTH]
-                    .copy_from_slice(&frame_cues.data()[HAND_CUE_WIDTH * h..][..HAND_CUE_WIDTH]);
                 presence[slot] = 1.0;
             }
         }
@@ -379,7 +384,7 @@ impl<B: ModelBackend> Model<B> {
             b,
             &upload(&[1, frames, 2, 3], r)?,
             &upload(&[1, frames, 2, POSE_ROT6D_LEN], pose)?,
-            &upload(&[1, frames, 2, HAND_CUE_WIDTH], cue)?,
+            &cue,
             &upload(&[1, frames, OBJECT_WIDTH], object_track)?,
             &upload(&[1, frames, 2], presence)?,
         )?;
@@ -402,12 +407,17 @@ impl<B: ModelBackend> Model<B> {
     /// The motion: final joints (if asked for), then the placement applied to everything.
     fn assemble(
         &self,
+        b: &B,
         object: &ArticulatedObject,
         request: &Request,
         states: Vec<ObjectState>,
         hands: HandStates,
     ) -> Result<Motion> {
-        let joints = if request.joints { Some(self.hand_joints(request, &states, &hands)?) } else { None };
+        let joints = if request.joints {
+            Some(b.to_host(&self.hand_joints(b, request, &states, &hands)?)?)
+        } else {
+            None
+        };
         let placement = request.placement;
         let (rotation, transform) = (placement.rotation_matrix(), placement.transform());
         let mut tracks = [None, None];

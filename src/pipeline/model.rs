@@ -3,9 +3,10 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::backend::ops::proximity::ProximityOps;
 use crate::diffusion::{DiffusionOps, Schedule};
 use crate::error::{Error, Result};
-use crate::hand::HandModel;
+use crate::hand::{HandModel, HandOps};
 use crate::models::{ArtPlanner, ContactVae, DualFormer, ManiVae, ModelConfig, ProxiRefine};
 use crate::nn::ParamSource;
 use crate::pointnet::PointCloudOps;
@@ -14,11 +15,11 @@ use crate::weights::{WeightFile, WeightLoader};
 
 pub use crate::weights::{DEFAULT_HAND_RIG, DEFAULT_MODEL_FILE, TEXT_ENCODER_DIR};
 
-/// What the model runs on: a backend with the point-cloud and diffusion ops (both
-/// [`crate::CpuBackend`] and [`crate::GpuBackend`]).
-pub trait ModelBackend: PointCloudOps + DiffusionOps + 'static {}
+/// What the model runs on: a backend with the point-cloud, diffusion, hand-forward and
+/// proximity ops (both [`crate::CpuBackend`] and [`crate::GpuBackend`]).
+pub trait ModelBackend: PointCloudOps + DiffusionOps + HandOps + ProximityOps + 'static {}
 
-impl<B: PointCloudOps + DiffusionOps + 'static> ModelBackend for B {}
+impl<B: PointCloudOps + DiffusionOps + HandOps + ProximityOps + 'static> ModelBackend for B {}
 
 /// The files a [`Model`] loads.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -59,6 +60,8 @@ pub struct Model<B: ModelBackend> {
     pub(super) config: ModelConfig,
     pub(super) text: Box<dyn TextEncoder<B>>,
     pub(super) hands: HandModel,
+    /// `hands` on the backend, for the hand forward inside the pipeline.
+    pub(super) rig: B::HandRig,
     pub(super) contact: Option<ContactVae<B>>,
     pub(super) art: Option<ArtPlanner<B>>,
     pub(super) mani: ManiVae<B>,
@@ -144,7 +147,8 @@ impl<B: ModelBackend> Model<B> {
         let refine =
             (!ablation.no_refine).then(|| ProxiRefine::load(b, src, "refine", &config)).transpose()?;
         let schedule = Schedule::cosine(config.diffusion.steps)?;
-        Ok(Self { config, text, hands, contact, art, mani, dual, refine, schedule })
+        let rig = b.upload_hand_rig(&hands)?;
+        Ok(Self { config, text, hands, rig, contact, art, mani, dual, refine, schedule })
     }
 
     /// The model's config (frames N, fps, widths, ablations).

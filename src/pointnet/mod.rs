@@ -4,6 +4,6 @@
 //! Indices travel in `f32` tensors like everything else; they are exact integers below 2²⁴
 //! (16 M points), far above any cloud the models use.
 
-mod ops;
+pub mod ops;
 
 pub use ops::PointCloudOps;

@@ -3,6 +3,7 @@
 use bytemuck::{Pod, Zeroable};
 use rayon::prelude::*;
 
+use crate::backend::cases::{random, OpCall, OpCase, TableBackend};
 use crate::backend::cpu::{CpuBackend, CpuTensor};
 use crate::backend::gpu::{grid_1d, GpuBackend, GpuTensor, Grid, Kernel, Launch, THREADS_PER_GROUP};
 use crate::backend::Backend;
@@ -288,4 +289,51 @@ impl PointCloudOps for GpuBackend {
         })?;
         Ok(out)
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Cases
+
+/// PointNet++'s set abstraction as a chain of the four ops: farthest points of `x[0]`, their
+/// coordinates, the balls around them, the features `x[1]` grouped by ball, and their max pool.
+struct SetAbstractionCall {
+    m: usize,
+    radius: f32,
+    k: usize,
+}
+
+impl OpCall for SetAbstractionCall {
+    fn call<B: TableBackend>(&self, b: &B, x: &[B::Tensor]) -> Result<Vec<B::Tensor>> {
+        let fps = b.farthest_point_sample(&x[0], self.m)?;
+        let centres = b.gather_rows(&x[0], &fps)?;
+        let ball = b.ball_query(&x[0], &centres, self.radius, self.k)?;
+        let grouped = b.gather_rows(&x[1], &ball)?;
+        let pooled = b.max_pool(&grouped)?;
+        Ok(vec![fps, centres, ball, grouped, pooled])
+    }
+}
+
+pub(crate) fn cases() -> Vec<OpCase> {
+    // Random clouds make exact distance ties vanishingly unlikely, so indices agree exactly, and
+    // the gathers and the max pool copy: every output is exact.
+    [(2, 1024, 256, 32, 0.1f32), (3, 300, 77, 16, 0.2), (1, 17, 17, 5, 0.5), (32, 1024, 256, 32, 0.1)]
+        .into_iter()
+        .map(|(batch, n, m, k, radius)| {
+            let inputs = vec![random(&[batch, n, 3], n as u64, 0.3), random(&[batch, n, 35], 9, 1.0)];
+            let moved = batch * (n * 38 + m * k * 36 + m * 35);
+            let case = OpCase::new(
+                "point cloud",
+                format!("set abstraction {batch}x{n} -> {m} r={radius} k={k}"),
+                inputs,
+                SetAbstractionCall { m, radius, k },
+            )
+            // FPS: m rounds of a distance update over n points (about 8 operations each).
+            .work(8.0 * (batch * n * m) as f64, 4.0 * moved as f64);
+            if batch > 8 {
+                case.bench()
+            } else {
+                case
+            }
+        })
+        .collect()
 }

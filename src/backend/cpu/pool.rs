@@ -37,12 +37,12 @@ fn size_class(len: usize) -> usize {
 
 /// A tensor's storage: `len` initialised elements, given back to the pool when dropped.
 #[derive(Debug)]
-pub(super) struct Buffer(Vec<f32>);
+pub(crate) struct Buffer(Vec<f32>);
 
 impl Buffer {
     /// A buffer of `len` elements with unspecified (but initialised) values, for an op that
     /// overwrites every element.
-    pub(super) fn uninitialised(len: usize) -> Self {
+    pub(crate) fn uninitialised(len: usize) -> Self {
         if len < MIN_POOLED_LEN {
             return Buffer(vec![0.0; len]);
         }
@@ -62,14 +62,14 @@ impl Buffer {
     }
 
     /// A buffer holding a copy of `src`.
-    pub(super) fn copied(src: &[f32]) -> Self {
+    pub(crate) fn copied(src: &[f32]) -> Self {
         let mut b = Self::uninitialised(src.len());
         b.0.copy_from_slice(src);
         b
     }
 
     /// The elements, to be written by the op that creates the tensor.
-    pub(super) fn as_mut_slice(&mut self) -> &mut [f32] {
+    pub(crate) fn as_mut_slice(&mut self) -> &mut [f32] {
         &mut self.0
     }
 }

@@ -9,7 +9,6 @@
 //! [`MAX_PENDING_DISPATCHES`] dispatches to bound memory). Nothing is read back unless asked.
 
 mod ops;
-mod proximity;
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -19,7 +18,7 @@ use wgpu::util::DeviceExt;
 use crate::error::{Error, Result};
 use crate::tensor::HostTensor;
 
-pub use proximity::{GpuNearest, GpuProxiCue, GpuTriangles, SOUP_TRIANGLE_WIDTH};
+pub use crate::backend::ops::proximity::{GpuNearest, GpuProxiCue, GpuTriangles, SOUP_TRIANGLE_WIDTH};
 
 /// Dispatches recorded before the pending encoder is submitted on its own.
 pub const MAX_PENDING_DISPATCHES: usize = 512;
@@ -169,6 +168,8 @@ pub(crate) struct PooledBuffer {
     buffer: Option<wgpu::Buffer>,
     class: u64,
     pool: Arc<Mutex<BufferPool>>,
+    /// Made by a [`GpuBackend::with_guards`] backend: guard words follow the tensor.
+    guarded: bool,
 }
 
 impl PooledBuffer {
@@ -183,7 +184,7 @@ impl Drop for PooledBuffer {
             return;
         };
         let mut pool = lock(&self.pool);
-        if pool.free_bytes + self.class <= POOL_KEEP_BYTES {
+        if !self.guarded && pool.free_bytes + self.class <= POOL_KEEP_BYTES {
             pool.free_bytes += self.class;
             pool.free.entry(self.class).or_default().push(buffer);
         }
@@ -248,7 +249,16 @@ impl GpuTensor {
 #[derive(Clone)]
 pub struct GpuBackend {
     ctx: Arc<Context>,
+    /// Every new tensor gets a fresh buffer with [`GUARD_BYTES`] of [`GUARD_WORD`] after its
+    /// end ([`GpuBackend::with_guards`]).
+    guards: bool,
 }
+
+/// Bytes after a guarded tensor's end that hold [`GUARD_WORD`].
+const GUARD_BYTES: u64 = 256;
+
+/// The guard pattern: a NaN no kernel produces (the quiet NaN of arithmetic is 0x7FC0_0000).
+const GUARD_WORD: u32 = 0x7FBA_D0DD;
 
 impl std::fmt::Debug for GpuBackend {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -372,6 +382,37 @@ impl GpuBackend {
                 pending: Mutex::new(Pending::default()),
                 dummy,
             }),
+            guards: false,
+        }
+    }
+
+    /// The same device with guard words after every tensor it makes: each output gets a buffer
+    /// of its own (never a pooled one), whose bytes past the tensor's end hold a pattern that
+    /// [`Self::check_guard`] looks for, so a kernel that writes past its output is caught. For
+    /// the op table's parity tests ([`crate::backend::cases`]); slower than the plain backend.
+    pub fn with_guards(&self) -> Self {
+        Self { ctx: self.ctx.clone(), guards: true }
+    }
+
+    /// Checks the guard words after `t` (made by a [`Self::with_guards`] backend; other tensors
+    /// pass unchecked). Waits for pending work. An error says how many words were overwritten
+    /// and where the first one is.
+    pub fn check_guard(&self, t: &GpuTensor) -> Result<()> {
+        if !t.buf.guarded {
+            return Ok(());
+        }
+        let end = (crate::tensor::numel(&t.shape) * 4) as u64;
+        let bytes = self.read_bytes(t.buffer(), end, GUARD_BYTES)?;
+        let words: &[u32] = bytemuck::cast_slice(&bytes);
+        let hit: Vec<usize> = (0..words.len()).filter(|&i| words[i] != GUARD_WORD).collect();
+        match hit.first() {
+            None => Ok(()),
+            Some(first) => Err(Error::Gpu(format!(
+                "a kernel wrote past the end of a {:?} tensor: {} of the {} guard words after it changed, the first {first} words past its end",
+                t.shape,
+                hit.len(),
+                words.len()
+            ))),
         }
     }
 
@@ -475,13 +516,39 @@ impl GpuBackend {
                 mapped_at_creation: false,
             })
         });
-        Ok(Arc::new(PooledBuffer { buffer: Some(buffer), class, pool: self.ctx.pool.clone() }))
+        Ok(Arc::new(PooledBuffer {
+            buffer: Some(buffer),
+            class,
+            pool: self.ctx.pool.clone(),
+            guarded: false,
+        }))
+    }
+
+    /// A new buffer of `bytes` followed by [`GUARD_BYTES`] of [`GUARD_WORD`] (written before any
+    /// work recorded from now on runs); it never goes back to the pool.
+    fn alloc_guarded(&self, bytes: u64) -> Result<Arc<PooledBuffer>> {
+        let size = (bytes + GUARD_BYTES).next_multiple_of(wgpu::COPY_BUFFER_ALIGNMENT);
+        let buffer = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("duethoi.guarded-tensor"),
+            size,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let words = vec![GUARD_WORD; (GUARD_BYTES / 4) as usize];
+        self.ctx.queue.write_buffer(&buffer, bytes, bytemuck::cast_slice(&words));
+        Ok(Arc::new(PooledBuffer {
+            buffer: Some(buffer),
+            class: size,
+            pool: self.ctx.pool.clone(),
+            guarded: true,
+        }))
     }
 
     /// An uninitialised output tensor of `shape`.
     pub(crate) fn empty(&self, shape: &[usize]) -> Result<GpuTensor> {
         let bytes = (crate::tensor::numel(shape) * 4) as u64;
-        Ok(GpuTensor { shape: shape.to_vec(), buf: self.alloc(bytes)? })
+        let buf = if self.guards { self.alloc_guarded(bytes)? } else { self.alloc(bytes)? };
+        Ok(GpuTensor { shape: shape.to_vec(), buf })
     }
 
     /// Records `launch` into the pending encoder (nothing for an empty grid).
@@ -577,10 +644,15 @@ impl GpuBackend {
         if n == 0 {
             return HostTensor::new(&t.shape, Vec::new());
         }
-        let bytes = (n * 4) as u64;
+        let bytes = self.read_bytes(t.buffer(), 0, (n * 4) as u64)?;
+        HostTensor::new(&t.shape, bytemuck::cast_slice::<u8, f32>(&bytes).to_vec())
+    }
+
+    /// `len` bytes of `buffer` from `offset`, after the work recorded so far.
+    fn read_bytes(&self, buffer: &wgpu::Buffer, offset: u64, len: u64) -> Result<Vec<u8>> {
         let staging = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("duethoi.readback"),
-            size: bytes,
+            size: len,
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
@@ -594,7 +666,7 @@ impl GpuBackend {
                 .get_or_insert_with(|| {
                     device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("duethoi") })
                 })
-                .copy_buffer_to_buffer(t.buffer(), 0, &staging, 0, bytes);
+                .copy_buffer_to_buffer(buffer, offset, &staging, 0, len);
             submit_pending(&self.ctx.queue, &mut pending);
         }
         let (tx, rx) = std::sync::mpsc::channel();
@@ -605,15 +677,15 @@ impl GpuBackend {
         rx.recv()
             .map_err(|_| Error::Gpu("read-back callback never ran".into()))?
             .map_err(|e| Error::Gpu(format!("mapping the read-back buffer failed: {e}")))?;
-        let data: Vec<f32> = {
+        let data = {
             let view = staging
                 .slice(..)
                 .get_mapped_range()
                 .map_err(|e| Error::Gpu(format!("reading the mapped read-back buffer failed: {e}")))?;
-            bytemuck::cast_slice::<u8, f32>(&view).to_vec()
+            view.to_vec()
         };
         staging.unmap();
-        HostTensor::new(&t.shape, data)
+        Ok(data)
     }
 
     fn wait(&self) -> Result<()> {
@@ -720,5 +792,32 @@ mod tests {
         launch("randn", &[]).unwrap();
         gpu.submit_and_wait().unwrap();
         assert_eq!(gpu.cached_pipelines(), 1);
+    }
+
+    #[test]
+    fn a_kernel_writing_past_its_output_is_caught_by_the_guard_words() {
+        let Some(gpu) = gpu() else { return };
+        let guarded = gpu.with_guards();
+        let out = guarded.empty(&[3]).unwrap();
+        let ramp = |n: u32| {
+            // RampParams: n, start, step, padding.
+            let params = [n, 0f32.to_bits(), 1f32.to_bits(), 0];
+            guarded.launch(&Launch {
+                kernel: Kernel::Elementwise,
+                entry: "ramp",
+                constants: &[],
+                bindings: &[out.buffer()],
+                params: bytemuck::cast_slice(&params),
+                grid: Grid::Threads { threads: n as usize, per_group: 64 },
+            })
+        };
+        ramp(3).unwrap();
+        guarded.check_guard(&out).unwrap();
+        // Told the tensor has 5 elements, the kernel writes two words past its end.
+        ramp(5).unwrap();
+        let err = guarded.check_guard(&out).unwrap_err().to_string();
+        assert!(err.contains("2 of the 64 guard words"), "{err}");
+        // A plain backend's tensors carry no guard to check.
+        gpu.check_guard(&gpu.empty(&[3]).unwrap()).unwrap();
     }
 }

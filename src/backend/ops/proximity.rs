@@ -1,15 +1,99 @@
-//! Proximity on the GPU (`shaders/proximity.wgsl`): the nearest point of a posed object's
-//! triangle soup to a batch of query points, and the ProxiRefine cue built from it. Both are
-//! recorded like every other op, so they run inside a sampling loop without read-back; the CPU
-//! reference is [`crate::geometry::proximity::ProximityScene`].
+//! Proximity as a backend op ([`ProximityOps`]): the ProxiRefine cue of a batch of joints
+//! against posed objects, one object (or one pose of it) per batch element. The CPU runs
+//! [`crate::geometry::proximity::ProximityScene`] (BVH queries, exact) per object; the GPU
+//! brute-forces the nearest triangle in `shaders/proximity.wgsl` over an uploaded triangle soup,
+//! recorded like every other op, so it runs inside a sampling loop without read-back. Both also
+//! stay available on their own: [`ProximityScene`] for the data generator and the metrics,
+//! [`GpuBackend::nearest_surface`] and [`GpuBackend::proxi_cue`] for hosts that want the
+//! nearest points.
 
 use bytemuck::{Pod, Zeroable};
+use rayon::prelude::*;
 
-use super::{grid_1d, u32_of, GpuBackend, GpuTensor, Grid, Kernel, Launch, MAX_GROUPS_PER_AXIS};
+use crate::backend::cases::{OpCall, OpCase, TableBackend};
+use crate::backend::cpu::{CpuBackend, CpuTensor};
+use crate::backend::gpu::{
+    grid_1d, u32_of, GpuBackend, GpuTensor, Grid, Kernel, Launch, MAX_GROUPS_PER_AXIS,
+};
+use crate::backend::Backend;
 use crate::error::{Error, Result};
-use crate::geometry::proximity::{points_lead_shape, ProxiCueParams, JOINT_CUE_WIDTH};
+use crate::geometry::proximity::{points_lead_shape, ProxiCueParams, ProximityScene, JOINT_CUE_WIDTH};
 use crate::geometry::TriMesh;
 use crate::tensor::{numel, HostTensor};
+
+/// The ProxiRefine cue of joints against posed objects, on a backend.
+pub trait ProximityOps: Backend {
+    /// Posed objects resident on the backend, one per batch element.
+    type Soups;
+
+    /// Takes posed objects, each its part meshes in the world frame, metres (index = part id);
+    /// all must have the same number of triangles (one object posed per frame does).
+    fn upload_soups(&self, objects: &[&[TriMesh]]) -> Result<Self::Soups>;
+
+    /// The cue of `joints_m: [batch, .., 3]` (world frame, metres; element `b` against object
+    /// `b`, or `[.., 3]` against a single object): `[.., JOINT_CUE_WIDTH]` per joint
+    /// `[joint − nearest (3), d, exp(−η d)]`, and the mask `[..]`, 1 where `d < mask_below_m`.
+    fn proximity_cue(
+        &self,
+        soups: &Self::Soups,
+        joints_m: &Self::Tensor,
+        params: &ProxiCueParams,
+    ) -> Result<(Self::Tensor, Self::Tensor)>;
+}
+
+// ---------------------------------------------------------------------------------------------
+// CPU
+
+impl ProximityOps for CpuBackend {
+    type Soups = Vec<ProximityScene>;
+
+    fn upload_soups(&self, objects: &[&[TriMesh]]) -> Result<Vec<ProximityScene>> {
+        if objects.is_empty() {
+            return Err(Error::invalid("upload_soups", "no objects given"));
+        }
+        let triangles = |parts: &[TriMesh]| parts.iter().map(|m| m.faces.len()).sum::<usize>();
+        let first = triangles(objects[0]);
+        if let Some(o) = objects.iter().position(|parts| triangles(parts) != first) {
+            return Err(Error::invalid(
+                "upload_soups",
+                format!("object {o} has {} triangles but object 0 has {first}", triangles(objects[o])),
+            ));
+        }
+        objects.par_iter().map(|parts| ProximityScene::new(parts)).collect()
+    }
+
+    fn proximity_cue(
+        &self,
+        soups: &Vec<ProximityScene>,
+        joints_m: &CpuTensor,
+        params: &ProxiCueParams,
+    ) -> Result<(CpuTensor, CpuTensor)> {
+        let shape = joints_m.shape();
+        let lead = points_lead_shape("proximity_cue", shape)?;
+        let batch = soups.len();
+        if batch > 1 && lead.first() != Some(&batch) {
+            return Err(Error::shape(
+                "proximity_cue",
+                format!("{batch} objects need joints [{batch}, .., 3], got {shape:?}"),
+            ));
+        }
+        let per_object = numel(shape) / batch.max(1);
+        let sub_shape: Vec<usize> = if batch > 1 { shape[1..].to_vec() } else { shape.to_vec() };
+        let cues: Vec<_> = soups
+            .par_iter()
+            .zip(joints_m.data().par_chunks(per_object.max(1)))
+            .map(|(scene, joints)| scene.proxi_cue(&HostTensor::new(&sub_shape, joints.to_vec())?, params))
+            .collect::<Result<_>>()?;
+        let gather = |part: fn(&crate::geometry::proximity::ProxiCue) -> &HostTensor, width: &[usize]| {
+            let data: Vec<f32> = cues.iter().flat_map(|c| part(c).data().iter().copied()).collect();
+            self.upload(&HostTensor::new(&[lead, width].concat(), data)?)
+        };
+        Ok((gather(|c| &c.cue, &[JOINT_CUE_WIDTH])?, gather(|c| &c.mask, &[])?))
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// GPU
 
 /// Numbers per triangle in a soup: `(a, part id), (b, face id), (c, 0)`, three `vec4`s.
 pub const SOUP_TRIANGLE_WIDTH: usize = 12;
@@ -221,4 +305,88 @@ impl GpuBackend {
         })?;
         Ok(GpuProxiCue { cue, mask, nearest })
     }
+}
+
+impl ProximityOps for GpuBackend {
+    type Soups = GpuTriangles;
+
+    fn upload_soups(&self, objects: &[&[TriMesh]]) -> Result<GpuTriangles> {
+        self.upload_triangles(objects)
+    }
+
+    fn proximity_cue(
+        &self,
+        soups: &GpuTriangles,
+        joints_m: &GpuTensor,
+        params: &ProxiCueParams,
+    ) -> Result<(GpuTensor, GpuTensor)> {
+        let cue = self.proxi_cue(soups, joints_m, params)?;
+        Ok((cue.cue, cue.mask))
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Cases
+
+/// The cue of `x[0]` against a box posed at `frames` places (its soups uploaded in the call).
+struct CueCall {
+    frames: usize,
+}
+
+/// A 12-triangle box of half-extents `(4, 3, 2)` cm moved `frame` cm along x.
+fn posed_box(frame: usize) -> TriMesh {
+    let h = glam::Vec3::new(0.04, 0.03, 0.02);
+    let shift = glam::Vec3::X * (0.01 * frame as f32);
+    let corner = |i: u32| {
+        shift
+            + glam::Vec3::new(
+                if i & 1 == 0 { -h.x } else { h.x },
+                if i & 2 == 0 { -h.y } else { h.y },
+                if i & 4 == 0 { -h.z } else { h.z },
+            )
+    };
+    let faces = vec![
+        [0, 2, 1],
+        [1, 2, 3],
+        [4, 5, 6],
+        [5, 7, 6],
+        [0, 1, 4],
+        [1, 5, 4],
+        [2, 6, 3],
+        [3, 6, 7],
+        [0, 4, 2],
+        [2, 4, 6],
+        [1, 3, 5],
+        [3, 7, 5],
+    ];
+    TriMesh::new("box", (0..8).map(corner).collect(), faces).expect("a valid box")
+}
+
+impl OpCall for CueCall {
+    fn call<B: TableBackend>(&self, b: &B, x: &[B::Tensor]) -> Result<Vec<B::Tensor>> {
+        let meshes: Vec<[TriMesh; 1]> = (0..self.frames).map(|f| [posed_box(f)]).collect();
+        let objects: Vec<&[TriMesh]> = meshes.iter().map(|m| &m[..]).collect();
+        let soups = b.upload_soups(&objects)?;
+        let (cue, mask) = b.proximity_cue(&soups, &x[0], &ProxiCueParams::default())?;
+        Ok(vec![cue, mask])
+    }
+}
+
+pub(crate) fn cases() -> Vec<OpCase> {
+    // Joints within 10 cm of the boxes, so some are inside, some near and some beyond the mask.
+    // The nearest point and its distance agree to a few ulps of the coordinates (5e-7 m +
+    // 4e-7·|p|, docs/engine.md); the weight exp(−η d) moves η = 100 times as much.
+    [(1usize, 2usize), (5, 2), (64, 1), (64, 2)]
+        .into_iter()
+        .map(|(frames, hands)| {
+            let joints = crate::backend::cases::random(&[frames, hands, 21, 3], 77 + frames as u64, 0.1);
+            OpCase::new(
+                "proximity",
+                format!("proximity_cue {frames} frames x {hands} hands"),
+                vec![joints],
+                CueCall { frames },
+            )
+            .tolerance(1e-4, 1e-5)
+        })
+        .collect()
 }
