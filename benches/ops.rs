@@ -233,7 +233,7 @@ fn run_case<B: duethoi::pointnet::PointCloudOps + NearestBench>(b: &B, case: &Ca
             let x = b.upload(&rand(&[batch, frames, dual.width()], 13)).unwrap();
             time(|| {
                 let t = b.upload(&HostTensor::full(&[batch], 500.0)).unwrap();
-                dual.forward(b, &x, &t, &cond, None).unwrap();
+                dual.denoise(b, &x, &t, &cond, None).unwrap();
                 b.sync().unwrap();
             })
         }

@@ -411,7 +411,7 @@ fn the_paper_config_loads_and_runs() {
     let cond = dual.condition(&b, &text, &object, &gamma).unwrap();
     let x = b.randn(&[1, 150, 48], 3, INITIAL_NOISE_STREAM).unwrap();
     let t = b.upload(&HostTensor::full(&[1], 999.0)).unwrap();
-    let x0 = b.to_host(&dual.forward(&b, &x, &t, &cond, None).unwrap()).unwrap();
+    let x0 = b.to_host(&dual.denoise(&b, &x, &t, &cond, None).unwrap()).unwrap();
     assert_eq!(x0.shape(), &[1, 150, 48]);
     assert!(x0.data().iter().all(|v| v.is_finite()));
 }

@@ -62,7 +62,7 @@ pub(crate) fn export_object(name: &str, articulation: f32, out: &Path) -> Result
 
 /// `duethoi render-objects`: the library's contact sheet, each object opened to `open`.
 pub(crate) fn render_objects(open: f32, out: &Path) -> Result<()> {
-    duethoi::render::object_sheet(&library::library()?, open)?.write_png(out)?;
+    duethoi::render::object_sheet(&library::library()?, "--open", open)?.write_png(out)?;
     eprintln!("wrote {}", out.display());
     Ok(())
 }

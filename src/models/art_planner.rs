@@ -8,7 +8,6 @@ use crate::backend::Activation;
 use crate::error::{Error, Result};
 use crate::nn::{LinearStack, ParamSource};
 use crate::pointnet::PointCloudOps;
-use crate::tensor::HostTensor;
 
 /// The RNG stream of ArtPlanner's stochastic prior sample.
 pub const ART_PRIOR_STREAM: u64 = u64::MAX - 2;
@@ -70,8 +69,7 @@ impl<B: PointCloudOps> ArtPlanner<B> {
         gamma_1: &[f32],
     ) -> Result<B::Tensor> {
         let object = self.object_encoder.forward(b, points, contact)?;
-        let g: Vec<f32> = gamma_1.iter().flat_map(|&g| [g, g.sin(), g.cos()]).collect();
-        let g = b.upload(&HostTensor::new(&[gamma_1.len(), 3], g)?)?;
+        let g = crate::nn::angle_features(b, gamma_1, &[gamma_1.len()])?;
         self.cond.forward(b, &b.concat(&[&object, text, &g])?)
     }
 

@@ -8,7 +8,7 @@ use super::{ModelConfig, PointNet2};
 use crate::backend::{Activation, Backend, BinaryOp};
 use crate::diffusion::{DiffusionOps, SamplingPlan};
 use crate::error::{Error, Result};
-use crate::nn::{DualBlock, Linear, LinearStack, ParamSource};
+use crate::nn::{angle_features, frame_encoding, DualBlock, Linear, LinearStack, ParamSource, MAX_PERIOD};
 use crate::pointnet::PointCloudOps;
 use crate::tensor::HostTensor;
 
@@ -18,9 +18,10 @@ pub const INITIAL_NOISE_STREAM: u64 = u64::MAX;
 /// The slots in grid order, by state-dict name.
 pub const SLOT_NAMES: [&str; 5] = ["z_l", "z_r", "R_l", "R_r", "O"];
 
-/// Widths of the five slots for hand tokens of `token` numbers: `[token, token, 3, 3, 10]`.
+/// Widths of the five slots for hand tokens of `token` numbers: `[token, token, 3, 3,
+/// OBJECT_DIM]`.
 pub fn slot_widths(token: usize) -> [usize; 5] {
-    [token, token, 3, 3, 10]
+    [token, token, 3, 3, super::OBJECT_DIM]
 }
 
 /// Which slots are present, per (batch, frame): the attention key mask and the same mask spread
@@ -184,8 +185,7 @@ impl<B: PointCloudOps> DualFormer<B> {
                 format!("articulation reference must be [batch, frames], got {s:?}"),
             ));
         }
-        let features: Vec<f32> = art_reference.data().iter().flat_map(|&g| [g, g.sin(), g.cos()]).collect();
-        let features = b.upload(&HostTensor::new(&[s[0], s[1], 3], features)?)?;
+        let features = angle_features(b, art_reference.data(), s)?;
         Ok(DualCondition { global, per_frame: self.art_proj.forward(b, &features, Activation::None)? })
     }
 
@@ -200,9 +200,10 @@ impl<B: PointCloudOps> DualFormer<B> {
         &self.stats
     }
 
-    /// x̂0 for `x_t: [batch, frames, width]` (standardised slots, [`SLOT_NAMES`] order) at
-    /// diffusion timesteps `t: [batch]`, with the slots' presence (all present when `None`).
-    pub fn forward(
+    /// `x̂0 = D_θ(x_t, c)` for `x_t: [batch, frames, width]` (standardised slots, [`SLOT_NAMES`]
+    /// order) at diffusion timesteps `t: [batch]`, with the slots' presence (all present when
+    /// `None`): `denoise` of `train/duethoi_train/models.py`. Absent slots read and give zeros.
+    pub fn denoise(
         &self,
         b: &B,
         x_t: &B::Tensor,
@@ -210,7 +211,7 @@ impl<B: PointCloudOps> DualFormer<B> {
         cond: &DualCondition<B>,
         presence: Option<&SlotPresence<B>>,
     ) -> Result<B::Tensor> {
-        let xs = b.shape(x_t).to_vec();
+        let xs = b.shape(x_t);
         let width = self.width();
         if xs.len() != 3 || xs[2] != width {
             return Err(Error::shape(
@@ -218,53 +219,66 @@ impl<B: PointCloudOps> DualFormer<B> {
                 format!("x_t must be [batch, frames, {width}], got {xs:?}"),
             ));
         }
-        let (batch, frames, d) = (xs[0], xs[1], self.config.dim);
-        let x_t = match presence {
-            Some(p) => b.mul(x_t, &p.entry_mask)?,
-            None => x_t.clone(),
+        let masked = |x: &B::Tensor| match presence {
+            Some(p) => b.mul(x, &p.entry_mask),
+            None => Ok(x.clone()),
         };
-        let key_mask = presence.map(|p| &p.key_mask);
-        let slots = b.split(&x_t, &self.widths)?;
-        let projected: Vec<B::Tensor> = slots
+        let mut tokens = self.tokens(b, &masked(x_t)?)?;
+        let c = self.step_condition(b, t, cond)?;
+        for block in &self.blocks {
+            tokens = block.forward(b, &tokens, &c, presence.map(|p| &p.key_mask))?;
+        }
+        masked(&self.heads(b, &tokens, &c)?)
+    }
+
+    /// The token grid `[batch, frames, 5, d]` of `x: [batch, frames, width]`: each slot through
+    /// its input projection, plus the frame encoding and the slot embedding.
+    fn tokens(&self, b: &B, x: &B::Tensor) -> Result<B::Tensor> {
+        let (batch, frames, d) = (b.shape(x)[0], b.shape(x)[1], self.config.dim);
+        let projected: Vec<B::Tensor> = b
+            .split(x, &self.widths)?
             .iter()
             .zip(&self.in_proj)
             .map(|(x, p)| p.forward(b, x, Activation::None))
             .collect::<Result<_>>()?;
-        let refs: Vec<&B::Tensor> = projected.iter().collect();
-        let grid = b.reshape(&b.concat(&refs)?, &[batch, frames, SLOT_NAMES.len(), d])?;
-        let frame_index = b.arange(frames)?;
-        let frame_pe = b.reshape(&b.sinusoidal(&frame_index, d, 10_000.0)?, &[1, frames, 1, d])?;
-        let mut x = b.add(&b.add(&grid, &frame_pe)?, &self.slot_embed)?;
+        let grid = b.reshape(
+            &b.concat(&projected.iter().collect::<Vec<_>>())?,
+            &[batch, frames, SLOT_NAMES.len(), d],
+        )?;
+        b.add(&b.add(&grid, &frame_encoding(b, frames, d)?)?, &self.slot_embed)
+    }
 
-        let time = self.time_mlp.forward(b, &b.sinusoidal(t, d, 10_000.0)?)?;
+    /// `c_i` `[batch, frames, d]` at timesteps `t: [batch]`: the timestep-free conditions plus
+    /// the timestep's embedding (`condition` of the reference).
+    fn step_condition(&self, b: &B, t: &B::Tensor, cond: &DualCondition<B>) -> Result<B::Tensor> {
+        let (batch, d) = (b.shape(t)[0], self.config.dim);
+        let time = self.time_mlp.forward(b, &b.sinusoidal(t, d, MAX_PERIOD)?)?;
         let global = b.reshape(&b.add(&cond.global, &time)?, &[batch, 1, d])?;
-        let c = b.add(&cond.per_frame, &global)?;
-        for block in &self.blocks {
-            x = block.forward(b, &x, &c, key_mask)?;
-        }
-        // The final adaLN: (shift, scale) from the condition, then the per-slot output heads.
+        b.add(&cond.per_frame, &global)
+    }
+
+    /// x̂0 `[batch, frames, width]` of the blocks' tokens: the final adaLN (shift, scale from
+    /// `c`), then per slot its output head, reading its own token (`slot_restricted_heads`) or
+    /// the frame's five.
+    fn heads(&self, b: &B, tokens: &B::Tensor, c: &B::Tensor) -> Result<B::Tensor> {
+        let s = b.shape(tokens);
+        let (batch, frames, d) = (s[0], s[1], self.config.dim);
         let [shift, scale]: [B::Tensor; 2] = b
-            .split(&self.final_ada.forward(b, &b.silu(&c)?, Activation::None)?, &[d, d])?
+            .split(&self.final_ada.forward(b, &b.silu(c)?, Activation::None)?, &[d, d])?
             .try_into()
             .map_err(|_| Error::invalid("DualFormer", "the final adaLN gives shift and scale"))?;
-        let h = b.layer_norm_modulate(&x, &shift, &scale, crate::nn::LAYER_NORM_EPS)?;
+        let h = b.layer_norm_modulate(tokens, &shift, &scale, crate::nn::LAYER_NORM_EPS)?;
+        let flat = b.reshape(&h, &[batch, frames, SLOT_NAMES.len() * d])?;
         let outs: Vec<B::Tensor> = if self.config.slot_restricted_heads {
-            let per_slot = b.split(&b.reshape(&h, &[batch, frames, SLOT_NAMES.len() * d])?, &[d; 5])?;
-            per_slot
+            b.split(&flat, &[d; 5])?
                 .iter()
                 .zip(&self.out_proj)
                 .map(|(h, p)| p.forward(b, h, Activation::None))
                 .collect::<Result<_>>()?
         } else {
-            let all = b.reshape(&h, &[batch, frames, SLOT_NAMES.len() * d])?;
-            self.out_proj.iter().map(|p| p.forward(b, &all, Activation::None)).collect::<Result<_>>()?
+            self.out_proj.iter().map(|p| p.forward(b, &flat, Activation::None)).collect::<Result<_>>()?
         };
-        let refs: Vec<&B::Tensor> = outs.iter().collect();
-        let x0 = b.concat(&refs)?;
-        match presence {
-            Some(p) => b.mul(&x0, &p.entry_mask),
-            None => Ok(x0),
-        }
+        b.concat(&outs.iter().collect::<Vec<_>>())
     }
 }
 
@@ -294,10 +308,10 @@ impl<B: PointCloudOps + DiffusionOps> DualFormer<B> {
         let mut x = x_t;
         for (step, &t) in plan.timesteps.iter().enumerate() {
             let t = b.full(&[batch], t as f32)?;
-            let x0_c = self.forward(b, &x, &t, conditional, presence)?;
+            let x0_c = self.denoise(b, &x, &t, conditional, presence)?;
             let x0 = match unconditional {
                 Some(u) if guidance != 1.0 => {
-                    let x0_u = self.forward(b, &x, &t, u, presence)?;
+                    let x0_u = self.denoise(b, &x, &t, u, presence)?;
                     b.add(&x0_u, &b.mul(&g, &b.binary(BinaryOp::Sub, &x0_c, &x0_u)?)?)?
                 }
                 _ => x0_c,

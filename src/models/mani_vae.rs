@@ -4,6 +4,7 @@
 
 use super::vae::Gaussian;
 use super::ModelConfig;
+use super::POSE_DIM;
 use crate::backend::{Activation, BinaryOp};
 use crate::error::{Error, Result};
 use crate::nn::{LinearStack, ParamSource};
@@ -36,7 +37,7 @@ impl<B: PointCloudOps> ManiVae<B> {
                 b,
                 src,
                 &p("encoder"),
-                &[96 + 3 + m.point_feat, m.hidden, m.hidden, 2 * m.latent],
+                &[POSE_DIM + 3 + m.point_feat, m.hidden, m.hidden, 2 * m.latent],
                 act,
                 false,
             )?,
@@ -44,7 +45,7 @@ impl<B: PointCloudOps> ManiVae<B> {
                 b,
                 src,
                 &p("decoder"),
-                &[m.latent + 3 + m.point_feat, m.hidden, m.hidden, 96],
+                &[m.latent + 3 + m.point_feat, m.hidden, m.hidden, POSE_DIM],
                 act,
                 false,
             )?,

@@ -23,3 +23,10 @@ pub use mani_vae::ManiVae;
 pub use pointnet2::{PointNet2, PointNet2Config, SetAbstraction};
 pub use proxi_refine::{ProxiRefine, Refined, HAND_CUE_WIDTH};
 pub use vae::{sigmoid, Gaussian};
+
+/// Width of a hand pose `P`: 16 joint rotations in rot6d (`POSE_DIM` of
+/// `train/duethoi_train/models.py`).
+pub const POSE_DIM: usize = crate::hand::POSE_ROT6D_LEN;
+
+/// Width of an object state `[α (3), β (6, rot6d), γ]` (`OBJECT_DIM` of the reference).
+pub const OBJECT_DIM: usize = 10;

@@ -3,6 +3,7 @@
 //! predicts residuals of the object-centred wrist positions and the rot6d poses.
 
 use super::ModelConfig;
+use super::{OBJECT_DIM, POSE_DIM};
 use crate::backend::{Activation, AttentionAxis, Backend};
 use crate::error::{Error, Result};
 use crate::nn::{LayerNorm, Linear, LinearStack, ParamSource, SelfAttention};
@@ -64,11 +65,18 @@ impl<B: Backend> ProxiRefine<B> {
             })
             .collect::<Result<_>>()?;
         Ok(Self {
-            in_proj: Linear::load(b, src, &p("in_proj"), 3 + 96 + HAND_CUE_WIDTH + 10, d, true)?,
+            in_proj: Linear::load(
+                b,
+                src,
+                &p("in_proj"),
+                3 + POSE_DIM + HAND_CUE_WIDTH + OBJECT_DIM,
+                d,
+                true,
+            )?,
             role_embed: b.upload(&src.param(&p("role_embed"), &[2, d])?)?,
             blocks,
             head_r: Linear::load(b, src, &p("head_r"), d, 3, true)?,
-            head_p: Linear::load(b, src, &p("head_p"), d, 96, true)?,
+            head_p: Linear::load(b, src, &p("head_p"), d, POSE_DIM, true)?,
             dim: d,
         })
     }
@@ -91,20 +99,20 @@ impl<B: Backend> ProxiRefine<B> {
         }
         let (batch, frames, d) = (rs[0], rs[1], self.dim);
         let os = b.shape(object).to_vec();
-        if os != [batch, frames, 10] {
+        if os != [batch, frames, OBJECT_DIM] {
             return Err(Error::shape(
                 "ProxiRefine",
-                format!("object states must be [{batch}, {frames}, 10], got {os:?}"),
+                format!("object states must be [{batch}, {frames}, {OBJECT_DIM}], got {os:?}"),
             ));
         }
         // The object state is the same for both hands of a frame.
-        let object_per_hand =
-            b.add(&b.full(&[batch, frames, 2, 10], 0.0)?, &b.reshape(object, &[batch, frames, 1, 10])?)?;
+        let object_per_hand = b.add(
+            &b.full(&[batch, frames, 2, OBJECT_DIM], 0.0)?,
+            &b.reshape(object, &[batch, frames, 1, OBJECT_DIM])?,
+        )?;
         let tokens =
             self.in_proj.forward(b, &b.concat(&[r, pose, cue, &object_per_hand])?, Activation::None)?;
-        let frame_index = b.arange(frames)?;
-        let frame_pe = b.reshape(&b.sinusoidal(&frame_index, d, 10_000.0)?, &[1, frames, 1, d])?;
-        let mut x = b.add(&b.add(&tokens, &frame_pe)?, &self.role_embed)?;
+        let mut x = b.add(&b.add(&tokens, &crate::nn::frame_encoding(b, frames, d)?)?, &self.role_embed)?;
         for block in &self.blocks {
             let h = block.attn.forward(b, &block.norm1.forward(b, &x)?, Some(presence))?;
             x = b.add(&x, &h)?;

@@ -10,6 +10,24 @@ pub use dual_block::DualBlock;
 /// The epsilon of every layer norm in the models (`LAYER_NORM_EPS` of
 /// `train/duethoi_train/ops.py`).
 pub const LAYER_NORM_EPS: f32 = 1e-6;
+
+/// The longest period of the models' sinusoidal embeddings, of timesteps and of frame indices
+/// (`MAX_PERIOD` of `train/duethoi_train/ops.py`).
+pub const MAX_PERIOD: f32 = 10_000.0;
+
+/// The sinusoidal encoding of frame indices `0..frames`, `[1, frames, 1, dim]`, to add to a
+/// `[batch, frames, slots, dim]` token grid (`frame_encoding` of
+/// `train/duethoi_train/models.py`).
+pub fn frame_encoding<B: Backend>(b: &B, frames: usize, dim: usize) -> Result<B::Tensor> {
+    b.reshape(&b.sinusoidal(&b.arange(frames)?, dim, MAX_PERIOD)?, &[1, frames, 1, dim])
+}
+
+/// `[γ, sin γ, cos γ]` per articulation value of `gamma` (radians or metres), as a tensor of
+/// `shape ++ [3]` (`angle_features` of `train/duethoi_train/models.py`).
+pub fn angle_features<B: Backend>(b: &B, gamma: &[f32], shape: &[usize]) -> Result<B::Tensor> {
+    let features: Vec<f32> = gamma.iter().flat_map(|&g| [g, g.sin(), g.cos()]).collect();
+    b.upload(&HostTensor::new(&[shape, &[3][..]].concat(), features)?)
+}
 pub use layers::{LayerNorm, Linear, LinearStack, Mlp, SelfAttention};
 
 use crate::backend::Backend;

@@ -17,7 +17,7 @@ use crate::geometry::proximity::ProxiCueParams;
 use crate::geometry::rotation::rot6d_to_matrix;
 use crate::hand::{HandBatch, HandPose, HandTrack, Side, NUM_OUTPUT_JOINTS, POSE_ROT6D_LEN};
 use crate::models::{
-    slot_widths, ProxiRefine, SlotPresence, HAND_CUE_WIDTH, INITIAL_NOISE_STREAM, SLOT_NAMES,
+    slot_widths, ProxiRefine, SlotPresence, HAND_CUE_WIDTH, INITIAL_NOISE_STREAM, OBJECT_DIM, SLOT_NAMES,
 };
 use crate::object::{ArticulatedObject, Joint, ObjectState, PartId, SurfaceSamples};
 use crate::tensor::HostTensor;
@@ -26,9 +26,6 @@ pub use crate::object::SURFACE_POINTS_SEED;
 
 /// The hands in ProxiRefine's role order (slot 0 left, 1 right) and the motion's.
 const SIDES: [Side; 2] = [Side::Left, Side::Right];
-
-/// Width of an object state `[α (3), β (6), γ]`.
-const OBJECT_WIDTH: usize = 10;
 
 /// Where a request is in the pipeline.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -385,7 +382,7 @@ impl<B: ModelBackend> Model<B> {
             &upload(&[1, frames, 2, 3], r)?,
             &upload(&[1, frames, 2, POSE_ROT6D_LEN], pose)?,
             &cue,
-            &upload(&[1, frames, OBJECT_WIDTH], object_track)?,
+            &upload(&[1, frames, OBJECT_DIM], object_track)?,
             &upload(&[1, frames, 2], presence)?,
         )?;
         let (r, pose) = (b.to_host(&refined.r)?, b.to_host(&refined.pose)?);

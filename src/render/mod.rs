@@ -80,12 +80,14 @@ fn fit_label(label: &str, width: u32) -> String {
 
 /// A contact sheet of `objects`, each opened to the fraction `open` of its joint range (0 closed,
 /// 1 fully open) and framed alone, five to a row, each named below (`duethoi render-objects`).
-pub fn object_sheet(objects: &[crate::object::ArticulatedObject], open: f32) -> Result<Image> {
+/// An `open` outside [0, 1] is an error naming it as `what` (the caller's name for the value).
+pub fn object_sheet(
+    objects: &[crate::object::ArticulatedObject],
+    what: &'static str,
+    open: f32,
+) -> Result<Image> {
     if !(0.0..=1.0).contains(&open) {
-        return Err(Error::InvalidArgument {
-            what: "--open",
-            message: format!("{open} is not a fraction in [0, 1]"),
-        });
+        return Err(Error::InvalidArgument { what, message: format!("{open} is not a fraction in [0, 1]") });
     }
     let tiles = objects
         .iter()
