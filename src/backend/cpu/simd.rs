@@ -70,7 +70,7 @@ fn detected_level() -> Level {
 
 /// Defines functions whose body is compiled once per [`Level`] and that run the copy for
 /// [`level()`]. The body is inlined into each copy, together with anything it calls that is
-/// `#[inline(always)]` (the shared math in `backend/mod.rs` is), so mark helpers that way.
+/// `#[inline(always)]` (the shared math in `backend/ops/unary.rs` is), so mark helpers that way.
 macro_rules! multiversion {
     ($(
         $(#[$meta:meta])*
