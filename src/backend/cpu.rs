@@ -104,6 +104,17 @@ pub(crate) fn par_build(
     par_build_with(len, chunk_len, || (), |_, i, chunk| fill(i, chunk))
 }
 
+/// A tensor of `shape` whose element at flat index `i` is `value(i)`, built on rayon's pool.
+pub(crate) fn from_index(shape: &[usize], value: impl Fn(usize) -> f32 + Sync + Send) -> CpuTensor {
+    const CHUNK: usize = 4096;
+    let data = par_build(numel(shape), CHUNK, |i, out| {
+        for (j, o) in (i * CHUNK..).zip(out) {
+            *o = value(j);
+        }
+    });
+    CpuTensor::new(shape.to_vec(), data)
+}
+
 /// `x` through `kernel(first_row, x_rows, out_rows)` on rayon's pool, [`rows_per_task`] rows of
 /// `dim` elements at a time; `first_row` numbers the task's first row within `x`.
 pub(crate) fn map_rows(

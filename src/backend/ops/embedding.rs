@@ -7,7 +7,7 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::backend::cases::{OpCall, OpCase, TableBackend};
 use crate::backend::cpu::pool::Buffer;
-use crate::backend::cpu::{par_build, CpuTensor};
+use crate::backend::cpu::{from_index, CpuTensor};
 use crate::backend::gpu::{u32_of, GpuBackend, GpuTensor, Grid, Kernel, Launch, THREADS_PER_GROUP};
 use crate::error::{Error, Result};
 use crate::tensor::{numel, HostTensor};
@@ -59,13 +59,7 @@ pub(crate) fn sinusoidal_cpu(positions: &CpuTensor, dim: usize, max_period: f32)
 
 pub(crate) fn ramp_cpu(shape: &[usize], start: f32, step: f32) -> Result<CpuTensor> {
     check_ramp(start, step)?;
-    const CHUNK: usize = 4096;
-    let data = par_build(numel(shape), CHUNK, |i, out| {
-        for (j, o) in (i * CHUNK..).zip(out) {
-            *o = start + step * j as f32;
-        }
-    });
-    Ok(CpuTensor::new(shape.to_vec(), data))
+    Ok(from_index(shape, |i| start + step * i as f32))
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -333,38 +333,16 @@ struct CueCall {
     frames: usize,
 }
 
-/// A 12-triangle box of half-extents `(4, 3, 2)` cm moved `frame` cm along x.
-fn posed_box(frame: usize) -> TriMesh {
-    let h = glam::Vec3::new(0.04, 0.03, 0.02);
-    let shift = glam::Vec3::X * (0.01 * frame as f32);
-    let corner = |i: u32| {
-        shift
-            + glam::Vec3::new(
-                if i & 1 == 0 { -h.x } else { h.x },
-                if i & 2 == 0 { -h.y } else { h.y },
-                if i & 4 == 0 { -h.z } else { h.z },
-            )
-    };
-    let faces = vec![
-        [0, 2, 1],
-        [1, 2, 3],
-        [4, 5, 6],
-        [5, 7, 6],
-        [0, 1, 4],
-        [1, 5, 4],
-        [2, 6, 3],
-        [3, 6, 7],
-        [0, 4, 2],
-        [2, 4, 6],
-        [1, 3, 5],
-        [3, 7, 5],
-    ];
-    TriMesh::new("box", (0..8).map(corner).collect(), faces).expect("a valid box")
+/// An 8 × 6 × 4 cm box moved `frame` cm along x.
+fn posed_box(frame: usize) -> Result<TriMesh> {
+    let shift = glam::Affine3A::from_translation(glam::Vec3::X * (0.01 * frame as f32));
+    Ok(crate::geometry::shapes::cuboid(glam::Vec3::new(0.08, 0.06, 0.04))?.transformed(&shift))
 }
 
 impl OpCall for CueCall {
     fn call<B: TableBackend>(&self, b: &B, x: &[B::Tensor]) -> Result<Vec<B::Tensor>> {
-        let meshes: Vec<[TriMesh; 1]> = (0..self.frames).map(|f| [posed_box(f)]).collect();
+        let meshes: Vec<[TriMesh; 1]> =
+            (0..self.frames).map(|f| Ok([posed_box(f)?])).collect::<Result<_>>()?;
         let objects: Vec<&[TriMesh]> = meshes.iter().map(|m| &m[..]).collect();
         let soups = b.upload_soups(&objects)?;
         let (cue, mask) = b.proximity_cue(&soups, &x[0], &ProxiCueParams::default())?;
@@ -373,13 +351,25 @@ impl OpCall for CueCall {
 }
 
 pub(crate) fn cases() -> Vec<OpCase> {
-    // Joints within 10 cm of the boxes, so some are inside, some near and some beyond the mask.
-    // The nearest point and its distance agree to a few ulps of the coordinates (5e-7 m +
-    // 4e-7·|p|, docs/engine.md); the weight exp(−η d) moves η = 100 times as much.
+    // Joints 5.5–8 cm from each frame's box centre: outside the box (half-diagonal 5.4 cm), where
+    // the nearest point of a convex object is unique (an inside point can be equally near two
+    // faces, and either answer is right), some within the 2 cm mask. The nearest point and its
+    // distance agree to a few ulps of the coordinates (5e-7 m + 4e-7·|p|, docs/engine.md); the
+    // weight exp(−η d) moves η = 100 times as much.
     [(1usize, 2usize), (5, 2), (64, 1), (64, 2)]
         .into_iter()
         .map(|(frames, hands)| {
-            let joints = crate::backend::cases::random(&[frames, hands, 21, 3], 77 + frames as u64, 0.1);
+            let seed = 77 + frames as u64 + hands as u64;
+            let direction = crate::backend::cases::random(&[frames, hands, 21, 3], seed, 1.0);
+            let radius = crate::backend::cases::random(&[frames, hands, 21], seed + 1, 1.0);
+            let mut joints = Vec::with_capacity(direction.numel());
+            for (i, (d, r)) in direction.data().chunks_exact(3).zip(radius.data()).enumerate() {
+                let frame = i / (hands * 21);
+                let d = glam::Vec3::from_slice(d).normalize_or(glam::Vec3::Y);
+                let p = glam::Vec3::X * (0.01 * frame as f32) + d * (0.0675 + 0.0125 * r);
+                joints.extend(p.to_array());
+            }
+            let joints = HostTensor::new(&[frames, hands, 21, 3], joints).expect("shape and data agree");
             OpCase::new(
                 "proximity",
                 format!("proximity_cue {frames} frames x {hands} hands"),

@@ -5,19 +5,13 @@
 use bytemuck::{Pod, Zeroable};
 
 use crate::backend::cases::{OpCall, OpCase, TableBackend};
-use crate::backend::cpu::{par_build, CpuTensor};
+use crate::backend::cpu::{from_index, CpuTensor};
 use crate::backend::gpu::{u32_of, GpuBackend, GpuTensor, Grid, Kernel, Launch, THREADS_PER_GROUP};
 use crate::error::Result;
 use crate::tensor::numel;
 
 pub(crate) fn randn_cpu(shape: &[usize], seed: u64, stream: u64) -> Result<CpuTensor> {
-    const CHUNK: usize = 4096;
-    let data = par_build(numel(shape), CHUNK, |i, out| {
-        for (j, o) in (i * CHUNK..).zip(out) {
-            *o = crate::rng::normal(seed, stream, j as u64);
-        }
-    });
-    Ok(CpuTensor::new(shape.to_vec(), data))
+    Ok(from_index(shape, |i| crate::rng::normal(seed, stream, i as u64)))
 }
 
 #[repr(C)]
