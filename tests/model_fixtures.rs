@@ -84,7 +84,7 @@ fn dual_matches<B: duethoi::pointnet::PointCloudOps>(b: &B, stem: &str) {
         );
         let cond = m.condition(b, &b.upload(&c["in.text"]).unwrap(), &object, &c["in.art_ref"]).unwrap();
         let presence = SlotPresence::new(b, &c["in.key_mask"], cfg.mani.latent).unwrap();
-        let x0 = m.forward(
+        let x0 = m.denoise(
             b,
             &b.upload(&c["in.x_t"]).unwrap(),
             &b.upload(&c["in.t"]).unwrap(),

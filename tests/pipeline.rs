@@ -14,7 +14,7 @@ use duethoi::object::library;
 use duethoi::pipeline::{
     Hands, Model, ModelBackend, ModelFiles, Motion, ObjectSource, Placement, Progress, Request, Stage,
 };
-use duethoi::{CpuBackend, Error};
+use duethoi::{Backend, CpuBackend, Error, HostTensor};
 use glam::{Quat, Vec3};
 
 /// An articulated object with both hands, and a rigid one with the left hand alone.
@@ -130,6 +130,62 @@ fn gpu_motion_matches_cpu() {
         let worst =
             g.iter().zip(&c).map(|(g, c)| (g - c).abs() - 2e-4 * c.abs()).fold(f32::NEG_INFINITY, f32::max);
         assert!(worst <= 2e-4, "GPU and CPU motions differ by {worst} beyond 2e-4 rel");
+    }
+}
+
+/// [`Model::skinned_hands`] of each motion, downloaded: (joints, vertices).
+fn skinned<B: ModelBackend>(b: &B, model: &Model<B>, motions: &[Motion]) -> Vec<(HostTensor, HostTensor)> {
+    motions
+        .iter()
+        .map(|m| {
+            let s = model.skinned_hands(b, m).unwrap();
+            let hands = [&m.left, &m.right].iter().filter(|h| h.is_some()).count();
+            assert_eq!(s.sides.len(), hands);
+            assert_eq!(&b.shape(&s.tensors.joints_m)[..3], &[m.frames(), hands, NUM_OUTPUT_JOINTS]);
+            (b.to_host(&s.tensors.joints_m).unwrap(), b.to_host(&s.tensors.vertices_m).unwrap())
+        })
+        .collect()
+}
+
+#[test]
+fn skinned_hands_agree_with_the_motion_and_across_backends() {
+    let cpu = CpuBackend::new();
+    let model = tiny_model(&cpu, serde_json::json!({}));
+    let motions = model.generate(&cpu, &requests()).unwrap();
+    let on_cpu = skinned(&cpu, &model, &motions);
+    for (m, (joints, _)) in motions.iter().zip(&on_cpu) {
+        // The motion's joints came from the same forward before the placement moved them.
+        let want: Vec<f32> = (0..m.frames())
+            .flat_map(|f| {
+                [&m.left, &m.right].into_iter().flatten().flat_map(move |h| {
+                    h.joints_m.as_ref().unwrap()[f].iter().flat_map(|j| j.to_array()).collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        common::assert_close(
+            "skinned joints",
+            joints,
+            &HostTensor::new(joints.shape(), want).unwrap(),
+            1e-5,
+            1e-5,
+        );
+    }
+    let Some(g) = common::gpu() else { return };
+    let gpu_model = tiny_model(g, serde_json::json!({}));
+    for (m, (joints, vertices)) in motions.iter().zip(&on_cpu) {
+        let s = gpu_model.skinned_hands(g, m).unwrap();
+        // The vertices stay on the device in a buffer a host renderer can bind.
+        assert!(s.tensors.vertices_m.buffer().size() as usize >= 4 * vertices.numel());
+        assert!(s.tensors.vertices_m.buffer().usage().contains(wgpu::BufferUsages::STORAGE));
+        // The hand forward's tolerance (docs/engine.md).
+        common::assert_close("GPU joints", &g.to_host(&s.tensors.joints_m).unwrap(), joints, 2e-6, 1e-6);
+        common::assert_close(
+            "GPU vertices",
+            &g.to_host(&s.tensors.vertices_m).unwrap(),
+            vertices,
+            2e-6,
+            1e-6,
+        );
     }
 }
 

@@ -22,7 +22,9 @@ mod request;
 
 pub use fit::{fit_contacts, FitParams, FitReport};
 pub use generate::{Progress, Stage, SURFACE_POINTS_SEED};
-pub use model::{Model, ModelBackend, ModelFiles, DEFAULT_HAND_RIG, DEFAULT_MODEL_FILE, TEXT_ENCODER_DIR};
+pub use model::{
+    Model, ModelBackend, ModelFiles, SkinnedHands, DEFAULT_HAND_RIG, DEFAULT_MODEL_FILE, TEXT_ENCODER_DIR,
+};
 pub use motion::{HandMotion, Motion, MotionObject, ObjectOrigin};
 pub use motion_file::MOTION_FORMAT;
 pub use request::{

@@ -161,3 +161,52 @@ impl<B: ModelBackend> Model<B> {
         &self.hands
     }
 }
+
+/// A motion's hands skinned on the backend ([`Model::skinned_hands`]).
+#[derive(Clone, Debug)]
+pub struct SkinnedHands<T> {
+    /// The hands, in the order of the tensors' hand axis (left before right).
+    pub sides: Vec<crate::hand::Side>,
+    /// `joints_m: [frames, hands, 21, 3]` and `vertices_m: [frames, hands, V, 3]`, metres, in the
+    /// motion's world frame; triangles are the rig's faces (mirrored for a left hand).
+    pub tensors: crate::hand::HandTensors<T>,
+}
+
+impl<B: ModelBackend> Model<B> {
+    /// The hands of `motion` skinned on `b` with this model's rig, for a host renderer: on a
+    /// [`crate::GpuBackend`] the vertices stay on the device, and
+    /// `tensors.vertices_m.buffer()` is a wgpu storage buffer (`STORAGE | COPY_SRC`) holding
+    /// `frames × hands × V × 3` row-major `f32`s from offset 0, which a render pass can read as a
+    /// storage buffer in its vertex stage or copy into a vertex buffer of its own. Frame `f` of
+    /// hand `h` starts at float `(f · hands + h) · V · 3`. Nothing is read back or waited for.
+    /// Fails on a motion without hands or with a non-finite pose or wrist.
+    pub fn skinned_hands(&self, b: &B, motion: &super::Motion) -> Result<SkinnedHands<B::Tensor>> {
+        use crate::hand::{HandBatch, HandTrack, Side, POSE_ROT6D_LEN};
+        use crate::tensor::HostTensor;
+        let hands: Vec<(Side, &super::HandMotion)> =
+            [Side::Left, Side::Right].into_iter().filter_map(|s| motion.hand(s).map(|h| (s, h))).collect();
+        if hands.is_empty() {
+            return Err(Error::invalid("skinned_hands", "the motion has no hands"));
+        }
+        let frames = motion.frames();
+        let (mut pose, mut wrist) = (Vec::new(), Vec::new());
+        for f in 0..frames {
+            for (_, hand) in &hands {
+                pose.extend(hand.poses[f].to_rot6d());
+                wrist.extend(hand.wrist_m[f].to_array());
+            }
+        }
+        let count = hands.len();
+        let tracks: Vec<HandTrack> =
+            hands.iter().map(|&(side, h)| HandTrack { side, betas: h.betas }).collect();
+        // The host batch checks shapes and values for every backend.
+        let batch = HandBatch::new(
+            tracks,
+            HostTensor::new(&[frames, count, POSE_ROT6D_LEN], pose)?,
+            HostTensor::new(&[frames, count, 3], wrist)?,
+        )?;
+        let (pose, wrist) = (b.upload(batch.pose_rot6d())?, b.upload(batch.wrist_m())?);
+        let tensors = b.hand_forward(&self.rig, batch.tracks(), &pose, &wrist)?;
+        Ok(SkinnedHands { sides: hands.iter().map(|&(s, _)| s).collect(), tensors })
+    }
+}
