@@ -87,6 +87,26 @@ pub struct DualFormer<B: PointCloudOps> {
     out_proj: Vec<Linear<B>>,
 }
 
+/// `x` and `y` (the same shape) one after the other along the first (batch) axis.
+fn stack_batch<B: Backend>(b: &B, x: &B::Tensor, y: &B::Tensor) -> Result<B::Tensor> {
+    let mut shape = b.shape(x).to_vec();
+    let n: usize = shape.iter().product();
+    let flat = b.concat(&[&b.reshape(x, &[1, n])?, &b.reshape(y, &[1, n])?])?;
+    shape[0] *= 2;
+    b.reshape(&flat, &shape)
+}
+
+/// The two halves of `x` along its first (batch) axis: [`stack_batch`] undone.
+fn unstack_batch<B: Backend>(b: &B, x: &B::Tensor) -> Result<[B::Tensor; 2]> {
+    let mut shape = b.shape(x).to_vec();
+    let n: usize = shape.iter().product();
+    shape[0] /= 2;
+    let halves = b.split(&b.reshape(x, &[1, n])?, &[n / 2, n / 2])?;
+    let [first, second]: [B::Tensor; 2] =
+        halves.try_into().map_err(|_| Error::invalid("DualFormer", "a split in two gives two halves"))?;
+    Ok([b.reshape(&first, &shape)?, b.reshape(&second, &shape)?])
+}
+
 /// Per-request conditions of one sampling run, computed once before the loop.
 pub struct DualCondition<B: Backend> {
     /// Global part without the timestep: `text_proj(text) + object_proj(object)`, `[batch, d]`.
@@ -305,16 +325,35 @@ impl<B: PointCloudOps + DiffusionOps> DualFormer<B> {
         let batch = b.shape(&x_t).first().copied().unwrap_or(0);
         let table = b.upload(&plan.table())?;
         let g = b.upload(&HostTensor::new(&[1], vec![guidance])?)?;
+        // With guidance both branches run as one evaluation of twice the batch (conditional
+        // first): their conditions and presence are stacked once, before the loop.
+        let guided = match unconditional {
+            Some(u) if guidance != 1.0 => Some((
+                DualCondition {
+                    global: stack_batch(b, &conditional.global, &u.global)?,
+                    per_frame: stack_batch(b, &conditional.per_frame, &u.per_frame)?,
+                },
+                presence
+                    .map(|p| {
+                        Ok::<_, Error>(SlotPresence {
+                            key_mask: stack_batch(b, &p.key_mask, &p.key_mask)?,
+                            entry_mask: stack_batch(b, &p.entry_mask, &p.entry_mask)?,
+                        })
+                    })
+                    .transpose()?,
+            )),
+            _ => None,
+        };
         let mut x = x_t;
         for (step, &t) in plan.timesteps.iter().enumerate() {
-            let t = b.full(&[batch], t as f32)?;
-            let x0_c = self.denoise(b, &x, &t, conditional, presence)?;
-            let x0 = match unconditional {
-                Some(u) if guidance != 1.0 => {
-                    let x0_u = self.denoise(b, &x, &t, u, presence)?;
+            let x0 = match &guided {
+                Some((pair, pair_presence)) => {
+                    let t = b.full(&[2 * batch], t as f32)?;
+                    let both = self.denoise(b, &stack_batch(b, &x, &x)?, &t, pair, pair_presence.as_ref())?;
+                    let [x0_c, x0_u] = unstack_batch(b, &both)?;
                     b.add(&x0_u, &b.mul(&g, &b.binary(BinaryOp::Sub, &x0_c, &x0_u)?)?)?
                 }
-                _ => x0_c,
+                None => self.denoise(b, &x, &b.full(&[batch], t as f32)?, conditional, presence)?,
             };
             x = b.diffusion_step(&x, &x0, &table, step, seed)?;
             on_step(step);
