@@ -45,6 +45,10 @@ pub trait Backend {
     /// Submits recorded work and waits for it (a no-op on the CPU).
     fn sync(&self) -> Result<()>;
 
+    /// Submits recorded work without waiting for it (a no-op on the CPU): work a host submits
+    /// to the same queue afterwards sees its results.
+    fn submit(&self) {}
+
     /// `x · weightᵀ + bias`, then `act`. `x: [.., in]`, `weight: [out, in]` (PyTorch layout),
     /// `bias: [out]`; returns `[.., out]`.
     fn linear(

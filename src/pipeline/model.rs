@@ -178,8 +178,11 @@ impl<B: ModelBackend> Model<B> {
     /// `tensors.vertices_m.buffer()` is a wgpu storage buffer (`STORAGE | COPY_SRC`) holding
     /// `frames × hands × V × 3` row-major `f32`s from offset 0, which a render pass can read as a
     /// storage buffer in its vertex stage or copy into a vertex buffer of its own. Frame `f` of
-    /// hand `h` starts at float `(f · hands + h) · V · 3`. Nothing is read back or waited for.
-    /// Fails on a motion without hands or with a non-finite pose or wrist.
+    /// hand `h` starts at float `(f · hands + h) · V · 3`. The skinning is submitted to the
+    /// queue before this returns, so a pass the host submits afterwards reads the finished
+    /// vertices; nothing is read back or waited for. Keep the returned tensors while the host
+    /// uses the buffer: a dropped tensor's buffer goes back to the engine's pool. Fails on a
+    /// motion without hands or with a non-finite pose or wrist.
     pub fn skinned_hands(&self, b: &B, motion: &super::Motion) -> Result<SkinnedHands<B::Tensor>> {
         use crate::hand::{HandBatch, HandTrack, Side, POSE_ROT6D_LEN};
         use crate::tensor::HostTensor;
@@ -207,6 +210,7 @@ impl<B: ModelBackend> Model<B> {
         )?;
         let (pose, wrist) = (b.upload(batch.pose_rot6d())?, b.upload(batch.wrist_m())?);
         let tensors = b.hand_forward(&self.rig, batch.tracks(), &pose, &wrist)?;
+        b.submit();
         Ok(SkinnedHands { sides: hands.iter().map(|&(s, _)| s).collect(), tensors })
     }
 }

@@ -37,6 +37,10 @@ impl Backend for GpuBackend {
         self.submit_and_wait()
     }
 
+    fn submit(&self) {
+        self.flush();
+    }
+
     fn linear(
         &self,
         x: &GpuTensor,
