@@ -7,7 +7,6 @@
 //! own signal handling, and [`check`] never fails there.
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Once;
 
 use crate::error::{Error, Result};
 
@@ -18,9 +17,11 @@ static REQUESTED: AtomicBool = AtomicBool::new(false);
 pub const EXIT_INTERRUPTED: u8 = 130;
 
 /// Installs the SIGINT/SIGTERM handler for this process (once; later calls do nothing). The first
-/// signal makes [`check`] fail; the second exits with [`EXIT_INTERRUPTED`] at once.
+/// signal makes [`check`] fail; the second exits with [`EXIT_INTERRUPTED`] at once. In the
+/// browser (wasm32) a page has no signals: nothing is installed and [`check`] never fails.
+#[cfg(not(target_arch = "wasm32"))]
 pub fn install_handler() -> Result<()> {
-    static INSTALL: Once = Once::new();
+    static INSTALL: std::sync::Once = std::sync::Once::new();
     let mut result = Ok(());
     INSTALL.call_once(|| {
         result = ctrlc::set_handler(|| {
@@ -33,6 +34,12 @@ pub fn install_handler() -> Result<()> {
         .map_err(|e| Error::invalid("signal handler", e.to_string()));
     });
     result
+}
+
+/// See the other [`install_handler`]: a page has no signals to handle.
+#[cfg(target_arch = "wasm32")]
+pub fn install_handler() -> Result<()> {
+    Ok(())
 }
 
 /// Whether a SIGINT or SIGTERM has arrived since the handler was installed.
