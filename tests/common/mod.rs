@@ -252,6 +252,10 @@ pub fn rerun_on_narrower_simd_levels(this_test: &str) {
     if std::env::var_os(SIMD_RERUN).is_some() || std::env::var_os("DUETHOI_CPU_SIMD").is_some() {
         return;
     }
+    // Only x86-64 has narrower copies: on AArch64 the one copy is the baseline, which has NEON.
+    if !cfg!(target_arch = "x86_64") {
+        return;
+    }
     let exe = std::env::current_exe().expect("the test binary's path");
     for level in ["avx2", "baseline"] {
         let out = std::process::Command::new(&exe)

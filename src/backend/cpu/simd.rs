@@ -6,7 +6,9 @@
 //! runs the widest copy the CPU supports. The choice does not change results: Rust never fuses a
 //! multiply and an add, or reorders float sums, on its own, so every copy rounds the same
 //! operations in the same order. (Matrix products go through `gemm`, which picks its own kernels
-//! the same way.)
+//! the same way.) On AArch64 there is one copy, the baseline: NEON is part of that target, so
+//! the compiler vectorises the loops with it, 4 lanes wide (`tests/aarch64.rs` runs the CPU suites
+//! there under qemu).
 
 use std::sync::OnceLock;
 
