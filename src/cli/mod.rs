@@ -232,9 +232,21 @@ macro_rules! with_backend {
     };
 }
 
+/// Makes this (the main) thread worker 0 of rayon's global pool, which the CPU backend's ops run
+/// on (`RAYON_NUM_THREADS` threads in all, this one included). An op called from a thread
+/// outside the pool hands its work to the pool and sleeps on a latch until a worker has finished
+/// it, a wake-up and a sleep per op; from a worker it splits its work in place. A denoising step
+/// calls about a hundred ops.
+fn join_the_thread_pool() {
+    if let Err(e) = rayon::ThreadPoolBuilder::new().use_current_thread().build_global() {
+        eprintln!("duethoi: warning: the thread pool was set up already ({e})");
+    }
+}
+
 pub fn main() -> ExitCode {
     quiet_wayland_probe();
     let cli = Cli::parse();
+    join_the_thread_pool();
     if let Err(err) = duethoi::interrupt::install_handler() {
         eprintln!("duethoi: warning: {err}; an interrupted run may leave partial output");
     }
