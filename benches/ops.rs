@@ -279,7 +279,7 @@ fn row(name: &str, backend: &str, secs: f64, throughput: &str, torch: Option<f64
 
 fn report_op(backend: &str, case: &OpCase, secs: f64, torch: Option<f64>) {
     let gflops = if case.flops > 0.0 {
-        format!("{:>8.2} GFLOP/s", case.flops / secs / 1e9)
+        format!("{:>8.2} GFLOP/s{}", case.flops / secs / 1e9, of_peak(backend, case.flops / secs))
     } else {
         format!("{:>16}", "")
     };
@@ -289,7 +289,9 @@ fn report_op(backend: &str, case: &OpCase, secs: f64, torch: Option<f64>) {
 
 fn report(backend: &str, case: &Case, secs: f64, torch: Option<f64>) {
     let throughput = match case.work {
-        Work::Flops(flops) => format!("{:>13} {:>8.2} GFLOP/s", "", flops / secs / 1e9),
+        Work::Flops(flops) => {
+            format!("{:>13} {:>8.2} GFLOP/s{}", "", flops / secs / 1e9, of_peak(backend, flops / secs))
+        }
         Work::Points(points) => format!("{:>13} {:>8.2} Mpoint/s", "", points / secs / 1e6),
     };
     // A whole generation of the fast sampler is 50 such steps (twice that with guidance).
@@ -301,6 +303,11 @@ fn report(backend: &str, case: &Case, secs: f64, torch: Option<f64>) {
 }
 
 fn main() {
+    // The main thread joins rayon's pool, as the command line does (docs/engine.md, "CPU
+    // backend"), and as PyTorch's calling thread works in its own intra-op pool.
+    if let Err(e) = rayon::ThreadPoolBuilder::new().use_current_thread().build_global() {
+        eprintln!("the thread pool was set up already: {e}");
+    }
     // `cargo bench` passes `--bench`; a filter argument selects cases by substring.
     let filter: Option<String> = std::env::args().skip(1).find(|a| !a.starts_with("--"));
     let wanted = |name: &str| filter.as_deref().is_none_or(|f| name.contains(f));
@@ -310,6 +317,14 @@ fn main() {
     let cpu = CpuBackend::new();
     let cpu_name = cpu.name();
     println!("CPU: {}", cpu_model());
+    if let Some((peak, isa)) = fma_peak() {
+        CPU_PEAK.get_or_init(|| peak);
+        println!(
+            "f32 FMA peak of {} threads: {:.1} GFLOP/s ({isa}, measured)",
+            rayon::current_num_threads(),
+            peak / 1e9
+        );
+    }
     println!("{:<48} {:<28} {:>13} {:>13} {:>16}", "case", "backend", "median", "memory", "compute");
     for case in &ops {
         report_op(&cpu_name, case, cpu.time_op(case), torch.get(&case.name).copied());
@@ -334,6 +349,87 @@ fn main() {
         }
         Err(e) => println!("GPU backend unavailable: {e}"),
     }
+}
+
+/// [`fma_peak`] of this run, for the CPU rows' share of it.
+static CPU_PEAK: std::sync::OnceLock<f64> = std::sync::OnceLock::new();
+
+/// ` (N % of the FMA peak)` for a CPU row computing at `flops_per_s`.
+fn of_peak(backend: &str, flops_per_s: f64) -> String {
+    match CPU_PEAK.get() {
+        Some(peak) if backend.starts_with("cpu") => format!(" ({:.0} % of peak)", 100.0 * flops_per_s / peak),
+        _ => String::new(),
+    }
+}
+
+/// The cores' f32 FMA peak (FLOP/s), measured: every thread of rayon's pool runs chains of
+/// independent fused multiply-adds at the widest vector width the CPU has (AVX-512, else AVX2
+/// with FMA; 12 accumulators, enough to keep two FMA pipes of 4-cycle latency busy), and the
+/// peak is all the threads' FLOPs over the slowest thread's time, best of three. `None` where
+/// neither exists (other architectures).
+fn fma_peak() -> Option<(f64, &'static str)> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::is_x86_feature_detected as has;
+        let (width, kernel): (usize, unsafe fn(u64) -> f32) = if has!("avx512f") {
+            (16, fma_chains_avx512)
+        } else if has!("avx2") && has!("fma") {
+            (8, fma_chains_avx2)
+        } else {
+            return None;
+        };
+        const ROUNDS: u64 = 20_000_000;
+        let threads = rayon::current_num_threads();
+        let best = (0..3)
+            .map(|_| {
+                let times = rayon::broadcast(|_| {
+                    let start = Instant::now();
+                    // SAFETY: the CPU has the instructions the kernel was compiled for.
+                    std::hint::black_box(unsafe { kernel(ROUNDS) });
+                    start.elapsed().as_secs_f64()
+                });
+                times.into_iter().fold(0.0, f64::max)
+            })
+            .fold(f64::INFINITY, f64::min);
+        let flops = (threads as u64 * ROUNDS * 12 * width as u64 * 2) as f64;
+        return Some((flops / best, if width == 16 { "AVX-512" } else { "AVX2" }));
+    }
+    #[allow(unreachable_code)]
+    None
+}
+
+/// `rounds` × 12 independent FMAs of 16 lanes.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn fma_chains_avx512(rounds: u64) -> f32 {
+    use std::arch::x86_64::*;
+    let (m, a) = (_mm512_set1_ps(0.999_999), _mm512_set1_ps(1e-7));
+    let mut acc = [_mm512_set1_ps(1.0); 12];
+    for _ in 0..rounds {
+        for v in acc.iter_mut() {
+            *v = _mm512_fmadd_ps(*v, m, a);
+        }
+    }
+    acc.iter().map(|&v| _mm512_reduce_add_ps(v)).sum()
+}
+
+/// `rounds` × 12 independent FMAs of 8 lanes.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn fma_chains_avx2(rounds: u64) -> f32 {
+    use std::arch::x86_64::*;
+    let (m, a) = (_mm256_set1_ps(0.999_999), _mm256_set1_ps(1e-7));
+    let mut acc = [_mm256_set1_ps(1.0); 12];
+    for _ in 0..rounds {
+        for v in acc.iter_mut() {
+            *v = _mm256_fmadd_ps(*v, m, a);
+        }
+    }
+    let mut lanes = [0.0f32; 8];
+    acc.iter().fold(0.0, |sum, &v| {
+        _mm256_storeu_ps(lanes.as_mut_ptr(), v);
+        sum + lanes.iter().sum::<f32>()
+    })
 }
 
 /// The CPU's model name as `lscpu` reports it (`/proc/cpuinfo` on Linux).
