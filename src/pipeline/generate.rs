@@ -15,7 +15,7 @@ use crate::error::{Error, Result};
 use crate::geometry::mirror::mirror_point;
 use crate::geometry::proximity::ProxiCueParams;
 use crate::geometry::rotation::rot6d_to_matrix;
-use crate::hand::{HandBatch, HandPose, HandTrack, Side, NUM_OUTPUT_JOINTS, POSE_ROT6D_LEN};
+use crate::hand::{HandPose, HandTrack, Side, NUM_OUTPUT_JOINTS, POSE_ROT6D_LEN};
 use crate::models::{
     slot_widths, ProxiRefine, SlotPresence, HAND_CUE_WIDTH, INITIAL_NOISE_STREAM, OBJECT_DIM, SLOT_NAMES,
 };
@@ -309,8 +309,6 @@ impl<B: ModelBackend> Model<B> {
     ) -> Result<B::Tensor> {
         let tracks: Vec<HandTrack> =
             hands.sides.iter().map(|&side| HandTrack { side, betas: *request.betas(side) }).collect();
-        let frames = states.len();
-        let count = tracks.len();
         let pose: Vec<f32> = hands.poses.iter().flatten().flat_map(|p| p.to_rot6d()).collect();
         let wrist: Vec<f32> = hands
             .r
@@ -318,15 +316,7 @@ impl<B: ModelBackend> Model<B> {
             .zip(states)
             .flat_map(|(frame, state)| frame.iter().flat_map(move |r| (state.translation + *r).to_array()))
             .collect();
-        // The host batch checks shapes and values (naming a non-finite frame and hand) for
-        // every backend.
-        let batch = HandBatch::new(
-            tracks,
-            HostTensor::new(&[frames, count, POSE_ROT6D_LEN], pose)?,
-            HostTensor::new(&[frames, count, 3], wrist)?,
-        )?;
-        let (pose, wrist) = (b.upload(batch.pose_rot6d())?, b.upload(batch.wrist_m())?);
-        Ok(b.hand_forward(&self.rig, batch.tracks(), &pose, &wrist)?.joints_m)
+        Ok(self.forward_hands(b, tracks, states.len(), pose, wrist)?.joints_m)
     }
 
     /// ProxiRefine: the cues of the decoded hands against the posed object per frame, then the

@@ -184,33 +184,47 @@ impl<B: ModelBackend> Model<B> {
     /// uses the buffer: a dropped tensor's buffer goes back to the engine's pool. Fails on a
     /// motion without hands or with a non-finite pose or wrist.
     pub fn skinned_hands(&self, b: &B, motion: &super::Motion) -> Result<SkinnedHands<B::Tensor>> {
-        use crate::hand::{HandBatch, HandTrack, Side, POSE_ROT6D_LEN};
-        use crate::tensor::HostTensor;
+        use crate::hand::{HandTrack, Side};
         let hands: Vec<(Side, &super::HandMotion)> =
             [Side::Left, Side::Right].into_iter().filter_map(|s| motion.hand(s).map(|h| (s, h))).collect();
         if hands.is_empty() {
             return Err(Error::invalid("skinned_hands", "the motion has no hands"));
         }
-        let frames = motion.frames();
         let (mut pose, mut wrist) = (Vec::new(), Vec::new());
-        for f in 0..frames {
+        for f in 0..motion.frames() {
             for (_, hand) in &hands {
                 pose.extend(hand.poses[f].to_rot6d());
                 wrist.extend(hand.wrist_m[f].to_array());
             }
         }
-        let count = hands.len();
         let tracks: Vec<HandTrack> =
             hands.iter().map(|&(side, h)| HandTrack { side, betas: h.betas }).collect();
-        // The host batch checks shapes and values for every backend.
+        let tensors = self.forward_hands(b, tracks, motion.frames(), pose, wrist)?;
+        b.submit();
+        Ok(SkinnedHands { sides: hands.iter().map(|&(s, _)| s).collect(), tensors })
+    }
+
+    /// The hand forward on `b` with this model's rig of `tracks` over `frames` frames, from the
+    /// rot6d poses `[frames, hands, 16·6]` and world wrists `[frames, hands, 3]` (frame-major,
+    /// then hand, flattened). The host batch checks shapes and values (naming a non-finite
+    /// frame and hand) for every backend before anything is uploaded.
+    pub(crate) fn forward_hands(
+        &self,
+        b: &B,
+        tracks: Vec<crate::hand::HandTrack>,
+        frames: usize,
+        pose: Vec<f32>,
+        wrist: Vec<f32>,
+    ) -> Result<crate::hand::HandTensors<B::Tensor>> {
+        use crate::hand::{HandBatch, POSE_ROT6D_LEN};
+        use crate::tensor::HostTensor;
+        let count = tracks.len();
         let batch = HandBatch::new(
             tracks,
             HostTensor::new(&[frames, count, POSE_ROT6D_LEN], pose)?,
             HostTensor::new(&[frames, count, 3], wrist)?,
         )?;
         let (pose, wrist) = (b.upload(batch.pose_rot6d())?, b.upload(batch.wrist_m())?);
-        let tensors = b.hand_forward(&self.rig, batch.tracks(), &pose, &wrist)?;
-        b.submit();
-        Ok(SkinnedHands { sides: hands.iter().map(|&(s, _)| s).collect(), tensors })
+        b.hand_forward(&self.rig, batch.tracks(), &pose, &wrist)
     }
 }
