@@ -270,18 +270,35 @@ type Decoder = fn(&[u8]) -> Vec<f32>;
 
 /// The decoder for the dtypes the engine loads; `None` for every other dtype.
 fn float_decoder(dtype: Dtype) -> Option<Decoder> {
+    // On a little-endian machine the bytes are the values: the whole slice is converted at once
+    // (half converts 16-bit floats with F16C where the CPU has it). The element-wise path takes
+    // what cannot be viewed in place (a big-endian machine, a misaligned tensor).
     match dtype {
-        Dtype::F32 => Some(|bytes| {
-            bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
+        Dtype::F32 => Some(|bytes| match bytemuck::try_cast_slice::<u8, f32>(bytes) {
+            Ok(values) if cfg!(target_endian = "little") => values.to_vec(),
+            _ => bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
         }),
-        Dtype::F16 => {
-            Some(|bytes| bytes.chunks_exact(2).map(|b| f16::from_le_bytes([b[0], b[1]]).to_f32()).collect())
-        }
-        Dtype::BF16 => {
-            Some(|bytes| bytes.chunks_exact(2).map(|b| bf16::from_le_bytes([b[0], b[1]]).to_f32()).collect())
-        }
+        Dtype::F16 => Some(|bytes| match bytemuck::try_cast_slice::<u8, f16>(bytes) {
+            Ok(halves) if cfg!(target_endian = "little") => widen(halves),
+            _ => bytes.chunks_exact(2).map(|b| f16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
+        }),
+        Dtype::BF16 => Some(|bytes| match bytemuck::try_cast_slice::<u8, bf16>(bytes) {
+            Ok(halves) if cfg!(target_endian = "little") => widen(halves),
+            _ => bytes.chunks_exact(2).map(|b| bf16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
+        }),
         _ => None,
     }
+}
+
+/// 16-bit floats widened to `f32`, the slice at once.
+fn widen<H>(halves: &[H]) -> Vec<f32>
+where
+    [H]: half::slice::HalfFloatSliceExt,
+{
+    use half::slice::HalfFloatSliceExt;
+    let mut out = vec![0.0; halves.len()];
+    halves.convert_to_f32_slice(&mut out);
+    out
 }
 
 /// Converts an integer tensor's little-endian bytes to `i64` values.
@@ -651,6 +668,36 @@ pub fn default_dir() -> PathBuf {
 #[cfg(test)]
 mod tests {
     use std::path::Path;
+
+    /// The whole-slice conversion of an aligned tensor and the element-wise path of a
+    /// misaligned one give the same bits, for every float dtype the engine loads.
+    #[test]
+    fn float_tensors_decode_the_same_aligned_or_not() {
+        use super::{float_decoder, Dtype};
+        use half::{bf16, f16};
+        let values = [0.0f32, -0.0, -1.5, 3.25, 65504.0, 1e-7, -2e-5, 1e30, f32::INFINITY];
+        let le = |bytes: Vec<u8>| {
+            // Offset by one byte: a tensor that cannot be viewed in place.
+            let mut shifted = vec![0u8];
+            shifted.extend_from_slice(&bytes);
+            (bytes, shifted)
+        };
+        let cases = [
+            (Dtype::F32, le(values.iter().flat_map(|v| v.to_le_bytes()).collect())),
+            (Dtype::F16, le(values.iter().flat_map(|&v| f16::from_f32(v).to_le_bytes()).collect())),
+            (Dtype::BF16, le(values.iter().flat_map(|&v| bf16::from_f32(v).to_le_bytes()).collect())),
+        ];
+        for (dtype, (aligned, shifted)) in cases {
+            let decode = float_decoder(dtype).expect("a float dtype");
+            let (a, b) = (decode(&aligned), decode(&shifted[1..]));
+            assert_eq!(a.len(), values.len(), "{dtype:?}");
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&a), bits(&b), "{dtype:?}");
+            if dtype == Dtype::F32 {
+                assert_eq!(bits(&a), bits(&values), "f32 decodes to itself");
+            }
+        }
+    }
 
     #[test]
     fn the_hand_rig_is_the_given_file_or_the_shipped_one_in_the_weights_folder() {
