@@ -270,8 +270,8 @@ fn secs(t: Instant) -> f64 {
     t.elapsed().as_secs_f64()
 }
 
-/// The device a host would make: any adapter, the engine's features and limits, with the
-/// storage-size limits raised to what the adapter allows (generation binds large tensors).
+/// The device a host would make: any adapter, with the engine's features and the limits it
+/// asks of that adapter (`GpuBackend::limits_for`: storage sizes raised to the adapter's).
 async fn host_device() -> AnyResult<(wgpu::Device, wgpu::Queue, wgpu::AdapterInfo)> {
     let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
     let adapter = instance
@@ -281,10 +281,7 @@ async fn host_device() -> AnyResult<(wgpu::Device, wgpu::Queue, wgpu::AdapterInf
         })
         .await
         .map_err(|e| format!("no wgpu adapter: {e}"))?;
-    let available = adapter.limits();
-    let mut limits = GpuBackend::required_limits();
-    limits.max_storage_buffer_binding_size = available.max_storage_buffer_binding_size;
-    limits.max_buffer_size = available.max_buffer_size;
+    let limits = GpuBackend::limits_for(&adapter)?;
     let (device, queue) = adapter
         .request_device(&wgpu::DeviceDescriptor {
             label: Some("wgpu_host"),

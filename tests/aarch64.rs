@@ -9,6 +9,8 @@
 //! cross tools are missing (`rustup target add aarch64-unknown-linux-gnu`, Debian's
 //! `gcc-aarch64-linux-gnu` and `qemu-user`), except in CI, where `.ci/run` installs them.
 
+mod common;
+
 use std::process::Command;
 
 const TARGET: &str = "aarch64-unknown-linux-gnu";
@@ -19,11 +21,7 @@ fn missing_tools() -> Vec<String> {
     let runs =
         |cmd: &str, args: &[&str]| Command::new(cmd).args(args).output().is_ok_and(|o| o.status.success());
     let mut missing = Vec::new();
-    let installed = Command::new("rustup")
-        .args(["target", "list", "--installed"])
-        .output()
-        .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).lines().any(|l| l == TARGET));
-    if !installed {
+    if !common::rust_target_installed(TARGET) {
         missing.push(format!("the {TARGET} target (rustup target add {TARGET})"));
     }
     if !runs("aarch64-linux-gnu-gcc", &["--version"]) {

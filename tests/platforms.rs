@@ -6,16 +6,12 @@
 //! target that rustup has not installed is skipped with a message, except in CI (`.ci/run`
 //! installs all three).
 
+mod common;
+
 use std::path::PathBuf;
 use std::process::Command;
 
 const TARGETS: [&str; 3] = ["aarch64-apple-darwin", "x86_64-pc-windows-msvc", "wasm32-unknown-unknown"];
-
-/// The targets rustup has installed, or `None` without rustup.
-fn installed_targets() -> Option<Vec<String>> {
-    let out = Command::new("rustup").args(["target", "list", "--installed"]).output().ok()?;
-    out.status.success().then(|| String::from_utf8_lossy(&out.stdout).lines().map(str::to_owned).collect())
-}
 
 /// `target/platforms`, beside the profile folder this test runs from.
 fn target_dir() -> PathBuf {
@@ -26,12 +22,11 @@ fn target_dir() -> PathBuf {
 
 #[test]
 fn the_library_cli_and_examples_check_on_apple_silicon_windows_and_wasm() {
-    let installed = installed_targets().unwrap_or_default();
     let ci = std::env::var_os("CI").is_some();
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
     let mut failed = Vec::new();
     for target in TARGETS {
-        if !installed.iter().any(|t| t == target) {
+        if !common::rust_target_installed(target) {
             assert!(
                 !ci,
                 "CI must check {target}, but rustup has not installed it (rustup target add {target})"

@@ -237,6 +237,14 @@ pub fn closest_on_triangle(p: glam::DVec3, a: glam::DVec3, b: glam::DVec3, c: gl
 
 // ---- every CPU SIMD path ---------------------------------------------------------------------
 
+/// Whether rustup has installed the standard library of `target` (false without rustup).
+pub fn rust_target_installed(target: &str) -> bool {
+    std::process::Command::new("rustup")
+        .args(["target", "list", "--installed"])
+        .output()
+        .is_ok_and(|o| o.status.success() && String::from_utf8_lossy(&o.stdout).lines().any(|l| l == target))
+}
+
 /// Set in the re-runs of [`rerun_on_narrower_simd_levels`].
 pub const SIMD_RERUN: &str = "DUETHOI_TEST_SIMD_RERUN";
 

@@ -285,6 +285,26 @@ impl GpuBackend {
         wgpu::Limits::defaults()
     }
 
+    /// The limits to request from `adapter` for a device the engine will use:
+    /// [`Self::required_limits`] with the storage-size limits raised to the adapter's maxima
+    /// (generation binds large tensors). [`Self::headless`] requests these, and a host that makes
+    /// its own device for [`Self::from_wgpu`] should too. Fails with [`Error::GpuRequirements`]
+    /// when the adapter does not meet the required limits.
+    pub fn limits_for(adapter: &wgpu::Adapter) -> Result<wgpu::Limits> {
+        let available = adapter.limits();
+        let mut limits = Self::required_limits();
+        if !limits.check_limits(&available) {
+            return Err(Error::GpuRequirements(format!(
+                "adapter {} does not meet {}",
+                adapter.get_info().name,
+                describe_limit_failures(&limits, &available)
+            )));
+        }
+        limits.max_storage_buffer_binding_size = available.max_storage_buffer_binding_size;
+        limits.max_buffer_size = available.max_buffer_size;
+        Ok(limits)
+    }
+
     /// Creates its own instance, adapter and device. `WGPU_BACKEND` (e.g. `vulkan`),
     /// `WGPU_POWER_PREF` and `WGPU_ADAPTER_NAME` (a substring of the adapter's name) choose
     /// among adapters. Storage-size limits are raised to the adapter's maxima.
@@ -320,17 +340,7 @@ impl GpuBackend {
                     ))
                 })?,
         };
-        let available = adapter.limits();
-        let mut limits = Self::required_limits();
-        if !limits.check_limits(&available) {
-            return Err(Error::GpuRequirements(format!(
-                "adapter {} does not meet {}",
-                adapter.get_info().name,
-                describe_limit_failures(&limits, &available)
-            )));
-        }
-        limits.max_storage_buffer_binding_size = available.max_storage_buffer_binding_size;
-        limits.max_buffer_size = available.max_buffer_size;
+        let limits = Self::limits_for(&adapter)?;
         let (device, queue) = adapter
             .request_device(&wgpu::DeviceDescriptor {
                 label: Some("duethoi"),
