@@ -580,6 +580,31 @@ fn two_hands_open_the_laptop_one_steadying_the_base() {
     }
 }
 
+/// The ketchup's 3.6 cm flip cap and scissors lying flat take no whole-hand grasp: before the
+/// pinch, 6 of their 8 (object, mode) pairs were left out ("no grasp passed the search"). Now
+/// every pair scripts, the cap and the blades open and close between thumb and index, one hand
+/// or with the other steadying the base, and the scissors are picked up and passed.
+#[test]
+fn the_ketchup_cap_and_the_scissors_script_in_every_mode_by_pinching() {
+    let dir = TempDir::new("synth", "pinch");
+    let mut o = options(&dir.file("data"), 7);
+    o.objects = vec!["ketchup".into(), "scissors".into()];
+    o.sequences = 48;
+    let index = generate(&o).unwrap();
+    assert_eq!(index.coverage.len(), 8, "{:?}", index.coverage);
+    for c in &index.coverage {
+        assert!(c.sequences > 0 && c.left_out.is_none(), "{c:?}");
+    }
+    for object in ["ketchup", "scissors"] {
+        let moved = index
+            .sequences
+            .iter()
+            .filter(|e| e.object == object && (e.articulation[1] - e.articulation[0]).abs() > 0.3)
+            .count();
+        assert!(moved > 0, "the {object} never opens or closes");
+    }
+}
+
 #[test]
 fn hand_shapes_vary_per_hand_and_sequence_within_the_rigs_range() {
     let (_, index) = dataset();

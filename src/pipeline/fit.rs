@@ -717,7 +717,7 @@ mod motion_tests {
         let (_, hi) = object.bounds(0.0);
         let kin = HandKinematics::new(model.rig(Side::Right)).unwrap();
         let rotation = kin.orientation(Vec3::NEG_Z, Vec3::NEG_Y);
-        let pose = kin.pose(rotation, &[[0.0; 3]; 5]);
+        let pose = kin.pose(rotation, &crate::synth::kinematics::Flex::ZERO);
         let rest = object.canonical_state(0.0);
         let wrist: Vec<Vec3> = (0..FRAMES)
             .map(|i| {

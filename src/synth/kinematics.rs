@@ -3,6 +3,8 @@
 //! is derived from the rig's own rest pose, so any rig in the hand format (the shipped procedural
 //! rig or a converted MANO rig) works.
 
+use std::sync::OnceLock;
+
 use glam::{Mat3, Quat, Vec3};
 
 use crate::error::{Error, Result};
@@ -14,6 +16,10 @@ pub(crate) const DIGIT_JOINTS: [[usize; 3]; 5] =
 
 /// The thumb's index in [`DIGIT_JOINTS`].
 pub(crate) const THUMB: usize = 4;
+/// The index finger's index in [`DIGIT_JOINTS`].
+pub(crate) const INDEX: usize = 0;
+/// How far a pinching hand tucks in its ring and little fingers (fraction of their limits).
+const PINCH_TUCK: f32 = 0.75;
 
 /// Largest flexion per joint of a finger (degrees): knuckle, middle and end joint. A finger that
 /// meets nothing ends curled at these angles.
@@ -44,6 +50,11 @@ pub(crate) struct HandKinematics<'r> {
     pub finger_dir: Vec3,
     pub palm_normal: Vec3,
     pub digits: [Digit; 5],
+    /// The axis the thumb's opposition turns its first joint about (rest frame): the palm's long
+    /// axis, signed so that a positive turn brings the thumb in front of the palm.
+    pub opposition_axis: Vec3,
+    /// The pinch shape, found the first time a pinch is fitted ([`Self::pinch`]).
+    pinch: OnceLock<Option<PinchShape>>,
     /// Per digit, per segment (the bone after each joint): the vertices the segment carries.
     pub segments: [[Vec<u32>; 3]; 5],
     /// Vertices on the inner side of the palm (carried by the wrist joint).
@@ -141,6 +152,9 @@ impl<'r> HandKinematics<'r> {
             let max = if d == THUMB { THUMB_MAX_DEG } else { FINGER_MAX_DEG }.map(f32::to_radians);
             Digit { joints: js, axes, max }
         });
+        let thumb_base = joints[DIGIT_JOINTS[THUMB][0]];
+        let thumb_out = vertices[tips[THUMB] as usize] - thumb_base;
+        let opposition_axis = finger_dir * finger_dir.cross(thumb_out).dot(palm_normal).signum();
         let across = facing_pairs(vertices, &normals, &dominant);
         let capsules = FingerCapsules::new(&joints, vertices, &tips, &segments);
         let mut coarse: Vec<u32> = (0..vertices.len() as u32).step_by(3).collect();
@@ -156,6 +170,8 @@ impl<'r> HandKinematics<'r> {
             finger_dir,
             palm_normal,
             digits,
+            opposition_axis,
+            pinch: OnceLock::new(),
             segments,
             palm,
             sparse: coarse.iter().step_by(3).copied().collect(),
@@ -193,20 +209,109 @@ impl<'r> HandKinematics<'r> {
     pub fn pose(&self, rotation: Mat3, flex: &Flex) -> HandPose {
         let mut rotations = [Mat3::IDENTITY; NUM_JOINTS];
         rotations[0] = orthonormal(rotation);
-        for (digit, angles) in self.digits.iter().zip(flex) {
+        for (digit, angles) in self.digits.iter().zip(&flex.digits) {
             for k in 0..3 {
                 rotations[digit.joints[k]] = Mat3::from_axis_angle(digit.axes[k], angles[k]);
             }
+        }
+        if flex.opposition != 0.0 {
+            let first = self.digits[THUMB].joints[0];
+            rotations[first] =
+                Mat3::from_axis_angle(self.opposition_axis, flex.opposition) * rotations[first];
         }
         HandPose::from_matrices(rotations).expect("axis-angle rotations are proper rotations")
     }
 
     /// The flexion of every digit at fraction `f` of its limits.
     pub fn flex_fraction(&self, fingers: f32, thumb: f32) -> Flex {
-        std::array::from_fn(|d| {
-            let f = if d == THUMB { thumb } else { fingers };
-            self.digits[d].max.map(|m| m * f)
+        Flex {
+            digits: std::array::from_fn(|d| {
+                let f = if d == THUMB { thumb } else { fingers };
+                self.digits[d].max.map(|m| m * f)
+            }),
+            opposition: 0.0,
+        }
+    }
+
+    /// The hand's pinch: how far the thumb turns in opposition and how far the thumb and the
+    /// index finger flex (fractions of their limits) for their tips to meet in front of the palm,
+    /// found once per hand by a grid search over the three (opposition 20–100°, flexions 10–100 %,
+    /// in steps of 10° and 10 %) for the least distance between the tips with no other digits
+    /// passing into each other. `None` for a rig whose tips never come within 1.5 cm.
+    pub fn pinch(&self) -> Option<PinchShape> {
+        *self.pinch.get_or_init(|| {
+            let mut best: Option<(f32, PinchShape)> = None;
+            for o in 2..=10 {
+                for t in 1..=10 {
+                    for i in 1..=10 {
+                        let shape = PinchShape {
+                            opposition: (10.0 * o as f32).to_radians(),
+                            thumb: 0.1 * t as f32,
+                            index: 0.1 * i as f32,
+                        };
+                        let joints = self.pinch_joints(&shape, 1.0);
+                        let gap = joints[NUM_JOINTS + THUMB].distance(joints[NUM_JOINTS + INDEX]);
+                        if best.as_ref().is_none_or(|(g, _)| gap < *g) {
+                            best = Some((gap, shape));
+                        }
+                    }
+                }
+            }
+            best.filter(|(gap, _)| *gap < 0.015).map(|(_, shape)| shape)
         })
+    }
+
+    /// The pinch `shape` closed to `s` (0: thumb opposed but straight, fingers flat; 1: the tips
+    /// meet): the thumb and the index finger flex by `s` of the shape's fractions, the other
+    /// fingers are tucked in at [`PINCH_TUCK`] of their limits, out of the way (a grasp closes
+    /// them onto what they meet).
+    pub fn pinch_flex(&self, shape: &PinchShape, s: f32) -> Flex {
+        Flex {
+            digits: std::array::from_fn(|d| {
+                let f = match d {
+                    THUMB => shape.thumb * s,
+                    INDEX => shape.index * s,
+                    _ => PINCH_TUCK,
+                };
+                self.digits[d].max.map(|m| m * f)
+            }),
+            opposition: shape.opposition,
+        }
+    }
+
+    /// The 21 joints of the hand at the identity orientation with its wrist at the origin, in the
+    /// pinch `shape` closed to `s`.
+    pub fn pinch_joints(&self, shape: &PinchShape, s: f32) -> [Vec3; NUM_OUTPUT_JOINTS] {
+        let pose = self.pose(Mat3::IDENTITY, &self.pinch_flex(shape, s));
+        self.rig.pose_joints(&self.shaped, &pose, Vec3::ZERO)
+    }
+
+    /// The room between the thumb and the index finger of the pinch `shape` closed to `s`, at
+    /// the identity orientation with the wrist at the origin: the line from the thumb's tip to
+    /// the index's, the direction from the tips back to the wrist square to it, and the gap
+    /// between the two digits' skins along that line (their last two segments: a curled finger's
+    /// pad and middle joint bulge past its tip), with the point midway across it at the tips.
+    pub fn pinch_opening(&self, shape: &PinchShape, s: f32) -> PinchOpening {
+        let flex = self.pinch_flex(shape, s);
+        let pose = self.pose(Mat3::IDENTITY, &flex);
+        let joints = self.rig.pose_joints(&self.shaped, &pose, Vec3::ZERO);
+        let (thumb_tip, index_tip) = (joints[NUM_JOINTS + THUMB], joints[NUM_JOINTS + INDEX]);
+        let axis = (index_tip - thumb_tip).normalize_or_zero();
+        let tips = 0.5 * (thumb_tip + index_tip);
+        let to_wrist = (-tips - axis * (-tips).dot(axis)).normalize_or_zero();
+        let mut vertices = Vec::new();
+        let mut extent = |d: usize, inner: fn(f32, f32) -> f32, start: f32| {
+            let mut x = start;
+            for k in 1..3 {
+                self.vertices(&pose, Vec3::ZERO, &self.segments[d][k], &mut vertices);
+                x = vertices.iter().map(|v| v.dot(axis)).fold(x, inner);
+            }
+            x
+        };
+        let thumb = extent(THUMB, f32::max, f32::NEG_INFINITY);
+        let index = extent(INDEX, f32::min, f32::INFINITY);
+        let centre = tips + axis * (0.5 * (thumb + index) - tips.dot(axis));
+        PinchOpening { axis, to_wrist, centre, gap: index - thumb }
     }
 
     /// The posed positions of `ids` (see [`HandRig::pose_vertices`]).
@@ -429,8 +534,66 @@ pub(crate) fn segment_distance(a: Vec3, b: Vec3, c: Vec3, d: Vec3) -> f32 {
     (a + u * s).distance(c + v * t)
 }
 
-/// Flexion angles (radians) per digit and joint, [`DIGIT_JOINTS`] order.
-pub(crate) type Flex = [[f32; 3]; 5];
+/// Where a hand's thumb and index tips meet: the thumb's opposition (radians) and the thumb's and
+/// index finger's flexion as fractions of their limits ([`HandKinematics::pinch`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct PinchShape {
+    pub opposition: f32,
+    pub thumb: f32,
+    pub index: f32,
+}
+
+/// The room between a pinch's thumb and index finger ([`HandKinematics::pinch_opening`]), hand
+/// frame (identity orientation, wrist at the origin).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct PinchOpening {
+    /// From the thumb's tip towards the index's.
+    pub axis: Vec3,
+    /// From the tips back towards the wrist, square to `axis`.
+    pub to_wrist: Vec3,
+    /// Midway across the gap, level with the tips.
+    pub centre: Vec3,
+    /// The gap between the two digits' skins along `axis` (metres; negative where they overlap).
+    pub gap: f32,
+}
+
+/// A hand's finger pose for the generator: flexion angles (radians) per digit and joint
+/// ([`DIGIT_JOINTS`] order, indexed as `flex[d][k]`), and the thumb's opposition (radians): a
+/// turn of its first joint about the palm's long axis that brings it round in front of the palm,
+/// facing the fingers, before its flexion (0 in whole-hand grasps; a pinch needs it).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Flex {
+    pub digits: [[f32; 3]; 5],
+    pub opposition: f32,
+}
+
+impl Flex {
+    /// The flat hand: every joint straight, the thumb not opposed.
+    pub const ZERO: Flex = Flex { digits: [[0.0; 3]; 5], opposition: 0.0 };
+
+    /// `self` blended towards `other` by `s`, every angle alike.
+    pub fn mix(&self, other: &Flex, s: f32) -> Flex {
+        Flex {
+            digits: std::array::from_fn(|d| {
+                std::array::from_fn(|k| self.digits[d][k] + (other.digits[d][k] - self.digits[d][k]) * s)
+            }),
+            opposition: self.opposition + (other.opposition - self.opposition) * s,
+        }
+    }
+}
+
+impl std::ops::Index<usize> for Flex {
+    type Output = [f32; 3];
+    fn index(&self, d: usize) -> &[f32; 3] {
+        &self.digits[d]
+    }
+}
+
+impl std::ops::IndexMut<usize> for Flex {
+    fn index_mut(&mut self, d: usize) -> &mut [f32; 3] {
+        &mut self.digits[d]
+    }
+}
 
 /// `m` re-orthonormalised (Gram–Schmidt on its first two columns), for rotations built by products.
 pub(crate) fn orthonormal(m: Mat3) -> Mat3 {
@@ -441,7 +604,7 @@ pub(crate) fn orthonormal(m: Mat3) -> Mat3 {
 mod tests {
     use glam::{Mat3, Vec3};
 
-    use super::{segment_distance, HandKinematics, DIGIT_JOINTS};
+    use super::{segment_distance, HandKinematics, DIGIT_JOINTS, INDEX, THUMB};
     use crate::hand::{HandModel, HandPose, NUM_JOINTS};
 
     fn model() -> HandModel {
@@ -457,6 +620,46 @@ mod tests {
         assert!((d([0., 0., 0.], [1., 0., 0.], [0., 0.3, 0.], [1., 0.3, 0.]) - 0.3).abs() < 1e-6);
         assert!((d([0., 0., 0.], [1., 0., 0.], [2., 0., 0.], [3., 0., 0.]) - 1.0).abs() < 1e-6);
         assert!((d([0., 0., 0.], [0., 0., 0.], [0., 2., 0.], [0., 2., 0.]) - 2.0).abs() < 1e-6);
+    }
+
+    /// The thumb's opposition lets its tip meet the index tip: without it, no flexion of the two
+    /// brings the tips within 2 cm (they pass each other); with the pinch shape found for each
+    /// hand and shape, they come within 1.5 cm, and the room between the two digits narrows
+    /// steadily as the pinch closes, from wide enough for a 4 cm cap.
+    #[test]
+    fn an_opposed_thumb_meets_the_index_finger_in_a_pinch() {
+        let model = model();
+        for rig in [model.right(), model.left()] {
+            for betas in [[0.0; 10], [1.5, -1.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]] {
+                let kin = HandKinematics::shaped(rig, &betas).unwrap();
+                let tips = |flex: &super::Flex| {
+                    let j = kin.rig.pose_joints(&kin.shaped, &kin.pose(Mat3::IDENTITY, flex), Vec3::ZERO);
+                    j[NUM_JOINTS + THUMB].distance(j[NUM_JOINTS + INDEX])
+                };
+                let mut unopposed = f32::INFINITY;
+                for t in 0..=10 {
+                    for i in 0..=10 {
+                        let mut flex = kin.flex_fraction(0.1 * i as f32, 0.1 * t as f32);
+                        flex.opposition = 0.0;
+                        unopposed = unopposed.min(tips(&flex));
+                    }
+                }
+                assert!(unopposed > 0.02, "the flexion-only thumb reaches {unopposed} m from the index tip");
+                let shape = kin.pinch().expect("the shipped rig pinches");
+                assert!(shape.opposition > 0.0);
+                assert!(tips(&kin.pinch_flex(&shape, 1.0)) < 0.015);
+                let gaps: Vec<f32> = (0..=8).map(|k| kin.pinch_opening(&shape, k as f32 / 8.0).gap).collect();
+                assert!(gaps[0] > 0.05, "open pinch {gaps:?}");
+                assert!(gaps.windows(2).all(|w| w[1] < w[0]), "{gaps:?}");
+                // Opposition brings the thumb in front of the palm.
+                let thumb_tip = |opposition: f32| {
+                    let flex = super::Flex { opposition, ..super::Flex::ZERO };
+                    let j = kin.rig.pose_joints(&kin.shaped, &kin.pose(Mat3::IDENTITY, &flex), Vec3::ZERO);
+                    (j[NUM_JOINTS + THUMB] - kin.palm_origin).dot(kin.palm_normal)
+                };
+                assert!(thumb_tip(shape.opposition) > thumb_tip(0.0) + 0.02);
+            }
+        }
     }
 
     /// The rest pose, open and half-closed hands are clear; a thumb flexed through the curled

@@ -278,7 +278,7 @@ mod tests {
         let (_, hi) = object.object.bounds(0.0);
 
         let rotation = kin.orientation(Vec3::NEG_Z, Vec3::NEG_Y);
-        let pose = kin.pose(rotation, &[[0.0; 3]; 5]);
+        let pose = kin.pose(rotation, &crate::synth::kinematics::Flex::ZERO);
         let at_origin = kin.rig.pose(&kin.shaped, &pose, Vec3::ZERO).unwrap();
         // The middle finger's middle joint at the plate's mid-height, its tip 3 cm in from the
         // plate's front edge.

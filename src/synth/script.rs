@@ -607,21 +607,28 @@ impl Scripter<'_> {
             let (lo, hi) = (closed, open);
             // A second hand takes a grasp on its own side of the first one, a hand's width away
             // when both hold the same part.
-            let g = self
-                .pick_where(o, side, role, &start_state, yaw, draw, |g| {
-                    let fits = match role {
-                        Role::Actuate => g.clear_from <= start && start <= g.clear_until,
-                        // A steadying hand may come once the part has moved off the base (a laptop's
-                        // palm rest is under the closed lid) and go before it returns, but it holds
-                        // through at least half of the motion.
-                        _ => g.clear_until >= lo + 0.3 * range.span() && g.clear_from <= 0.5 * (lo + hi),
-                    };
-                    fits && first.is_none_or(|(p, first_side, first_role)| {
-                        let s = if first_side == Side::Right { -1.0 } else { 1.0 };
-                        let gap = if first_role == role { 0.15 } else { 0.06 };
-                        (at(g) - p).dot(lateral) * s > gap
-                    })
+            let accept = |g: &Grasp, relaxed: bool| {
+                let fits = match role {
+                    Role::Actuate => g.clear_from <= start && start <= g.clear_until,
+                    // A steadying hand may come once the part has moved off the base (a laptop's
+                    // palm rest is under the closed lid) and go before it returns, but it holds
+                    // through at least half of the motion.
+                    _ => g.clear_until >= lo + 0.3 * range.span() && g.clear_from <= 0.5 * (lo + hi),
+                };
+                fits && first.is_none_or(|(p, first_side, first_role)| {
+                    let s = if first_side == Side::Right { -1.0 } else { 1.0 };
+                    let gap = if first_role == role { 0.15 } else { 0.06 };
+                    let aside = (at(g) - p).dot(lateral) * s;
+                    // Where no grasp is that far aside, a steadying hand on a small base may
+                    // hold it below or behind the other (a bottle's body under its cap, a blade
+                    // in front of a ring), not crossing over to the other hand's side.
+                    aside > gap
+                        || (relaxed && first_role != role && aside > -0.01 && at(g).distance(p) > 0.08)
                 })
+            };
+            let g = self
+                .pick_where(o, side, role, &start_state, yaw, draw, |g| accept(g, false))
+                .or_else(|| self.pick_where(o, side, role, &start_state, yaw, draw, |g| accept(g, true)))
                 .ok_or(Failure::NoGrasp)?;
             open = open.min(g.clear_until);
             if role == Role::Actuate {
@@ -1338,7 +1345,6 @@ impl Scripter<'_> {
         let kin = &self.kins[slot(h.side)];
         let part_at = |i: usize| self.carrier(o, h.grasp.part, h.follow, states, h.times.contact, i);
         let relaxed = kin.flex_fraction(RELAXED.0, RELAXED.1);
-        let open = [[0.0; 3]; 5];
         let t = h.times;
         let (gw_in, gr_in) = h.grasp.placed(&part_at(t.contact));
         let n_in = part_at(t.contact).transform_vector3(h.grasp.normal).normalize();
@@ -1370,8 +1376,11 @@ impl Scripter<'_> {
                         self.release_path(o, state_at(t.release), gw_out, n_out, h.rest_end.translation);
                     let wrist = bezier(p0, p1, p2, p3, min_jerk(s));
                     let rot = Pose::new(gr_out, gw_out).towards(&h.rest_end, window(s, 0.25, 1.0)).matrix();
-                    let flex =
-                        mix(&mix(&h.grasp.flex, &open, window(s, 0.0, 0.2)), &relaxed, window(s, 0.5, 1.0));
+                    let flex = h
+                        .grasp
+                        .flex
+                        .mix(&h.grasp.open, window(s, 0.0, 0.2))
+                        .mix(&relaxed, window(s, 0.5, 1.0));
                     (wrist, rot, flex, Phase::Release)
                 } else {
                     (rest_wrist(&h.rest_end), h.rest_end.matrix(), relaxed, Phase::Away)
@@ -1516,16 +1525,12 @@ fn rigid_states(track: &Track, frames: usize) -> Vec<ObjectState> {
 const PRESHAPE: f32 = 0.4;
 
 /// The fingers of a hand reaching for `grasp` at progress `s` of its reach: from `relaxed` they
-/// open during the first half, to flat or `preshape` of the way to the grasp ([`PRESHAPE`]), and
-/// close onto the grasp in the last 20 %.
+/// open during the first half, to the grasp's open shape (flat, or a pinch's open thumb and
+/// index) or `preshape` of the way from it to the grasp ([`PRESHAPE`]), and close onto the grasp
+/// in the last 20 %.
 fn reach_flex(relaxed: &Flex, grasp: &Grasp, preshape: f32, s: f32) -> Flex {
-    let opened = mix(&[[0.0; 3]; 5], &grasp.flex, preshape);
-    mix(&mix(relaxed, &opened, window(s, 0.0, 0.5)), &grasp.flex, window(s, 0.8, 1.0))
-}
-
-/// `a` blended towards `b` by `s`.
-fn mix(a: &Flex, b: &Flex, s: f32) -> Flex {
-    std::array::from_fn(|d| std::array::from_fn(|k| a[d][k] + (b[d][k] - a[d][k]) * s))
+    let opened = grasp.open.mix(&grasp.flex, preshape);
+    relaxed.mix(&opened, window(s, 0.0, 0.5)).mix(&grasp.flex, window(s, 0.8, 1.0))
 }
 
 /// Whether two hands' proxy vertices come closer than [`MIN_HAND_GAP_M`].
