@@ -512,26 +512,13 @@ fn place_pinch(
         vertices.extend(at_origin.iter().map(|&v| v + wrist));
         posed.any_deeper(&vertices, TOUCH_DEPTH_M)
     };
-    let mut clear = -PINCH_FROM_M;
-    if inside(clear) {
+    if inside(-PINCH_FROM_M) {
         return Err(Reject::Blocked);
     }
-    while clear < PINCH_PAD_M {
-        let next = (clear + APPROACH_STEP_M).min(PINCH_PAD_M);
-        if inside(next) {
-            let mut blocked = next;
-            for _ in 0..BISECT_STEPS {
-                let mid = 0.5 * (clear + blocked);
-                if inside(mid) {
-                    blocked = mid;
-                } else {
-                    clear = mid;
-                }
-            }
-            break;
-        }
-        clear = next;
-    }
+    let inward = std::iter::successors(Some(-PINCH_FROM_M), |&x| {
+        (x < PINCH_PAD_M).then(|| (x + APPROACH_STEP_M).min(PINCH_PAD_M))
+    });
+    let clear = last_clear(inward, &mut inside).unwrap_or(PINCH_PAD_M);
     let wrist = wrist_at(clear);
     let closed = kin.pinch_flex(&shape, 1.0);
     let mut touching = [[false; 3]; 5];
@@ -685,11 +672,20 @@ fn approach(
     if inside(APPROACH_FROM_M) {
         return None;
     }
-    let mut clear = APPROACH_FROM_M;
-    let mut offset = APPROACH_FROM_M - APPROACH_STEP_M;
-    while offset >= APPROACH_TO_M {
-        if inside(offset) {
-            let mut blocked = offset;
+    let offsets = std::iter::successors(Some(APPROACH_FROM_M), |&x| Some(x - APPROACH_STEP_M))
+        .take_while(|&x| x >= APPROACH_TO_M);
+    let clear = last_clear(offsets, &mut inside)?;
+    Some(kin.wrist_for_palm_at(rotation, point + normal * clear))
+}
+
+/// Walks `places` (the first one clear) until `inside` first holds, then bisects between that
+/// place and the last clear one ([`BISECT_STEPS`]) and returns the last clear place: where a
+/// hand moving in first touches. `None` when every place is clear.
+fn last_clear(mut places: impl Iterator<Item = f32>, inside: &mut impl FnMut(f32) -> bool) -> Option<f32> {
+    let mut clear = places.next()?;
+    for place in places {
+        if inside(place) {
+            let mut blocked = place;
             for _ in 0..BISECT_STEPS {
                 let mid = 0.5 * (clear + blocked);
                 if inside(mid) {
@@ -698,10 +694,9 @@ fn approach(
                     clear = mid;
                 }
             }
-            return Some(kin.wrist_for_palm_at(rotation, point + normal * clear));
+            return Some(clear);
         }
-        clear = offset;
-        offset -= APPROACH_STEP_M;
+        clear = place;
     }
     None
 }
@@ -775,17 +770,7 @@ fn close_digit(
             flex[d] = at(1.0);
             continue;
         }
-        let (mut lo, mut hi, mut hit) = (0.0f32, 1.0f32, step);
-        for _ in 0..BISECT_STEPS {
-            let mid = 0.5 * (lo + hi);
-            let inside = went_in(at(mid));
-            if !inside.contains(&true) {
-                lo = mid;
-            } else {
-                hi = mid;
-                hit = inside;
-            }
-        }
+        let (lo, hit) = bisect_touch(0.0, 1.0, step, |s| went_in(at(s)));
         flex[d] = at(lo);
         let first = (0..3).find(|&k| hit[k]).expect("a segment went in");
         for (k, t) in touching.iter_mut().enumerate() {
@@ -796,6 +781,28 @@ fn close_digit(
         }
     }
     touching
+}
+
+/// Bisects a digit's closing between `lo` (clear) and `hi` (where the segments `hit` went in)
+/// ([`BISECT_STEPS`]), `went_in` telling which segments go in at a place; returns the last
+/// clear place and the segments that went in just past it.
+fn bisect_touch(
+    mut lo: f32,
+    mut hi: f32,
+    mut hit: [bool; 3],
+    mut went_in: impl FnMut(f32) -> [bool; 3],
+) -> (f32, [bool; 3]) {
+    for _ in 0..BISECT_STEPS {
+        let mid = 0.5 * (lo + hi);
+        let inside = went_in(mid);
+        if !inside.contains(&true) {
+            lo = mid;
+        } else {
+            hi = mid;
+            hit = inside;
+        }
+    }
+    (lo, hit)
 }
 
 /// Closes digit `d` of the hand at (`rotation`, `wrist`) from `flex[d]` straight towards the
@@ -822,17 +829,7 @@ fn close_along(
         if !step.contains(&true) {
             continue;
         }
-        let (mut lo, mut hi, mut hit) = (lo_s, hi_s, step);
-        for _ in 0..BISECT_STEPS {
-            let mid = 0.5 * (lo + hi);
-            let inside = went_in(mid);
-            if !inside.contains(&true) {
-                lo = mid;
-            } else {
-                hi = mid;
-                hit = inside;
-            }
-        }
+        let (lo, hit) = bisect_touch(lo_s, hi_s, step, &mut went_in);
         flex[d] = at(lo);
         return hit;
     }
