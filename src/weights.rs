@@ -85,6 +85,13 @@ impl WeightFile {
         }
     }
 
+    /// Parses a safetensors file held in memory (fetched by a browser page, read from a game's
+    /// asset pack), with the same checks as [`WeightFile::open`]; `name` stands for its path in
+    /// errors.
+    pub fn from_bytes(name: impl Into<PathBuf>, bytes: Vec<u8>) -> Result<Self> {
+        Self::parse(name.into(), bytes)
+    }
+
     fn parse(path: PathBuf, bytes: Vec<u8>) -> Result<Self> {
         let (header_len, metadata) = match SafeTensors::read_metadata(&bytes) {
             Ok(parsed) => parsed,
@@ -647,6 +654,10 @@ pub const DEFAULT_HAND_RIG: &str = "hand/duethoi_right.safetensors";
 
 /// The text encoder's folder, relative to the weights folder.
 pub const TEXT_ENCODER_DIR: &str = "text";
+/// The text encoder's weight file in [`TEXT_ENCODER_DIR`].
+pub const TEXT_WEIGHTS_FILE: &str = "minilm-l6-v2.safetensors";
+/// The text encoder's tokenizer in [`TEXT_ENCODER_DIR`].
+pub const TOKENIZER_FILE: &str = "tokenizer.json";
 
 /// The hand rig to load: `rig` if given, else the shipped one ([`DEFAULT_HAND_RIG`]) in the
 /// weights folder `weights` (by default [`default_dir`]).

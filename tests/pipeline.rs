@@ -12,7 +12,8 @@ use duethoi::diffusion::Sampler;
 use duethoi::hand::{Side, NUM_OUTPUT_JOINTS};
 use duethoi::object::library;
 use duethoi::pipeline::{
-    Hands, Model, ModelBackend, ModelFiles, Motion, ObjectSource, Placement, Progress, Request, Stage,
+    Hands, Model, ModelBackend, ModelBytes, ModelFiles, Motion, ObjectSource, Placement, Progress, Request,
+    Stage, TEXT_WEIGHTS_FILE, TOKENIZER_FILE,
 };
 use duethoi::{Backend, CpuBackend, Error, HostTensor};
 use glam::{Quat, Vec3};
@@ -266,6 +267,44 @@ fn the_shipped_weights_open_the_laptop_with_both_hands() {
     let gap =
         wrist(&motions[0]).iter().zip(wrist(&motions[1])).map(|(a, b)| a.distance(b)).fold(0.0, f32::max);
     assert!(gap > 0.01, "seeds 0 and 1 give the same right wrist track (within {gap} m)");
+}
+
+/// The three shipped files read into memory (as a browser page fetches them).
+fn shipped_bytes() -> ModelBytes {
+    let files = ModelFiles::default();
+    let read = |p: &Path| std::fs::read(p).unwrap();
+    ModelBytes {
+        model: read(&files.model),
+        text_weights: read(&files.text_dir.join(TEXT_WEIGHTS_FILE)),
+        tokenizer: read(&files.text_dir.join(TOKENIZER_FILE)),
+        hand_rig: read(&files.hand_rig),
+    }
+}
+
+#[test]
+fn a_model_loaded_from_memory_generates_what_the_files_do_and_bad_bytes_are_named() {
+    let b = CpuBackend::new();
+    let from_files = Model::load(&b, &ModelFiles::default()).unwrap();
+    let from_memory = Model::from_memory(&b, shipped_bytes()).unwrap();
+    let mut request = Request::builtin("laptop", "open the laptop with both hands");
+    request.sampler = Sampler::Ddim { steps: 4 };
+    request.seed = 5;
+    let a = from_files.generate(&b, std::slice::from_ref(&request)).unwrap();
+    let m = from_memory.generate(&b, &[request]).unwrap();
+    assert_eq!(a[0].to_json(), m[0].to_json());
+    // Each file's bytes, truncated or swapped, is an error that names the file it stands for.
+    let cases: [(&str, Box<dyn Fn(&mut ModelBytes)>); 4] = [
+        ("duethoi-small.safetensors", Box::new(|x| x.model.truncate(100))),
+        ("minilm-l6-v2.safetensors", Box::new(|x| x.text_weights.truncate(7))),
+        ("tokenizer.json", Box::new(|x| x.tokenizer = b"{not json".to_vec())),
+        ("duethoi_right.safetensors", Box::new(|x| x.hand_rig = x.text_weights.clone())),
+    ];
+    for (name, spoil) in cases {
+        let mut bytes = shipped_bytes();
+        spoil(&mut bytes);
+        let err = Model::from_memory(&b, bytes).err().expect("spoiled bytes fail").to_string();
+        assert!(err.contains(name), "{name}: {err}");
+    }
 }
 
 #[test]

@@ -330,6 +330,12 @@ impl HandModel {
         Ok(Self::new(HandRig::load(path)?))
     }
 
+    /// The hand model of an opened hand-format file ([`HandRig::from_file`]), e.g. one read
+    /// from memory ([`crate::weights::WeightFile::from_bytes`]).
+    pub fn from_file(file: &crate::weights::WeightFile) -> Result<Self> {
+        Ok(Self::new(HandRig::from_file(file)?))
+    }
+
     /// The canonical right rig.
     pub fn right(&self) -> &HandRig {
         &self.right

@@ -23,7 +23,8 @@ mod request;
 pub use fit::{fit_contacts, FitParams, FitReport};
 pub use generate::{Progress, Stage, SURFACE_POINTS_SEED};
 pub use model::{
-    Model, ModelBackend, ModelFiles, SkinnedHands, DEFAULT_HAND_RIG, DEFAULT_MODEL_FILE, TEXT_ENCODER_DIR,
+    Model, ModelBackend, ModelBytes, ModelFiles, SkinnedHands, DEFAULT_HAND_RIG, DEFAULT_MODEL_FILE,
+    TEXT_ENCODER_DIR, TEXT_WEIGHTS_FILE, TOKENIZER_FILE,
 };
 pub use motion::{HandMotion, Motion, MotionObject, ObjectOrigin};
 pub use motion_file::MOTION_FORMAT;

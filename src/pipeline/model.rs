@@ -13,7 +13,7 @@ use crate::pointnet::PointCloudOps;
 use crate::text::{MiniLm, TextEncoder};
 use crate::weights::{WeightFile, WeightLoader};
 
-pub use crate::weights::{DEFAULT_HAND_RIG, DEFAULT_MODEL_FILE, TEXT_ENCODER_DIR};
+pub use crate::weights::{DEFAULT_HAND_RIG, DEFAULT_MODEL_FILE, TEXT_ENCODER_DIR, TEXT_WEIGHTS_FILE, TOKENIZER_FILE};
 
 /// What the model runs on: a backend with the point-cloud, diffusion, hand-forward and
 /// proximity ops (both [`crate::CpuBackend`] and [`crate::GpuBackend`]).
@@ -30,6 +30,16 @@ pub struct ModelFiles {
     pub text_dir: PathBuf,
     /// The hand rig (`duethoi.hand/1`, either side).
     pub hand_rig: PathBuf,
+}
+
+/// A model's three files held in memory ([`Model::from_memory`]): the whole-model weight file,
+/// the text encoder's weight file and `tokenizer.json`, and the hand rig.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct ModelBytes {
+    pub model: Vec<u8>,
+    pub text_weights: Vec<u8>,
+    pub tokenizer: Vec<u8>,
+    pub hand_rig: Vec<u8>,
 }
 
 impl ModelFiles {
@@ -88,14 +98,49 @@ impl<B: ModelBackend> Model<B> {
             return Err(Error::invalid("model files", missing.join("; ")));
         }
         let file = WeightFile::open(&files.model)?;
+        Self::from_weight_file(
+            b,
+            &file,
+            || MiniLm::load_dir(b, &files.text_dir),
+            || HandModel::load(&files.hand_rig),
+        )
+    }
+
+    /// [`Model::load`] from the three files held in memory (a browser page fetches them, a game
+    /// engine reads them from its asset packs): the same checks, with the shipped layout's
+    /// names ([`DEFAULT_MODEL_FILE`], [`TEXT_ENCODER_DIR`], [`DEFAULT_HAND_RIG`]) standing for
+    /// the paths in errors. Gives the same model as loading the same files from disk.
+    pub fn from_memory(b: &B, bytes: ModelBytes) -> Result<Self> {
+        let ModelBytes { model, text_weights, tokenizer, hand_rig } = bytes;
+        let file = WeightFile::from_bytes(DEFAULT_MODEL_FILE, model)?;
+        let text_dir = Path::new(TEXT_ENCODER_DIR);
+        Self::from_weight_file(
+            b,
+            &file,
+            || {
+                let weights = WeightFile::from_bytes(text_dir.join(TEXT_WEIGHTS_FILE), text_weights)?;
+                MiniLm::from_memory(b, &weights, &tokenizer, &text_dir.join(TOKENIZER_FILE))
+            },
+            || HandModel::from_file(&WeightFile::from_bytes(DEFAULT_HAND_RIG, hand_rig)?),
+        )
+    }
+
+    /// The model of an opened whole-model file, with the text encoder and the hand rig that
+    /// `text` and `hands` load (after the config is checked, so that a tampered size is an
+    /// error before anything it sizes is allocated).
+    fn from_weight_file(
+        b: &B,
+        file: &WeightFile,
+        text: impl FnOnce() -> Result<MiniLm<B>>,
+        hands: impl FnOnce() -> Result<HandModel>,
+    ) -> Result<Self> {
         let config: ModelConfig = file.config_as()?;
-        // Before anything the config sizes is allocated, so that a tampered size is an error.
         config
             .check_limits()
-            .map_err(|e| Error::Config { path: files.model.clone(), message: e.to_string() })?;
-        let text = MiniLm::load_dir(b, &files.text_dir)?;
-        let hands = HandModel::load(&files.hand_rig)?;
-        let mut loader = WeightLoader::new(&file);
+            .map_err(|e| Error::Config { path: file.path().to_path_buf(), message: e.to_string() })?;
+        let text = text()?;
+        let hands = hands()?;
+        let mut loader = WeightLoader::new(file);
         let built = Self::from_params(b, config, &mut loader, Box::new(text), hands);
         // The loader's report names every bad tensor; it comes first when both fail. A loader
         // that stopped early (a config far larger than the file) has already made that report.

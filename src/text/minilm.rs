@@ -14,7 +14,7 @@ use crate::backend::{Activation, AttentionAxis, Backend};
 use crate::error::{Error, Result};
 use crate::nn::{LayerNorm, Linear, ParamSource};
 use crate::tensor::HostTensor;
-use crate::weights::{WeightFile, WeightLoader};
+use crate::weights::{WeightFile, WeightLoader, TEXT_WEIGHTS_FILE, TOKENIZER_FILE};
 
 /// The encoder's config, stored as JSON in its weight file (`duethoi.text/1`).
 #[derive(Clone, Debug, Deserialize)]
@@ -57,12 +57,29 @@ impl<B: Backend> MiniLm<B> {
     /// Loads the weight file (`minilm-l6-v2.safetensors`) and the tokenizer (`tokenizer.json`)
     /// from `dir`, e.g. the shipped `weights/text/`.
     pub fn load_dir(backend: &B, dir: &Path) -> Result<Self> {
-        Self::load(backend, &dir.join("minilm-l6-v2.safetensors"), &dir.join("tokenizer.json"))
+        Self::load(backend, &dir.join(TEXT_WEIGHTS_FILE), &dir.join(TOKENIZER_FILE))
     }
 
     /// Loads the encoder from a weight file and a `tokenizer.json`.
     pub fn load(backend: &B, weights: &Path, tokenizer: &Path) -> Result<Self> {
         let file = WeightFile::open(weights)?;
+        Self::build(backend, &file, tokenizers::Tokenizer::from_file(tokenizer), tokenizer)
+    }
+
+    /// The encoder from its weight file and the bytes of its `tokenizer.json`, both held in
+    /// memory (a browser page's fetches); `tokenizer_name` stands for the tokenizer's path in
+    /// errors.
+    pub fn from_memory(backend: &B, weights: &WeightFile, tokenizer: &[u8], tokenizer_name: &Path) -> Result<Self> {
+        Self::build(backend, weights, tokenizers::Tokenizer::from_bytes(tokenizer), tokenizer_name)
+    }
+
+    fn build(
+        backend: &B,
+        file: &WeightFile,
+        tok: tokenizers::Result<tokenizers::Tokenizer>,
+        tokenizer: &Path,
+    ) -> Result<Self> {
+        let weights = file.path();
         let config: MiniLmConfig = file.config_as()?;
         if config.num_attention_heads == 0 || config.hidden_size % config.num_attention_heads != 0 {
             return Err(Error::Config {
@@ -73,7 +90,7 @@ impl<B: Backend> MiniLm<B> {
                 ),
             });
         }
-        let mut tok = tokenizers::Tokenizer::from_file(tokenizer).map_err(|e| Error::Config {
+        let mut tok = tok.map_err(|e| Error::Config {
             path: tokenizer.to_path_buf(),
             message: format!("not a usable tokenizer: {e}"),
         })?;
@@ -83,7 +100,7 @@ impl<B: Backend> MiniLm<B> {
         tok.with_truncation(None)
             .map_err(|e| Error::Config { path: tokenizer.to_path_buf(), message: e.to_string() })?;
 
-        let mut loader = WeightLoader::new(&file);
+        let mut loader = WeightLoader::new(file);
         let (d, f) = (config.hidden_size, config.intermediate_size);
         let src: &mut dyn ParamSource = &mut loader;
         let word_embeddings = src.param("embeddings.word_embeddings.weight", &[config.vocab_size, d])?;
