@@ -27,6 +27,8 @@ pub mod synth;
 pub mod tensor;
 pub mod text;
 pub mod view;
+#[cfg(all(target_arch = "wasm32", target_os = "unknown"))]
+pub mod web;
 pub mod weights;
 
 pub use backend::cpu::{CpuBackend, CpuTensor};

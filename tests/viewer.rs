@@ -29,11 +29,7 @@ fn run_ok(args: &[&str]) {
 
 /// Fails under CI, else prints why the test is skipped; `false` either way it returns.
 fn missing(why: &str) -> bool {
-    if std::env::var_os("CI").is_some() {
-        panic!("CI must run the viewer tests, but {why}");
-    }
-    eprintln!("\n*** SKIPPING VIEWER TEST: {why} ***\n");
-    false
+    common::skip_unless_ci("viewer", why)
 }
 
 /// Whether the viewer's npm packages are installed (`npm ci --prefix viewer`).
@@ -41,21 +37,6 @@ fn viewer_packages() -> bool {
     let have = |p: &str| Path::new(VIEWER).join("node_modules").join(p).join("package.json").is_file();
     (have("three") && have("puppeteer-core"))
         || missing("viewer/node_modules is incomplete (npm ci --prefix viewer)")
-}
-
-/// The Chromium to drive: `$CHROMIUM`, else `chromium` or `chromium-browser` on the PATH.
-fn chromium() -> Option<PathBuf> {
-    if let Some(path) = std::env::var_os("CHROMIUM") {
-        return Some(PathBuf::from(path));
-    }
-    let path = std::env::var_os("PATH")?;
-    let found = std::env::split_paths(&path)
-        .flat_map(|dir| ["chromium", "chromium-browser"].map(|name| dir.join(name)))
-        .find(|p| p.is_file());
-    if found.is_none() {
-        missing("no chromium on the PATH (apt-get install chromium, or set CHROMIUM)");
-    }
-    found
 }
 
 /// A running `duethoi view`, stopped when dropped.
@@ -181,7 +162,7 @@ fn generated_and_synthetic_motions_play_in_headless_chromium() {
     if !viewer_packages() {
         return;
     }
-    let Some(chromium) = chromium() else { return };
+    let Some(chromium) = common::chromium("viewer") else { return };
     let dir = TempDir::new("viewer", "chromium");
     let generated = dir.file("generated.json");
     let rig = concat!(env!("CARGO_MANIFEST_DIR"), "/weights/hand/duethoi_right.safetensors");

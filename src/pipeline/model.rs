@@ -13,7 +13,9 @@ use crate::pointnet::PointCloudOps;
 use crate::text::{MiniLm, TextEncoder};
 use crate::weights::{WeightFile, WeightLoader};
 
-pub use crate::weights::{DEFAULT_HAND_RIG, DEFAULT_MODEL_FILE, TEXT_ENCODER_DIR, TEXT_WEIGHTS_FILE, TOKENIZER_FILE};
+pub use crate::weights::{
+    DEFAULT_HAND_RIG, DEFAULT_MODEL_FILE, TEXT_ENCODER_DIR, TEXT_WEIGHTS_FILE, TOKENIZER_FILE,
+};
 
 /// What the model runs on: a backend with the point-cloud, diffusion, hand-forward and
 /// proximity ops (both [`crate::CpuBackend`] and [`crate::GpuBackend`]).

@@ -69,7 +69,12 @@ impl<B: Backend> MiniLm<B> {
     /// The encoder from its weight file and the bytes of its `tokenizer.json`, both held in
     /// memory (a browser page's fetches); `tokenizer_name` stands for the tokenizer's path in
     /// errors.
-    pub fn from_memory(backend: &B, weights: &WeightFile, tokenizer: &[u8], tokenizer_name: &Path) -> Result<Self> {
+    pub fn from_memory(
+        backend: &B,
+        weights: &WeightFile,
+        tokenizer: &[u8],
+        tokenizer_name: &Path,
+    ) -> Result<Self> {
         Self::build(backend, weights, tokenizers::Tokenizer::from_bytes(tokenizer), tokenizer_name)
     }
 

@@ -235,6 +235,34 @@ pub fn closest_on_triangle(p: glam::DVec3, a: glam::DVec3, b: glam::DVec3, c: gl
         .unwrap()
 }
 
+// ---- browser tests ---------------------------------------------------------------------------
+
+/// Fails under CI (which must run the `tests` named), else prints why they are skipped; `false`
+/// either way it returns.
+pub fn skip_unless_ci(tests: &str, why: &str) -> bool {
+    if std::env::var_os("CI").is_some() {
+        panic!("CI must run the {tests} tests, but {why}");
+    }
+    eprintln!("\n*** SKIPPING {tests} TEST: {why} ***\n");
+    false
+}
+
+/// The Chromium to drive: `$CHROMIUM`, else `chromium` or `chromium-browser` on the PATH
+/// (`None`, through [`skip_unless_ci`], when there is none).
+pub fn chromium(tests: &str) -> Option<std::path::PathBuf> {
+    if let Some(path) = std::env::var_os("CHROMIUM") {
+        return Some(std::path::PathBuf::from(path));
+    }
+    let path = std::env::var_os("PATH")?;
+    let found = std::env::split_paths(&path)
+        .flat_map(|dir| ["chromium", "chromium-browser"].map(|name| dir.join(name)))
+        .find(|p| p.is_file());
+    if found.is_none() {
+        skip_unless_ci(tests, "no chromium on the PATH (apt-get install chromium, or set CHROMIUM)");
+    }
+    found
+}
+
 // ---- every CPU SIMD path ---------------------------------------------------------------------
 
 /// Whether rustup has installed the standard library of `target` (false without rustup).

@@ -1,0 +1,45 @@
+// Opens the browser build's page (web/index.html) at URL in headless Chromium (the system
+// browser, driven by puppeteer-core), waits for the model to load, generates the motion of each
+// jobs-file line in the page and prints them as a JSON array of duethoi.motion/1 JSON texts, or
+// the page's errors.
+// Usage: node viewer/test/engine.mjs CHROMIUM URL JOB...
+import { mkdtempSync, rmSync } from "node:fs";
+import { tmpdir } from "node:os";
+import { join } from "node:path";
+import puppeteer from "puppeteer-core";
+
+const [chromium, url, ...jobs] = process.argv.slice(2);
+if (!chromium || !url || !jobs.length) {
+  console.error("usage: engine.mjs CHROMIUM URL JOB...");
+  process.exit(2);
+}
+const profile = mkdtempSync(join(tmpdir(), "duethoi-engine-chromium-"));
+const browser = await puppeteer.launch({
+  executablePath: chromium,
+  headless: true,
+  protocolTimeout: 600000,
+  args: ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+         "--disable-component-update", "--disable-sync", `--user-data-dir=${profile}`],
+});
+const problems = [];
+let code = 0;
+try {
+  const page = await browser.newPage();
+  page.on("console", (m) => { if (m.type() === "error") problems.push(`console: ${m.text()}`); });
+  page.on("pageerror", (e) => problems.push(`page error: ${e.message}`));
+  page.on("response", (r) => { if (r.status() >= 400) problems.push(`HTTP ${r.status()}: ${r.url()}`); });
+  await page.goto(url, { waitUntil: "load" });
+  await page.waitForFunction(() => window.duethoiWeb !== undefined, { timeout: 60000 });
+  await page.evaluate(() => window.duethoiWeb.ready);
+  const motions = [];
+  for (const job of jobs) motions.push(await page.evaluate((line) => window.duethoiWeb.generate(line), job));
+  if (problems.length) throw new Error(problems.join("\n"));
+  process.stdout.write(JSON.stringify(motions));
+} catch (e) {
+  console.error(`${e.message || e}\n${problems.join("\n")}`);
+  code = 1;
+} finally {
+  await browser.close();
+  rmSync(profile, { recursive: true, force: true });
+}
+process.exit(code);
