@@ -1,9 +1,9 @@
 //! The engine in a browser page (wasm32-unknown-unknown): the CPU path behind a small
-//! JavaScript API made with wasm-bindgen (docs/browser.md). The page fetches the three weight
-//! files and hands their bytes to [`Engine::new`]; a request is one line of a batch jobs file
-//! (docs/batch.md: a JSON object with `object`, `text`, `seed`, `steps`, …; built-in objects only,
-//! since a page has no files), and the answer is the motion as `duethoi.motion/1` JSON or as the
-//! `.glb` scene the CLI writes.
+//! JavaScript API made with wasm-bindgen (docs/browser.md). The viewer page fetches the four
+//! weight files and hands their bytes to [`Engine::new`]; a request is one line of a batch jobs
+//! file (docs/batch.md: a JSON object with `object`, `text`, `seed`, `steps`, …; built-in objects
+//! only, since a page has no files), and the answer is the motion as `duethoi.motion/1` JSON and
+//! as the `.glb` scene the CLI writes.
 
 use std::path::Path;
 
@@ -45,23 +45,43 @@ impl Engine {
         self.model.config().name.clone()
     }
 
-    /// Generates the motion of one job (a jobs-file line as JSON) and returns it as
-    /// `duethoi.motion/1` JSON.
-    pub fn generate(&self, job: &str) -> std::result::Result<String, JsError> {
-        self.run(job, MotionFormat::Json)
-            .map(|bytes| String::from_utf8(bytes).expect("JSON is UTF-8"))
-            .map_err(js_error)
+    /// The built-in objects a job may name.
+    pub fn objects(&self) -> Vec<String> {
+        crate::object::library::builtin_names().into_iter().map(String::from).collect()
     }
 
-    /// Generates the motion of one job and returns its `.glb` scene (hands, object and
-    /// animation, as `duethoi generate -o NAME.glb` writes it).
-    pub fn generate_glb(&self, job: &str) -> std::result::Result<Vec<u8>, JsError> {
-        self.run(job, MotionFormat::Glb).map_err(js_error)
+    /// Generates the motion of one job (a jobs-file line as JSON): its `duethoi.motion/1` JSON
+    /// and its `.glb` scene (hands, object and animation, as `duethoi generate -o NAME.glb`
+    /// writes it).
+    pub fn generate(&self, job: &str) -> std::result::Result<Generated, JsError> {
+        self.run(job).map_err(js_error)
+    }
+}
+
+/// One generated motion, as JSON and as a scene.
+#[wasm_bindgen]
+pub struct Generated {
+    json: String,
+    glb: Vec<u8>,
+}
+
+#[wasm_bindgen]
+impl Generated {
+    /// The `duethoi.motion/1` JSON.
+    #[wasm_bindgen(getter)]
+    pub fn json(&self) -> String {
+        self.json.clone()
+    }
+
+    /// The `.glb` scene.
+    #[wasm_bindgen(getter)]
+    pub fn glb(&self) -> Vec<u8> {
+        self.glb.clone()
     }
 }
 
 impl Engine {
-    fn run(&self, job: &str, format: MotionFormat) -> Result<Vec<u8>> {
+    fn run(&self, job: &str) -> Result<Generated> {
         let spec: JobSpec = serde_json::from_str(job)
             .map_err(|e| Error::invalid("job", format!("not a jobs-file line: {e}")))?;
         if spec.object_file.is_some() {
@@ -69,7 +89,8 @@ impl Engine {
         }
         let resolved = spec.resolve(Path::new(""), &mut ObjectCache::default(), "hands")?;
         let motion = self.model.generate(&self.cpu, std::slice::from_ref(&resolved.request))?.remove(0);
-        format.encode(&motion, &resolved.object, &self.model)
+        let glb = MotionFormat::Glb.encode(&motion, &resolved.object, &self.model)?;
+        Ok(Generated { json: motion.to_json(), glb })
     }
 }
 

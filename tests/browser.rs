@@ -1,7 +1,8 @@
 //! The browser build (docs/browser.md): the library compiled for `wasm32-unknown-unknown` as a
-//! cdylib and bound with wasm-bindgen loads the shipped model in headless Chromium from the page
-//! `web/index.html` (its weights fetched from `weights/` beside it) and generates, in the page,
-//! the motion that native generation gives for the same jobs-file line: the model's motion to
+//! cdylib and bound with wasm-bindgen loads the shipped model in headless Chromium in the viewer
+//! page (`viewer/index.html?engine`, its weights fetched from `weights/` beside it), and
+//! generates and plays, in the page, the motion that native generation gives for the same
+//! jobs-file line: the model's motion to
 //! within 0.1 mm (the float rounding of another instruction set and of wasm's scalar matrix
 //! products), and after the contact fit to within 1 cm (the fit's thresholds — whether a frame
 //! touches, where a bisection stops — turn micrometres into millimetres). `.ci/run` installs the wasm32 target, wasm-bindgen-cli,
@@ -12,7 +13,7 @@ mod common;
 
 use std::io::{BufRead, BufReader, Write};
 use std::net::{TcpListener, TcpStream};
-use std::path::{Path, PathBuf};
+use std::path::{Component, Path, PathBuf};
 use std::process::Command;
 
 use duethoi::batch::{JobSpec, ObjectCache};
@@ -42,7 +43,8 @@ fn on_path(tool: &str) -> bool {
     std::env::var_os("PATH").is_some_and(|p| std::env::split_paths(&p).any(|dir| dir.join(tool).is_file()))
 }
 
-/// Builds the page's package (`duethoi.js`, `duethoi_bg.wasm`) into `out`, as web/build.sh does.
+/// Builds the page's package (`duethoi.js`, `duethoi_bg.wasm`) into `out`, as
+/// viewer/build-engine.sh does.
 fn build_package(out: &Path) -> bool {
     if !common::rust_target_installed("wasm32-unknown-unknown") {
         return common::skip_unless_ci(TESTS, "rustup target add wasm32-unknown-unknown");
@@ -75,16 +77,22 @@ fn build_package(out: &Path) -> bool {
     true
 }
 
-/// What a static web server gives for `path`: the page, the package from `pkg`, the shipped
-/// weights; `None` for anything else.
+/// What a static web server of the viewer folder gives for `path`: the page, three.js's modules,
+/// the package from `pkg`, the shipped weights; `None` for anything else.
 fn lookup(pkg: &Path, path: &str) -> Option<(Vec<u8>, &'static str)> {
+    let repo = Path::new(REPO);
+    let normal =
+        Path::new(path.trim_start_matches('/')).components().all(|c| matches!(c, Component::Normal(_)));
+    let three = path.starts_with("/node_modules/three/build/")
+        || path.starts_with("/node_modules/three/examples/jsm/");
     let file = match path {
-        "/" | "/index.html" => Path::new(REPO).join("web/index.html"),
+        "/" | "/index.html" => repo.join("viewer/index.html"),
         "/pkg/duethoi.js" | "/pkg/duethoi_bg.wasm" => pkg.join(&path[5..]),
         "/weights/duethoi-small.safetensors"
         | "/weights/text/minilm-l6-v2.safetensors"
         | "/weights/text/tokenizer.json"
-        | "/weights/hand/duethoi_right.safetensors" => Path::new(REPO).join(&path[1..]),
+        | "/weights/hand/duethoi_right.safetensors" => repo.join(&path[1..]),
+        _ if normal && three => repo.join("viewer").join(&path[1..]),
         _ => return None,
     };
     let kind = match file.extension()?.to_str()? {
@@ -169,7 +177,7 @@ fn the_page_generates_in_headless_chromium_what_native_generation_does() {
     if !build_package(&pkg) {
         return;
     }
-    let url = serve(pkg);
+    let url = format!("{}?engine", serve(pkg));
     let out = Command::new("node")
         .arg(Path::new(REPO).join("viewer/test/engine.mjs"))
         .arg(&chromium)
@@ -178,17 +186,22 @@ fn the_page_generates_in_headless_chromium_what_native_generation_does() {
         .output()
         .expect("node runs");
     assert!(out.status.success(), "the page at {url} failed:\n{}", String::from_utf8_lossy(&out.stderr));
-    let motions: Vec<String> =
-        serde_json::from_slice(&out.stdout).expect("the page's answers are JSON texts");
-    assert_eq!(motions.len(), JOBS.len());
+    let answers: Vec<serde_json::Value> =
+        serde_json::from_slice(&out.stdout).expect("the page's answers are JSON");
+    assert_eq!(answers.len(), JOBS.len());
     let b = CpuBackend::new();
     let model = Model::load(&b, &ModelFiles::default()).unwrap();
-    for ((job, tolerance), text) in JOBS.into_iter().zip(&motions) {
+    for ((job, tolerance), answer) in JOBS.into_iter().zip(&answers) {
+        let text = answer["json"].as_str().expect("the motion JSON");
         let web = Motion::from_json(text, Path::new("page")).expect("a duethoi.motion/1 JSON");
         let native = native(&b, &model, job);
         assert_eq!((web.frames(), web.text.as_str()), (native.frames(), native.text.as_str()));
+        assert_eq!(answer["frames"].as_u64(), Some(native.frames() as u64), "the viewer plays the motion");
         let gap = joint_gap(&web, &native);
-        eprintln!("{job}: the page's hand joints at most {gap:e} m from the native ones");
+        let seconds = answer["seconds"].as_f64().expect("the generation's time");
+        eprintln!(
+            "{job}: generated in the page in {seconds:.1} s; hand joints at most {gap:e} m from native"
+        );
         assert!(gap < tolerance, "{job}: the page's motion is {gap} m from the native one");
     }
 }

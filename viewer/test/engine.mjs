@@ -1,7 +1,8 @@
-// Opens the browser build's page (web/index.html) at URL in headless Chromium (the system
-// browser, driven by puppeteer-core), waits for the model to load, generates the motion of each
-// jobs-file line in the page and prints them as a JSON array of duethoi.motion/1 JSON texts, or
-// the page's errors.
+// Opens the viewer page at URL (with ?engine: the engine's WebAssembly package and the shipped
+// weights beside it) in headless Chromium (the system browser, driven by puppeteer-core), waits
+// for the model to load, generates and plays the motion of each jobs-file line in the page, and
+// prints a JSON array of {json: the duethoi.motion/1 text, seconds: the generation's time,
+// frames: the frames the viewer then plays}, or the page's errors.
 // Usage: node viewer/test/engine.mjs CHROMIUM URL JOB...
 import { mkdtempSync, rmSync } from "node:fs";
 import { tmpdir } from "node:os";
@@ -29,10 +30,15 @@ try {
   page.on("pageerror", (e) => problems.push(`page error: ${e.message}`));
   page.on("response", (r) => { if (r.status() >= 400) problems.push(`HTTP ${r.status()}: ${r.url()}`); });
   await page.goto(url, { waitUntil: "load" });
-  await page.waitForFunction(() => window.duethoiWeb !== undefined, { timeout: 60000 });
-  await page.evaluate(() => window.duethoiWeb.ready);
+  await page.waitForFunction(() => window.duethoiViewer !== undefined, { timeout: 60000 });
+  if (!(await page.evaluate(() => window.duethoiViewer.engine))) throw new Error("the page loaded no engine");
   const motions = [];
-  for (const job of jobs) motions.push(await page.evaluate((line) => window.duethoiWeb.generate(line), job));
+  for (const job of jobs) {
+    motions.push(await page.evaluate(async (line) => {
+      const out = await window.duethoiViewer.generate(JSON.parse(line));
+      return { ...out, frames: window.duethoiViewer.frames };
+    }, job));
+  }
   if (problems.length) throw new Error(problems.join("\n"));
   process.stdout.write(JSON.stringify(motions));
 } catch (e) {
