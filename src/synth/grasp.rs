@@ -45,10 +45,9 @@ const PINCH_ROOM_M: f32 = 0.006;
 const PINCH_FROM_M: f32 = 0.03;
 /// Reach directions a pinch candidate tries about the line through the part.
 const PINCH_TURNS: usize = 12;
-/// Steps over the pinch's closure when choosing how far open it comes in.
-const PINCH_OPEN_STEPS: usize = 16;
 /// A bank the whole-hand search fills to fewer than this share of its wanted grasps is topped
-/// up with pinches (for the roles that can pinch: moving a part, holding an object).
+/// up with pinches (for the roles that can pinch: moving a part, steadying a base, holding an
+/// object; not pressing).
 const PINCH_WHEN_BELOW: f32 = 0.25;
 
 /// What a hand does with an object.
@@ -213,10 +212,13 @@ pub(crate) fn search(
     let stream = u64::from(role as u8) << 1 | u64::from(kin.side == Side::Right);
     let mut found = Vec::new();
     // Whole-hand grasps first; a bank they leave short is topped up with pinches, their
-    // candidates drawn from streams of their own so the whole-hand bank stays as it was.
-    let no_pinch = !(matches!(role, Role::Actuate | Role::Steady | Role::Hold) && kin.pinch().is_some());
+    // candidates drawn from streams of their own so the whole-hand bank stays as it was (the
+    // pinch shape is only worked out for such a bank).
+    let pinches = matches!(role, Role::Actuate | Role::Steady | Role::Hold);
     for pinch in [false, true] {
-        if pinch && (no_pinch || found.len() as f32 >= PINCH_WHEN_BELOW * want as f32) {
+        if pinch
+            && (!pinches || found.len() as f32 >= PINCH_WHEN_BELOW * want as f32 || kin.pinch().is_none())
+        {
             break;
         }
         let stream = if pinch { stream | 1 << 8 } else { stream };
@@ -486,11 +488,9 @@ fn place_pinch(
     let axis = (far - near).normalize();
     let reach = (fingers - axis * fingers.dot(axis)).try_normalize().ok_or(Reject::NoTouch)?;
     // The gap narrows as the pinch closes: the most closed shape still open wide enough.
-    let steps = PINCH_OPEN_STEPS;
-    let (s0, opening) = (0..=steps)
-        .rev()
-        .map(|k| k as f32 / steps as f32)
-        .map(|s| (s, kin.pinch_opening(&shape, s)))
+    let &(s0, opening) = kin
+        .pinch_openings()
+        .iter()
         .find(|(_, o)| o.gap >= thickness + PINCH_CLEARANCE_M)
         .ok_or(Reject::NoTouch)?;
     let rest = Mat3::from_cols(opening.axis, opening.to_wrist, opening.axis.cross(opening.to_wrist));

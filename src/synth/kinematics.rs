@@ -20,6 +20,8 @@ pub(crate) const THUMB: usize = 4;
 pub(crate) const INDEX: usize = 0;
 /// How far a pinching hand tucks in its ring and little fingers (fraction of their limits).
 const PINCH_TUCK: f32 = 0.75;
+/// Steps over the pinch's closure when choosing how far open it comes in.
+const PINCH_OPEN_STEPS: usize = 16;
 
 /// Largest flexion per joint of a finger (degrees): knuckle, middle and end joint. A finger that
 /// meets nothing ends curled at these angles.
@@ -55,6 +57,8 @@ pub(crate) struct HandKinematics<'r> {
     pub opposition_axis: Vec3,
     /// The pinch shape, found the first time a pinch is fitted ([`Self::pinch`]).
     pinch: OnceLock<Option<PinchShape>>,
+    /// The pinch's openings as it closes, made with it ([`Self::pinch_openings`]).
+    openings: OnceLock<Vec<(f32, PinchOpening)>>,
     /// Per digit, per segment (the bone after each joint): the vertices the segment carries.
     pub segments: [[Vec<u32>; 3]; 5],
     /// Vertices on the inner side of the palm (carried by the wrist joint).
@@ -172,6 +176,7 @@ impl<'r> HandKinematics<'r> {
             digits,
             opposition_axis,
             pinch: OnceLock::new(),
+            openings: OnceLock::new(),
             segments,
             palm,
             sparse: coarse.iter().step_by(3).copied().collect(),
@@ -236,8 +241,8 @@ impl<'r> HandKinematics<'r> {
     /// The hand's pinch: how far the thumb turns in opposition and how far the thumb and the
     /// index finger flex (fractions of their limits) for their tips to meet in front of the palm,
     /// found once per hand by a grid search over the three (opposition 20–100°, flexions 10–100 %,
-    /// in steps of 10° and 10 %) for the least distance between the tips with no other digits
-    /// passing into each other. `None` for a rig whose tips never come within 1.5 cm.
+    /// in steps of 10° and 10 %) for the least distance between the tips. `None` for a rig whose
+    /// tips never come within 1.5 cm.
     pub fn pinch(&self) -> Option<PinchShape> {
         *self.pinch.get_or_init(|| {
             let mut best: Option<(f32, PinchShape)> = None;
@@ -284,6 +289,21 @@ impl<'r> HandKinematics<'r> {
     pub fn pinch_joints(&self, shape: &PinchShape, s: f32) -> [Vec3; NUM_OUTPUT_JOINTS] {
         let pose = self.pose(Mat3::IDENTITY, &self.pinch_flex(shape, s));
         self.rig.pose_joints(&self.shaped, &pose, Vec3::ZERO)
+    }
+
+    /// The openings of the hand's pinch ([`Self::pinch`]) closed to `s` = 0, 1/16, …, 1
+    /// ([`PINCH_OPEN_STEPS`]), most closed first, with their `s`: worked out once per hand, since
+    /// every pinch candidate looks among them for the first wide enough. Empty where the hand
+    /// has no pinch.
+    pub fn pinch_openings(&self) -> &[(f32, PinchOpening)] {
+        self.openings.get_or_init(|| {
+            let Some(shape) = self.pinch() else { return Vec::new() };
+            (0..=PINCH_OPEN_STEPS)
+                .rev()
+                .map(|k| k as f32 / PINCH_OPEN_STEPS as f32)
+                .map(|s| (s, self.pinch_opening(&shape, s)))
+                .collect()
+        })
     }
 
     /// The room between the thumb and the index finger of the pinch `shape` closed to `s`, at
