@@ -70,7 +70,7 @@ fn attention_small(
         qv[d] = q[qbase + d] * p.scale;
         acc[d] = 0.0;
     }
-    var running_max = -3.4028235e38;
+    var running_max = -F32_MAX;
     var denom = 0.0;
     for (var kp = 0u; kp < p.len; kp++) {
         if (!key_valid(seq, kp)) {
@@ -132,7 +132,7 @@ fn attention_tiled(
         qv[d] = select(0.0, q[qbase + d] * p.scale, has_query);
         acc[d] = 0.0;
     }
-    var running_max = -3.4028235e38;
+    var running_max = -F32_MAX;
     var denom = 0.0;
 
     for (var k0 = 0u; k0 < p.len; k0 += tile_keys) {

@@ -106,7 +106,7 @@ fn softmax(
     }
     let lid = lid3.x;
     let base = row * s_p.dim;
-    var m = -3.4028235e38;
+    var m = -F32_MAX;
     for (var j = lid; j < s_p.dim; j += WG) {
         m = max(m, s_x[base + j]);
     }

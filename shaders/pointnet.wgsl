@@ -50,7 +50,7 @@ fn farthest_point_sample(
     let lid = lid3.x;
     let base = b * f_p.n * 3u;
     for (var j = lid; j < f_p.n; j += FPS_WG) {
-        f_nearest[b * f_p.n + j] = 3.4028235e38;
+        f_nearest[b * f_p.n + j] = F32_MAX;
     }
     if (lid == 0u) {
         f_out[b * f_p.m] = 0.0;
@@ -171,7 +171,7 @@ fn max_pool(
     }
     let g = e / m_p.c;
     let col = e % m_p.c;
-    var v = -3.4028235e38;
+    var v = -F32_MAX;
     for (var r = 0u; r < m_p.k; r++) {
         v = max(v, m_x[(g * m_p.k + r) * m_p.c + col]);
     }

@@ -11,3 +11,7 @@ override WORKGROUP_SIZE: u32 = 256u;
 fn flat_index(wg: vec3<u32>, nwg: vec3<u32>, lid: vec3<u32>) -> u32 {
     return (wg.y * nwg.x + wg.x) * WORKGROUP_SIZE + lid.x;
 }
+
+// The largest finite f32, exactly (a decimal such as 3.4028235e38 lies just past it, which naga
+// rounds but browsers' WGSL compilers refuse).
+const F32_MAX: f32 = 0x1.fffffep+127f;

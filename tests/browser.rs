@@ -1,11 +1,13 @@
 //! The browser build (docs/browser.md): the library compiled for `wasm32-unknown-unknown` as a
 //! cdylib and bound with wasm-bindgen loads the shipped model in headless Chromium in the viewer
 //! page (`viewer/index.html?engine`, its weights fetched from `weights/` beside it), and
-//! generates and plays, in the page, the motion that native generation gives for the same
-//! jobs-file line: the model's motion to
+//! generates and plays, in the page, the motion that native generation on the CPU gives for the
+//! same jobs-file line, once on the page's CPU path (`?engine=cpu`) and once on WebGPU
+//! (`?engine=webgpu`, Chromium's WebGPU on SwiftShader). On the CPU path the model's motion is
 //! within 0.1 mm (the float rounding of another instruction set and of wasm's scalar matrix
-//! products), and after the contact fit to within 1 cm (the fit's thresholds — whether a frame
-//! touches, where a bisection stops — turn micrometres into millimetres). `.ci/run` installs the wasm32 target, wasm-bindgen-cli,
+//! products); on WebGPU within 1 mm (the WGSL kernels' rounding, which guided sampling carries
+//! through the steps). After the contact fit both are within 1 cm (the fit's thresholds —
+//! whether a frame touches, where a bisection stops — turn micrometres into millimetres). `.ci/run` installs the wasm32 target, wasm-bindgen-cli,
 //! Chromium and the viewer's npm packages (puppeteer-core drives the browser); without them the
 //! test skips with a loud message, except under CI, where it fails.
 
@@ -22,16 +24,19 @@ use duethoi::CpuBackend;
 
 const REPO: &str = env!("CARGO_MANIFEST_DIR");
 const TESTS: &str = "browser";
-/// The jobs: the README's prompt with few steps (the page runs on one thread without SIMD),
-/// without and with the contact fit, and the largest distance allowed between the page's hand
-/// joints and the native ones.
-const JOBS: [(&str, f32); 2] = [
-    (
-        r#"{"object": "laptop", "text": "open the laptop with both hands", "steps": 4, "seed": 3, "no_contact_fit": true}"#,
-        1e-4,
-    ),
-    (r#"{"object": "laptop", "text": "open the laptop with both hands", "steps": 4, "seed": 3}"#, 0.01),
-];
+/// The README's prompt at a few DDIM steps (the page's CPU path runs on one thread without SIMD,
+/// and SwiftShader's WebGPU on the CPU too), without and with the contact fit.
+const NO_FIT_4: &str = r#"{"object": "laptop", "text": "open the laptop with both hands", "steps": 4, "seed": 3, "no_contact_fit": true}"#;
+const FIT_4: &str =
+    r#"{"object": "laptop", "text": "open the laptop with both hands", "steps": 4, "seed": 3}"#;
+const NO_FIT_2: &str = r#"{"object": "laptop", "text": "open the laptop with both hands", "steps": 2, "seed": 3, "no_contact_fit": true}"#;
+
+/// The page's backends: `?engine=` value, the start of the name the page reports for it, and the
+/// jobs it runs, each with the largest distance allowed between the page's hand joints and the
+/// native ones. SwiftShader takes about 8 s a guided step (its workgroup barriers are slow), so
+/// WebGPU runs 2 steps without the contact fit only (the fit runs on the CPU either way).
+const PAGES: [(&str, &str, &[(&str, f32)]); 2] =
+    [("cpu", "cpu", &[(NO_FIT_4, 1e-4), (FIT_4, 0.01)]), ("webgpu", "gpu:", &[(NO_FIT_2, 1e-3)])];
 
 /// `target/web`, beside the profile folder this test runs from.
 fn target_dir() -> PathBuf {
@@ -177,31 +182,40 @@ fn the_page_generates_in_headless_chromium_what_native_generation_does() {
     if !build_package(&pkg) {
         return;
     }
-    let url = format!("{}?engine", serve(pkg));
-    let out = Command::new("node")
-        .arg(Path::new(REPO).join("viewer/test/engine.mjs"))
-        .arg(&chromium)
-        .arg(&url)
-        .args(JOBS.map(|(job, _)| job))
-        .output()
-        .expect("node runs");
-    assert!(out.status.success(), "the page at {url} failed:\n{}", String::from_utf8_lossy(&out.stderr));
-    let answers: Vec<serde_json::Value> =
-        serde_json::from_slice(&out.stdout).expect("the page's answers are JSON");
-    assert_eq!(answers.len(), JOBS.len());
+    let server = serve(pkg);
     let b = CpuBackend::new();
     let model = Model::load(&b, &ModelFiles::default()).unwrap();
-    for ((job, tolerance), answer) in JOBS.into_iter().zip(&answers) {
-        let text = answer["json"].as_str().expect("the motion JSON");
-        let web = Motion::from_json(text, Path::new("page")).expect("a duethoi.motion/1 JSON");
-        let native = native(&b, &model, job);
-        assert_eq!((web.frames(), web.text.as_str()), (native.frames(), native.text.as_str()));
-        assert_eq!(answer["frames"].as_u64(), Some(native.frames() as u64), "the viewer plays the motion");
-        let gap = joint_gap(&web, &native);
-        let seconds = answer["seconds"].as_f64().expect("the generation's time");
-        eprintln!(
-            "{job}: generated in the page in {seconds:.1} s; hand joints at most {gap:e} m from native"
-        );
-        assert!(gap < tolerance, "{job}: the page's motion is {gap} m from the native one");
+    for (engine, backend, jobs) in PAGES {
+        let url = format!("{server}?engine={engine}");
+        let out = Command::new("node")
+            .arg(Path::new(REPO).join("viewer/test/engine.mjs"))
+            .arg(&chromium)
+            .arg(&url)
+            .args(jobs.iter().map(|(job, _)| job))
+            .output()
+            .expect("node runs");
+        assert!(out.status.success(), "the page at {url} failed:\n{}", String::from_utf8_lossy(&out.stderr));
+        let answers: Vec<serde_json::Value> =
+            serde_json::from_slice(&out.stdout).expect("the page's answers are JSON");
+        assert_eq!(answers.len(), jobs.len());
+        for (&(job, tolerance), answer) in jobs.iter().zip(&answers) {
+            let native = &native(&b, &model, job);
+            let ran_on = answer["backend"].as_str().expect("the page's backend");
+            assert!(ran_on.starts_with(backend), "?engine={engine} ran on {ran_on}");
+            let text = answer["json"].as_str().expect("the motion JSON");
+            let web = Motion::from_json(text, Path::new("page")).expect("a duethoi.motion/1 JSON");
+            assert_eq!((web.frames(), web.text.as_str()), (native.frames(), native.text.as_str()));
+            assert_eq!(
+                answer["frames"].as_u64(),
+                Some(native.frames() as u64),
+                "the viewer plays the motion"
+            );
+            let gap = joint_gap(&web, native);
+            let seconds = answer["seconds"].as_f64().expect("the generation's time");
+            eprintln!(
+                "{job} on {ran_on}: generated in the page in {seconds:.1} s; hand joints at most {gap:e} m from native"
+            );
+            assert!(gap < tolerance, "{job} on {ran_on}: the page's motion is {gap} m from the native one");
+        }
     }
 }

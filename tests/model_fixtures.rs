@@ -8,6 +8,7 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 
 use common::{assert_close, gpu};
+use duethoi::backend::block_on;
 use duethoi::diffusion::{Sampler, SamplingPlan, Schedule};
 use duethoi::models::{DualFormer, ModelConfig, PointNet2, SlotPresence, INITIAL_NOISE_STREAM};
 use duethoi::{CpuBackend, HostTensor, WeightFile, WeightLoader};
@@ -263,7 +264,13 @@ fn vaes_match<B: duethoi::pointnet::PointCloudOps>(b: &B) {
         assert_close("contact log σ²", &host(&q.log_var), &c["out.logvar"], atol, rtol);
         let logits = m.decode_logits(b, &up(&c["in.points"]), &up(&c["in.z"]), &up(&c["in.text"])).unwrap();
         assert_close("contact logits", &host(&logits), &c["out.logits"], atol, rtol);
-        assert_close("contact Ĉ", &m.probabilities(b, &logits).unwrap(), &c["out.prob"], atol, rtol);
+        assert_close(
+            "contact Ĉ",
+            &block_on(m.probabilities(b, &logits)).unwrap(),
+            &c["out.prob"],
+            atol,
+            rtol,
+        );
     });
 
     let c = case("art");
@@ -281,14 +288,14 @@ fn vaes_match<B: duethoi::pointnet::PointCloudOps>(b: &B) {
         assert_close("art posterior log σ²", &host(&q.log_var), &c["out.posterior_logvar"], atol, rtol);
         assert_close(
             "art γ̄ (prior mean)",
-            &host(&m.plan(b, &cond, None).unwrap()),
+            &host(&block_on(m.plan(b, &cond, None)).unwrap()),
             &c["out.gamma_prior_mean"],
             atol,
             rtol,
         );
         assert_close(
             "art γ̄ (prior sample)",
-            &host(&m.plan(b, &cond, Some(11)).unwrap()),
+            &host(&block_on(m.plan(b, &cond, Some(11))).unwrap()),
             &c["out.gamma_prior_sample"],
             atol,
             rtol,
@@ -406,7 +413,7 @@ fn the_paper_config_loads_and_runs() {
     let text = b.upload(&common::rand_tensor(&[1, cfg.text_dim], 2, 0.05)).unwrap();
     let art = ArtPlanner::load(&b, &mut RandomParams::new(2), "art", &cfg).unwrap();
     let c_a = art.condition(&b, &points, &contact, &text, &[0.0]).unwrap();
-    let gamma = b.to_host(&art.plan(&b, &c_a, None).unwrap()).unwrap();
+    let gamma = b.to_host(&block_on(art.plan(&b, &c_a, None)).unwrap()).unwrap();
     assert_eq!(gamma.shape(), &[1, 150]);
     let cond = dual.condition(&b, &text, &object, &gamma).unwrap();
     let x = b.randn(&[1, 150, 48], 3, INITIAL_NOISE_STREAM).unwrap();

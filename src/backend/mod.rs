@@ -16,8 +16,32 @@ pub use ops::binary::{broadcast_shapes, BinaryOp};
 pub use ops::linear::Activation;
 pub use ops::unary::{erf, exp, gelu, silu, UnaryOp};
 
+use std::future::Future;
+
 use crate::error::{Error, Result};
 use crate::tensor::HostTensor;
+
+/// Runs one of the engine's futures (a read-back, a model stage, a whole generation) to the
+/// end. Natively it waits as long as the device takes (`pollster`). On wasm32 there is nothing
+/// to wait with: the future must be ready at its first poll (everything on the CPU backend
+/// is); one that is not fails with [`Error::Gpu`], which names the async API to use instead.
+pub fn block_on<T>(future: impl Future<Output = Result<T>>) -> Result<T> {
+    #[cfg(not(target_arch = "wasm32"))]
+    {
+        pollster::block_on(future)
+    }
+    #[cfg(target_arch = "wasm32")]
+    {
+        use std::task::{Context, Poll, Waker};
+        match std::pin::pin!(future).poll(&mut Context::from_waker(Waker::noop())) {
+            Poll::Ready(out) => out,
+            Poll::Pending => Err(Error::Gpu(
+                "a browser page cannot wait for the GPU: use the async API (Model::generate_async, Backend::to_host_async)"
+                    .into(),
+            )),
+        }
+    }
+}
 
 /// The op set the models need. Tensors are row-major `f32`; "rows" means all axes but the last.
 ///
@@ -33,8 +57,17 @@ pub trait Backend {
     /// Copies a host tensor to the backend.
     fn upload(&self, t: &HostTensor) -> Result<Self::Tensor>;
 
-    /// Copies a tensor back to the host (waits for pending work on the GPU).
+    /// Copies a tensor back to the host (waits for pending work on the GPU). In a browser
+    /// page the GPU backend cannot wait and fails; use [`Backend::to_host_async`] there.
     fn to_host(&self, t: &Self::Tensor) -> Result<HostTensor>;
+
+    /// [`Backend::to_host`] as a future: ready at once on the CPU; on the GPU it resolves when
+    /// the device has copied the tensor out (natively it waits for the device inside the first
+    /// poll; in a browser the page's event loop completes it). The pipeline reads back only
+    /// through this, so the same code runs natively ([`block_on`]) and in a page.
+    fn to_host_async(&self, t: &Self::Tensor) -> impl Future<Output = Result<HostTensor>> {
+        std::future::ready(self.to_host(t))
+    }
 
     /// The tensor's shape.
     fn shape<'a>(&self, t: &'a Self::Tensor) -> &'a [usize];

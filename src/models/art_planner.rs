@@ -97,11 +97,11 @@ impl<B: PointCloudOps> ArtPlanner<B> {
 
     /// The articulation reference of inference: the decoded prior mean, or with `seed` a decoded
     /// prior sample `μ + exp(½ log σ²)·ε` (ε from stream [`ART_PRIOR_STREAM`]).
-    pub fn plan(&self, b: &B, cond: &B::Tensor, seed: Option<u64>) -> Result<B::Tensor> {
+    pub async fn plan(&self, b: &B, cond: &B::Tensor, seed: Option<u64>) -> Result<B::Tensor> {
         let prior = self.prior(b, cond)?;
         let z = match seed {
             None => prior.mean,
-            Some(seed) => prior.sample(b, seed, ART_PRIOR_STREAM)?,
+            Some(seed) => prior.sample(b, seed, ART_PRIOR_STREAM).await?,
         };
         self.decode(b, &z, cond)
     }

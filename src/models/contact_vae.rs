@@ -97,14 +97,14 @@ impl<B: PointCloudOps> ContactVae<B> {
     }
 
     /// Contact probabilities `Ĉ = sigmoid(logits)`, `[batch, M]`, on the host.
-    pub fn probabilities(&self, b: &B, logits: &B::Tensor) -> Result<HostTensor> {
-        Ok(sigmoid(&b.to_host(logits)?))
+    pub async fn probabilities(&self, b: &B, logits: &B::Tensor) -> Result<HostTensor> {
+        Ok(sigmoid(&b.to_host_async(logits).await?))
     }
 
     /// Inference: `z ~ N(0, I)` (stream [`CONTACT_LATENT_STREAM`]) decoded to probabilities.
-    pub fn sample(&self, b: &B, points: &B::Tensor, text: &B::Tensor, seed: u64) -> Result<HostTensor> {
+    pub async fn sample(&self, b: &B, points: &B::Tensor, text: &B::Tensor, seed: u64) -> Result<HostTensor> {
         let batch = b.shape(points).first().copied().unwrap_or(0);
         let z = b.randn(&[batch, self.latent], seed, CONTACT_LATENT_STREAM)?;
-        self.probabilities(b, &self.decode_logits(b, points, &z, text)?)
+        self.probabilities(b, &self.decode_logits(b, points, &z, text)?).await
     }
 }

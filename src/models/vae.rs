@@ -22,9 +22,9 @@ impl<B: Backend> Gaussian<B> {
     }
 
     /// `μ + exp(log σ² / 2)·ε` with `ε[i] = rng::normal(seed, stream, i)`.
-    pub fn sample(&self, b: &B, seed: u64, stream: u64) -> Result<B::Tensor> {
-        let mean = b.to_host(&self.mean)?;
-        let log_var = b.to_host(&self.log_var)?;
+    pub async fn sample(&self, b: &B, seed: u64, stream: u64) -> Result<B::Tensor> {
+        let mean = b.to_host_async(&self.mean).await?;
+        let log_var = b.to_host_async(&self.log_var).await?;
         let z = mean
             .data()
             .iter()

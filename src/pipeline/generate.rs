@@ -109,11 +109,20 @@ impl<B: ModelBackend> Model<B> {
         for (index, p) in prepared.iter().enumerate() {
             crate::interrupt::check("generation")?;
             let mut report = |stage| on_progress(Progress { request: index, requests: count, stage });
-            let motion = self.generate_one(b, p, &mut report)?;
+            let motion = crate::backend::block_on(self.generate_one(b, p, &mut report))?;
             report(Stage::Done);
             on_motion(index, motion)?;
         }
         Ok(())
+    }
+
+    /// One request's motion as a future, for hosts that cannot block on the device (a browser
+    /// page on WebGPU): the same work as [`Model::generate`], whose read-backs (after the text
+    /// encoder, the contact map, the articulation plan, the sample, the hand decoding and the
+    /// refinement) await [`crate::backend::Backend::to_host_async`] instead of waiting.
+    pub async fn generate_async(&self, b: &B, request: &Request) -> Result<Motion> {
+        let prepared = self.prepare(0, request)?;
+        self.generate_one(b, &prepared, &mut |_| {}).await
     }
 
     fn prepare<'r>(&self, index: usize, request: &'r Request) -> Result<Prepared<'r>> {
@@ -129,11 +138,11 @@ impl<B: ModelBackend> Model<B> {
         Ok(Prepared { request, object })
     }
 
-    fn generate_one(&self, b: &B, p: &Prepared<'_>, report: &mut dyn FnMut(Stage)) -> Result<Motion> {
+    async fn generate_one(&self, b: &B, p: &Prepared<'_>, report: &mut dyn FnMut(Stage)) -> Result<Motion> {
         let (request, object) = (p.request, &*p.object);
         let (frames, m) = (self.config.frames, self.config.points);
         report(Stage::Conditioning);
-        let text = self.text.embed(b, &[request.text.as_str()])?;
+        let text = self.text.embed_async(b, &[request.text.as_str()]).await?;
         let text_dim = text.shape()[1];
         let text = b.upload(&text)?;
         let surface = object.sample_surface(m, SURFACE_POINTS_SEED);
@@ -143,11 +152,11 @@ impl<B: ModelBackend> Model<B> {
         )?)?;
 
         let contact = match &self.contact {
-            Some(contact) => contact.sample(b, &points, &text, request.seed)?,
+            Some(contact) => contact.sample(b, &points, &text, request.seed).await?,
             None => HostTensor::zeros(&[1, m]),
         };
         let contact = b.upload(&contact.reshape(&[1, m, 1])?)?;
-        let art_reference = self.art_reference(b, object, request, &points, &contact, &text)?;
+        let art_reference = self.art_reference(b, object, request, &points, &contact, &text).await?;
 
         let dual = &self.dual;
         let object_feature = dual.object_feature(b, &points, &contact)?;
@@ -178,7 +187,7 @@ impl<B: ModelBackend> Model<B> {
             request.seed,
             &mut |step| report(Stage::Denoising { step: step + 1, steps }),
         )?;
-        let x = b.to_host(&dual.destandardise(b, &sample)?)?;
+        let x = b.to_host_async(&dual.destandardise(b, &sample)?).await?;
         check_finite("DualFormer's sample", x.data())?;
 
         report(Stage::Refining);
@@ -186,12 +195,12 @@ impl<B: ModelBackend> Model<B> {
         let slots = split_slots(&x, &widths);
         let states: Vec<ObjectState> = slots[4].iter().map(|o| object_state(object, o)).collect();
         let sides: Vec<Side> = SIDES.into_iter().filter(|&s| request.hands.has(s)).collect();
-        let decoded = self.decode_hands(b, object, &points, &surface, &states, &slots, &sides)?;
+        let decoded = self.decode_hands(b, object, &points, &surface, &states, &slots, &sides).await?;
         let hands = match &self.refine {
-            Some(refine) => self.refine_hands(b, refine, object, request, &states, decoded)?,
+            Some(refine) => self.refine_hands(b, refine, object, request, &states, decoded).await?,
             None => decoded,
         };
-        let mut motion = self.assemble(b, object, request, states, hands)?;
+        let mut motion = self.assemble(b, object, request, states, hands).await?;
         if request.contact_fit {
             super::fit::fit_contacts(&mut motion, object, &self.hands, &super::fit::FitParams::default())?;
         }
@@ -200,7 +209,7 @@ impl<B: ModelBackend> Model<B> {
 
     /// ArtPlanner's reference `γ̄: [1, N]`: zeros for a rigid object, γ_1 everywhere without
     /// ArtPlanner (`no_art`), else the decoded prior mean (or a prior sample).
-    fn art_reference(
+    async fn art_reference(
         &self,
         b: &B,
         object: &ArticulatedObject,
@@ -218,7 +227,7 @@ impl<B: ModelBackend> Model<B> {
             Some(art) => {
                 let cond = art.condition(b, points, contact, text, &[request.initial_articulation])?;
                 let seed = request.stochastic_art.then_some(request.seed);
-                let plan = b.to_host(&art.plan(b, &cond, seed)?)?;
+                let plan = b.to_host_async(&art.plan(b, &cond, seed).await?).await?;
                 check_finite("ArtPlanner's plan", plan.data())?;
                 Ok(plan)
             }
@@ -229,7 +238,7 @@ impl<B: ModelBackend> Model<B> {
     /// (left hands mirrored in, and their poses mirrored back out), seeing the object's FPS
     /// points rotated and articulated for the frame, relative to the wrist.
     #[allow(clippy::too_many_arguments)]
-    fn decode_hands(
+    async fn decode_hands(
         &self,
         b: &B,
         object: &ArticulatedObject,
@@ -240,7 +249,7 @@ impl<B: ModelBackend> Model<B> {
         sides: &[Side],
     ) -> Result<HandStates> {
         let k = self.config.mani.points;
-        let picked = b.to_host(&b.farthest_point_sample(points, k)?)?;
+        let picked = b.to_host_async(&b.farthest_point_sample(points, k)?).await?;
         let picked: Vec<(Vec3, PartId)> = picked
             .data()
             .iter()
@@ -273,7 +282,7 @@ impl<B: ModelBackend> Model<B> {
         let z = b.upload(&HostTensor::new(&[s, token], z)?)?;
         let r_t = b.upload(&HostTensor::new(&[s, 3], r.clone())?)?;
         let g = self.mani.object_feature(b, &b.upload(&HostTensor::new(&[s, k, 3], posed)?)?, &r_t)?;
-        let decoded = b.to_host(&self.mani.decode(b, &z, &r_t, &g)?)?;
+        let decoded = b.to_host_async(&self.mani.decode(b, &z, &r_t, &g)?).await?;
         check_finite("ManiVAE's poses", decoded.data())?;
         let mut poses = Vec::with_capacity(frames);
         let mut wrists = Vec::with_capacity(frames);
@@ -322,7 +331,7 @@ impl<B: ModelBackend> Model<B> {
     /// ProxiRefine: the cues of the decoded hands against the posed object per frame, then the
     /// residuals of R and P (world space, role slots 0 = left, 1 = right). The hand forward and
     /// the cues run on the backend; only ProxiRefine's output is read back.
-    fn refine_hands(
+    async fn refine_hands(
         &self,
         b: &B,
         refine: &ProxiRefine<B>,
@@ -375,7 +384,7 @@ impl<B: ModelBackend> Model<B> {
             &upload(&[1, frames, OBJECT_DIM], object_track)?,
             &upload(&[1, frames, 2], presence)?,
         )?;
-        let (r, pose) = (b.to_host(&refined.r)?, b.to_host(&refined.pose)?);
+        let (r, pose) = (b.to_host_async(&refined.r).await?, b.to_host_async(&refined.pose).await?);
         check_finite("ProxiRefine's output", r.data())?;
         check_finite("ProxiRefine's output", pose.data())?;
         let mut out = HandStates { sides: hands.sides.clone(), r: Vec::new(), poses: Vec::new() };
@@ -392,7 +401,7 @@ impl<B: ModelBackend> Model<B> {
     }
 
     /// The motion: final joints (if asked for), then the placement applied to everything.
-    fn assemble(
+    async fn assemble(
         &self,
         b: &B,
         object: &ArticulatedObject,
@@ -401,7 +410,7 @@ impl<B: ModelBackend> Model<B> {
         hands: HandStates,
     ) -> Result<Motion> {
         let joints = if request.joints {
-            Some(b.to_host(&self.hand_joints(b, request, &states, &hands)?)?)
+            Some(b.to_host_async(&self.hand_joints(b, request, &states, &hands)?).await?)
         } else {
             None
         };

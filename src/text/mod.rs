@@ -6,6 +6,9 @@ mod minilm;
 
 pub use minilm::{MiniLm, MiniLmConfig};
 
+use std::future::Future;
+use std::pin::Pin;
+
 use crate::backend::Backend;
 use crate::error::Result;
 use crate::tensor::HostTensor;
@@ -20,5 +23,14 @@ pub trait TextEncoder<B: Backend> {
     fn token_ids(&self, text: &str) -> Result<Vec<u32>>;
 
     /// Embeddings of `texts`, `[texts.len(), dim]`, one row each (unit length for MiniLM).
-    fn embed(&self, backend: &B, texts: &[&str]) -> Result<HostTensor>;
+    fn embed(&self, backend: &B, texts: &[&str]) -> Result<HostTensor> {
+        crate::backend::block_on(self.embed_async(backend, texts))
+    }
+
+    /// [`TextEncoder::embed`] as a future (it reads the encoder's output back from the backend;
+    /// [`crate::backend::Backend::to_host_async`]).
+    fn embed_async<'a>(&'a self, backend: &'a B, texts: &'a [&'a str]) -> TextFuture<'a>;
 }
+
+/// The future of [`TextEncoder::embed_async`].
+pub type TextFuture<'a> = Pin<Box<dyn Future<Output = Result<HostTensor>> + 'a>>;

@@ -223,6 +223,10 @@ struct Context {
     pending: Mutex<Pending>,
     /// Bound in place of an absent optional input (no bias, no mask).
     dummy: wgpu::Buffer,
+    /// Errors the device reported outside an error scope. In a browser page, where the engine
+    /// cannot wait for a scope, its own device's handler collects them here and the next
+    /// read-back fails with the first one.
+    refused: Arc<Mutex<Vec<String>>>,
 }
 
 /// A tensor in GPU memory: a pooled buffer plus a shape. Cloning shares the buffer.
@@ -309,10 +313,12 @@ impl GpuBackend {
     /// `WGPU_POWER_PREF` and `WGPU_ADAPTER_NAME` (a substring of the adapter's name) choose
     /// among adapters. Storage-size limits are raised to the adapter's maxima.
     pub fn headless() -> Result<Self> {
-        pollster::block_on(Self::headless_async())
+        crate::backend::block_on(Self::headless_async())
     }
 
-    async fn headless_async() -> Result<Self> {
+    /// [`Self::headless`] as a future, for a browser page (WebGPU's adapter and device requests
+    /// complete from the page's event loop).
+    pub async fn headless_async() -> Result<Self> {
         let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
         let adapter = match std::env::var("WGPU_ADAPTER_NAME") {
             Ok(wanted) => {
@@ -353,9 +359,17 @@ impl GpuBackend {
             .await
             .map_err(|e| Error::GpuUnavailable(format!("could not create the device: {e}")))?;
         let info = adapter.get_info();
-        let description = format!("{} ({:?}, {})", info.name, info.backend, info.driver);
+        let name = if info.name.is_empty() { "unnamed adapter" } else { info.name.as_str() };
+        let driver = if info.driver.is_empty() { String::new() } else { format!(", {}", info.driver) };
+        let description = format!("{name} ({:?}{driver})", info.backend);
         let software = info.device_type == wgpu::DeviceType::Cpu;
-        Ok(Self::with_device(device, queue, description, software))
+        let gpu = Self::with_device(device, queue, description, software);
+        #[cfg(target_arch = "wasm32")]
+        {
+            let refused = gpu.ctx.refused.clone();
+            gpu.ctx.device.on_uncaptured_error(Arc::new(move |e| lock(&refused).push(e.to_string())));
+        }
+        Ok(gpu)
     }
 
     /// Borrows a host application's device and queue (the engine records and submits on that
@@ -391,6 +405,7 @@ impl GpuBackend {
                 pool: Arc::new(Mutex::new(BufferPool::default())),
                 pending: Mutex::new(Pending::default()),
                 dummy,
+                refused: Arc::default(),
             }),
             guards: false,
         }
@@ -461,6 +476,9 @@ impl GpuBackend {
             return Ok(p.clone());
         }
         let device = &self.ctx.device;
+        // A browser page cannot wait for an error scope; there the device's uncaptured-error
+        // handler reports a refused kernel instead.
+        #[cfg(not(target_arch = "wasm32"))]
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let module = match cache.modules.get(&key.kernel) {
             Some(module) => module.clone(),
@@ -482,6 +500,7 @@ impl GpuBackend {
             cache: None,
         });
         let layout = pipeline.get_bind_group_layout(0);
+        #[cfg(not(target_arch = "wasm32"))]
         if let Some(error) = pollster::block_on(scope.pop()) {
             return Err(Error::Gpu(format!(
                 "compiling {} entry '{}' with {:?}: {error}",
@@ -650,16 +669,28 @@ impl GpuBackend {
     }
 
     pub(crate) fn download(&self, t: &GpuTensor) -> Result<HostTensor> {
+        crate::backend::block_on(self.download_async(t))
+    }
+
+    /// The tensor's values once the device has copied them out ([`Backend::to_host_async`]).
+    pub(crate) async fn download_async(&self, t: &GpuTensor) -> Result<HostTensor> {
         let n = t.shape.iter().product::<usize>();
         if n == 0 {
             return HostTensor::new(&t.shape, Vec::new());
         }
-        let bytes = self.read_bytes(t.buffer(), 0, (n * 4) as u64)?;
+        let bytes = self.read_bytes_async(t.buffer(), 0, (n * 4) as u64).await?;
         HostTensor::new(&t.shape, bytemuck::cast_slice::<u8, f32>(&bytes).to_vec())
     }
 
     /// `len` bytes of `buffer` from `offset`, after the work recorded so far.
     fn read_bytes(&self, buffer: &wgpu::Buffer, offset: u64, len: u64) -> Result<Vec<u8>> {
+        crate::backend::block_on(self.read_bytes_async(buffer, offset, len))
+    }
+
+    /// [`Self::read_bytes`] as a future. Natively it polls the device until the copy is mapped
+    /// before it returns; in a browser the map completes from the page's event loop, and the
+    /// future resolves then.
+    async fn read_bytes_async(&self, buffer: &wgpu::Buffer, offset: u64, len: u64) -> Result<Vec<u8>> {
         let staging = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("duethoi.readback"),
             size: len,
@@ -679,14 +710,14 @@ impl GpuBackend {
                 .copy_buffer_to_buffer(buffer, offset, &staging, 0, len);
             submit_pending(&self.ctx.queue, &mut pending);
         }
-        let (tx, rx) = std::sync::mpsc::channel();
-        staging.slice(..).map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
+        let mapped = Mapped::default();
+        let signal = mapped.clone();
+        staging.slice(..).map_async(wgpu::MapMode::Read, move |r| signal.complete(r));
         self.wait()?;
-        rx.recv()
-            .map_err(|_| Error::Gpu("read-back callback never ran".into()))?
-            .map_err(|e| Error::Gpu(format!("mapping the read-back buffer failed: {e}")))?;
+        mapped.await.map_err(|e| Error::Gpu(format!("mapping the read-back buffer failed: {e}")))?;
+        if let Some(first) = lock(&self.ctx.refused).first() {
+            return Err(Error::Gpu(format!("the device refused the engine's work: {first}")));
+        }
         let data = {
             let view = staging
                 .slice(..)
@@ -726,6 +757,45 @@ fn submit_pending(queue: &wgpu::Queue, pending: &mut Pending) {
     pending.dispatches = 0;
     if let Some(encoder) = pending.encoder.take() {
         queue.submit([encoder.finish()]);
+    }
+}
+
+/// The outcome of a `map_async`, as a future: the map callback completes it (natively inside
+/// the device poll, in a browser from the event loop) and wakes whoever awaits it.
+#[derive(Clone, Default)]
+struct Mapped(Arc<Mutex<MapState>>);
+
+#[derive(Default)]
+struct MapState {
+    result: Option<std::result::Result<(), wgpu::BufferAsyncError>>,
+    waker: Option<std::task::Waker>,
+}
+
+impl Mapped {
+    fn complete(&self, result: std::result::Result<(), wgpu::BufferAsyncError>) {
+        let mut state = lock(&self.0);
+        state.result = Some(result);
+        if let Some(waker) = state.waker.take() {
+            waker.wake();
+        }
+    }
+}
+
+impl std::future::Future for Mapped {
+    type Output = std::result::Result<(), wgpu::BufferAsyncError>;
+
+    fn poll(
+        self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Self::Output> {
+        let mut state = lock(&self.0);
+        match state.result.take() {
+            Some(result) => std::task::Poll::Ready(result),
+            None => {
+                state.waker = Some(cx.waker().clone());
+                std::task::Poll::Pending
+            }
+        }
     }
 }
 

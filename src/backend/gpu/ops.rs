@@ -22,6 +22,10 @@ impl Backend for GpuBackend {
         self.download(t)
     }
 
+    fn to_host_async(&self, t: &GpuTensor) -> impl std::future::Future<Output = Result<HostTensor>> {
+        self.download_async(t)
+    }
+
     fn shape<'a>(&self, t: &'a GpuTensor) -> &'a [usize] {
         &t.shape
     }
