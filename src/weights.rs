@@ -297,14 +297,18 @@ fn float_decoder(dtype: Dtype) -> Option<Decoder> {
     }
 }
 
-/// 16-bit floats widened to `f32`, the slice at once.
+/// 16-bit floats widened to `f32`, a slice at a time, large tensors (MiniLM's 11.7 M-value word
+/// embeddings) in blocks spread over the thread pool.
 fn widen<H>(halves: &[H]) -> Vec<f32>
 where
+    H: Sync,
     [H]: half::slice::HalfFloatSliceExt,
 {
     use half::slice::HalfFloatSliceExt;
+    use rayon::prelude::*;
+    const BLOCK: usize = 1 << 16;
     let mut out = vec![0.0; halves.len()];
-    halves.convert_to_f32_slice(&mut out);
+    out.par_chunks_mut(BLOCK).zip(halves.par_chunks(BLOCK)).for_each(|(o, h)| h.convert_to_f32_slice(o));
     out
 }
 

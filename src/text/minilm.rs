@@ -62,8 +62,11 @@ impl<B: Backend> MiniLm<B> {
 
     /// Loads the encoder from a weight file and a `tokenizer.json`.
     pub fn load(backend: &B, weights: &Path, tokenizer: &Path) -> Result<Self> {
-        let file = WeightFile::open(weights)?;
-        Self::build(backend, &file, tokenizers::Tokenizer::from_file(tokenizer), tokenizer)
+        // The two files are read and parsed side by side (the tokenizer's JSON takes about as
+        // long as reading the 45 MB of weights).
+        let (file, tok) =
+            rayon::join(|| WeightFile::open(weights), || tokenizers::Tokenizer::from_file(tokenizer));
+        Self::build(backend, &file?, tok, tokenizer)
     }
 
     /// The encoder from its weight file and the bytes of its `tokenizer.json`, both held in
