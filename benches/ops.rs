@@ -213,16 +213,28 @@ impl OpBench for GpuBackend {
 
 fn run_case<B: duethoi::pointnet::PointCloudOps + NearestBench>(b: &B, case: &Case) -> f64 {
     match case.kind {
+        Kind::Proximity { points, segments } => b.time_nearest(&[uv_sphere(segments)], &joints(points)),
+        _ => time(model_case(b, case).expect("a model case")),
+    }
+}
+
+/// One call of a model-sized composite case (block, step), set up on `b`, that waits for the
+/// device; `None` for the proximity case.
+fn model_case<'b, B: duethoi::pointnet::PointCloudOps>(
+    b: &'b B,
+    case: &Case,
+) -> Option<Box<dyn FnMut() + 'b>> {
+    match case.kind {
         Kind::Block { batch, frames, slots, dim, heads } => {
             let block = DualBlock::load(b, &mut RandomParams::new(7), "block", dim, heads, 4, false).unwrap();
             let x = b.upload(&rand(&[batch, frames, slots, dim], 8)).unwrap();
             let c = b.upload(&rand(&[batch, frames, dim], 9)).unwrap();
-            time(|| {
+            Some(Box::new(move || {
                 block.forward(b, &x, &c, None).unwrap();
                 b.sync().unwrap();
-            })
+            }))
         }
-        Kind::Proximity { points, segments } => b.time_nearest(&[uv_sphere(segments)], &joints(points)),
+        Kind::Proximity { .. } => None,
         Kind::DualStep { batch } => {
             let config = small_config();
             let dual = DualFormer::load(b, &mut RandomParams::new(3), "dual", &config).unwrap();
@@ -231,13 +243,39 @@ fn run_case<B: duethoi::pointnet::PointCloudOps + NearestBench>(b: &B, case: &Ca
             let object = b.upload(&rand(&[batch, config.pointnet.out_dim()], 11)).unwrap();
             let cond = dual.condition(b, &text, &object, &rand(&[batch, frames], 12)).unwrap();
             let x = b.upload(&rand(&[batch, frames, dual.width()], 13)).unwrap();
-            time(|| {
+            Some(Box::new(move || {
                 let t = b.upload(&HostTensor::full(&[batch], 500.0)).unwrap();
                 dual.denoise(b, &x, &t, &cond, None).unwrap();
                 b.sync().unwrap();
-            })
+            }))
         }
     }
+}
+
+/// Under a GPU row: one more call with its kernels timed on the device (timestamp queries),
+/// their summed time, the FLOP rate it implies, and the slowest kernels.
+fn kernel_row(gpu: &GpuBackend, flops: f64, mut call: impl FnMut()) {
+    let times = match gpu.time_kernels(|| {
+        call();
+        Ok(())
+    }) {
+        Ok((_, times)) => times,
+        Err(e) => return println!("  kernels: {e}"),
+    };
+    let total = times.total_seconds();
+    let rate = if flops > 0.0 { format!(", {:.2} GFLOP/s", flops / total / 1e9) } else { String::new() };
+    let slowest: Vec<String> = times
+        .kernels
+        .iter()
+        .take(5)
+        .map(|k| format!("{} ×{} {:.1} µs", k.entry, k.dispatches, k.seconds * 1e6))
+        .collect();
+    println!(
+        "  kernels on the device: {:.1} µs in {} dispatches{rate}: {}",
+        total * 1e6,
+        times.dispatches(),
+        slowest.join(", ")
+    );
 }
 
 /// Seconds per case from the PyTorch twin of this bench, if torch is importable.
@@ -340,11 +378,25 @@ fn main() {
             let name = gpu.name();
             let short: String = name.chars().take(28).collect();
             println!("GPU: {name}");
+            let timed = gpu.can_time_kernels();
             for case in &ops {
                 report_op(&short, case, gpu.time_op(case), torch.get(&case.name).copied());
+                if timed {
+                    let inputs = case.upload(&gpu).unwrap();
+                    kernel_row(&gpu, case.flops, || {
+                        case.call_gpu(&gpu, &inputs).unwrap();
+                    });
+                }
             }
             for case in &cases {
                 report(&short, case, run_case(&gpu, case), torch.get(case.name).copied());
+                if let (true, Some(call)) = (timed, model_case(&gpu, case)) {
+                    let flops = match case.work {
+                        Work::Flops(flops) => flops,
+                        Work::Points(_) => 0.0,
+                    };
+                    kernel_row(&gpu, flops, call);
+                }
             }
         }
         Err(e) => println!("GPU backend unavailable: {e}"),

@@ -131,3 +131,45 @@ fn gpu_ops_reject_bad_shapes_and_limits_with_errors() {
     assert_eq!(g.to_host(&g.softmax(&empty).unwrap()).unwrap().numel(), 0);
     assert_eq!(g.to_host(&g.gelu(&t(&[0])).unwrap()).unwrap().numel(), 0);
 }
+
+#[test]
+fn kernel_times_name_every_dispatch_and_leave_the_results_alone() {
+    let Some(_) = gpu() else { return };
+    // A backend of its own: timing is per device, and other tests record on the shared one.
+    let g = GpuBackend::headless().unwrap();
+    if !g.can_time_kernels() {
+        assert!(matches!(g.time_kernels(|| Ok(())), Err(Error::GpuRequirements(_))));
+        eprintln!("*** {} has no timestamp queries; kernel timing untested ***", g.name());
+        return;
+    }
+    let x = g.upload(&rand_tensor(&[300, 128], 1, 1.0)).unwrap();
+    let w = g.upload(&rand_tensor(&[384, 128], 2, 0.1)).unwrap();
+    let plain = g.to_host(&g.linear(&x, &w, None, Activation::Gelu).unwrap()).unwrap();
+    let started = std::time::Instant::now();
+    let (timed, times) = g
+        .time_kernels(|| {
+            let mut y = g.linear(&x, &w, None, Activation::Gelu)?;
+            for _ in 0..2 {
+                g.gelu(&x)?;
+            }
+            y = g.reshape(&y, &[300, 384])?;
+            g.to_host(&y)
+        })
+        .unwrap();
+    let wall = started.elapsed().as_secs_f64();
+    assert_eq!(timed.data(), plain.data(), "timing changed the result");
+    let counts: Vec<(&str, usize)> = times.kernels.iter().map(|k| (k.entry, k.dispatches)).collect();
+    assert_eq!(counts.len(), 2, "{counts:?}");
+    assert!(counts.contains(&("linear", 1)) && counts.contains(&("unary", 2)), "{counts:?}");
+    for k in &times.kernels {
+        assert!(k.seconds > 0.0 && k.seconds < wall, "{}: {} s of a {wall} s call", k.entry, k.seconds);
+    }
+    assert!(times.kernels.windows(2).all(|w| w[0].seconds >= w[1].seconds), "slowest first");
+    // Nested timing is refused; afterwards the device records untimed again, and times anew.
+    let nested = g.time_kernels(|| g.time_kernels(|| Ok(())).map(|_| ()));
+    assert!(matches!(nested, Err(Error::Gpu(_))), "{nested:?}");
+    g.gelu(&x).unwrap();
+    g.sync().unwrap();
+    let (_, again) = g.time_kernels(|| g.gelu(&x).map(|_| ())).unwrap();
+    assert_eq!(again.dispatches(), 1);
+}

@@ -9,6 +9,7 @@
 //! [`MAX_PENDING_DISPATCHES`] dispatches to bound memory). Nothing is read back unless asked.
 
 mod ops;
+mod timing;
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -19,6 +20,7 @@ use crate::error::{Error, Result};
 use crate::tensor::HostTensor;
 
 pub use crate::backend::ops::proximity::{GpuNearest, GpuProxiCue, GpuTriangles, SOUP_TRIANGLE_WIDTH};
+pub use timing::{KernelTime, KernelTimes};
 
 /// Dispatches recorded before the pending encoder is submitted on its own.
 pub const MAX_PENDING_DISPATCHES: usize = 512;
@@ -208,6 +210,8 @@ struct KernelCache {
 struct Pending {
     encoder: Option<wgpu::CommandEncoder>,
     dispatches: usize,
+    /// While [`GpuBackend::time_kernels`] runs: the passes' timestamp queries.
+    timing: Option<timing::Timing>,
 }
 
 struct Context {
@@ -350,7 +354,9 @@ impl GpuBackend {
         let (device, queue) = adapter
             .request_device(&wgpu::DeviceDescriptor {
                 label: Some("duethoi"),
-                required_features: Self::required_features(),
+                // Timestamp queries where the adapter has them, for `time_kernels`.
+                required_features: Self::required_features()
+                    | (adapter.features() & wgpu::Features::TIMESTAMP_QUERY),
                 required_limits: limits,
                 experimental_features: wgpu::ExperimentalFeatures::disabled(),
                 memory_hints: wgpu::MemoryHints::Performance,
@@ -464,7 +470,7 @@ impl GpuBackend {
 
     /// Submits the pending encoder, if any, without waiting.
     fn flush(&self) {
-        submit_pending(&self.ctx.queue, &mut lock(&self.ctx.pending));
+        self.ctx.submit(&mut lock(&self.ctx.pending));
     }
 
     /// The pipeline of `key`, compiled on first use. A module or pipeline the device refuses
@@ -629,14 +635,18 @@ impl GpuBackend {
         });
         {
             let mut pending = lock(&self.ctx.pending);
+            if pending.timing.as_ref().is_some_and(|t| t.full()) {
+                self.ctx.submit(&mut pending);
+            }
             let device = &self.ctx.device;
-            let encoder = pending.encoder.get_or_insert_with(|| {
+            let Pending { encoder, timing, .. } = &mut *pending;
+            let encoder = encoder.get_or_insert_with(|| {
                 device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("duethoi") })
             });
             {
                 let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
                     label: Some(key.entry),
-                    timestamp_writes: None,
+                    timestamp_writes: timing.as_mut().map(|t| t.next(key.entry)),
                 });
                 pass.set_pipeline(&cached.pipeline);
                 pass.set_bind_group(0, &bind_group, &[]);
@@ -644,7 +654,7 @@ impl GpuBackend {
             }
             pending.dispatches += 1;
             if pending.dispatches >= MAX_PENDING_DISPATCHES {
-                submit_pending(&self.ctx.queue, &mut pending);
+                self.ctx.submit(&mut pending);
             }
         }
     }
@@ -659,7 +669,7 @@ impl GpuBackend {
         // before the next submission. So, with the pending encoder locked (no other thread can
         // record in between), submit it first, then take the buffer and write.
         let mut pending = lock(&self.ctx.pending);
-        submit_pending(&self.ctx.queue, &mut pending);
+        self.ctx.submit(&mut pending);
         let out = self.empty(t.shape())?;
         if t.numel() > 0 {
             self.ctx.queue.write_buffer(out.buffer(), 0, bytemuck::cast_slice(t.data()));
@@ -708,7 +718,7 @@ impl GpuBackend {
                     device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("duethoi") })
                 })
                 .copy_buffer_to_buffer(buffer, offset, &staging, 0, len);
-            submit_pending(&self.ctx.queue, &mut pending);
+            self.ctx.submit(&mut pending);
         }
         let mapped = Mapped::default();
         let signal = mapped.clone();
@@ -751,12 +761,18 @@ impl GpuBackend {
     }
 }
 
-/// Submits the pending encoder. Callers hold the pending lock, which makes the queue's order the
-/// order in which work was recorded; pooled-buffer reuse relies on that.
-fn submit_pending(queue: &wgpu::Queue, pending: &mut Pending) {
-    pending.dispatches = 0;
-    if let Some(encoder) = pending.encoder.take() {
-        queue.submit([encoder.finish()]);
+impl Context {
+    /// Submits the pending encoder (after resolving its timestamp queries when kernels are
+    /// timed). Callers hold the pending lock, which makes the queue's order the order in which
+    /// work was recorded; pooled-buffer reuse relies on that.
+    fn submit(&self, pending: &mut Pending) {
+        pending.dispatches = 0;
+        if let Some(mut encoder) = pending.encoder.take() {
+            if let Some(timing) = pending.timing.as_mut() {
+                timing.resolve(&self.device, &mut encoder);
+            }
+            self.queue.submit([encoder.finish()]);
+        }
     }
 }
 
