@@ -134,6 +134,31 @@ fn gpu_motion_matches_cpu() {
     }
 }
 
+#[test]
+fn the_gpu_sampler_submits_one_command_buffer_per_denoising_step() {
+    if common::gpu().is_none() {
+        return;
+    }
+    // A backend of its own: other tests submit on the shared one.
+    let g = duethoi::GpuBackend::headless().unwrap();
+    let model = tiny_model(&g, serde_json::json!({}));
+    let mut request = requests().remove(0);
+    // The tiny model's guided step is far below the 512 dispatches after which the pending
+    // encoder is submitted anyway, so these steps would otherwise share one or two submissions.
+    request.sampler = Sampler::Ddim { steps: 12 };
+    // The submissions counted at each step's report, which comes once the step is recorded.
+    let mut at_step = Vec::new();
+    model
+        .generate_with_progress(&g, &[request], &mut |p: Progress| {
+            if let Stage::Denoising { .. } = p.stage {
+                at_step.push(g.submissions());
+            }
+        })
+        .unwrap();
+    let per_step: Vec<usize> = at_step.windows(2).map(|w| w[1] - w[0]).collect();
+    assert_eq!(per_step, vec![1; 11], "command buffers submitted by each of steps 2..=12");
+}
+
 /// [`Model::skinned_hands`] of each motion, downloaded: (joints, vertices).
 fn skinned<B: ModelBackend>(b: &B, model: &Model<B>, motions: &[Motion]) -> Vec<(HostTensor, HostTensor)> {
     motions

@@ -306,8 +306,8 @@ impl<B: PointCloudOps + DiffusionOps> DualFormer<B> {
     /// Reverse diffusion in standardised units from `x_T` (`[batch, frames, width]`, e.g.
     /// `randn(seed, INITIAL_NOISE_STREAM)`) along `plan`, with classifier-free guidance
     /// `x̂0 = x̂0_u + g·(x̂0_c − x̂0_u)` when `unconditional` is given and `guidance ≠ 1`. Step i's
-    /// noise is `rng::normal(seed, i, ·)`. `on_step(i)` is called after step i is recorded (on the
-    /// GPU, recorded is not yet run: nothing waits inside the loop). Returns the standardised
+    /// noise is `rng::normal(seed, i, ·)`. `on_step(i)` is called after step i is recorded and
+    /// submitted (on the GPU, submitted is not yet run: nothing waits inside the loop). Returns the standardised
     /// sample.
     #[allow(clippy::too_many_arguments)]
     pub fn sample(
@@ -356,6 +356,8 @@ impl<B: PointCloudOps + DiffusionOps> DualFormer<B> {
                 None => self.denoise(b, &x, &b.full(&[batch], t as f32)?, conditional, presence)?,
             };
             x = b.diffusion_step(&x, &x0, &table, step, seed)?;
+            // One command buffer a step: the device starts on it while the next is recorded.
+            b.submit();
             on_step(step);
         }
         Ok(x)

@@ -231,6 +231,8 @@ struct Context {
     /// cannot wait for a scope, its own device's handler collects them here and the next
     /// read-back fails with the first one.
     refused: Arc<Mutex<Vec<String>>>,
+    /// Command buffers submitted so far.
+    submissions: std::sync::atomic::AtomicUsize,
 }
 
 /// A tensor in GPU memory: a pooled buffer plus a shape. Cloning shares the buffer.
@@ -412,6 +414,7 @@ impl GpuBackend {
                 pending: Mutex::new(Pending::default()),
                 dummy,
                 refused: Arc::default(),
+                submissions: Default::default(),
             }),
             guards: false,
         }
@@ -461,6 +464,12 @@ impl GpuBackend {
     /// The queue the engine submits to.
     pub fn queue(&self) -> &wgpu::Queue {
         &self.ctx.queue
+    }
+
+    /// Number of command buffers the engine has submitted on this device so far (a sampler
+    /// submits one per denoising step; docs/engine.md "Submission").
+    pub fn submissions(&self) -> usize {
+        self.ctx.submissions.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// Number of distinct pipelines compiled so far (each variant once).
@@ -772,6 +781,7 @@ impl Context {
                 timing.resolve(&self.device, &mut encoder);
             }
             self.queue.submit([encoder.finish()]);
+            self.submissions.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         }
     }
 }
