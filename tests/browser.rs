@@ -2,8 +2,9 @@
 //! cdylib and bound with wasm-bindgen loads the shipped model in headless Chromium in the viewer
 //! page (`viewer/index.html?engine`, its weights fetched from `weights/` beside it), and
 //! generates and plays, in the page, the motion that native generation on the CPU gives for the
-//! same jobs-file line, once on the page's CPU path (`?engine=cpu`) and once on WebGPU
-//! (`?engine=webgpu`, Chromium's WebGPU on SwiftShader). On the CPU path the model's motion is
+//! same jobs-file line, once on the page's CPU path (plain `?engine` in a browser without a
+//! GPU, which falls back to it) and once on WebGPU (`?engine=webgpu`, Chromium's WebGPU on
+//! SwiftShader). On the CPU path the model's motion is
 //! within 0.1 mm (the float rounding of another instruction set and of wasm's scalar matrix
 //! products); on WebGPU within 1 mm (the WGSL kernels' rounding, which guided sampling carries
 //! through the steps). After the contact fit both are within 1 cm (the fit's thresholds —
@@ -31,12 +32,13 @@ const FIT_4: &str =
     r#"{"object": "laptop", "text": "open the laptop with both hands", "steps": 4, "seed": 3}"#;
 const NO_FIT_2: &str = r#"{"object": "laptop", "text": "open the laptop with both hands", "steps": 2, "seed": 3, "no_contact_fit": true}"#;
 
-/// The page's backends: `?engine=` value, the start of the name the page reports for it, and the
-/// jobs it runs, each with the largest distance allowed between the page's hand joints and the
-/// native ones. SwiftShader takes about 8 s a guided step (its workgroup barriers are slow), so
+/// The page's backends: the `?engine` query, the start of the name the page reports for it, and
+/// the jobs it runs, each with the largest distance allowed between the page's hand joints and
+/// the native ones. Plain `?engine` in a browser started without a GPU (`--disable-gpu`) takes
+/// the fallback of a browser without WebGPU, the CPU path. SwiftShader takes about 8 s a guided step (its workgroup barriers are slow), so
 /// WebGPU runs 2 steps without the contact fit only (the fit runs on the CPU either way).
 const PAGES: [(&str, &str, &[(&str, f32)]); 2] =
-    [("cpu", "cpu", &[(NO_FIT_4, 1e-4), (FIT_4, 0.01)]), ("webgpu", "gpu:", &[(NO_FIT_2, 1e-3)])];
+    [("engine", "cpu", &[(NO_FIT_4, 1e-4), (FIT_4, 0.01)]), ("engine=webgpu", "gpu:", &[(NO_FIT_2, 1e-3)])];
 
 /// `target/web`, beside the profile folder this test runs from.
 fn target_dir() -> PathBuf {
@@ -185,8 +187,8 @@ fn the_page_generates_in_headless_chromium_what_native_generation_does() {
     let server = serve(pkg);
     let b = CpuBackend::new();
     let model = Model::load(&b, &ModelFiles::default()).unwrap();
-    for (engine, backend, jobs) in PAGES {
-        let url = format!("{server}?engine={engine}");
+    for (query, backend, jobs) in PAGES {
+        let url = format!("{server}?{query}");
         let out = Command::new("node")
             .arg(Path::new(REPO).join("viewer/test/engine.mjs"))
             .arg(&chromium)
@@ -201,7 +203,7 @@ fn the_page_generates_in_headless_chromium_what_native_generation_does() {
         for (&(job, tolerance), answer) in jobs.iter().zip(&answers) {
             let native = &native(&b, &model, job);
             let ran_on = answer["backend"].as_str().expect("the page's backend");
-            assert!(ran_on.starts_with(backend), "?engine={engine} ran on {ran_on}");
+            assert!(ran_on.starts_with(backend), "?{query} ran on {ran_on}");
             let text = answer["json"].as_str().expect("the motion JSON");
             let web = Motion::from_json(text, Path::new("page")).expect("a duethoi.motion/1 JSON");
             assert_eq!((web.frames(), web.text.as_str()), (native.frames(), native.text.as_str()));
