@@ -148,11 +148,10 @@ fn kernel_times_name_every_dispatch_and_leave_the_results_alone() {
     let started = std::time::Instant::now();
     let (timed, times) = g
         .time_kernels(|| {
-            let mut y = g.linear(&x, &w, None, Activation::Gelu)?;
+            let y = g.linear(&x, &w, None, Activation::Gelu)?;
             for _ in 0..2 {
                 g.gelu(&x)?;
             }
-            y = g.reshape(&y, &[300, 384])?;
             g.to_host(&y)
         })
         .unwrap();

@@ -306,9 +306,9 @@ impl<B: PointCloudOps + DiffusionOps> DualFormer<B> {
     /// Reverse diffusion in standardised units from `x_T` (`[batch, frames, width]`, e.g.
     /// `randn(seed, INITIAL_NOISE_STREAM)`) along `plan`, with classifier-free guidance
     /// `x̂0 = x̂0_u + g·(x̂0_c − x̂0_u)` when `unconditional` is given and `guidance ≠ 1`. Step i's
-    /// noise is `rng::normal(seed, i, ·)`. `on_step(i)` is called after step i is recorded and
-    /// submitted (on the GPU, submitted is not yet run: nothing waits inside the loop). Returns the standardised
-    /// sample.
+    /// noise is `rng::normal(seed, i, ·)`. Each step is submitted as one command buffer, and
+    /// `on_step(i)` is called after step i is submitted (on the GPU, submitted is not yet run:
+    /// nothing waits inside the loop). Returns the standardised sample.
     #[allow(clippy::too_many_arguments)]
     pub fn sample(
         &self,

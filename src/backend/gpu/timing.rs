@@ -2,7 +2,7 @@
 //! pass recorded while timing is on writes a timestamp at its start and end into a query set;
 //! the queries are resolved into a buffer before each submission and read back at the end.
 
-use super::{lock, GpuBackend, Pending};
+use super::{lock, GpuBackend};
 use crate::error::{Error, Result};
 
 /// Passes one query set holds (two queries each; WebGPU allows 4096 queries a set).
@@ -117,7 +117,7 @@ impl GpuBackend {
         }
         let out = work();
         let timing = {
-            let mut pending: std::sync::MutexGuard<'_, Pending> = lock(&self.ctx.pending);
+            let mut pending = lock(&self.ctx.pending);
             self.ctx.submit(&mut pending);
             pending.timing.take().expect("timing is on")
         };
