@@ -420,6 +420,18 @@ pub struct ManifestEntry {
     pub job: JobSpec,
     /// Wall-clock seconds of its generation.
     pub seconds: f64,
+    /// The run's `--batch-size` (absent: 1): a job's bytes depend on the batch it was sampled
+    /// in, so a rerun must use the same.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub batch: usize,
+}
+
+fn one() -> usize {
+    1
+}
+
+fn is_one(n: &usize) -> bool {
+    *n == 1
 }
 
 /// Every manifest entry in the batch folder `out` (all shards' manifests, so that a batch can
@@ -468,18 +480,26 @@ pub struct BatchSummary {
     /// Jobs of the shard already done by an earlier run (skipped), and generated now.
     pub already_done: usize,
     pub generated: usize,
+    /// Sampling batches run (each one evaluation of the network per step for its jobs).
+    pub batches: usize,
     /// Wall-clock seconds of the generation.
     pub seconds: f64,
 }
 
 /// Runs the jobs of `shard` into the folder `out` (created if missing) with `model` on `b`;
-/// `base` is where relative object files are found. Every job of the shard is checked before
-/// any is generated. A job whose output exists and whose manifest entry records the same job is
+/// `base` is where relative object files are found. The jobs file is cut into groups of
+/// `batch_size` consecutive jobs (group `g` holds jobs `g·B ..< (g+1)·B`); shards own whole
+/// groups (group `g` is in part `g mod N`), and a group's jobs that share sampler, guidance and
+/// hands are sampled as one batch ([`Model::generate_batched`]). Groups fixed by the file, not
+/// by the shard, keep every output's bytes the same however the file is sharded. Every job of
+/// the shard is checked before any is generated. A job whose output exists and whose manifest entry records the same job is
 /// done and skipped; a different job recorded under its id is an error (the folder belongs to
 /// another jobs file). Each output is written atomically (a partial hidden file renamed into
 /// place), then its entry appended to the shard's manifest and flushed to disk; an output
 /// without an entry (a kill between the two) is generated again, the same bytes as generation
-/// is deterministic. `on_progress(done, total)` counts the shard's jobs, skipped ones included;
+/// is deterministic. A group cut by a kill (some outputs written) is sampled again whole, to
+/// keep its batches, and only its missing outputs are written; a rerun with another
+/// `batch_size` than the folder's manifests record is refused. `on_progress(done, total)` counts the shard's jobs, skipped ones included;
 /// `on_warning` gets warnings naming their job.
 #[allow(clippy::too_many_arguments)]
 pub fn run<B: ModelBackend>(
@@ -489,6 +509,7 @@ pub fn run<B: ModelBackend>(
     base: &Path,
     out: &Path,
     shard: Shard,
+    batch_size: usize,
     on_progress: &mut dyn FnMut(usize, usize),
     on_warning: &mut dyn FnMut(String),
 ) -> Result<BatchSummary> {
@@ -496,7 +517,17 @@ pub fn run<B: ModelBackend>(
         let path = path.to_path_buf();
         move |source| Error::Io { path, source }
     };
-    let mine: Vec<&Job> = jobs.iter().enumerate().filter(|(k, _)| shard.owns(*k)).map(|(_, j)| j).collect();
+    crate::limits::check("--batch-size", batch_size, crate::limits::MAX_BATCH, "MAX_BATCH")?;
+    if batch_size == 0 {
+        return Err(Error::invalid("--batch-size", "a batch holds at least one job"));
+    }
+    // The shard's jobs, and each one's group (its index in the file over the batch size).
+    let (group_of, mine): (Vec<usize>, Vec<&Job>) = jobs
+        .iter()
+        .enumerate()
+        .filter(|(k, _)| shard.owns(k / batch_size))
+        .map(|(k, j)| (k / batch_size, j))
+        .unzip();
     let mut objects = ObjectCache::default();
     let mut resolved = Vec::with_capacity(mine.len());
     let about = |job: &Job| format!("job {:?} (line {})", job.id, job.line);
@@ -521,6 +552,19 @@ pub fn run<B: ModelBackend>(
     }
     let done = read_manifests(out)?;
     let mut pending = Vec::new();
+    if let Some(entry) = done.values().find(|e| e.batch != batch_size) {
+        return Err(Error::invalid(
+            "--batch-size",
+            format!(
+                "{} was generated with --batch-size {} (job {:?}), and outputs depend on their batch; \
+                 rerun with --batch-size {} or give a new --out folder",
+                out.display(),
+                entry.batch,
+                entry.id,
+                entry.batch
+            ),
+        ));
+    }
     for (k, job) in mine.iter().enumerate() {
         match done.get(&job.id) {
             Some(entry) if entry.job != job.spec || entry.output != job.output_name() => {
@@ -546,44 +590,66 @@ pub fn run<B: ModelBackend>(
     };
     on_progress(summary.already_done, mine.len());
     let manifest = out.join(shard.manifest_name());
-    let requests: Vec<Request> = pending.iter().map(|&k| resolved[k].request.clone()).collect();
+    // The shard's jobs by group, each group whole (its jobs in `mine`), for the groups with a
+    // job to do.
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    for (k, &g) in group_of.iter().enumerate() {
+        match groups.last_mut() {
+            Some(group) if group_of[group[0]] == g => group.push(k),
+            _ => groups.push(vec![k]),
+        }
+    }
+    groups.retain(|group| group.iter().any(|k| pending.contains(k)));
     let started = Instant::now();
     let mut last = Instant::now();
     // The folder and the manifest are made with the first output, so that a batch whose
     // requests the model refuses writes nothing.
     let mut appended: Option<fs::File> = None;
-    let result = model.generate_each(b, &requests, &mut |_| {}, &mut |i, motion| {
-        let k = pending[i];
-        let job = mine[k];
-        let bytes = job.spec.format.encode(&motion, &resolved[k].object, model)?;
-        fs::create_dir_all(out).map_err(io(out))?;
-        write_atomically(&outputs[k], &bytes)?;
-        let entry = ManifestEntry {
-            id: job.id.clone(),
-            line: job.line,
-            output: job.output_name(),
-            job: job.spec.clone(),
-            seconds: last.elapsed().as_secs_f64(),
-        };
-        last = Instant::now();
-        let mut line = serde_json::to_string(&entry).map_err(|e| Error::invalid("batch", e.to_string()))?;
-        line.push('\n');
-        let file = match &mut appended {
-            Some(file) => file,
-            None => appended.insert(open_manifest(&manifest)?),
-        };
-        file.write_all(line.as_bytes()).and_then(|()| file.sync_data()).map_err(io(&manifest))?;
-        summary.generated += 1;
-        on_progress(summary.already_done + summary.generated, mine.len());
-        Ok(())
-    });
-    summary.seconds = started.elapsed().as_secs_f64();
-    result.map_err(|e| match e {
-        Error::InvalidRequest { index, field, message } => {
-            Error::invalid("jobs", format!("{}: {field}: {message}", about(mine[pending[index]])))
+    let mut result = Ok(());
+    for group in &groups {
+        let requests: Vec<Request> = group.iter().map(|&k| resolved[k].request.clone()).collect();
+        summary.batches += model.sampling_batches(&requests, batch_size)?.len();
+        result = model.generate_batched_each(b, &requests, batch_size, &mut |_| {}, &mut |i, motion| {
+            let k = group[i];
+            if !pending.contains(&k) {
+                // Written by the run a kill cut short; sampled again only to keep the batch.
+                return Ok(());
+            }
+            let job = mine[k];
+            let bytes = job.spec.format.encode(&motion, &resolved[k].object, model)?;
+            fs::create_dir_all(out).map_err(io(out))?;
+            write_atomically(&outputs[k], &bytes)?;
+            let entry = ManifestEntry {
+                id: job.id.clone(),
+                line: job.line,
+                output: job.output_name(),
+                job: job.spec.clone(),
+                seconds: last.elapsed().as_secs_f64(),
+                batch: batch_size,
+            };
+            last = Instant::now();
+            let mut line =
+                serde_json::to_string(&entry).map_err(|e| Error::invalid("batch", e.to_string()))?;
+            line.push('\n');
+            let file = match &mut appended {
+                Some(file) => file,
+                None => appended.insert(open_manifest(&manifest)?),
+            };
+            file.write_all(line.as_bytes()).and_then(|()| file.sync_data()).map_err(io(&manifest))?;
+            summary.generated += 1;
+            on_progress(summary.already_done + summary.generated, mine.len());
+            Ok(())
+        });
+        if let Err(Error::InvalidRequest { index, field, message }) = result {
+            result =
+                Err(Error::invalid("jobs", format!("{}: {field}: {message}", about(mine[group[index]]))));
         }
-        other => other,
-    })?;
+        if result.is_err() {
+            break;
+        }
+    }
+    summary.seconds = started.elapsed().as_secs_f64();
+    result?;
     Ok(summary)
 }
 
@@ -696,9 +762,21 @@ mod tests {
         let _ = fs::remove_dir_all(&dir);
         fs::create_dir_all(&dir).unwrap();
         let spec: JobSpec = serde_json::from_str("{\"object\":\"mug\",\"text\":\"x\"}").unwrap();
-        let entry =
-            ManifestEntry { id: "a".into(), line: 1, output: "a.glb".into(), job: spec, seconds: 1.0 };
+        let entry = ManifestEntry {
+            id: "a".into(),
+            line: 1,
+            output: "a.glb".into(),
+            job: spec,
+            seconds: 1.0,
+            batch: 1,
+        };
         let whole = serde_json::to_string(&entry).unwrap();
+        // A batch of one is left out, as in manifests written before the field; 4 is kept.
+        assert!(!whole.contains("batch"), "{whole}");
+        let four = ManifestEntry { batch: 4, ..entry.clone() };
+        let text = serde_json::to_string(&four).unwrap();
+        assert!(text.contains(r#""batch":4"#), "{text}");
+        assert_eq!(serde_json::from_str::<ManifestEntry>(&text).unwrap(), four);
         fs::write(dir.join("manifest-0-of-1.jsonl"), format!("{whole}\n{}", &whole[..20])).unwrap();
         let read = read_manifests(&dir).unwrap();
         assert_eq!(read.len(), 1);

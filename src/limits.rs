@@ -31,6 +31,9 @@ pub const MAX_DIFFUSION_STEPS: usize = 100_000;
 /// Samples one `generate` run may ask for (`--samples`).
 pub const MAX_SAMPLES: usize = 10_000;
 
+/// The most requests one sampling batch holds (`duethoi batch --batch-size`).
+pub const MAX_BATCH: usize = 256;
+
 /// Sequences one `synth` run may make (`--sequences`).
 pub const MAX_SEQUENCES: usize = 10_000_000;
 

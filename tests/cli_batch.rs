@@ -174,6 +174,93 @@ fn batch_resumes_after_a_kill_and_its_shards_merge_into_the_single_run() {
     assert_eq!(manifest_lines(&sharded), 8);
 }
 
+/// The manifest lines of every shard in `out`, each file's in order.
+fn manifest_text(out: &Path) -> Vec<(PathBuf, String)> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(out)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.file_name().unwrap().to_string_lossy().starts_with("manifest-"))
+        .collect();
+    files.sort();
+    files.into_iter().map(|p| (p.clone(), std::fs::read_to_string(&p).unwrap())).collect()
+}
+
+#[test]
+fn batched_jobs_shard_and_resume_to_the_same_bytes() {
+    let dir = TempDir::new("cli_batch", "batched");
+    let jobs = write_jobs(&dir);
+    let jobs = jobs.to_str().unwrap();
+    let cpu = ["--backend", "cpu", "--batch-size", "4"];
+    let single = dir.file("single");
+    let mut args = vec!["batch", jobs, "--out", single.to_str().unwrap()];
+    args.extend(cpu);
+    let o = run(&args, &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Groups of four: laptop and jar sample together, the right-handed mug and the box at
+    // guidance 1.5 alone; then bowl, drawer and the closing laptop together, the left-handed mug
+    // alone.
+    assert!(
+        stderr(&o).contains("0 already done, 8 generated")
+            && stderr(&o).contains("5 sampling batches of up to 4"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(manifest_text(&single).iter().all(|(_, t)| t.lines().all(|l| l.contains(r#""batch":4"#))));
+
+    // Two shards of whole groups merge into the single run, byte for byte.
+    let sharded = dir.file("sharded");
+    for shard in ["0/2", "1/2"] {
+        let mut args = vec!["batch", jobs, "--out", sharded.to_str().unwrap(), "--shard", shard];
+        args.extend(cpu);
+        let o = run(&args, &[]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(
+            stderr(&o).contains(&format!("batch shard {shard}: 4 of the file's 8 jobs")),
+            "{}",
+            stderr(&o)
+        );
+    }
+    same_outputs(&single, &sharded);
+
+    // A group cut by a kill (its last output and entry missing): the rerun samples the group
+    // again and writes only the missing output, the same bytes.
+    let (manifest, text) = manifest_text(&sharded).remove(1);
+    let mut lines: Vec<&str> = text.lines().collect();
+    let cut = lines.pop().unwrap();
+    let output: String = cut.split(r#""output":""#).nth(1).unwrap().split('"').next().unwrap().to_string();
+    std::fs::write(&manifest, lines.join("\n") + "\n").unwrap();
+    std::fs::remove_file(sharded.join(&output)).unwrap();
+    let mut args = vec!["batch", jobs, "--out", sharded.to_str().unwrap(), "--shard", "1/2"];
+    args.extend(cpu);
+    let o = run(&args, &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("3 already done, 1 generated"), "{}", stderr(&o));
+    same_outputs(&single, &sharded);
+
+    // Another batch size in a folder made with 4 is refused, naming both.
+    let o = run(
+        &["batch", jobs, "--out", single.to_str().unwrap(), "--backend", "cpu", "--batch-size", "2"],
+        &[],
+    );
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("--batch-size 4") && stderr(&o).contains("new --out folder"),
+        "{}",
+        stderr(&o)
+    );
+    let o = run(&["batch", jobs, "--out", single.to_str().unwrap(), "--backend", "cpu"], &[]);
+    assert!(!o.status.success() && stderr(&o).contains("--batch-size 4"), "{}", stderr(&o));
+    for bad in ["0", "257"] {
+        let out = dir.file(&format!("bad-{bad}"));
+        let o = run(
+            &["batch", jobs, "--out", out.to_str().unwrap(), "--backend", "cpu", "--batch-size", bad],
+            &[],
+        );
+        assert!(!o.status.success() && stderr(&o).contains("--batch-size"), "{bad}: {}", stderr(&o));
+        assert!(!out.exists(), "--batch-size {bad} wrote {}", out.display());
+    }
+}
+
 #[test]
 fn bad_jobs_files_fail_clearly_and_write_nothing() {
     let dir = TempDir::new("cli_batch", "errors");

@@ -142,7 +142,17 @@ fn ddim_matches<B: duethoi::pointnet::PointCloudOps + duethoi::diffusion::Diffus
         let presence = SlotPresence::new(b, &c["in.key_mask"], cfg.mani.latent).unwrap();
         let x_t = b.randn(c["in.x_T"].shape(), seed, INITIAL_NOISE_STREAM).unwrap();
         let x = m
-            .sample(b, x_t.clone(), &plan, &cond, Some(&uncond), guidance, Some(&presence), seed, &mut |_| {})
+            .sample(
+                b,
+                x_t.clone(),
+                &plan,
+                &cond,
+                Some(&uncond),
+                guidance,
+                Some(&presence),
+                &[seed],
+                &mut |_| {},
+            )
             .unwrap();
         let x = b.mul(&x, &b.upload(&presence_entries(&c, cfg.mani.latent)).unwrap()).unwrap();
         let raw = m.destandardise(b, &x).unwrap();

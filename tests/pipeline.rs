@@ -159,6 +159,108 @@ fn the_gpu_sampler_submits_one_command_buffer_per_denoising_step() {
     assert_eq!(per_step, vec![1; 11], "command buffers submitted by each of steps 2..=12");
 }
 
+/// Requests for batching: three laptop requests of one kind (sampler, guidance, hands) with
+/// their own seeds, texts and initial articulations, and the mug, of another kind, between them.
+fn batchable_requests() -> Vec<Request> {
+    let [laptop, mug]: [Request; 2] = requests().try_into().unwrap();
+    let mut second = laptop.clone();
+    second.seed = 21;
+    second.text = "lift the laptop's lid".into();
+    second.initial_articulation = 0.6;
+    let mut third = laptop.clone();
+    third.seed = 31;
+    vec![laptop, mug, second, third]
+}
+
+/// Batched generation samples the laptop requests as one batch and the mug alone, gives the
+/// motions in request order, each close to the request generated alone (the same noise, rows
+/// of a larger matrix product), and with a batch of one is generation itself.
+fn check_batched<B: ModelBackend>(b: &B) {
+    let model = tiny_model(b, serde_json::json!({}));
+    let requests = batchable_requests();
+    let alone = model.generate(b, &requests).unwrap();
+    let (mut sampled, mut delivered) = (Vec::new(), Vec::new());
+    model
+        .generate_batched_each(
+            b,
+            &requests,
+            8,
+            &mut |p: Progress| {
+                if let Stage::Denoising { step: 1, .. } = p.stage {
+                    sampled.push(p.request);
+                }
+            },
+            &mut |i, _| {
+                delivered.push(i);
+                Ok(())
+            },
+        )
+        .unwrap();
+    // The laptop's three rows reach their first step together, then the mug.
+    assert_eq!(sampled, vec![0, 2, 3, 1], "{}: the batches' order", b.name());
+    assert_eq!(delivered, vec![0, 2, 3, 1], "{}: the motions' order", b.name());
+    let batched = model.generate_batched(b, &requests, 8).unwrap();
+    assert_eq!(batched.len(), requests.len());
+    let (mut worst, mut largest) = (0.0f32, 0.0f32);
+    for ((m, a), r) in batched.iter().zip(&alone).zip(&requests) {
+        check_well_formed(m, r, 8);
+        assert_eq!(m.text, r.text);
+        let (m, a) = (flatten(m), flatten(a));
+        assert_eq!(m.len(), a.len());
+        worst = m.iter().zip(&a).map(|(m, a)| (m - a).abs() - 2e-4 * a.abs()).fold(worst, f32::max);
+        largest = m.iter().zip(&a).map(|(m, a)| (m - a).abs()).fold(largest, f32::max);
+    }
+    eprintln!("{}: batched vs alone, largest difference {largest:e}", b.name());
+    assert!(
+        worst <= 2e-4,
+        "{}: batched motions differ from unbatched ones by {worst} beyond 2e-4 rel",
+        b.name()
+    );
+    assert_ne!(flatten(&batched[0]), flatten(&batched[3]), "two rows of a batch gave one motion");
+    let single = model.generate_batched(b, &requests, 1).unwrap();
+    for (s, a) in single.iter().zip(&alone) {
+        assert_eq!(flatten(s), flatten(a), "{}: a batch of one is not plain generation", b.name());
+    }
+    assert!(model.generate_batched(b, &requests, 0).is_err(), "a batch of none was accepted");
+}
+
+#[test]
+fn batched_generation_matches_generating_each_request_alone_on_the_cpu() {
+    check_batched(&CpuBackend::new());
+}
+
+#[test]
+fn batched_generation_matches_generating_each_request_alone_on_the_gpu() {
+    let Some(g) = common::gpu() else { return };
+    check_batched(g);
+    // One evaluation a step for the batch: three 3-step laptop requests take as many
+    // submissions together as one alone.
+    let g = duethoi::GpuBackend::headless().unwrap();
+    let model = tiny_model(&g, serde_json::json!({}));
+    let laptops: Vec<Request> = batchable_requests()
+        .into_iter()
+        .filter(|r| matches!(&r.object, ObjectSource::Builtin(n) if n == "laptop"))
+        .collect();
+    assert_eq!(laptops.len(), 3);
+    let count = |f: &dyn Fn()| {
+        let before = g.submissions();
+        f();
+        g.submissions() - before
+    };
+    let one = count(&|| {
+        model.generate_batched(&g, &laptops[..1], 8).unwrap();
+    });
+    let three = count(&|| {
+        model.generate_batched(&g, &laptops, 8).unwrap();
+    });
+    let apart = count(&|| {
+        model.generate_batched(&g, &laptops, 1).unwrap();
+    });
+    eprintln!("submissions: one request {one}, three batched {three}, three apart {apart}");
+    assert!(three < apart, "batching three requests submitted {three} times, apart {apart}");
+    assert!(three + 2 * 3 <= apart, "the batch's steps were not shared: {three} vs {apart}");
+}
+
 /// [`Model::skinned_hands`] of each motion, downloaded: (joints, vertices).
 fn skinned<B: ModelBackend>(b: &B, model: &Model<B>, motions: &[Motion]) -> Vec<(HostTensor, HostTensor)> {
     motions

@@ -18,13 +18,19 @@ pub(crate) struct BatchArgs {
     #[arg(long)]
     pub(crate) out: PathBuf,
     /// This run's part of the jobs, I/N (0 ≤ I < N): job k (0-based, in file order) is in part
-    /// k mod N. Default: SLURM_ARRAY_TASK_ID (of SLURM_ARRAY_TASK_COUNT for an array numbered 0 to
+    /// ⌊k / B⌋ mod N for --batch-size B. Default: SLURM_ARRAY_TASK_ID (of SLURM_ARRAY_TASK_COUNT for an array numbered 0 to
     /// N − 1, else of --shards), or Kubernetes' JOB_COMPLETION_INDEX of --shards; else all jobs.
     #[arg(long, value_name = "I/N", conflicts_with = "shards")]
     pub(crate) shard: Option<duethoi::batch::Shard>,
     /// How many parts there are, with the part's index from the scheduler's environment.
     #[arg(long, value_name = "N")]
     pub(crate) shards: Option<usize>,
+    /// Sample up to B jobs together: the file is cut into groups of B consecutive jobs, and a
+    /// group's jobs with the same sampler, steps, guidance and hands run their reverse diffusion
+    /// as one batch (docs/batch.md). Outputs depend on B (rounding), so a folder is resumed
+    /// with the B it was started with.
+    #[arg(long, value_name = "B", default_value_t = 1)]
+    pub(crate) batch_size: usize,
     #[command(flatten)]
     pub(crate) run: ModelArgs,
 }
@@ -60,6 +66,7 @@ pub(crate) fn batch<B: ModelBackend>(
         base,
         &args.out,
         shard,
+        args.batch_size,
         &mut |done, total| progress.get_or_insert_with(|| CountProgress::new("jobs")).update(done, total),
         &mut |w| eprintln!("duethoi: warning: {w}"),
     );
@@ -69,12 +76,14 @@ pub(crate) fn batch<B: ModelBackend>(
     let s = result?;
     let rate = if s.seconds > 0.0 { s.generated as f64 / s.seconds } else { 0.0 };
     eprintln!(
-        "batch shard {shard}: {} of the file's {} jobs; {} already done, {} generated in {:.1} s ({rate:.2} sequences/s); outputs and {} in {}",
+        "batch shard {shard}: {} of the file's {} jobs; {} already done, {} generated in {:.1} s ({rate:.2} sequences/s, {} sampling batches of up to {}); outputs and {} in {}",
         s.in_shard,
         s.jobs,
         s.already_done,
         s.generated,
         s.seconds,
+        s.batches,
+        args.batch_size,
         shard.manifest_name(),
         args.out.display()
     );

@@ -89,22 +89,58 @@ pub struct DualFormer<B: PointCloudOps> {
 
 /// `x` and `y` (the same shape) one after the other along the first (batch) axis.
 fn stack_batch<B: Backend>(b: &B, x: &B::Tensor, y: &B::Tensor) -> Result<B::Tensor> {
-    let mut shape = b.shape(x).to_vec();
-    let n: usize = shape.iter().product();
-    let flat = b.concat(&[&b.reshape(x, &[1, n])?, &b.reshape(y, &[1, n])?])?;
-    shape[0] *= 2;
-    b.reshape(&flat, &shape)
+    stack_rows(b, &[x, y])
 }
 
 /// The two halves of `x` along its first (batch) axis: [`stack_batch`] undone.
 fn unstack_batch<B: Backend>(b: &B, x: &B::Tensor) -> Result<[B::Tensor; 2]> {
+    unstack_rows(b, x, 2)?
+        .try_into()
+        .map_err(|_| Error::invalid("DualFormer", "a split in two gives two halves"))
+}
+
+/// `xs` (each `[batch_k, …]`, the same trailing axes) one after the other along the first
+/// (batch) axis; one tensor is returned as it is.
+pub fn stack_rows<B: Backend>(b: &B, xs: &[&B::Tensor]) -> Result<B::Tensor> {
+    let Some(first) = xs.first() else {
+        return Err(Error::invalid("DualFormer", "nothing to stack"));
+    };
+    if xs.len() == 1 {
+        return Ok((*first).clone());
+    }
+    let mut shape = b.shape(first).to_vec();
+    let mut flat = Vec::with_capacity(xs.len());
+    let mut rows = 0;
+    for x in xs {
+        let s = b.shape(x);
+        if s.len() != shape.len() || s[1..] != shape[1..] {
+            return Err(Error::shape("DualFormer", format!("cannot stack {s:?} under {shape:?}")));
+        }
+        rows += s[0];
+        flat.push(b.reshape(x, &[1, s.iter().product()])?);
+    }
+    shape[0] = rows;
+    b.reshape(&b.concat(&flat.iter().collect::<Vec<_>>())?, &shape)
+}
+
+/// `x: [n·k, …]` cut into `n` tensors `[k, …]` along its first axis: [`stack_rows`] undone.
+pub fn unstack_rows<B: Backend>(b: &B, x: &B::Tensor, n: usize) -> Result<Vec<B::Tensor>> {
     let mut shape = b.shape(x).to_vec();
-    let n: usize = shape.iter().product();
-    shape[0] /= 2;
-    let halves = b.split(&b.reshape(x, &[1, n])?, &[n / 2, n / 2])?;
-    let [first, second]: [B::Tensor; 2] =
-        halves.try_into().map_err(|_| Error::invalid("DualFormer", "a split in two gives two halves"))?;
-    Ok([b.reshape(&first, &shape)?, b.reshape(&second, &shape)?])
+    if n == 0 || shape.is_empty() || shape[0] % n != 0 {
+        return Err(Error::shape(
+            "DualFormer",
+            format!("cannot cut {shape:?} into {n} along its first axis"),
+        ));
+    }
+    if n == 1 {
+        return Ok(vec![x.clone()]);
+    }
+    let total: usize = shape.iter().product();
+    shape[0] /= n;
+    b.split(&b.reshape(x, &[1, total])?, &vec![total / n; n])?
+        .iter()
+        .map(|part| b.reshape(part, &shape))
+        .collect()
 }
 
 /// Per-request conditions of one sampling run, computed once before the loop.
@@ -113,6 +149,15 @@ pub struct DualCondition<B: Backend> {
     global: B::Tensor,
     /// Per-frame part `art_proj([γ̄, sin γ̄, cos γ̄])`, `[batch, frames, d]`.
     per_frame: B::Tensor,
+}
+
+impl<B: Backend> DualCondition<B> {
+    /// The conditions of several requests as one batch, in order (for sampling them together).
+    pub fn stack(b: &B, conditions: &[&DualCondition<B>]) -> Result<Self> {
+        let global: Vec<&B::Tensor> = conditions.iter().map(|c| &c.global).collect();
+        let per_frame: Vec<&B::Tensor> = conditions.iter().map(|c| &c.per_frame).collect();
+        Ok(DualCondition { global: stack_rows(b, &global)?, per_frame: stack_rows(b, &per_frame)? })
+    }
 }
 
 impl<B: PointCloudOps> DualFormer<B> {
@@ -306,7 +351,9 @@ impl<B: PointCloudOps + DiffusionOps> DualFormer<B> {
     /// Reverse diffusion in standardised units from `x_T` (`[batch, frames, width]`, e.g.
     /// `randn(seed, INITIAL_NOISE_STREAM)`) along `plan`, with classifier-free guidance
     /// `x̂0 = x̂0_u + g·(x̂0_c − x̂0_u)` when `unconditional` is given and `guidance ≠ 1`. Step i's
-    /// noise is `rng::normal(seed, i, ·)`. Each step is submitted as one command buffer, and
+    /// noise is `rng::normal(seed, i, ·)` over the whole batch when `seeds` holds one seed, and
+    /// over each batch row with its own seed when it holds one a row (so that row `r` of a batch
+    /// of requests draws the noise the request would draw alone). Each step is submitted as one command buffer, and
     /// `on_step(i)` is called after step i is submitted (on the GPU, submitted is not yet run:
     /// nothing waits inside the loop). Returns the standardised sample.
     #[allow(clippy::too_many_arguments)]
@@ -319,10 +366,16 @@ impl<B: PointCloudOps + DiffusionOps> DualFormer<B> {
         unconditional: Option<&DualCondition<B>>,
         guidance: f32,
         presence: Option<&SlotPresence<B>>,
-        seed: u64,
+        seeds: &[u64],
         on_step: &mut dyn FnMut(usize),
     ) -> Result<B::Tensor> {
         let batch = b.shape(&x_t).first().copied().unwrap_or(0);
+        if seeds.len() != 1 && seeds.len() != batch {
+            return Err(Error::invalid(
+                "DualFormer",
+                format!("sampling a batch of {batch} takes one seed or one a row, not {}", seeds.len()),
+            ));
+        }
         let table = b.upload(&plan.table())?;
         let g = b.upload(&HostTensor::new(&[1], vec![guidance])?)?;
         // With guidance both branches run as one evaluation of twice the batch (conditional
@@ -355,7 +408,20 @@ impl<B: PointCloudOps + DiffusionOps> DualFormer<B> {
                 }
                 None => self.denoise(b, &x, &b.full(&[batch], t as f32)?, conditional, presence)?,
             };
-            x = b.diffusion_step(&x, &x0, &table, step, seed)?;
+            x = match seeds {
+                [seed] => b.diffusion_step(&x, &x0, &table, step, *seed)?,
+                _ => {
+                    let rows = unstack_rows(b, &x, batch)?;
+                    let rows0 = unstack_rows(b, &x0, batch)?;
+                    let stepped = rows
+                        .iter()
+                        .zip(&rows0)
+                        .zip(seeds)
+                        .map(|((x, x0), &seed)| b.diffusion_step(x, x0, &table, step, seed))
+                        .collect::<Result<Vec<_>>>()?;
+                    stack_rows(b, &stepped.iter().collect::<Vec<_>>())?
+                }
+            };
             // One command buffer a step: the device starts on it while the next is recorded.
             b.submit();
             on_step(step);

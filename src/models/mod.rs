@@ -17,7 +17,8 @@ pub use config::{
 };
 pub use contact_vae::{ContactVae, CONTACT_LATENT_STREAM};
 pub use dualformer::{
-    slot_widths, DualCondition, DualFormer, DualFormerConfig, SlotPresence, INITIAL_NOISE_STREAM, SLOT_NAMES,
+    slot_widths, stack_rows, unstack_rows, DualCondition, DualFormer, DualFormerConfig, SlotPresence,
+    INITIAL_NOISE_STREAM, SLOT_NAMES,
 };
 pub use mani_vae::ManiVae;
 pub use pointnet2::{PointNet2, PointNet2Config, SetAbstraction};

@@ -17,7 +17,8 @@ use crate::geometry::proximity::ProxiCueParams;
 use crate::geometry::rotation::rot6d_to_matrix;
 use crate::hand::{HandPose, HandTrack, Side, NUM_OUTPUT_JOINTS, POSE_ROT6D_LEN};
 use crate::models::{
-    slot_widths, ProxiRefine, SlotPresence, HAND_CUE_WIDTH, INITIAL_NOISE_STREAM, OBJECT_DIM, SLOT_NAMES,
+    slot_widths, stack_rows, DualCondition, ProxiRefine, SlotPresence, HAND_CUE_WIDTH, INITIAL_NOISE_STREAM,
+    OBJECT_DIM, SLOT_NAMES,
 };
 use crate::object::{ArticulatedObject, Joint, ObjectState, PartId, SurfaceSamples};
 use crate::tensor::HostTensor;
@@ -54,6 +55,39 @@ pub struct Progress {
 struct Prepared<'r> {
     request: &'r Request,
     object: Arc<ArticulatedObject>,
+}
+
+/// One request conditioned for sampling ([`Model::condition`]): what the sampling loop reads,
+/// and what the stages after it need again.
+struct Conditioned<B: ModelBackend> {
+    points: B::Tensor,
+    surface: SurfaceSamples,
+    conditional: DualCondition<B>,
+    unconditional: Option<DualCondition<B>>,
+    plan: SamplingPlan,
+    x_t: B::Tensor,
+    hands: Hands,
+    guidance: f32,
+    seed: u64,
+}
+
+/// What requests must share to be sampled as one batch: the plan, the guidance scale (its
+/// bits) and the hands.
+#[derive(Clone, Debug, PartialEq, Eq)]
+struct BatchKey {
+    timesteps: Vec<usize>,
+    guidance: u32,
+    hands: Hands,
+}
+
+impl<B: ModelBackend> Conditioned<B> {
+    fn key(&self) -> BatchKey {
+        BatchKey {
+            timesteps: self.plan.timesteps.clone(),
+            guidance: self.guidance.to_bits(),
+            hands: self.hands,
+        }
+    }
 }
 
 /// Hand states of every present hand for all frames, in the order of `sides`, frame-major.
@@ -100,20 +134,97 @@ impl<B: ModelBackend> Model<B> {
         on_progress: &mut dyn FnMut(Progress),
         on_motion: &mut dyn FnMut(usize, Motion) -> Result<()>,
     ) -> Result<()> {
+        self.generate_batched_each(b, requests, 1, on_progress, on_motion)
+    }
+
+    /// [`Model::generate`] with requests sampled together: those that share the sampler (and
+    /// step count), the guidance scale and the hands run their reverse diffusion as one batch of
+    /// up to `max_batch` rows, each row with its own conditions and seed, so one evaluation of the
+    /// network per step serves them all. Conditioning and the stages after sampling still run
+    /// per request. Batches are formed in request order (a request joins the first batch of its
+    /// kind); the motions come back in request order. With `max_batch = 1` this is
+    /// [`Model::generate`]. A row of a batch draws the same noise as its request alone, but
+    /// the matrix products of a larger batch may round differently (about 1e-3 m on the CPU), so
+    /// a motion's bytes depend on the batch it was sampled in.
+    pub fn generate_batched(&self, b: &B, requests: &[Request], max_batch: usize) -> Result<Vec<Motion>> {
+        let mut motions: Vec<Option<Motion>> = (0..requests.len()).map(|_| None).collect();
+        self.generate_batched_each(b, requests, max_batch, &mut |_| {}, &mut |i, motion| {
+            motions[i] = Some(motion);
+            Ok(())
+        })?;
+        Ok(motions.into_iter().map(|m| m.expect("every request gives a motion")).collect())
+    }
+
+    /// [`Model::generate_batched`] that reports progress and hands each motion to
+    /// `on_motion(index, motion)` as soon as it is done (a batch's motions one after the
+    /// other, after its sampling), as [`Model::generate_each`] does. Every request is checked
+    /// before any work; a signal stops the run before the next batch.
+    pub fn generate_batched_each(
+        &self,
+        b: &B,
+        requests: &[Request],
+        max_batch: usize,
+        on_progress: &mut dyn FnMut(Progress),
+        on_motion: &mut dyn FnMut(usize, Motion) -> Result<()>,
+    ) -> Result<()> {
         let prepared = requests
             .iter()
             .enumerate()
             .map(|(index, request)| self.prepare(index, request))
             .collect::<Result<Vec<_>>>()?;
         let count = requests.len();
-        for (index, p) in prepared.iter().enumerate() {
+        for batch in self.sampling_batches(requests, max_batch)? {
             crate::interrupt::check("generation")?;
-            let mut report = |stage| on_progress(Progress { request: index, requests: count, stage });
-            let motion = crate::backend::block_on(self.generate_one(b, p, &mut report))?;
-            report(Stage::Done);
-            on_motion(index, motion)?;
+            let mut conditioned = Vec::with_capacity(batch.len());
+            for &i in &batch {
+                let mut report = |stage| on_progress(Progress { request: i, requests: count, stage });
+                conditioned.push(crate::backend::block_on(self.condition(b, &prepared[i], &mut report))?);
+            }
+            let rows: Vec<&Conditioned<B>> = conditioned.iter().collect();
+            let sample = self.sample_together(b, &rows, &mut |step, steps| {
+                for &i in &batch {
+                    on_progress(Progress {
+                        request: i,
+                        requests: count,
+                        stage: Stage::Denoising { step, steps },
+                    });
+                }
+            })?;
+            let x = crate::backend::block_on(b.to_host_async(&sample))?;
+            let (frames, width) = (x.shape()[1], x.shape()[2]);
+            for (row, (&i, c)) in batch.iter().zip(&conditioned).enumerate() {
+                let mut report = |stage| on_progress(Progress { request: i, requests: count, stage });
+                report(Stage::Refining);
+                let n = frames * width;
+                let x_row = HostTensor::new(&[1, frames, width], x.data()[row * n..(row + 1) * n].to_vec())?;
+                let motion = crate::backend::block_on(self.finish(b, &prepared[i], c, x_row))?;
+                report(Stage::Done);
+                on_motion(i, motion)?;
+            }
         }
         Ok(())
+    }
+
+    /// How [`Model::generate_batched`] samples `requests`: their indices in sampling batches of
+    /// at most `max_batch`, each request joining the first open batch of its kind (sampler and
+    /// steps, guidance, hands), in request order.
+    pub fn sampling_batches(&self, requests: &[Request], max_batch: usize) -> Result<Vec<Vec<usize>>> {
+        if max_batch == 0 {
+            return Err(Error::invalid("generate", "a batch holds at least one request"));
+        }
+        let mut batches: Vec<(BatchKey, Vec<usize>)> = Vec::new();
+        for (i, request) in requests.iter().enumerate() {
+            let key = BatchKey {
+                timesteps: SamplingPlan::new(&self.schedule, request.sampler)?.timesteps,
+                guidance: request.guidance.to_bits(),
+                hands: request.hands,
+            };
+            match batches.iter_mut().find(|(k, members)| *k == key && members.len() < max_batch) {
+                Some((_, members)) => members.push(i),
+                None => batches.push((key, vec![i])),
+            }
+        }
+        Ok(batches.into_iter().map(|(_, members)| members).collect())
     }
 
     /// One request's motion as a future, for hosts that cannot block on the device (a browser
@@ -139,6 +250,24 @@ impl<B: ModelBackend> Model<B> {
     }
 
     async fn generate_one(&self, b: &B, p: &Prepared<'_>, report: &mut dyn FnMut(Stage)) -> Result<Motion> {
+        let conditioned = self.condition(b, p, report).await?;
+        let sample = self.sample_together(b, &[&conditioned], &mut |step, steps| {
+            report(Stage::Denoising { step, steps })
+        })?;
+        let x = b.to_host_async(&sample).await?;
+        report(Stage::Refining);
+        self.finish(b, p, &conditioned, x).await
+    }
+
+    /// Everything before the sampling loop for one request: the text embedding, the surface
+    /// points, the contact map, the articulation plan, DualFormer's conditions for both
+    /// guidance branches, the slot presence and the initial noise.
+    async fn condition(
+        &self,
+        b: &B,
+        p: &Prepared<'_>,
+        report: &mut dyn FnMut(Stage),
+    ) -> Result<Conditioned<B>> {
         let (request, object) = (p.request, &*p.object);
         let (frames, m) = (self.config.frames, self.config.points);
         report(Stage::Conditioning);
@@ -167,35 +296,86 @@ impl<B: ModelBackend> Model<B> {
         } else {
             None
         };
-        let token = self.config.mani.latent;
-        let presence = match request.hands {
-            Hands::Both => None,
-            hands => Some(SlotPresence::new(b, &slot_presence(hands, frames), token)?),
-        };
         let plan = SamplingPlan::new(&self.schedule, request.sampler)?;
-        let steps = plan.len();
-        report(Stage::Sampling { steps });
+        report(Stage::Sampling { steps: plan.len() });
         let x_t = b.randn(&[1, frames, dual.width()], request.seed, INITIAL_NOISE_STREAM)?;
+        Ok(Conditioned {
+            points,
+            surface,
+            conditional,
+            unconditional,
+            plan,
+            x_t,
+            hands: request.hands,
+            guidance: request.guidance,
+            seed: request.seed,
+        })
+    }
+
+    /// Reverse diffusion of `items` (requests of one [`BatchKey`]) as one batch, each row with
+    /// its own conditions, presence and seed; the destandardised sample `[items, N, width]`.
+    /// `on_step(step, steps)` after each step is recorded (from 1).
+    fn sample_together(
+        &self,
+        b: &B,
+        items: &[&Conditioned<B>],
+        on_step: &mut dyn FnMut(usize, usize),
+    ) -> Result<B::Tensor> {
+        let first = items.first().ok_or_else(|| Error::invalid("generate", "an empty batch"))?;
+        let key = first.key();
+        if items.iter().any(|c| c.key() != key) {
+            return Err(Error::invalid(
+                "generate",
+                "a batch's requests must share sampler, guidance and hands",
+            ));
+        }
+        let dual = &self.dual;
+        let conditional = DualCondition::stack(b, &items.iter().map(|c| &c.conditional).collect::<Vec<_>>())?;
+        let unconditional = match first.unconditional {
+            Some(_) => Some(DualCondition::stack(
+                b,
+                &items.iter().map(|c| c.unconditional.as_ref().expect("the same key")).collect::<Vec<_>>(),
+            )?),
+            None => None,
+        };
+        let frames = self.config.frames;
+        let presence = match first.hands {
+            Hands::Both => None,
+            hands => {
+                let one = slot_presence(hands, frames);
+                let rows = one.data().repeat(items.len());
+                let present = HostTensor::new(&[items.len(), frames, SLOT_NAMES.len()], rows)?;
+                Some(SlotPresence::new(b, &present, self.config.mani.latent)?)
+            }
+        };
+        let x_t = stack_rows(b, &items.iter().map(|c| &c.x_t).collect::<Vec<_>>())?;
+        let seeds: Vec<u64> = items.iter().map(|c| c.seed).collect();
+        let steps = first.plan.len();
         let sample = dual.sample(
             b,
             x_t,
-            &plan,
+            &first.plan,
             &conditional,
             unconditional.as_ref(),
-            request.guidance,
+            first.guidance,
             presence.as_ref(),
-            request.seed,
-            &mut |step| report(Stage::Denoising { step: step + 1, steps }),
+            &seeds,
+            &mut |step| on_step(step + 1, steps),
         )?;
-        let x = b.to_host_async(&dual.destandardise(b, &sample)?).await?;
-        check_finite("DualFormer's sample", x.data())?;
+        dual.destandardise(b, &sample)
+    }
 
-        report(Stage::Refining);
-        let widths = slot_widths(token);
+    /// Everything after the sampling loop for one request, from its row `x: [1, N, width]` of
+    /// the destandardised sample: the object track, ManiVAE decoding, ProxiRefine, placement
+    /// and the contact fit.
+    async fn finish(&self, b: &B, p: &Prepared<'_>, c: &Conditioned<B>, x: HostTensor) -> Result<Motion> {
+        let (request, object) = (p.request, &*p.object);
+        check_finite("DualFormer's sample", x.data())?;
+        let widths = slot_widths(self.config.mani.latent);
         let slots = split_slots(&x, &widths);
         let states: Vec<ObjectState> = slots[4].iter().map(|o| object_state(object, o)).collect();
         let sides: Vec<Side> = SIDES.into_iter().filter(|&s| request.hands.has(s)).collect();
-        let decoded = self.decode_hands(b, object, &points, &surface, &states, &slots, &sides).await?;
+        let decoded = self.decode_hands(b, object, &c.points, &c.surface, &states, &slots, &sides).await?;
         let hands = match &self.refine {
             Some(refine) => self.refine_hands(b, refine, object, request, &states, decoded).await?,
             None => decoded,
