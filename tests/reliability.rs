@@ -281,6 +281,7 @@ fn a_synth_shard_larger_than_the_available_memory_is_refused_before_work() {
         shard_size: duethoi::limits::MAX_SHARD_SEQUENCES,
         val_fraction: 0.1,
         test_fraction: 0.1,
+        task: None,
     };
     // About 150 GB for this shard; a machine with more cannot show the refusal.
     if available > 150 << 30 {

@@ -41,11 +41,12 @@ fn options(out: &Path, seed: u64) -> SynthOptions {
         shard_size: 16,
         val_fraction: 0.15,
         test_fraction: 0.15,
+        task: None,
     }
 }
 
 fn generate(options: &SynthOptions) -> duethoi::Result<DatasetIndex> {
-    Ok(generate_with_summary(options)?.index)
+    Ok(generate_with_summary(options)?.index.expect("a whole run writes the index"))
 }
 
 /// [`synthesize`] with the shipped text encoder, and what the run reports.
@@ -725,7 +726,7 @@ fn objects_move_along_the_table_under_pressing_palms() {
     o.modes = vec![Mode::SingleRigid];
     o.sequences = 24;
     let summary = generate_with_summary(&o).unwrap();
-    let index = &summary.index;
+    let index = summary.index.as_ref().expect("a whole run writes the index");
     // The phone is called with, which no motion shows: reported, never used.
     let phone = summary.skipped_verbs.iter().find(|(o, _)| o == "phone").expect("the phone's skipped verbs");
     assert_eq!(phone.1, ["call with"]);
@@ -800,4 +801,117 @@ fn objects_move_along_the_table_under_pressing_palms() {
         "no sphere was rolled: {:?}",
         index.sequences.iter().map(|e| &e.verb).collect::<Vec<_>>()
     );
+}
+
+/// Every file of a dataset folder but the sharded run's `parts/`, by path relative to it.
+fn dataset_files(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    fn walk(root: &Path, dir: &Path, out: &mut std::collections::BTreeMap<String, Vec<u8>>) {
+        for e in std::fs::read_dir(dir).unwrap() {
+            let path = e.unwrap().path();
+            let name = path.strip_prefix(root).unwrap().to_string_lossy().into_owned();
+            if name == "parts" {
+                continue;
+            }
+            if path.is_dir() {
+                walk(root, &path, out);
+            } else {
+                out.insert(name, std::fs::read(&path).unwrap());
+            }
+        }
+    }
+    let mut out = std::collections::BTreeMap::new();
+    walk(dir, dir, &mut out);
+    out
+}
+
+/// A dataset written by three tasks, each its part of the shards into one folder (out of
+/// order, one of them killed and run again), is the dataset one process writes, file for file;
+/// only the task that finds every shard there writes the index, and another run's options are
+/// refused.
+#[test]
+fn a_sharded_run_writes_the_single_runs_dataset() {
+    let dir = TempDir::new("synth", "sharded");
+    let mut o = options(&dir.file("single"), 4);
+    o.objects = vec!["laptop".into(), "mug".into()];
+    o.sequences = 40;
+    o.shard_size = 8;
+    let single = generate_with_summary(&o).unwrap();
+    assert_eq!(single.index.as_ref().unwrap().shards.len(), 5);
+
+    let out = dir.file("sharded");
+    let part = |i: usize| SynthOptions {
+        out: out.clone(),
+        task: Some(duethoi::batch::Shard::new(i, 3).unwrap()),
+        ..o.clone()
+    };
+    // Part 2 owns shard 2; part 0 owns shards 0 and 3; part 1 owns shards 1 and 4.
+    let s2 = generate_with_summary(&part(2)).unwrap();
+    assert!(s2.index.is_none() && s2.shards_written == 1 && s2.shards_missing == 4, "{s2:?}");
+    let s0 = generate_with_summary(&part(0)).unwrap();
+    assert!(s0.index.is_none() && s0.shards_written == 2 && s0.shards_missing == 2, "{s0:?}");
+    assert!(!out.join("index.json").exists(), "an index before every shard was there");
+    // Part 0 again: all done before, nothing written.
+    let again = generate_with_summary(&part(0)).unwrap();
+    assert!(again.shards_written == 0 && again.shards_done_before == 2, "{again:?}");
+    // Part 1 killed after its first shard: the second shard's record is missing (and its file
+    // half there), so the rerun writes that shard alone, then the index.
+    let s1 = generate_with_summary(&part(1)).unwrap();
+    assert!(s1.index.is_some() && s1.shards_written == 2, "{s1:?}");
+    std::fs::remove_file(out.join("parts/shard-00004.json")).unwrap();
+    std::fs::remove_file(out.join("index.json")).unwrap();
+    std::fs::write(out.join("shard-00004.safetensors"), b"cut short").unwrap();
+    let s1 = generate_with_summary(&part(1)).unwrap();
+    assert!(s1.shards_written == 1 && s1.shards_done_before == 1, "{s1:?}");
+    assert_eq!(s1.index, single.index, "the merged index differs from the single run's");
+    assert_eq!(s1.unique_texts, single.unique_texts);
+    assert_eq!(dataset_files(&out), dataset_files(&dir.file("single")), "the datasets' files differ");
+
+    // Another seed in the same folder is another run.
+    let mut other = part(0);
+    other.seed = 5;
+    let e = generate_with_summary(&other).unwrap_err().to_string();
+    assert!(e.contains("belongs to another run"), "{e}");
+    // A finished single run's folder holds no sharded run.
+    let mut into_single = part(0);
+    into_single.out = dir.file("single");
+    let e = generate_with_summary(&into_single).unwrap_err().to_string();
+    assert!(e.contains("holds no sharded run"), "{e}");
+}
+
+/// `duethoi synth --shard I/N`, and the part from a Slurm array's task id with `--shards N`:
+/// the first part says what is missing, the last writes the index.
+#[test]
+fn the_command_line_runs_a_part_given_or_from_the_scheduler() {
+    let dir = TempDir::new("synth", "cli_parts");
+    let out = dir.file("data");
+    let run = |extra: &[&str], env: &[(&str, &str)]| {
+        let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_duethoi"));
+        c.args(["synth", "--out", out.to_str().unwrap(), "--objects", "mug", "--sequences", "12"])
+            .args(["--shard-size", "4", "--points", "128"])
+            .args(extra);
+        for v in
+            ["SLURM_ARRAY_TASK_ID", "SLURM_ARRAY_TASK_MIN", "SLURM_ARRAY_TASK_MAX", "SLURM_ARRAY_TASK_COUNT"]
+        {
+            c.env_remove(v);
+        }
+        c.env_remove("JOB_COMPLETION_INDEX");
+        c.envs(env.iter().copied());
+        let o = c.output().unwrap();
+        let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+        assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+        stdout
+    };
+    let first = run(&["--shard", "0/2"], &[]);
+    assert!(
+        first.contains("part 0/2: wrote 2 shards (0 were written before)")
+            && first.contains("1 shards of other parts are missing"),
+        "{first}"
+    );
+    let last = run(&["--shards", "2"], &[("SLURM_ARRAY_TASK_ID", "1")]);
+    assert!(
+        last.contains("wrote 12 sequences")
+            && last.contains("(part 1/2: 1 shards written, 0 written before)"),
+        "{last}"
+    );
+    assert!(out.join("index.json").is_file());
 }

@@ -64,6 +64,15 @@ pub(crate) struct SynthArgs {
     /// The hand rig (default: the shipped procedural rig in the weights folder).
     #[arg(long)]
     pub(crate) rig: Option<PathBuf>,
+    /// Write part I of N of the shard files (shard s, 0-based, is in part s mod N) into --out
+    /// itself, resumably; the task that finds every shard there writes the index. Default:
+    /// the scheduler's task index as for `duethoi batch` (SLURM_ARRAY_TASK_ID, Kubernetes'
+    /// JOB_COMPLETION_INDEX); else one process writes the whole dataset.
+    #[arg(long, value_name = "I/N", conflicts_with_all = ["shards", "report"])]
+    pub(crate) shard: Option<duethoi::batch::Shard>,
+    /// How many parts there are, with the part's index from the scheduler's environment.
+    #[arg(long, value_name = "N", conflicts_with = "report")]
+    pub(crate) shards: Option<usize>,
 }
 
 pub(crate) fn synth(args: &SynthArgs) -> Result<()> {
@@ -119,6 +128,10 @@ pub(crate) fn synth(args: &SynthArgs) -> Result<()> {
         shard_size: args.shard_size,
         val_fraction: args.val,
         test_fraction: args.test,
+        task: match args.shard {
+            Some(shard) => Some(shard),
+            None => duethoi::batch::Shard::from_env(args.shards, |name| std::env::var(name).ok())?,
+        },
     };
     let cpu = CpuBackend::new();
     let encoder = MiniLm::load_dir(&cpu, &weights.join(duethoi::pipeline::TEXT_ENCODER_DIR))?;
@@ -145,9 +158,27 @@ pub(crate) fn synth(args: &SynthArgs) -> Result<()> {
         p.finish();
     }
     let summary = summary?;
-    let index = &summary.index;
+    let Some(index) = &summary.index else {
+        let task = options.task.expect("only a sharded run leaves shards missing");
+        return print_stdout(&format!(
+            "part {task}: wrote {} shards ({} were written before) to {} in {:.1} s; {} shards of other parts \
+             are missing, and the task that finds them all there writes the index\n",
+            summary.shards_written,
+            summary.shards_done_before,
+            options.out.display(),
+            started.elapsed().as_secs_f32(),
+            summary.shards_missing
+        ));
+    };
+    let part = match options.task {
+        Some(task) => format!(
+            " (part {task}: {} shards written, {} written before)",
+            summary.shards_written, summary.shards_done_before
+        ),
+        None => String::new(),
+    };
     let mut text = format!(
-        "wrote {} sequences ({} train, {} val, {} test) in {} shards to {} in {:.1} s; {} distinct instructions\n",
+        "wrote {} sequences ({} train, {} val, {} test) in {} shards to {} in {:.1} s{part}; {} distinct instructions\n",
         index.sequences.len(),
         index.splits["train"],
         index.splits["val"],

@@ -62,6 +62,11 @@ pub struct SynthOptions {
     /// Fractions of sequences in the validation and test splits (the rest train).
     pub val_fraction: f32,
     pub test_fraction: f32,
+    /// `None`: this process writes the whole dataset into a staging folder renamed to `out`
+    /// when complete. `Some(part)`: one task of several writes its part of the shard files
+    /// (shard `s` is in part `s mod N`) into `out` itself, resumably, and whichever task finds
+    /// every shard there writes the index (docs/synth.md, "Sharded runs").
+    pub task: Option<crate::batch::Shard>,
 }
 
 /// The data split of a sequence.
@@ -319,7 +324,13 @@ pub type Embedder<'a> = dyn Fn(&[&str]) -> Result<Vec<Vec<f32>>> + 'a;
 /// What a run did, for the CLI.
 #[derive(Clone, Debug)]
 pub struct SynthSummary {
-    pub index: DatasetIndex,
+    /// The dataset's index; `None` while a sharded run's other parts are missing.
+    pub index: Option<DatasetIndex>,
+    /// Shard files this run wrote, found written by an earlier run (skipped), and missing
+    /// (other parts', not yet written).
+    pub shards_written: usize,
+    pub shards_done_before: usize,
+    pub shards_missing: usize,
     /// (object, mode) pairs without a sequence, with the reason.
     pub unsupported: Vec<(String, Mode, String)>,
     /// Per object, the handling verbs of its wording the generator cannot show (a screw cap
@@ -327,6 +338,31 @@ pub struct SynthSummary {
     pub skipped_verbs: Vec<(String, Vec<String>)>,
     pub unique_texts: usize,
 }
+
+/// How the draws of one (object, mode) pair went: times drawn, times scripted, failures.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+struct PairDraws {
+    drawn: usize,
+    scripted: usize,
+    failures: BTreeMap<Failure, usize>,
+}
+
+/// What one shard adds to the index: kept in memory by a single run, and written beside the
+/// shard (`parts/shard-NNNNN.json`) by a sharded one, for the task that writes the index.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct ShardRecord {
+    shard: ShardEntry,
+    sequences: Vec<SequenceEntry>,
+    /// Per kept pair, in the run's pair order.
+    draws: Vec<PairDraws>,
+    /// The shard's distinct instructions, sorted.
+    texts: Vec<String>,
+    text_dim: usize,
+}
+
+/// The folder of a sharded run's shard records and its options file.
+const PARTS_DIR: &str = "parts";
+const RUN_FILE: &str = "run.json";
 
 /// One generated, labelled sequence before it is written.
 struct Sample {
@@ -349,6 +385,10 @@ pub fn synthesize(
     progress: &mut dyn FnMut(&str, usize, usize),
 ) -> Result<SynthSummary> {
     check_options(options)?;
+    if options.task.is_some() {
+        prepare_shared_out(options, hand_rig_name)?;
+        return synthesize_into(options, model, hand_rig_name, embed, progress, &options.out);
+    }
     let staging = prepare_out(&options.out)?;
     let result = synthesize_into(options, model, hand_rig_name, embed, progress, &staging);
     match result {
@@ -366,6 +406,66 @@ pub fn synthesize(
             Err(e)
         }
     }
+}
+
+/// What decides a dataset's bytes, as a sharded run records it in `parts/run.json`: every task
+/// of one dataset must agree on it.
+fn run_record(o: &SynthOptions, hand_rig_name: &str) -> serde_json::Value {
+    serde_json::json!({
+        "format": SYNTH_FORMAT,
+        "generator": format!("duethoi {}", env!("CARGO_PKG_VERSION")),
+        "sequences": o.sequences,
+        "seed": o.seed,
+        "objects": o.objects,
+        "modes": o.modes.iter().map(|m| m.name()).collect::<Vec<_>>(),
+        "frames": o.frames,
+        "fps": o.fps,
+        "points": o.points,
+        "shard_size": o.shard_size,
+        "val_fraction": o.val_fraction,
+        "test_fraction": o.test_fraction,
+        "hand_rig": hand_rig_name,
+    })
+}
+
+/// Makes or checks the folder a sharded run shares with its other tasks: new or empty, or
+/// holding the same run's `parts/run.json` (and what its tasks wrote).
+fn prepare_shared_out(o: &SynthOptions, hand_rig_name: &str) -> Result<()> {
+    let out = &o.out;
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| Error::Io { path, source }
+    };
+    let parts = out.join(PARTS_DIR);
+    let run_file = parts.join(RUN_FILE);
+    let record = run_record(o, hand_rig_name);
+    let text =
+        serde_json::to_string_pretty(&record).map_err(|e| Error::invalid("synth", e.to_string()))? + "\n";
+    match fs::read_to_string(&run_file) {
+        Ok(found) => {
+            if found != text {
+                return Err(Error::invalid(
+                    "synth",
+                    format!(
+                        "{} belongs to another run (its options, generator or hand rig differ); give the \
+                         options it was started with, or a new folder",
+                        run_file.display()
+                    ),
+                ));
+            }
+        }
+        Err(_) => {
+            if out.is_dir() && fs::read_dir(out).map_err(io(out))?.next().is_some() && !parts.is_dir() {
+                return Err(Error::invalid(
+                    "synth",
+                    format!("{} exists and holds no sharded run; give a new folder", out.display()),
+                ));
+            }
+            fs::create_dir_all(&parts).map_err(io(&parts))?;
+            crate::files::write_atomically(&run_file, text.as_bytes())?;
+        }
+    }
+    Ok(())
 }
 
 fn check_options(o: &SynthOptions) -> Result<()> {
@@ -536,16 +636,37 @@ fn synthesize_into(
     }
     let grids: Vec<PointGrid> = objects.iter().map(PointGrid::new).collect();
 
-    let mut entries = Vec::with_capacity(options.sequences);
-    // Per kept pair: draws, sequences, failures.
-    let mut draws: Vec<(usize, usize, BTreeMap<Failure, usize>)> = vec![Default::default(); pairs.len()];
-    let mut shards = Vec::new();
-    let mut embeddings: HashMap<String, Vec<f32>> = HashMap::new();
-    let mut text_dim = 0;
+    let shard_count = options.sequences.div_ceil(options.shard_size);
+    let sharded = options.task.is_some();
+    let owns = |shard: usize| options.task.is_none_or(|t| t.owns(shard));
+    let shard_file = |shard: usize| format!("shard-{shard:05}.safetensors");
+    let record_path = |shard: usize| staging.join(PARTS_DIR).join(format!("shard-{shard:05}.json"));
+    let shard_len = |shard: usize| options.shard_size.min(options.sequences - shard * options.shard_size);
+    // A shard is done when its record is there (written after the shard file) and the file too.
+    let finished = |shard: usize| -> Result<Option<ShardRecord>> {
+        let path = record_path(shard);
+        let Ok(text) = fs::read_to_string(&path) else { return Ok(None) };
+        let record: ShardRecord = serde_json::from_str(&text)
+            .map_err(|e| Error::invalid("synth", format!("{}: not a shard record ({e})", path.display())))?;
+        Ok(staging.join(&record.shard.file).is_file().then_some(record))
+    };
+    let mine: Vec<usize> = (0..shard_count).filter(|&shard| owns(shard)).collect();
+    let mut records: Vec<Option<ShardRecord>> = vec![None; shard_count];
+    let (mut written, mut done_before) = (0, 0);
+    let total: usize = mine.iter().map(|&shard| shard_len(shard)).sum();
     let mut done = 0;
-    progress("sequences", 0, options.sequences);
-    for (shard, first) in (0..options.sequences).step_by(options.shard_size).enumerate() {
-        let count = options.shard_size.min(options.sequences - first);
+    progress("sequences", 0, total);
+    for &shard in &mine {
+        let (first, count) = (shard * options.shard_size, shard_len(shard));
+        if sharded {
+            if let Some(record) = finished(shard)? {
+                records[shard] = Some(record);
+                done_before += 1;
+                done += count;
+                progress("sequences", done, total);
+                continue;
+            }
+        }
         // Progress per finished sequence; the samples are the same with or without it.
         let samples: Vec<Sample> = super::progress::counting(
             |finished| {
@@ -561,44 +682,98 @@ fn synthesize_into(
                     .inspect(|_| _ = finished.fetch_add(1, std::sync::atomic::Ordering::Relaxed))
                     .collect::<Result<_>>()
             },
-            &mut |n| progress("sequences", done + n, options.sequences),
+            &mut |n| progress("sequences", done + n, total),
         )?;
-        let missing: Vec<&str> = {
-            let mut m: Vec<&str> = samples
-                .iter()
-                .map(|s| s.entry.text.as_str())
-                .filter(|t| !embeddings.contains_key(*t))
-                .collect();
-            m.sort_unstable();
-            m.dedup();
-            m
-        };
-        for batch in missing.chunks(32) {
+        // The shard's own instructions, sorted, 32 to a call: a shard's bytes depend on nothing
+        // before it, so the tasks of a sharded run write what one process would.
+        let mut texts: Vec<&str> = samples.iter().map(|s| s.entry.text.as_str()).collect();
+        texts.sort_unstable();
+        texts.dedup();
+        let mut embeddings: HashMap<String, Vec<f32>> = HashMap::new();
+        let mut text_dim = 0;
+        for batch in texts.chunks(32) {
             for (text, e) in batch.iter().zip(embed(batch)?) {
                 text_dim = e.len();
                 embeddings.insert((*text).to_owned(), e);
             }
         }
-        let file = format!("shard-{shard:05}.safetensors");
+        let file = shard_file(shard);
         write_shard(&staging.join(&file), &samples, &objects, &embeddings, options)?;
-        shards.push(ShardEntry { file, first, sequences: count });
+        let mut draws = vec![PairDraws::default(); pairs.len()];
         for sample in &samples {
             for &(pair, failure) in &sample.draws {
                 let tally = &mut draws[pair];
-                tally.0 += 1;
+                tally.drawn += 1;
                 match failure {
-                    None => tally.1 += 1,
-                    Some(f) => *tally.2.entry(f).or_default() += 1,
+                    None => tally.scripted += 1,
+                    Some(f) => *tally.failures.entry(f).or_default() += 1,
                 }
             }
         }
-        entries.extend(samples.into_iter().map(|s| s.entry));
+        let texts: Vec<String> = texts.iter().map(|t| (*t).to_owned()).collect();
+        let record = ShardRecord {
+            shard: ShardEntry { file, first, sequences: count },
+            sequences: samples.into_iter().map(|s| s.entry).collect(),
+            draws,
+            texts,
+            text_dim,
+        };
+        if sharded {
+            let json = serde_json::to_string(&record).map_err(|e| Error::invalid("synth", e.to_string()))?;
+            crate::files::write_atomically(&record_path(shard), json.as_bytes())?;
+        }
+        records[shard] = Some(record);
+        written += 1;
         done += count;
-        progress("sequences", done, options.sequences);
+        progress("sequences", done, total);
     }
-    if text_dim == 0 {
-        text_dim = embeddings.values().next().map_or(0, Vec::len);
+    if sharded {
+        for (shard, record) in records.iter_mut().enumerate() {
+            if record.is_none() {
+                *record = finished(shard)?;
+            }
+        }
     }
+    let skipped_verbs = objects
+        .iter()
+        .filter_map(|object| {
+            let skipped = skipped_verbs(object);
+            (!skipped.is_empty()).then(|| (object.name().to_owned(), skipped))
+        })
+        .collect();
+    let missing = records.iter().filter(|r| r.is_none()).count();
+    if missing > 0 {
+        return Ok(SynthSummary {
+            index: None,
+            shards_written: written,
+            shards_done_before: done_before,
+            shards_missing: missing,
+            unsupported: Vec::new(),
+            skipped_verbs,
+            unique_texts: 0,
+        });
+    }
+    let records: Vec<ShardRecord> = records.into_iter().flatten().collect();
+    let text_dim = records.iter().map(|r| r.text_dim).find(|&d| d > 0).unwrap_or(0);
+    let unique_texts = records.iter().flat_map(|r| &r.texts).collect::<std::collections::HashSet<_>>().len();
+    let mut draws = vec![PairDraws::default(); pairs.len()];
+    for record in &records {
+        if record.draws.len() != pairs.len() {
+            return Err(Error::invalid(
+                "synth",
+                format!("the record of {} counts another set of object-mode pairs", record.shard.file),
+            ));
+        }
+        for (sum, d) in draws.iter_mut().zip(&record.draws) {
+            sum.drawn += d.drawn;
+            sum.scripted += d.scripted;
+            for (f, n) in &d.failures {
+                *sum.failures.entry(*f).or_default() += n;
+            }
+        }
+    }
+    let shards: Vec<ShardEntry> = records.iter().map(|r| r.shard.clone()).collect();
+    let entries: Vec<SequenceEntry> = records.into_iter().flat_map(|r| r.sequences).collect();
     let mut splits = BTreeMap::new();
     for split in Split::ALL {
         splits.insert(split.name().to_owned(), entries.iter().filter(|e| e.split == split).count());
@@ -614,14 +789,14 @@ fn synthesize_into(
         })
         .collect();
     let mut coverage = Vec::new();
-    for (&(o, mode), (drawn, scripted, failures)) in pairs.iter().zip(&draws) {
-        let why = (*scripted == 0).then(|| {
-            match failures.iter().max_by_key(|(f, n)| (**n, std::cmp::Reverse(**f))) {
+    for (&(o, mode), d) in pairs.iter().zip(&draws) {
+        let why = (d.scripted == 0).then(|| {
+            match d.failures.iter().max_by_key(|(f, n)| (**n, std::cmp::Reverse(**f))) {
                 Some((f, _)) => format!("every draw failed: {}", f.reason()),
                 None => "never drawn".to_owned(),
             }
         });
-        coverage.push(((o, mode), *drawn, *scripted, why));
+        coverage.push(((o, mode), d.drawn, d.scripted, why));
     }
     coverage.extend(left_out.into_iter().map(|(pair, why)| (pair, 0, 0, Some(why))));
     coverage.sort_by_key(|((o, m), ..)| (*o, *m));
@@ -662,23 +837,35 @@ fn synthesize_into(
         sequences: entries,
     };
     // Every object's joint spec and part meshes at γ = 0, so that a reader can pose the label
-    // points and meshes per frame as the engine does, without the engine (docs/synth.md).
+    // points and meshes per frame as the engine does, without the engine (docs/synth.md). The
+    // tasks of a sharded run that each find every shard there race to put it in place.
     let folder = staging.join(OBJECTS_DIR);
-    fs::create_dir(&folder).map_err(|source| Error::Io { path: folder.clone(), source })?;
-    for o in objects.iter() {
-        o.object.save(&folder, 0.0)?;
+    if !folder.is_dir() {
+        let partial = crate::files::partial_path(&folder);
+        let _ = fs::remove_dir_all(&partial);
+        fs::create_dir(&partial).map_err(|source| Error::Io { path: partial.clone(), source })?;
+        for o in objects.iter() {
+            o.object.save(&partial, 0.0)?;
+        }
+        if let Err(source) = fs::rename(&partial, &folder) {
+            let _ = fs::remove_dir_all(&partial);
+            if !folder.is_dir() {
+                return Err(Error::Io { path: folder, source });
+            }
+        }
     }
     let json =
         serde_json::to_string_pretty(&index).map_err(|e| Error::invalid("synth", format!("index: {e}")))?;
     crate::files::write_atomically(&staging.join(INDEX_FILE), json.as_bytes())?;
-    let skipped_verbs = objects
-        .iter()
-        .filter_map(|object| {
-            let skipped = skipped_verbs(object);
-            (!skipped.is_empty()).then(|| (object.name().to_owned(), skipped))
-        })
-        .collect();
-    Ok(SynthSummary { unique_texts: embeddings.len(), index, unsupported, skipped_verbs })
+    Ok(SynthSummary {
+        unique_texts,
+        index: Some(index),
+        shards_written: written,
+        shards_done_before: done_before,
+        shards_missing: 0,
+        unsupported,
+        skipped_verbs,
+    })
 }
 
 /// Scripts and labels sequence `id`.

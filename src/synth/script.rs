@@ -183,7 +183,7 @@ pub(crate) struct Scripted {
 
 /// Why a scripted attempt failed; counted per (object, mode) pair so that a pair that never
 /// scripts is reported with its reason.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
 pub enum Failure {
     /// The object has no verb the generator can show in this mode.
     NoVerb,
