@@ -441,29 +441,38 @@ fn prepare_shared_out(o: &SynthOptions, hand_rig_name: &str) -> Result<()> {
     let record = run_record(o, hand_rig_name);
     let text =
         serde_json::to_string_pretty(&record).map_err(|e| Error::invalid("synth", e.to_string()))? + "\n";
-    match fs::read_to_string(&run_file) {
-        Ok(found) => {
-            if found != text {
-                return Err(Error::invalid(
-                    "synth",
-                    format!(
-                        "{} belongs to another run (its options, generator or hand rig differ); give the \
-                         options it was started with, or a new folder",
-                        run_file.display()
-                    ),
-                ));
-            }
+    if !run_file.is_file() {
+        if out.is_dir() && fs::read_dir(out).map_err(io(out))?.next().is_some() && !parts.is_dir() {
+            return Err(Error::invalid(
+                "synth",
+                format!("{} exists and holds no sharded run; give a new folder", out.display()),
+            ));
         }
-        Err(_) => {
-            if out.is_dir() && fs::read_dir(out).map_err(io(out))?.next().is_some() && !parts.is_dir() {
-                return Err(Error::invalid(
-                    "synth",
-                    format!("{} exists and holds no sharded run; give a new folder", out.display()),
-                ));
-            }
-            fs::create_dir_all(&parts).map_err(io(&parts))?;
-            crate::files::write_atomically(&run_file, text.as_bytes())?;
+        fs::create_dir_all(&parts).map_err(io(&parts))?;
+        // Written whole beside it, then linked into place only if no task was first: of tasks
+        // starting together one record wins, and the others compare theirs against it.
+        let temp = crate::files::partial_path(&run_file);
+        fs::File::create(&temp)
+            .and_then(|mut f| std::io::Write::write_all(&mut f, text.as_bytes()).and_then(|()| f.sync_all()))
+            .map_err(io(&temp))?;
+        let linked = fs::hard_link(&temp, &run_file);
+        let _ = fs::remove_file(&temp);
+        match linked {
+            Ok(()) => return Ok(()),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+            Err(source) => return Err(Error::Io { path: run_file, source }),
         }
+    }
+    let found = fs::read_to_string(&run_file).map_err(io(&run_file))?;
+    if found != text {
+        return Err(Error::invalid(
+            "synth",
+            format!(
+                "{} belongs to another run (its options, generator or hand rig differ); give the \
+                 options it was started with, or a new folder",
+                run_file.display()
+            ),
+        ));
     }
     Ok(())
 }
