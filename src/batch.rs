@@ -551,7 +551,8 @@ pub fn run<B: ModelBackend>(
         crate::files::remove_stale_partials(&outputs)?;
     }
     let done = read_manifests(out)?;
-    let mut pending = Vec::new();
+    // Per job of the shard, whether it is still to do.
+    let mut pending = vec![false; mine.len()];
     if let Some(entry) = done.values().find(|e| e.batch != batch_size) {
         return Err(Error::invalid(
             "--batch-size",
@@ -579,13 +580,13 @@ pub fn run<B: ModelBackend>(
                 ))
             }
             Some(_) if outputs[k].is_file() => {}
-            _ => pending.push(k),
+            _ => pending[k] = true,
         }
     }
     let mut summary = BatchSummary {
         jobs: jobs.len(),
         in_shard: mine.len(),
-        already_done: mine.len() - pending.len(),
+        already_done: pending.iter().filter(|&&p| !p).count(),
         ..Default::default()
     };
     on_progress(summary.already_done, mine.len());
@@ -599,7 +600,7 @@ pub fn run<B: ModelBackend>(
             _ => groups.push(vec![k]),
         }
     }
-    groups.retain(|group| group.iter().any(|k| pending.contains(k)));
+    groups.retain(|group| group.iter().any(|&k| pending[k]));
     let started = Instant::now();
     let mut last = Instant::now();
     // The folder and the manifest are made with the first output, so that a batch whose
@@ -611,7 +612,7 @@ pub fn run<B: ModelBackend>(
         summary.batches += model.sampling_batches(&requests, batch_size)?.len();
         result = model.generate_batched_each(b, &requests, batch_size, &mut |_| {}, &mut |i, motion| {
             let k = group[i];
-            if !pending.contains(&k) {
+            if !pending[k] {
                 // Written by the run a kill cut short; sampled again only to keep the batch.
                 return Ok(());
             }

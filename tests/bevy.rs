@@ -51,21 +51,6 @@ fn example_binary(channel: &str) -> PathBuf {
     target_dir.join("release").join(format!("duethoi-bevy{}", std::env::consts::EXE_SUFFIX))
 }
 
-/// Pixels of the hands' skin (red over green over blue) and of the object's blue, after
-/// lighting and tone mapping; the table, the background and the text are grey.
-fn count_colours(rgba: &[u8]) -> (usize, usize) {
-    let (mut hand, mut object) = (0, 0);
-    for px in rgba.chunks_exact(4) {
-        let (r, g, b) = (i32::from(px[0]), i32::from(px[1]), i32::from(px[2]));
-        if r >= g + 15 && g > b && r >= b + 30 {
-            hand += 1;
-        } else if b >= r + 40 && b >= g + 20 {
-            object += 1;
-        }
-    }
-    (hand, object)
-}
-
 #[test]
 fn the_bevy_example_generates_on_bevys_device_and_renders_hands_and_object() {
     if common::gpu().is_none() {
@@ -107,20 +92,9 @@ fn the_bevy_example_generates_on_bevys_device_and_renders_hands_and_object() {
     }
     assert!(stdout.contains("(motion frame 40)"), "the screenshot is not of frame 40:\n{stdout}");
 
-    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&png_path).unwrap()));
-    let mut reader = decoder.read_info().unwrap();
-    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
-    let info = reader.next_frame(&mut buf).unwrap();
-    assert_eq!((info.width, info.height), (width, height));
-    let channels = match info.color_type {
-        png::ColorType::Rgba => 4,
-        png::ColorType::Rgb => 3,
-        other => panic!("unexpected PNG colour type {other:?}"),
-    };
-    assert_eq!(info.bit_depth, png::BitDepth::Eight);
-    let rgba: Vec<u8> =
-        buf[..info.buffer_size()].chunks_exact(channels).flat_map(|px| [px[0], px[1], px[2], 255]).collect();
-    let (hand, object) = count_colours(&rgba);
+    let (w, h, _, rgba) = common::read_png_rgba(&png_path);
+    assert_eq!((w, h), (width, height));
+    let (hand, object) = common::hand_and_object_pixels(&rgba);
     let pixels = (width * height) as usize;
     eprintln!("{hand} hand and {object} object pixels of {pixels}\n{stdout}");
     assert!(hand * 200 >= pixels, "only {hand} of {pixels} pixels have the hands' colour");

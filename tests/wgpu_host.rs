@@ -38,21 +38,6 @@ fn example_binary() -> PathBuf {
     profile_dir.join("examples").join(format!("wgpu_host{}", std::env::consts::EXE_SUFFIX))
 }
 
-/// Pixels of the example's hand colours (skin: red over green over blue) and of its object
-/// colours (blue well above red), after lighting; the table and background are grey.
-fn count_colours(rgba: &[u8]) -> (usize, usize) {
-    let (mut hand, mut object) = (0, 0);
-    for px in rgba.chunks_exact(4) {
-        let (r, g, b) = (i32::from(px[0]), i32::from(px[1]), i32::from(px[2]));
-        if r >= g + 15 && g > b && r >= b + 30 {
-            hand += 1;
-        } else if b >= r + 40 && b >= g + 20 {
-            object += 1;
-        }
-    }
-    (hand, object)
-}
-
 #[test]
 fn the_wgpu_host_example_draws_the_hands_from_the_engines_buffer_and_the_object() {
     if common::gpu().is_none() {
@@ -76,13 +61,10 @@ fn the_wgpu_host_example_draws_the_hands_from_the_engines_buffer_and_the_object(
         assert!(stdout.contains(said), "the example did not print {said:?}:\n{stdout}");
     }
 
-    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&png_path).unwrap()));
-    let mut reader = decoder.read_info().unwrap();
-    let mut rgba = vec![0; reader.output_buffer_size().unwrap()];
-    let info = reader.next_frame(&mut rgba).unwrap();
-    assert_eq!((info.width, info.height), (width, height));
-    assert_eq!((info.color_type, info.bit_depth), (png::ColorType::Rgba, png::BitDepth::Eight));
-    let (hand, object) = count_colours(&rgba[..info.buffer_size()]);
+    let (w, h, colour, rgba) = common::read_png_rgba(&png_path);
+    assert_eq!((w, h), (width, height));
+    assert_eq!(colour, png::ColorType::Rgba);
+    let (hand, object) = common::hand_and_object_pixels(&rgba);
     let pixels = (width * height) as usize;
     eprintln!("{hand} hand and {object} object pixels of {pixels}");
     // Two hands and the laptop at this framing cover some 3 % and 5 % of the picture.

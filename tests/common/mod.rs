@@ -349,3 +349,37 @@ macro_rules! on_every_cpu_simd_level {
         }
     };
 }
+
+// ---- pictures of the examples ----------------------------------------------------------------
+
+/// An 8-bit PNG as (width, height, its colour type, RGBA pixels; an RGB file gets alpha 255).
+pub fn read_png_rgba(path: &std::path::Path) -> (u32, u32, png::ColorType, Vec<u8>) {
+    let file = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut reader = png::Decoder::new(std::io::BufReader::new(file)).read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!(info.bit_depth, png::BitDepth::Eight, "{}", path.display());
+    let channels = match info.color_type {
+        png::ColorType::Rgba => 4,
+        png::ColorType::Rgb => 3,
+        other => panic!("{}: unexpected PNG colour type {other:?}", path.display()),
+    };
+    let rgba =
+        buf[..info.buffer_size()].chunks_exact(channels).flat_map(|px| [px[0], px[1], px[2], 255]).collect();
+    (info.width, info.height, info.color_type, rgba)
+}
+
+/// Pixels of the examples' hand colours (skin: red over green over blue) and of their object
+/// colours (blue well above red), after lighting; the table, background and text are grey.
+pub fn hand_and_object_pixels(rgba: &[u8]) -> (usize, usize) {
+    let (mut hand, mut object) = (0, 0);
+    for px in rgba.chunks_exact(4) {
+        let (r, g, b) = (i32::from(px[0]), i32::from(px[1]), i32::from(px[2]));
+        if r >= g + 15 && g > b && r >= b + 30 {
+            hand += 1;
+        } else if b >= r + 40 && b >= g + 20 {
+            object += 1;
+        }
+    }
+    (hand, object)
+}
