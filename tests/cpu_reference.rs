@@ -301,3 +301,68 @@ fn ops_reject_mismatched_shapes_with_errors() {
 
 // The suite again under DUETHOI_CPU_SIMD=avx2 and =baseline (tests/common: on_every_cpu_simd_level).
 crate::on_every_cpu_simd_level!();
+
+#[test]
+fn split_pieces_are_views_that_every_op_reads_as_it_would_their_copies() {
+    // A fused projection's output, split the way the models split it: q, k, v of attention
+    // and adaLN's (shift, scale, gate). The pieces are views of the parent's storage; each op
+    // that reads a view in place must give what it gives for the piece copied out.
+    let b = cpu();
+    let (batch, frames, slots, d) = (2, 20, 5, 32);
+    let fused = up(&rand_tensor(&[batch, frames, slots, 3 * d], 11, 1.0));
+    let pieces = b.split(&fused, &[d, d, d]).unwrap();
+    assert!(pieces.iter().all(|p| p.is_view()), "split copies its pieces");
+    let copies: Vec<_> = pieces.iter().map(|p| up(&b.to_host(p).unwrap())).collect();
+    assert!(copies.iter().all(|p| !p.is_view()));
+    let close = |what: &str, got: duethoi::CpuTensor, want: duethoi::CpuTensor| {
+        assert_close(what, &b.to_host(&got).unwrap(), &b.to_host(&want).unwrap(), 1e-6, 1e-6)
+    };
+    let mask = up(&rand_mask(&[batch, frames, slots], 12, 0.3));
+    for axis in [AttentionAxis::Slot, AttentionAxis::Temporal, AttentionAxis::Full] {
+        for m in [None, Some(&mask)] {
+            let what = format!("attention {axis:?} of views, masked: {}", m.is_some());
+            let got = b.attention(&pieces[0], &pieces[1], &pieces[2], 4, axis, m).unwrap();
+            close(&what, got, b.attention(&copies[0], &copies[1], &copies[2], 4, axis, m).unwrap());
+        }
+    }
+    let w = up(&rand_tensor(&[24, d], 13, 1.0));
+    let bias = up(&rand_tensor(&[24], 14, 1.0));
+    let got = b.linear(&pieces[1], &w, Some(&bias), Activation::Gelu).unwrap();
+    close("linear of a view", got, b.linear(&copies[1], &w, Some(&bias), Activation::Gelu).unwrap());
+
+    // Per-frame modulations [batch, frames, d] cut from one [batch, frames, 3d] projection; a
+    // view of a view (a piece of a piece) included.
+    let x = up(&rand_tensor(&[batch, frames, slots, d], 15, 1.0));
+    let y = up(&rand_tensor(&[batch, frames, slots, d], 16, 1.0));
+    let ada = up(&rand_tensor(&[batch, frames, 4 * d], 17, 0.5));
+    let halves = b.split(&ada, &[2 * d, 2 * d]).unwrap();
+    let mut m = b.split(&halves[0], &[d, d]).unwrap();
+    m.extend(b.split(&halves[1], &[d, d]).unwrap());
+    let mc: Vec<_> = m.iter().map(|p| up(&b.to_host(p).unwrap())).collect();
+    assert_eq!(&b.to_host(&m[2]).unwrap().data()[..d], &b.to_host(&ada).unwrap().data()[2 * d..3 * d]);
+    close(
+        "layer_norm_modulate of views",
+        b.layer_norm_modulate(&x, &m[0], &m[1], 1e-6).unwrap(),
+        b.layer_norm_modulate(&x, &mc[0], &mc[1], 1e-6).unwrap(),
+    );
+    close(
+        "modulate of views",
+        b.modulate(&x, &m[2], &m[3]).unwrap(),
+        b.modulate(&x, &mc[2], &mc[3]).unwrap(),
+    );
+    close(
+        "gated_residual of a view",
+        b.gated_residual(&x, &m[3], &y).unwrap(),
+        b.gated_residual(&x, &mc[3], &y).unwrap(),
+    );
+    close("concat of views", b.concat(&[&m[3], &m[0]]).unwrap(), b.concat(&[&mc[3], &mc[0]]).unwrap());
+    // Any other op reads the view's elements row-major; a reshape keeps a view while the last
+    // axis stays, and copies it out otherwise.
+    close("add of views", b.add(&m[0], &m[1]).unwrap(), b.add(&mc[0], &mc[1]).unwrap());
+    let rows = b.reshape(&m[1], &[batch * frames, d]).unwrap();
+    assert!(rows.is_view());
+    close("a view reshaped", rows, b.reshape(&mc[1], &[batch * frames, d]).unwrap());
+    let flat = b.reshape(&m[1], &[batch * frames * d]).unwrap();
+    assert!(!flat.is_view());
+    close("a view flattened", flat, b.reshape(&mc[1], &[batch * frames * d]).unwrap());
+}

@@ -24,10 +24,20 @@ pub(crate) fn rows_per_task(dim: usize) -> usize {
 }
 
 /// A CPU tensor: shared, immutable row-major storage plus a shape (cloning and reshaping are free).
+///
+/// A piece of [`Backend::split`] is a view: its rows are columns of the split tensor's rows, in
+/// the same storage, so splitting copies nothing. The ops that read their operands a row at a
+/// time (the linear layer's input, attention's q, k and v, the adaLN modulations) read a view
+/// where it lies ([`CpuTensor::rows`]); any other op gets its elements row-major from
+/// [`CpuTensor::data`], which copies a view once, the first time it is asked.
 #[derive(Clone, Debug)]
 pub struct CpuTensor {
     shape: Vec<usize>,
     data: Arc<Buffer>,
+    /// Where a view's rows lie in `data`; `None` when `data` holds the elements row-major.
+    view: Option<ColumnView>,
+    /// A view's elements row-major, copied the first time [`CpuTensor::data`] is called.
+    dense: Arc<OnceLock<Buffer>>,
     /// The transpose of a matrix, made the first time it is the weight of a [`Backend::linear`]
     /// and shared by the tensor's clones: gemm reads `[in, out]` with the output features
     /// contiguous as it is, where it would repack `[out, in]` for every call (64 × 512 → 512 ran
@@ -35,29 +45,96 @@ pub struct CpuTensor {
     transposed: Arc<OnceLock<Buffer>>,
 }
 
+/// A view's place in its storage: row `r` starts at `offset + r · row_stride`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct ColumnView {
+    offset: usize,
+    row_stride: usize,
+}
+
+/// A tensor's rows where they lie: row `r` (of `width` elements, the last axis) is
+/// `data[offset + r · row_stride..][..width]`. Dense tensors have `offset` 0 and `row_stride`
+/// `width`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Rows<'a> {
+    pub data: &'a [f32],
+    pub offset: usize,
+    pub row_stride: usize,
+    pub width: usize,
+}
+
+impl<'a> Rows<'a> {
+    /// Row `r`.
+    #[inline(always)]
+    pub fn row(&self, r: usize) -> &'a [f32] {
+        &self.data[self.offset + r * self.row_stride..][..self.width]
+    }
+}
+
 impl CpuTensor {
     pub(crate) fn new(shape: Vec<usize>, data: Buffer) -> Self {
         debug_assert_eq!(numel(&shape), data.len());
-        Self { shape, data: Arc::new(data), transposed: Arc::default() }
+        Self { shape, data: Arc::new(data), view: None, dense: Arc::default(), transposed: Arc::default() }
     }
 
     /// The transpose `[cols, rows]` of this `[rows, cols]` matrix, row-major.
     pub(crate) fn transposed(&self) -> &[f32] {
         self.transposed.get_or_init(|| {
+            let data = self.data();
             let (rows, cols) = rows_cols(&self.shape);
             let mut t = Buffer::uninitialised(rows * cols);
             for (c, t_row) in t.as_mut_slice().chunks_exact_mut(rows.max(1)).enumerate() {
                 for (r, v) in t_row.iter_mut().enumerate() {
-                    *v = self.data[r * cols + c];
+                    *v = data[r * cols + c];
                 }
             }
             t
         })
     }
 
-    /// The row-major elements.
+    /// The row-major elements (a view's copied on the first call, see [`CpuTensor`]).
     pub fn data(&self) -> &[f32] {
-        &self.data
+        match self.view {
+            None => &self.data,
+            Some(_) => self.dense.get_or_init(|| {
+                let rows = self.rows();
+                let (count, width) = rows_cols(&self.shape);
+                let per_task = rows_per_task(width);
+                par_build(count * width, width * per_task, |task, out| {
+                    for (i, out) in out.chunks_exact_mut(width.max(1)).enumerate() {
+                        out.copy_from_slice(rows.row(task * per_task + i));
+                    }
+                })
+            }),
+        }
+    }
+
+    /// The rows where they lie, without copying a view.
+    pub(crate) fn rows(&self) -> Rows<'_> {
+        let width = rows_cols(&self.shape).1;
+        match self.view {
+            None => Rows { data: &self.data, offset: 0, row_stride: width, width },
+            Some(v) => Rows { data: &self.data, offset: v.offset, row_stride: v.row_stride, width },
+        }
+    }
+
+    /// Whether the tensor is a view ([`Backend::split`]) rather than row-major storage of its own.
+    pub fn is_view(&self) -> bool {
+        self.view.is_some()
+    }
+
+    /// Columns `start..start + width` of every row, as a view of the same storage.
+    pub(crate) fn columns(&self, start: usize, width: usize) -> Self {
+        let rows = self.rows();
+        let mut shape = self.shape.clone();
+        *shape.last_mut().expect("a split tensor has an axis") = width;
+        Self {
+            shape,
+            data: self.data.clone(),
+            view: Some(ColumnView { offset: rows.offset + start, row_stride: rows.row_stride }),
+            dense: Arc::default(),
+            transposed: Arc::default(),
+        }
     }
 
     /// The shape.
@@ -123,8 +200,9 @@ pub(crate) fn map_rows(
     kernel: impl Fn(usize, &[f32], &mut [f32]) + Sync + Send,
 ) -> CpuTensor {
     let rows = rows_per_task(dim);
-    let out = par_build(x.data.len(), dim * rows, |task, out| {
-        kernel(task * rows, &x.data[task * rows * dim..][..out.len()], out);
+    let data = x.data();
+    let out = par_build(data.len(), dim * rows, |task, out| {
+        kernel(task * rows, &data[task * rows * dim..][..out.len()], out);
     });
     CpuTensor::new(x.shape.clone(), out)
 }
@@ -141,7 +219,7 @@ impl Backend for CpuBackend {
     }
 
     fn to_host(&self, t: &CpuTensor) -> Result<HostTensor> {
-        HostTensor::new(&t.shape, t.data.to_vec())
+        HostTensor::new(&t.shape, t.data().to_vec())
     }
 
     fn shape<'a>(&self, t: &'a CpuTensor) -> &'a [usize] {
@@ -149,11 +227,18 @@ impl Backend for CpuBackend {
     }
 
     fn reshape(&self, t: &CpuTensor, shape: &[usize]) -> Result<CpuTensor> {
-        if numel(shape) != t.data.len() {
+        if numel(shape) != numel(&t.shape) {
             return Err(Error::shape("reshape", format!("cannot view {:?} as {shape:?}", t.shape)));
         }
-        // A new shape has its own transpose.
-        Ok(CpuTensor { shape: shape.to_vec(), data: t.data.clone(), transposed: Arc::default() })
+        // A view stays one while its rows stay rows; another last axis needs the elements
+        // row-major. A new shape has its own transpose.
+        let (data, view, dense) = match t.view {
+            Some(_) if shape.last() != t.shape.last() => {
+                (Arc::new(Buffer::copied(t.data())), None, Arc::default())
+            }
+            _ => (t.data.clone(), t.view, t.dense.clone()),
+        };
+        Ok(CpuTensor { shape: shape.to_vec(), data, view, dense, transposed: Arc::default() })
     }
 
     fn sync(&self) -> Result<()> {

@@ -10,7 +10,7 @@ use super::norm::softmax_in_place;
 use crate::backend::cases::{random, random_mask, OpCall, OpCase, TableBackend};
 use crate::backend::check_same;
 use crate::backend::cpu::simd::{self, multiversion};
-use crate::backend::cpu::{par_build_with, CpuTensor};
+use crate::backend::cpu::{par_build_with, CpuTensor, Rows};
 use crate::backend::gpu::{u32_of, GpuBackend, GpuTensor, Grid, Kernel, Launch, MAX_GROUPS_PER_AXIS};
 use crate::error::{Error, Result};
 use crate::tensor::numel;
@@ -108,10 +108,11 @@ pub(crate) fn attention_cpu(
     // element otherwise), so each writes its sequences' outputs straight into its own block.
     let block = l.outer_stride * l.heads * l.head_dim;
     let mask = key_mask.map(|m| m.data());
-    let (qd, kd, vd) = (q.data(), k.data(), v.data());
-    let out = par_build_with(qd.len(), block, AttentionScratch::default, |scratch, b, out| {
+    // q, k and v may be views (the pieces of a fused qkv projection's split), read in place.
+    let (qr, kr, vr) = (q.rows(), k.rows(), v.rows());
+    let out = par_build_with(numel(q.shape()), block, AttentionScratch::default, |scratch, b, out| {
         for seq in b * l.inner_count..(b + 1) * l.inner_count {
-            attend_sequence(qd, kd, vd, mask, l, seq, scratch, out);
+            attend_sequence(qr, kr, vr, mask, l, seq, scratch, out);
         }
     });
     Ok(CpuTensor::new(q.shape().to_vec(), out))
@@ -134,14 +135,20 @@ struct AttentionScratch {
 /// call would cost more than the products.
 const MIN_KEYS_MATMUL: usize = 16;
 
+/// Head `head`'s `hd` features of token `token` in `r`.
+#[inline(always)]
+fn head_part<'a>(r: &Rows<'a>, token: usize, head: usize, hd: usize) -> &'a [f32] {
+    &r.row(token)[head * hd..][..hd]
+}
+
 multiversion! {
     /// Attention of sequence `seq` of layout `l`, all heads, into `out`: the block of
     /// `l.outer_stride` tokens that holds the sequence. Masked keys are left out, not scored.
     #[allow(clippy::too_many_arguments)]
     fn attend_sequence(
-        q: &[f32],
-        k: &[f32],
-        v: &[f32],
+        q: Rows<'_>,
+        k: Rows<'_>,
+        v: Rows<'_>,
         mask: Option<&[f32]>,
         l: AttentionLayout,
         seq: usize,
@@ -155,54 +162,62 @@ multiversion! {
         keys.clear();
         keys.extend((0..l.len).map(|p| l.token(seq, p)).filter(|&t| mask.is_none_or(|m| m[t] != 0.0)));
         let n_keys = keys.len();
-        // The sequence's tokens, one head's slice of each, as a matrix in `q`, `k`, `v` or `out`.
-        let tokens = |head: usize, first_token: usize| Strided {
-            offset: first_token * dim + head * hd,
+        // The sequence's tokens, one head's slice of each, as a matrix in rows `r` of q, k or v.
+        let tokens = |r: &Rows<'_>, head: usize, first_token: usize| Strided {
+            offset: r.offset + first_token * r.row_stride + head * hd,
             rows: l.len,
             cols: hd,
-            row_stride: l.pos_stride * dim,
+            row_stride: l.pos_stride * r.row_stride,
         };
+        let first = l.token(seq, 0);
         if n_keys >= MIN_KEYS_MATMUL {
             scores.resize(l.len * n_keys, 0.0);
             let sm = Strided::dense(l.len, n_keys);
+            // The output block is dense, `dim` wide.
+            let om = |head: usize| Strided {
+                offset: (first - block_start) * dim + head * hd,
+                rows: l.len,
+                cols: hd,
+                row_stride: l.pos_stride * dim,
+            };
             for head in 0..l.heads {
-                let qm = tokens(head, l.token(seq, 0));
+                let qm = tokens(&q, head, first);
                 let (km, vm) = if n_keys == l.len {
-                    (qm, qm)
+                    (tokens(&k, head, first), tokens(&v, head, first))
                 } else {
                     gathered_k.clear();
                     gathered_v.clear();
                     for &key in keys.iter() {
-                        gathered_k.extend_from_slice(&k[key * dim + head * hd..][..hd]);
-                        gathered_v.extend_from_slice(&v[key * dim + head * hd..][..hd]);
+                        gathered_k.extend_from_slice(&k.row(key)[head * hd..][..hd]);
+                        gathered_v.extend_from_slice(&v.row(key)[head * hd..][..hd]);
                     }
                     (Strided::dense(n_keys, hd), Strided::dense(n_keys, hd))
                 };
-                let (k, v) = if n_keys == l.len { (k, v) } else { (&gathered_k[..], &gathered_v[..]) };
-                matmul(scores, sm, q, qm, k, km, true, scale);
+                let (kd, vd) =
+                    if n_keys == l.len { (k.data, v.data) } else { (&gathered_k[..], &gathered_v[..]) };
+                matmul(scores, sm, q.data, qm, kd, km, true, scale);
                 for row in scores.chunks_exact_mut(n_keys) {
                     softmax_in_place(row);
                 }
-                matmul(out, tokens(head, l.token(seq, 0) - block_start), scores, sm, v, vm, false, 1.0);
+                matmul(out, om(head), scores, sm, vd, vm, false, 1.0);
             }
             return;
         }
         scores.resize(n_keys, 0.0);
         for head in 0..l.heads {
-            let at = |token: usize| token * dim + head * hd;
             for p in 0..l.len {
                 let token = l.token(seq, p);
-                let o = &mut out[at(token - block_start)..][..hd];
+                let o = &mut out[(token - block_start) * dim + head * hd..][..hd];
                 if n_keys == 0 {
                     o.fill(0.0);
                     continue;
                 }
-                let query = &q[at(token)..][..hd];
+                let query = head_part(&q, token, head, hd);
                 for (s, &key) in scores.iter_mut().zip(keys.iter()) {
-                    *s = simd::dot(query, &k[at(key)..][..hd]) * scale;
+                    *s = simd::dot(query, head_part(&k, key, head, hd)) * scale;
                 }
                 softmax_in_place(scores);
-                simd::weighted_row_sum(o, scores, |j| &v[at(keys[j])..][..hd]);
+                simd::weighted_row_sum(o, scores, |j| head_part(&v, keys[j], head, hd));
             }
         }
     }

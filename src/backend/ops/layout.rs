@@ -1,6 +1,7 @@
 //! Concatenation and split along the last axis ([`Backend::concat`](crate::Backend::concat),
-//! [`Backend::split`](crate::Backend::split)): pure copies. Kernel: `copy_columns` in
-//! `shaders/elementwise.wgsl`.
+//! [`Backend::split`](crate::Backend::split)). On the CPU a split's pieces are views of the
+//! split tensor's storage and a concatenation copies; on the GPU both copy, through
+//! `copy_columns` in `shaders/elementwise.wgsl`.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -56,12 +57,13 @@ pub(crate) fn concat_cpu(parts: &[&CpuTensor]) -> Result<CpuTensor> {
     let (shape, widths) = check_concat(&shapes)?;
     let total = rows_cols(&shape).1;
     let rows = rows_per_task(total);
+    let sources: Vec<_> = parts.iter().map(|p| p.rows()).collect();
     let out = par_build(numel(&shape), total * rows, |task, out| {
         for (i, out) in out.chunks_exact_mut(total).enumerate() {
             let row = task * rows + i;
             let mut col = 0;
-            for (p, &w) in parts.iter().zip(&widths) {
-                out[col..col + w].copy_from_slice(&p.data()[row * w..(row + 1) * w]);
+            for (p, &w) in sources.iter().zip(&widths) {
+                out[col..col + w].copy_from_slice(p.row(row));
                 col += w;
             }
         }
@@ -69,20 +71,17 @@ pub(crate) fn concat_cpu(parts: &[&CpuTensor]) -> Result<CpuTensor> {
     Ok(CpuTensor::new(shape, out))
 }
 
+/// The pieces are views of `x`'s storage ([`CpuTensor`]): nothing is copied until an op that
+/// reads its operand row-major asks for one's elements.
 pub(crate) fn split_cpu(x: &CpuTensor, widths: &[usize]) -> Result<Vec<CpuTensor>> {
     check_split(x.shape(), widths)?;
-    let (rows, total) = rows_cols(x.shape());
+    if let [_] = widths {
+        return Ok(vec![x.clone()]);
+    }
     let mut offset = 0;
     let mut outs = Vec::with_capacity(widths.len());
     for &w in widths {
-        let rows_per_task = rows_per_task(w);
-        let data = par_build(rows * w, w * rows_per_task, |task, out| {
-            for (i, out) in out.chunks_exact_mut(w).enumerate() {
-                let start = (task * rows_per_task + i) * total + offset;
-                out.copy_from_slice(&x.data()[start..start + w]);
-            }
-        });
-        outs.push(CpuTensor::new(with_width(x.shape(), w), data));
+        outs.push(x.columns(offset, w));
         offset += w;
     }
     Ok(outs)

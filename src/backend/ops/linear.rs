@@ -90,16 +90,18 @@ pub(crate) fn linear_cpu(
     let weight_t = weight.transposed();
     let mut out = Buffer::uninitialised(len);
     let shared = SharedOutput(out.as_mut_slice().as_mut_ptr());
-    let x_data = x.data();
+    // The input may be a view (a piece of a split): gemm reads its rows where they lie.
+    let xr = x.rows();
     (0..row_tiles * col_tiles).into_par_iter().for_each(|t| {
         let (r0, c0) = ((t / col_tiles) * tiles.rows, (t % col_tiles) * tiles.cols);
         let (rows, cols) = (tiles.rows.min(d.rows - r0), tiles.cols.min(d.out - c0));
         let tile = Strided { offset: r0 * d.out + c0, rows, cols, row_stride: d.out };
-        let xm = Strided { offset: r0 * d.inp, rows, cols: d.inp, row_stride: d.inp };
+        let xm =
+            Strided { offset: xr.offset + r0 * xr.row_stride, rows, cols: d.inp, row_stride: xr.row_stride };
         let wm = Strided { offset: c0, rows: d.inp, cols, row_stride: d.out };
         // SAFETY: `out` holds `len` elements and the tiles partition them, so no other task
         // touches this tile.
-        unsafe { matmul_into(shared.ptr(), len, tile, x_data, xm, weight_t, wm, false, 1.0) };
+        unsafe { matmul_into(shared.ptr(), len, tile, xr.data, xm, weight_t, wm, false, 1.0) };
         let bias = bias.map(|b| &b[c0..c0 + cols]);
         for r in 0..rows {
             // SAFETY: the row lies inside `out` and belongs to this tile only.

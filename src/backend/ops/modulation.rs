@@ -9,7 +9,7 @@ use bytemuck::{Pod, Zeroable};
 use crate::backend::cases::{random, OpCall, OpCase, TableBackend};
 use crate::backend::check_same;
 use crate::backend::cpu::simd::multiversion;
-use crate::backend::cpu::{map_rows, CpuTensor};
+use crate::backend::cpu::{map_rows, CpuTensor, Rows};
 use crate::backend::gpu::{u32_of, GpuBackend, GpuTensor, Grid, Kernel, Launch, THREADS_PER_GROUP};
 use crate::error::{Error, Result};
 use crate::tensor::numel;
@@ -42,11 +42,11 @@ pub(crate) fn check_grouped(op: &'static str, x: &[usize], m: &[usize]) -> Resul
     Ok(GroupDims { rows_per_group: if groups == 0 { 0 } else { rows / groups }, dim })
 }
 
-/// The modulation row (see [`GroupDims`]) that applies to row `row` of `x`.
+/// The modulation row (see [`GroupDims`]) that applies to row `row` of `x` (`m` may be a
+/// view, a piece of the adaLN projection's split).
 #[inline(always)]
-pub(super) fn modulation_row(m: &[f32], g: GroupDims, row: usize) -> &[f32] {
-    let group = row.checked_div(g.rows_per_group).unwrap_or(0);
-    &m[group * g.dim..(group + 1) * g.dim]
+pub(super) fn modulation_row<'a>(m: &Rows<'a>, g: GroupDims, row: usize) -> &'a [f32] {
+    m.row(row.checked_div(g.rows_per_group).unwrap_or(0))
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -56,7 +56,7 @@ pub(crate) fn modulate_cpu(x: &CpuTensor, shift: &CpuTensor, scale: &CpuTensor) 
     let g = check_grouped("modulate", x.shape(), shift.shape())?;
     check_same("modulate", shift.shape(), scale.shape())?;
     Ok(map_rows(x, g.dim, |first_row, x, out| {
-        modulate_rows(x, out, first_row, g, shift.data(), scale.data())
+        modulate_rows(x, out, first_row, g, shift.rows(), scale.rows())
     }))
 }
 
@@ -65,16 +65,16 @@ pub(crate) fn gated_residual_cpu(x: &CpuTensor, gate: &CpuTensor, y: &CpuTensor)
     check_same("gated_residual", x.shape(), y.shape())?;
     Ok(map_rows(x, g.dim, |first_row, x, out| {
         let y = &y.data()[first_row * g.dim..][..x.len()];
-        gated_residual_rows(x, y, out, first_row, g, gate.data())
+        gated_residual_rows(x, y, out, first_row, g, gate.rows())
     }))
 }
 
 multiversion! {
     /// `x·(1 + scale) + shift` row by row, with the modulation rows of each row's group;
     /// `first_row` is the row number of `x`'s first row.
-    fn modulate_rows(x: &[f32], out: &mut [f32], first_row: usize, g: GroupDims, shift: &[f32], scale: &[f32]) {
+    fn modulate_rows(x: &[f32], out: &mut [f32], first_row: usize, g: GroupDims, shift: Rows<'_>, scale: Rows<'_>) {
         for (i, (x, out)) in x.chunks_exact(g.dim).zip(out.chunks_exact_mut(g.dim)).enumerate() {
-            let (shift, scale) = (modulation_row(shift, g, first_row + i), modulation_row(scale, g, first_row + i));
+            let (shift, scale) = (modulation_row(&shift, g, first_row + i), modulation_row(&scale, g, first_row + i));
             for (((o, &x), &sh), &sc) in out.iter_mut().zip(x).zip(shift).zip(scale) {
                 *o = x * (1.0 + sc) + sh;
             }
@@ -82,10 +82,10 @@ multiversion! {
     }
 
     /// `x + gate·y` row by row, with the gate row of each row's group.
-    fn gated_residual_rows(x: &[f32], y: &[f32], out: &mut [f32], first_row: usize, g: GroupDims, gate: &[f32]) {
+    fn gated_residual_rows(x: &[f32], y: &[f32], out: &mut [f32], first_row: usize, g: GroupDims, gate: Rows<'_>) {
         let rows = x.chunks_exact(g.dim).zip(y.chunks_exact(g.dim)).zip(out.chunks_exact_mut(g.dim));
         for (i, ((x, y), out)) in rows.enumerate() {
-            let gate = modulation_row(gate, g, first_row + i);
+            let gate = modulation_row(&gate, g, first_row + i);
             for (((o, &x), &y), &gt) in out.iter_mut().zip(x).zip(y).zip(gate) {
                 *o = x + gt * y;
             }

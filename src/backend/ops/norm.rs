@@ -11,7 +11,7 @@ use super::unary::exp;
 use crate::backend::cases::{random, OpCall, OpCase, TableBackend};
 use crate::backend::check_same;
 use crate::backend::cpu::simd::{self, multiversion};
-use crate::backend::cpu::{map_rows, CpuTensor};
+use crate::backend::cpu::{map_rows, CpuTensor, Rows};
 use crate::backend::gpu::{grid_1d, u32_of, GpuBackend, GpuTensor, Grid, Kernel, Launch};
 use crate::error::{Error, Result};
 use crate::tensor::rows_cols;
@@ -57,7 +57,7 @@ pub(crate) fn layer_norm_modulate_cpu(
     let g = check_grouped("layer_norm_modulate", x.shape(), shift.shape())?;
     check_same("layer_norm_modulate", shift.shape(), scale.shape())?;
     Ok(map_rows(x, g.dim, |first_row, x, out| {
-        layer_norm_modulate_rows(x, out, first_row, g, shift.data(), scale.data(), eps)
+        layer_norm_modulate_rows(x, out, first_row, g, shift.rows(), scale.rows(), eps)
     }))
 }
 
@@ -106,13 +106,13 @@ multiversion! {
         out: &mut [f32],
         first_row: usize,
         g: GroupDims,
-        shift: &[f32],
-        scale: &[f32],
+        shift: Rows<'_>,
+        scale: Rows<'_>,
         eps: f32,
     ) {
         for (i, (x, out)) in x.chunks_exact(g.dim).zip(out.chunks_exact_mut(g.dim)).enumerate() {
             let (mean, inv_std) = normalisation(x, eps);
-            let (shift, scale) = (modulation_row(shift, g, first_row + i), modulation_row(scale, g, first_row + i));
+            let (shift, scale) = (modulation_row(&shift, g, first_row + i), modulation_row(&scale, g, first_row + i));
             for (((o, &x), &sh), &sc) in out.iter_mut().zip(x).zip(shift).zip(scale) {
                 *o = (x - mean) * inv_std * (1.0 + sc) + sh;
             }
