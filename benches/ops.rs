@@ -241,7 +241,8 @@ fn model_case<'b, B: duethoi::pointnet::PointCloudOps>(
             let frames = config.frames;
             let text = b.upload(&rand(&[batch, config.text_dim], 10)).unwrap();
             let object = b.upload(&rand(&[batch, config.pointnet.out_dim()], 11)).unwrap();
-            let cond = dual.condition(b, &text, &object, &rand(&[batch, frames], 12)).unwrap();
+            let cond =
+                dual.condition(b, &text, &object, &b.upload(&rand(&[batch, frames], 12)).unwrap()).unwrap();
             let x = b.upload(&rand(&[batch, frames, dual.width()], 13)).unwrap();
             Some(Box::new(move || {
                 let t = b.upload(&HostTensor::full(&[batch], 500.0)).unwrap();

@@ -1,5 +1,6 @@
 // Activation functions shared by kernels; the engine prepends this file to linear.wgsl and
-// elementwise.wgsl. Codes: 0 identity, 1 GELU (erf form), 2 SiLU.
+// elementwise.wgsl. Codes: 0 identity, 1 GELU (erf form), 2 SiLU, 3 sigmoid, 4 exp, 5 sin,
+// 6 cos.
 
 // Numerical Recipes' erfc Chebyshev fit (|error| < 1.2e-7); the CPU backend uses the same.
 fn erf_approx(v: f32) -> f32 {
@@ -18,6 +19,18 @@ fn activate(v: f32, act: u32) -> f32 {
     }
     if (act == 2u) {
         return v / (1.0 + exp(-v));
+    }
+    if (act == 3u) {
+        return 1.0 / (1.0 + exp(-v));
+    }
+    if (act == 4u) {
+        return exp(v);
+    }
+    if (act == 5u) {
+        return sin(v);
+    }
+    if (act == 6u) {
+        return cos(v);
     }
     return v;
 }

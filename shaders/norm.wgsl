@@ -5,6 +5,8 @@
 //             per group of `rows_per_group` consecutive rows, e.g. all slots of one frame)
 // Mean and variance are two passes over the row (stable for large means).
 // softmax: max, then sum of exponentials, then scale.
+// l2_normalize: y = x / max(‖x‖₂, eps), one workgroup per row.
+// masked_mean: y[g, c] = Σ_r mask[g, r] · x[g, r, c] / max(Σ_r mask[g, r], 1e-9), a thread per output.
 
 struct NormParams {
     rows: u32,
@@ -119,4 +121,75 @@ fn softmax(
     for (var j = lid; j < s_p.dim; j += WG) {
         s_y[base + j] = exp(s_x[base + j] - row_max) / denom;
     }
+}
+
+// ---- sentence pooling -----------------------------------------------------------------------
+
+struct L2Params {
+    rows: u32,
+    dim: u32,
+    eps: f32,
+    _pad: u32,
+}
+
+@group(0) @binding(0) var<storage, read> l_x: array<f32>;
+@group(0) @binding(1) var<storage, read_write> l_y: array<f32>;
+@group(0) @binding(2) var<uniform> l_p: L2Params;
+
+@compute @workgroup_size(128, 1, 1)
+fn l2_normalize(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_id) lid3: vec3<u32>,
+) {
+    let row = wg.y * nwg.x + wg.x;
+    if (row >= l_p.rows) {
+        return;
+    }
+    let lid = lid3.x;
+    let base = row * l_p.dim;
+    var s = 0.0;
+    for (var j = lid; j < l_p.dim; j += WG) {
+        s += l_x[base + j] * l_x[base + j];
+    }
+    let norm = max(sqrt(workgroup_reduce(lid, s, false)), l_p.eps);
+    for (var j = lid; j < l_p.dim; j += WG) {
+        l_y[base + j] = l_x[base + j] / norm;
+    }
+}
+
+struct MaskedMeanParams {
+    groups: u32,
+    k: u32,
+    c: u32,
+    _pad: u32,
+}
+
+@group(0) @binding(0) var<storage, read> mm_x: array<f32>;
+@group(0) @binding(1) var<storage, read> mm_mask: array<f32>;
+@group(0) @binding(2) var<storage, read_write> mm_y: array<f32>;
+@group(0) @binding(3) var<uniform> mm_p: MaskedMeanParams;
+
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
+fn masked_mean(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_id) lid: vec3<u32>,
+) {
+    let i = flat_index(wg, nwg, lid);
+    if (i >= mm_p.groups * mm_p.c) {
+        return;
+    }
+    let g = i / mm_p.c;
+    let ch = i % mm_p.c;
+    var s = 0.0;
+    var count = 0.0;
+    for (var r = 0u; r < mm_p.k; r++) {
+        let w = mm_mask[g * mm_p.k + r];
+        if (w != 0.0) {
+            s += w * mm_x[(g * mm_p.k + r) * mm_p.c + ch];
+        }
+        count += w;
+    }
+    mm_y[i] = s / max(count, 1e-9);
 }

@@ -8,7 +8,6 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 
 use common::{assert_close, gpu};
-use duethoi::backend::block_on;
 use duethoi::diffusion::{Sampler, SamplingPlan, Schedule};
 use duethoi::models::{DualFormer, ModelConfig, PointNet2, SlotPresence, INITIAL_NOISE_STREAM};
 use duethoi::{CpuBackend, HostTensor, WeightFile, WeightLoader};
@@ -83,7 +82,9 @@ fn dual_matches<B: duethoi::pointnet::PointCloudOps>(b: &B, stem: &str) {
             1e-5,
             1e-4,
         );
-        let cond = m.condition(b, &b.upload(&c["in.text"]).unwrap(), &object, &c["in.art_ref"]).unwrap();
+        let cond = m
+            .condition(b, &b.upload(&c["in.text"]).unwrap(), &object, &b.upload(&c["in.art_ref"]).unwrap())
+            .unwrap();
         let presence = SlotPresence::new(b, &c["in.key_mask"], cfg.mani.latent).unwrap();
         let x0 = m.denoise(
             b,
@@ -137,8 +138,8 @@ fn ddim_matches<B: duethoi::pointnet::PointCloudOps + duethoi::diffusion::Diffus
             .unwrap();
         let text = b.upload(&c["in.text"]).unwrap();
         let zero_text = b.upload(&HostTensor::zeros(c["in.text"].shape())).unwrap();
-        let cond = m.condition(b, &text, &object, &c["in.art_ref"]).unwrap();
-        let uncond = m.condition(b, &zero_text, &object, &c["in.art_ref"]).unwrap();
+        let cond = m.condition(b, &text, &object, &b.upload(&c["in.art_ref"]).unwrap()).unwrap();
+        let uncond = m.condition(b, &zero_text, &object, &b.upload(&c["in.art_ref"]).unwrap()).unwrap();
         let presence = SlotPresence::new(b, &c["in.key_mask"], cfg.mani.latent).unwrap();
         let x_t = b.randn(c["in.x_T"].shape(), seed, INITIAL_NOISE_STREAM).unwrap();
         let x = m
@@ -274,13 +275,7 @@ fn vaes_match<B: duethoi::pointnet::PointCloudOps>(b: &B) {
         assert_close("contact log σ²", &host(&q.log_var), &c["out.logvar"], atol, rtol);
         let logits = m.decode_logits(b, &up(&c["in.points"]), &up(&c["in.z"]), &up(&c["in.text"])).unwrap();
         assert_close("contact logits", &host(&logits), &c["out.logits"], atol, rtol);
-        assert_close(
-            "contact Ĉ",
-            &block_on(m.probabilities(b, &logits)).unwrap(),
-            &c["out.prob"],
-            atol,
-            rtol,
-        );
+        assert_close("contact Ĉ", &host(&m.probabilities(b, &logits).unwrap()), &c["out.prob"], atol, rtol);
     });
 
     let c = case("art");
@@ -298,14 +293,14 @@ fn vaes_match<B: duethoi::pointnet::PointCloudOps>(b: &B) {
         assert_close("art posterior log σ²", &host(&q.log_var), &c["out.posterior_logvar"], atol, rtol);
         assert_close(
             "art γ̄ (prior mean)",
-            &host(&block_on(m.plan(b, &cond, None)).unwrap()),
+            &host(&m.plan(b, &cond, None).unwrap()),
             &c["out.gamma_prior_mean"],
             atol,
             rtol,
         );
         assert_close(
             "art γ̄ (prior sample)",
-            &host(&block_on(m.plan(b, &cond, Some(11))).unwrap()),
+            &host(&m.plan(b, &cond, Some(11)).unwrap()),
             &c["out.gamma_prior_sample"],
             atol,
             rtol,
@@ -423,8 +418,8 @@ fn the_paper_config_loads_and_runs() {
     let text = b.upload(&common::rand_tensor(&[1, cfg.text_dim], 2, 0.05)).unwrap();
     let art = ArtPlanner::load(&b, &mut RandomParams::new(2), "art", &cfg).unwrap();
     let c_a = art.condition(&b, &points, &contact, &text, &[0.0]).unwrap();
-    let gamma = b.to_host(&block_on(art.plan(&b, &c_a, None)).unwrap()).unwrap();
-    assert_eq!(gamma.shape(), &[1, 150]);
+    let gamma = art.plan(&b, &c_a, None).unwrap();
+    assert_eq!(b.shape(&gamma), &[1, 150]);
     let cond = dual.condition(&b, &text, &object, &gamma).unwrap();
     let x = b.randn(&[1, 150, 48], 3, INITIAL_NOISE_STREAM).unwrap();
     let t = b.upload(&HostTensor::full(&[1], 999.0)).unwrap();

@@ -159,6 +159,30 @@ fn the_gpu_sampler_submits_one_command_buffer_per_denoising_step() {
     assert_eq!(per_step, vec![1; 11], "command buffers submitted by each of steps 2..=12");
 }
 
+#[test]
+fn on_the_gpu_nothing_is_read_back_before_the_sample_and_a_known_few_after() {
+    if common::gpu().is_none() {
+        return;
+    }
+    // A backend of its own: other tests read back on the shared one.
+    let g = duethoi::GpuBackend::headless().unwrap();
+    let model = tiny_model(&g, serde_json::json!({}));
+    // The laptop is articulated (ArtPlanner runs) and the request guided (both branches).
+    let request = requests().remove(0);
+    let start = g.read_backs();
+    let mut at = Vec::new();
+    model
+        .generate_with_progress(&g, &[request], &mut |p: Progress| match p.stage {
+            Stage::Sampling { .. } | Stage::Refining | Stage::Done => at.push(g.read_backs() - start),
+            _ => {}
+        })
+        .unwrap();
+    // Text embedding, contact map, articulation plan and conditions stay on the device; the
+    // sample is read back once; after it the FPS picks, ManiVAE's poses, ProxiRefine's two
+    // outputs and the final joints (docs/pipeline.md, "What the GPU reads back").
+    assert_eq!(at, vec![0, 1, 6], "read-backs when sampling starts, after the sample, at the end");
+}
+
 /// Requests for batching: three laptop requests of one kind (sampler, guidance, hands) with
 /// their own seeds, texts and initial articulations, and the mug, of another kind, between them.
 fn batchable_requests() -> Vec<Request> {

@@ -200,6 +200,7 @@ pub fn all() -> Vec<OpCase> {
     [
         ops::linear::cases(),
         ops::norm::cases(),
+        ops::pooling::cases(),
         ops::modulation::cases(),
         ops::attention::cases(),
         ops::unary::cases(),

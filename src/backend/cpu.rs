@@ -11,7 +11,7 @@ use std::sync::{Arc, OnceLock};
 
 use rayon::prelude::*;
 
-use super::ops::{attention, binary, embedding, layout, linear, modulation, norm, random, unary};
+use super::ops::{attention, binary, embedding, layout, linear, modulation, norm, pooling, random, unary};
 use super::{Activation, AttentionAxis, Backend, BinaryOp, UnaryOp};
 use crate::error::{Error, Result};
 use crate::tensor::{numel, rows_cols, HostTensor};
@@ -299,6 +299,14 @@ impl Backend for CpuBackend {
 
     fn softmax(&self, x: &CpuTensor) -> Result<CpuTensor> {
         norm::softmax_cpu(x)
+    }
+
+    fn masked_mean(&self, x: &CpuTensor, mask: &CpuTensor) -> Result<CpuTensor> {
+        pooling::masked_mean_cpu(x, mask)
+    }
+
+    fn l2_normalize(&self, x: &CpuTensor, eps: f32) -> Result<CpuTensor> {
+        pooling::l2_normalize_cpu(x, eps)
     }
 
     fn unary(&self, op: UnaryOp, x: &CpuTensor) -> Result<CpuTensor> {

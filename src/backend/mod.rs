@@ -14,7 +14,7 @@ pub mod ops;
 pub use ops::attention::{AttentionAxis, AttentionLayout};
 pub use ops::binary::{broadcast_shapes, BinaryOp};
 pub use ops::linear::Activation;
-pub use ops::unary::{erf, exp, gelu, silu, UnaryOp};
+pub use ops::unary::{erf, exp, gelu, sigmoid, silu, UnaryOp};
 
 use std::future::Future;
 
@@ -139,6 +139,15 @@ pub trait Backend {
 
     /// Softmax over the last axis.
     fn softmax(&self, x: &Self::Tensor) -> Result<Self::Tensor>;
+
+    /// The mean over the second-to-last axis of the rows that `mask` weights: `x: [.., k, c]`,
+    /// `mask: [.., k]` → `Σ_r mask_r · x_r / max(Σ_r mask_r, 1e-9)`, `[.., c]`; a group whose
+    /// mask is all zero gives zeros (sentence-transformers' mean pooling).
+    fn masked_mean(&self, x: &Self::Tensor, mask: &Self::Tensor) -> Result<Self::Tensor>;
+
+    /// Each row over its Euclidean length, `x / max(‖x‖₂, eps)` over the last axis
+    /// (`torch.nn.functional.normalize`).
+    fn l2_normalize(&self, x: &Self::Tensor, eps: f32) -> Result<Self::Tensor>;
 
     /// The elementwise function `op` of every element.
     fn unary(&self, op: UnaryOp, x: &Self::Tensor) -> Result<Self::Tensor>;

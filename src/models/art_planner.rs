@@ -8,6 +8,7 @@ use crate::backend::Activation;
 use crate::error::{Error, Result};
 use crate::nn::{LinearStack, ParamSource};
 use crate::pointnet::PointCloudOps;
+use crate::tensor::HostTensor;
 
 /// The RNG stream of ArtPlanner's stochastic prior sample.
 pub const ART_PRIOR_STREAM: u64 = u64::MAX - 2;
@@ -69,7 +70,8 @@ impl<B: PointCloudOps> ArtPlanner<B> {
         gamma_1: &[f32],
     ) -> Result<B::Tensor> {
         let object = self.object_encoder.forward(b, points, contact)?;
-        let g = crate::nn::angle_features(b, gamma_1, &[gamma_1.len()])?;
+        let g = b.upload(&HostTensor::new(&[gamma_1.len()], gamma_1.to_vec())?)?;
+        let g = crate::nn::angle_features(b, &g)?;
         self.cond.forward(b, &b.concat(&[&object, text, &g])?)
     }
 
@@ -97,11 +99,11 @@ impl<B: PointCloudOps> ArtPlanner<B> {
 
     /// The articulation reference of inference: the decoded prior mean, or with `seed` a decoded
     /// prior sample `μ + exp(½ log σ²)·ε` (ε from stream [`ART_PRIOR_STREAM`]).
-    pub async fn plan(&self, b: &B, cond: &B::Tensor, seed: Option<u64>) -> Result<B::Tensor> {
+    pub fn plan(&self, b: &B, cond: &B::Tensor, seed: Option<u64>) -> Result<B::Tensor> {
         let prior = self.prior(b, cond)?;
         let z = match seed {
             None => prior.mean,
-            Some(seed) => prior.sample(b, seed, ART_PRIOR_STREAM).await?,
+            Some(seed) => prior.sample(b, seed, ART_PRIOR_STREAM)?,
         };
         self.decode(b, &z, cond)
     }

@@ -2,13 +2,13 @@
 //! `C ∈ {0,1}^M` with the text into `z_C`, and decode per-point contact logits from `z_C`, the
 //! text and each point's position.
 
-use super::vae::{sigmoid, Gaussian};
+use super::vae::Gaussian;
 use super::ModelConfig;
 use crate::backend::Activation;
+use crate::backend::UnaryOp;
 use crate::error::{Error, Result};
 use crate::nn::{Linear, LinearStack, ParamSource};
 use crate::pointnet::PointCloudOps;
-use crate::tensor::HostTensor;
 
 /// The RNG stream of the contact latent at inference.
 pub const CONTACT_LATENT_STREAM: u64 = u64::MAX - 1;
@@ -96,15 +96,16 @@ impl<B: PointCloudOps> ContactVae<B> {
         b.reshape(&self.decoder.forward(b, &input)?, &[batch, m])
     }
 
-    /// Contact probabilities `Ĉ = sigmoid(logits)`, `[batch, M]`, on the host.
-    pub async fn probabilities(&self, b: &B, logits: &B::Tensor) -> Result<HostTensor> {
-        Ok(sigmoid(&b.to_host_async(logits).await?))
+    /// Contact probabilities `Ĉ = sigmoid(logits)`, `[batch, M]`.
+    pub fn probabilities(&self, b: &B, logits: &B::Tensor) -> Result<B::Tensor> {
+        b.unary(UnaryOp::Sigmoid, logits)
     }
 
-    /// Inference: `z ~ N(0, I)` (stream [`CONTACT_LATENT_STREAM`]) decoded to probabilities.
-    pub async fn sample(&self, b: &B, points: &B::Tensor, text: &B::Tensor, seed: u64) -> Result<HostTensor> {
+    /// Inference: `z ~ N(0, I)` (stream [`CONTACT_LATENT_STREAM`]) decoded to probabilities
+    /// `[batch, M]`, on the backend.
+    pub fn sample(&self, b: &B, points: &B::Tensor, text: &B::Tensor, seed: u64) -> Result<B::Tensor> {
         let batch = b.shape(points).first().copied().unwrap_or(0);
         let z = b.randn(&[batch, self.latent], seed, CONTACT_LATENT_STREAM)?;
-        self.probabilities(b, &self.decode_logits(b, points, &z, text)?).await
+        self.probabilities(b, &self.decode_logits(b, points, &z, text)?)
     }
 }

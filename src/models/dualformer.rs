@@ -237,20 +237,20 @@ impl<B: PointCloudOps> DualFormer<B> {
         b: &B,
         text: &B::Tensor,
         object: &B::Tensor,
-        art_reference: &HostTensor,
+        art_reference: &B::Tensor,
     ) -> Result<DualCondition<B>> {
         let global = b.add(
             &self.text_proj.forward(b, text, Activation::None)?,
             &self.object_proj.forward(b, object, Activation::None)?,
         )?;
-        let s = art_reference.shape();
+        let s = b.shape(art_reference);
         if s.len() != 2 {
             return Err(Error::shape(
                 "DualFormer",
                 format!("articulation reference must be [batch, frames], got {s:?}"),
             ));
         }
-        let features = angle_features(b, art_reference.data(), s)?;
+        let features = angle_features(b, art_reference)?;
         Ok(DualCondition { global, per_frame: self.art_proj.forward(b, &features, Activation::None)? })
     }
 

@@ -23,7 +23,7 @@ pub use dualformer::{
 pub use mani_vae::ManiVae;
 pub use pointnet2::{PointNet2, PointNet2Config, SetAbstraction};
 pub use proxi_refine::{ProxiRefine, Refined, HAND_CUE_WIDTH};
-pub use vae::{sigmoid, Gaussian};
+pub use vae::Gaussian;
 
 /// Width of a hand pose `P`: 16 joint rotations in rot6d (`POSE_DIM` of
 /// `train/duethoi_train/models.py`).

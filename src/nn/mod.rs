@@ -22,15 +22,16 @@ pub fn frame_encoding<B: Backend>(b: &B, frames: usize, dim: usize) -> Result<B:
     b.reshape(&b.sinusoidal(&b.arange(frames)?, dim, MAX_PERIOD)?, &[1, frames, 1, dim])
 }
 
-/// `[γ, sin γ, cos γ]` per articulation value of `gamma` (radians or metres), as a tensor of
-/// `shape ++ [3]` (`angle_features` of `train/duethoi_train/models.py`).
-pub fn angle_features<B: Backend>(b: &B, gamma: &[f32], shape: &[usize]) -> Result<B::Tensor> {
-    let features: Vec<f32> = gamma.iter().flat_map(|&g| [g, g.sin(), g.cos()]).collect();
-    b.upload(&HostTensor::new(&[shape, &[3][..]].concat(), features)?)
+/// `[γ, sin γ, cos γ]` per articulation value of `gamma` (radians or metres), `shape ++ [3]`
+/// for `gamma` of `shape` (`angle_features` of `train/duethoi_train/models.py`), on the backend.
+pub fn angle_features<B: Backend>(b: &B, gamma: &B::Tensor) -> Result<B::Tensor> {
+    let shape = b.shape(gamma).to_vec();
+    let g = b.reshape(gamma, &[&shape[..], &[1][..]].concat())?;
+    b.concat(&[&g, &b.unary(UnaryOp::Sin, &g)?, &b.unary(UnaryOp::Cos, &g)?])
 }
 pub use layers::{LayerNorm, Linear, LinearStack, Mlp, SelfAttention};
 
-use crate::backend::Backend;
+use crate::backend::{Backend, UnaryOp};
 use crate::error::Result;
 use crate::tensor::HostTensor;
 

@@ -271,9 +271,10 @@ impl<B: ModelBackend> Model<B> {
         let (request, object) = (p.request, &*p.object);
         let (frames, m) = (self.config.frames, self.config.points);
         report(Stage::Conditioning);
-        let text = self.text.embed_async(b, &[request.text.as_str()]).await?;
-        let text_dim = text.shape()[1];
-        let text = b.upload(&text)?;
+        // Nothing of the conditioning is read back: the text embedding, the contact map and
+        // the articulation plan stay on the backend for the models after them.
+        let text = self.text.embed_on_backend(b, &[request.text.as_str()])?;
+        let text_dim = self.text.dim();
         let surface = object.sample_surface(m, SURFACE_POINTS_SEED);
         let points = b.upload(&HostTensor::new(
             &[1, m, 3],
@@ -281,11 +282,11 @@ impl<B: ModelBackend> Model<B> {
         )?)?;
 
         let contact = match &self.contact {
-            Some(contact) => contact.sample(b, &points, &text, request.seed).await?,
-            None => HostTensor::zeros(&[1, m]),
+            Some(contact) => contact.sample(b, &points, &text, request.seed)?,
+            None => b.full(&[1, m], 0.0)?,
         };
-        let contact = b.upload(&contact.reshape(&[1, m, 1])?)?;
-        let art_reference = self.art_reference(b, object, request, &points, &contact, &text).await?;
+        let contact = b.reshape(&contact, &[1, m, 1])?;
+        let art_reference = self.art_reference(b, object, request, &points, &contact, &text)?;
 
         let dual = &self.dual;
         let object_feature = dual.object_feature(b, &points, &contact)?;
@@ -388,8 +389,8 @@ impl<B: ModelBackend> Model<B> {
     }
 
     /// ArtPlanner's reference `γ̄: [1, N]`: zeros for a rigid object, γ_1 everywhere without
-    /// ArtPlanner (`no_art`), else the decoded prior mean (or a prior sample).
-    async fn art_reference(
+    /// ArtPlanner (`no_art`), else the decoded prior mean (or a prior sample), on the backend.
+    fn art_reference(
         &self,
         b: &B,
         object: &ArticulatedObject,
@@ -397,19 +398,17 @@ impl<B: ModelBackend> Model<B> {
         points: &B::Tensor,
         contact: &B::Tensor,
         text: &B::Tensor,
-    ) -> Result<HostTensor> {
+    ) -> Result<B::Tensor> {
         let frames = self.config.frames;
         if matches!(object.joint(), Joint::Rigid) {
-            return Ok(HostTensor::zeros(&[1, frames]));
+            return b.full(&[1, frames], 0.0);
         }
         match &self.art {
-            None => Ok(HostTensor::full(&[1, frames], request.initial_articulation)),
+            None => b.full(&[1, frames], request.initial_articulation),
             Some(art) => {
                 let cond = art.condition(b, points, contact, text, &[request.initial_articulation])?;
                 let seed = request.stochastic_art.then_some(request.seed);
-                let plan = b.to_host_async(&art.plan(b, &cond, seed).await?).await?;
-                check_finite("ArtPlanner's plan", plan.data())?;
-                Ok(plan)
+                art.plan(b, &cond, seed)
             }
         }
     }

@@ -9,7 +9,7 @@ use std::path::Path;
 
 use serde::Deserialize;
 
-use super::{TextEncoder, TextFuture};
+use super::TextEncoder;
 use crate::backend::{Activation, AttentionAxis, Backend};
 use crate::error::{Error, Result};
 use crate::nn::{LayerNorm, Linear, ParamSource};
@@ -213,48 +213,35 @@ impl<B: Backend> TextEncoder<B> for MiniLm<B> {
         Ok(ids)
     }
 
-    fn embed_async<'a>(&'a self, b: &'a B, texts: &'a [&'a str]) -> TextFuture<'a> {
-        Box::pin(async move {
-            let d = self.config.hidden_size;
-            if texts.is_empty() {
-                return HostTensor::new(&[0, d], Vec::new());
-            }
-            let ids: Vec<Vec<u32>> = texts.iter().map(|t| self.token_ids(t)).collect::<Result<_>>()?;
-            let len = ids.iter().map(Vec::len).max().unwrap_or(0);
-            let mut mask = vec![0.0f32; texts.len() * len];
-            for (i, row) in ids.iter().enumerate() {
-                mask[i * len..i * len + row.len()].fill(1.0);
-            }
-            let mask_t = b.upload(&HostTensor::new(&[texts.len(), 1, len], mask.clone())?)?;
-            let mut x = self.embedding_norm.forward(b, &b.upload(&self.embed_tokens(&ids, len)?)?)?;
-            let heads = self.config.num_attention_heads;
-            for l in &self.layers {
-                let q = l.query.forward(b, &x, Activation::None)?;
-                let k = l.key.forward(b, &x, Activation::None)?;
-                let v = l.value.forward(b, &x, Activation::None)?;
-                let a = b.attention(&q, &k, &v, heads, AttentionAxis::Slot, Some(&mask_t))?;
-                let a = l.attention_output.forward(b, &a, Activation::None)?;
-                x = l.attention_norm.forward(b, &b.add(&x, &a)?)?;
-                let h = l.intermediate.forward(b, &x, Activation::Gelu)?;
-                let h = l.output.forward(b, &h, Activation::None)?;
-                x = l.output_norm.forward(b, &b.add(&x, &h)?)?;
-            }
-            let hidden = b.to_host_async(&x).await?;
-            // Mean over the real tokens, then unit length (sentence-transformers' Pooling and
-            // Normalize modules; the norm is clamped at 1e-12 like torch's F.normalize).
-            let mut out = vec![0.0f32; texts.len() * d];
-            for (i, row) in ids.iter().enumerate() {
-                let o = &mut out[i * d..(i + 1) * d];
-                for t in 0..row.len() {
-                    let h = &hidden.data()[(i * len + t) * d..(i * len + t + 1) * d];
-                    o.iter_mut().zip(h).for_each(|(o, h)| *o += h);
-                }
-                let n = row.len() as f32;
-                o.iter_mut().for_each(|v| *v /= n);
-                let norm = o.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
-                o.iter_mut().for_each(|v| *v /= norm);
-            }
-            HostTensor::new(&[texts.len(), d], out)
-        })
+    fn embed_on_backend(&self, b: &B, texts: &[&str]) -> Result<B::Tensor> {
+        let d = self.config.hidden_size;
+        if texts.is_empty() {
+            return b.upload(&HostTensor::new(&[0, d], Vec::new())?);
+        }
+        let ids: Vec<Vec<u32>> = texts.iter().map(|t| self.token_ids(t)).collect::<Result<_>>()?;
+        let len = ids.iter().map(Vec::len).max().unwrap_or(0);
+        let mut mask = vec![0.0f32; texts.len() * len];
+        for (i, row) in ids.iter().enumerate() {
+            mask[i * len..i * len + row.len()].fill(1.0);
+        }
+        let mask = b.upload(&HostTensor::new(&[texts.len(), 1, len], mask)?)?;
+        let mut x = self.embedding_norm.forward(b, &b.upload(&self.embed_tokens(&ids, len)?)?)?;
+        let heads = self.config.num_attention_heads;
+        for l in &self.layers {
+            let q = l.query.forward(b, &x, Activation::None)?;
+            let k = l.key.forward(b, &x, Activation::None)?;
+            let v = l.value.forward(b, &x, Activation::None)?;
+            let a = b.attention(&q, &k, &v, heads, AttentionAxis::Slot, Some(&mask))?;
+            let a = l.attention_output.forward(b, &a, Activation::None)?;
+            x = l.attention_norm.forward(b, &b.add(&x, &a)?)?;
+            let h = l.intermediate.forward(b, &x, Activation::Gelu)?;
+            let h = l.output.forward(b, &h, Activation::None)?;
+            x = l.output_norm.forward(b, &b.add(&x, &h)?)?;
+        }
+        // Mean over the real tokens, then unit length (sentence-transformers' Pooling and
+        // Normalize modules; the norm is clamped at 1e-12 like torch's F.normalize).
+        let hidden = b.reshape(&x, &[texts.len(), len, d])?;
+        let pooled = b.masked_mean(&hidden, &b.reshape(&mask, &[texts.len(), len])?)?;
+        b.l2_normalize(&pooled, 1e-12)
     }
 }

@@ -29,7 +29,16 @@ pub trait TextEncoder<B: Backend> {
 
     /// [`TextEncoder::embed`] as a future (it reads the encoder's output back from the backend;
     /// [`crate::backend::Backend::to_host_async`]).
-    fn embed_async<'a>(&'a self, backend: &'a B, texts: &'a [&'a str]) -> TextFuture<'a>;
+    fn embed_async<'a>(&'a self, backend: &'a B, texts: &'a [&'a str]) -> TextFuture<'a> {
+        Box::pin(async move {
+            let embedding = self.embed_on_backend(backend, texts)?;
+            backend.to_host_async(&embedding).await
+        })
+    }
+
+    /// [`TextEncoder::embed`] left on the backend, `[texts.len(), dim]`: the pipeline
+    /// conditions the models on it without a read-back.
+    fn embed_on_backend(&self, backend: &B, texts: &[&str]) -> Result<B::Tensor>;
 }
 
 /// The future of [`TextEncoder::embed_async`].

@@ -233,6 +233,8 @@ struct Context {
     refused: Arc<Mutex<Vec<String>>>,
     /// Command buffers submitted so far.
     submissions: std::sync::atomic::AtomicUsize,
+    /// Tensors read back to the host so far.
+    read_backs: std::sync::atomic::AtomicUsize,
 }
 
 /// A tensor in GPU memory: a pooled buffer plus a shape. Cloning shares the buffer.
@@ -415,6 +417,7 @@ impl GpuBackend {
                 dummy,
                 refused: Arc::default(),
                 submissions: Default::default(),
+                read_backs: Default::default(),
             }),
             guards: false,
         }
@@ -470,6 +473,13 @@ impl GpuBackend {
     /// submits one per denoising step; docs/engine.md "Submission").
     pub fn submissions(&self) -> usize {
         self.ctx.submissions.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// Number of tensors the engine has read back to the host on this device so far
+    /// ([`Backend::to_host`](crate::Backend::to_host) and its async form; docs/pipeline.md says
+    /// which stages read back).
+    pub fn read_backs(&self) -> usize {
+        self.ctx.read_backs.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// Number of distinct pipelines compiled so far (each variant once).
@@ -693,6 +703,7 @@ impl GpuBackend {
 
     /// The tensor's values once the device has copied them out ([`Backend::to_host_async`]).
     pub(crate) async fn download_async(&self, t: &GpuTensor) -> Result<HostTensor> {
+        self.ctx.read_backs.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let n = t.shape.iter().product::<usize>();
         if n == 0 {
             return HostTensor::new(&t.shape, Vec::new());

@@ -2,7 +2,9 @@
 //! family's module of `backend/ops/`.
 
 use super::{GpuBackend, GpuTensor};
-use crate::backend::ops::{attention, binary, embedding, layout, linear, modulation, norm, random, unary};
+use crate::backend::ops::{
+    attention, binary, embedding, layout, linear, modulation, norm, pooling, random, unary,
+};
 use crate::backend::{Activation, AttentionAxis, Backend, BinaryOp, UnaryOp};
 use crate::error::{Error, Result};
 use crate::tensor::{numel, HostTensor};
@@ -97,6 +99,14 @@ impl Backend for GpuBackend {
 
     fn softmax(&self, x: &GpuTensor) -> Result<GpuTensor> {
         norm::softmax_gpu(self, x)
+    }
+
+    fn masked_mean(&self, x: &GpuTensor, mask: &GpuTensor) -> Result<GpuTensor> {
+        pooling::masked_mean_gpu(self, x, mask)
+    }
+
+    fn l2_normalize(&self, x: &GpuTensor, eps: f32) -> Result<GpuTensor> {
+        pooling::l2_normalize_gpu(self, x, eps)
     }
 
     fn unary(&self, op: UnaryOp, x: &GpuTensor) -> Result<GpuTensor> {

@@ -14,6 +14,7 @@ pub mod layout;
 pub mod linear;
 pub mod modulation;
 pub mod norm;
+pub mod pooling;
 pub mod proximity;
 pub mod random;
 pub mod unary;

@@ -156,7 +156,7 @@ struct RowsParams {
 }
 
 /// One workgroup per row, folded onto two axes; none for empty rows.
-fn row_grid(rows: usize, dim: usize) -> Result<Grid> {
+pub(super) fn row_grid(rows: usize, dim: usize) -> Result<Grid> {
     let groups = if dim == 0 { [0, 0, 0] } else { grid_1d(rows, 1)? };
     Ok(Grid::Groups { groups, per_group: None })
 }

@@ -24,11 +24,20 @@ pub enum UnaryOp {
     Gelu,
     /// SiLU (swish): `x · sigmoid(x)`.
     Silu,
+    /// The logistic sigmoid `1 / (1 + e^−x)` (contact probabilities from logits).
+    Sigmoid,
+    /// `e^x` (a Gaussian's standard deviation from its log-variance).
+    Exp,
+    /// `sin x` (articulation features).
+    Sin,
+    /// `cos x` (articulation features).
+    Cos,
 }
 
 impl UnaryOp {
     /// Every elementwise function (the op table tests each).
-    pub const ALL: [UnaryOp; 2] = [UnaryOp::Gelu, UnaryOp::Silu];
+    pub const ALL: [UnaryOp; 6] =
+        [UnaryOp::Gelu, UnaryOp::Silu, UnaryOp::Sigmoid, UnaryOp::Exp, UnaryOp::Sin, UnaryOp::Cos];
 
     /// The function at one value.
     #[inline(always)]
@@ -36,6 +45,10 @@ impl UnaryOp {
         match self {
             UnaryOp::Gelu => gelu(x),
             UnaryOp::Silu => silu(x),
+            UnaryOp::Sigmoid => sigmoid(x),
+            UnaryOp::Exp => exp(x),
+            UnaryOp::Sin => x.sin(),
+            UnaryOp::Cos => x.cos(),
         }
     }
 
@@ -45,6 +58,10 @@ impl UnaryOp {
         match self {
             UnaryOp::Gelu => v.iter_mut().for_each(|x| *x = gelu(*x)),
             UnaryOp::Silu => v.iter_mut().for_each(|x| *x = silu(*x)),
+            UnaryOp::Sigmoid => v.iter_mut().for_each(|x| *x = sigmoid(*x)),
+            UnaryOp::Exp => v.iter_mut().for_each(|x| *x = exp(*x)),
+            UnaryOp::Sin => v.iter_mut().for_each(|x| *x = x.sin()),
+            UnaryOp::Cos => v.iter_mut().for_each(|x| *x = x.cos()),
         }
     }
 
@@ -53,6 +70,10 @@ impl UnaryOp {
         match self {
             UnaryOp::Gelu => 1,
             UnaryOp::Silu => 2,
+            UnaryOp::Sigmoid => 3,
+            UnaryOp::Exp => 4,
+            UnaryOp::Sin => 5,
+            UnaryOp::Cos => 6,
         }
     }
 }
@@ -67,6 +88,12 @@ pub fn gelu(x: f32) -> f32 {
 #[inline(always)]
 pub fn silu(x: f32) -> f32 {
     x / (1.0 + exp(-x))
+}
+
+/// The logistic sigmoid, `1 / (1 + e^−x)`.
+#[inline(always)]
+pub fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + exp(-x))
 }
 
 /// The error function to about 1.2e-7 (Numerical Recipes' `erfc` Chebyshev fit); the same
@@ -191,19 +218,25 @@ pub(crate) fn cases() -> Vec<OpCase> {
     for op in UnaryOp::ALL {
         // exp/erf polynomials evaluated in f32 on both sides; the CPU's polynomial exp and the
         // device's exp may each be an ulp or two off, so 1e-6 absolute plus 1e-5 relative.
+        // Vulkan lets a device's sin and cos be 2⁻¹¹ off in absolute terms within [−π, π]
+        // (lavapipe is far closer); the cases' inputs reach ±6.
+        let (atol, rtol) = match op {
+            UnaryOp::Sin | UnaryOp::Cos => (1e-3, 0.0),
+            _ => (1e-6, 1e-5),
+        };
         for (i, shape) in PARITY_SHAPES.iter().enumerate() {
             let x = random(shape, 3000 + i as u64, 6.0);
             let n = x.numel();
             cases.push(
                 OpCase::new("unary", format!("{op:?} {shape:?}"), vec![x], UnaryCall(op))
-                    .tolerance(1e-6, 1e-5)
+                    .tolerance(atol, rtol)
                     .memory_bound(n),
             );
         }
         let x = random(&[10240, 512], 1, 6.0);
         cases.push(
             OpCase::new("unary", format!("{op:?} [10240, 512]"), vec![x], UnaryCall(op))
-                .tolerance(1e-6, 1e-5)
+                .tolerance(atol, rtol)
                 .memory_bound(10240 * 512)
                 .bench(),
         );
