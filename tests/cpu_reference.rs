@@ -170,7 +170,13 @@ fn naive_attention(
 
 #[test]
 fn attention_equals_the_naive_formula_on_every_axis() {
-    let shape = [2, 7, 5, 12];
+    // 14 frames: fewer than the 16 short sequences the CPU attends at once.
+    attention_matches_the_naive_formula([2, 7, 5, 12]);
+    // 70 frames: four full sets of 16 and a part.
+    attention_matches_the_naive_formula([2, 35, 5, 12]);
+}
+
+fn attention_matches_the_naive_formula(shape: [usize; 4]) {
     let q = rand_tensor(&shape, 11, 1.0);
     let k = rand_tensor(&shape, 12, 1.0);
     let v = rand_tensor(&shape, 13, 1.0);

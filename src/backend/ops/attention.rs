@@ -7,6 +7,7 @@ use bytemuck::{Pod, Zeroable};
 
 use super::linear::{matmul, Strided};
 use super::norm::softmax_in_place;
+use super::unary::exp;
 use crate::backend::cases::{random, random_mask, OpCall, OpCase, TableBackend};
 use crate::backend::check_same;
 use crate::backend::cpu::simd::{self, multiversion};
@@ -110,6 +111,15 @@ pub(crate) fn attention_cpu(
     let mask = key_mask.map(|m| m.data());
     // q, k and v may be views (the pieces of a fused qkv projection's split), read in place.
     let (qr, kr, vr) = (q.rows(), k.rows(), v.rows());
+    if l.len <= MAX_LANE_LEN && l.inner_count == 1 && l.pos_stride == 1 && l.outer_stride == l.len {
+        // Short sequences of consecutive tokens (slot attention's frames): SEQUENCE_LANES of
+        // them at a time, one per vector lane.
+        let chunk = SEQUENCE_LANES * block;
+        let out = par_build_with(numel(q.shape()), chunk, Vec::new, |scratch, c, out| {
+            attend_short_sequences(qr, kr, vr, mask, l, c * SEQUENCE_LANES, scratch, out);
+        });
+        return Ok(CpuTensor::new(q.shape().to_vec(), out));
+    }
     let out = par_build_with(numel(q.shape()), block, AttentionScratch::default, |scratch, b, out| {
         for seq in b * l.inner_count..(b + 1) * l.inner_count {
             attend_sequence(qr, kr, vr, mask, l, seq, scratch, out);
@@ -139,6 +149,141 @@ const MIN_KEYS_MATMUL: usize = 16;
 #[inline(always)]
 fn head_part<'a>(r: &Rows<'a>, token: usize, head: usize, hd: usize) -> &'a [f32] {
     &r.row(token)[head * hd..][..hd]
+}
+
+/// Sequences up to this long, of consecutive tokens, are attended [`SEQUENCE_LANES`] at a time.
+const MAX_LANE_LEN: usize = 8;
+
+/// Sequences attended together by [`attend_short_sequences`]: one AVX-512 register of `f32`.
+const SEQUENCE_LANES: usize = 16;
+
+/// `rows` (one per lane, `dim` features each) into `lanes: [dim][SEQUENCE_LANES]`, the rows of
+/// lanes that are not `kept` as zeros where `zero_masked`. Kept out of the vectorised kernel on
+/// purpose: compiled for AVX-512 this transpose became gathers, slower than plain moves.
+#[inline(never)]
+fn to_lanes(
+    rows: &[&[f32]; SEQUENCE_LANES],
+    kept: &[bool; SEQUENCE_LANES],
+    zero_masked: bool,
+    lanes: &mut [f32],
+) {
+    for (f, row) in rows.iter().enumerate() {
+        let zero = zero_masked && !kept[f];
+        for (c, &x) in row.iter().enumerate() {
+            lanes[c * SEQUENCE_LANES + f] = if zero { 0.0 } else { x };
+        }
+    }
+}
+
+/// The first `count` lanes of `lanes: [width][SEQUENCE_LANES]` back into `count` rows of
+/// `width` in `out` (the transpose of [`to_lanes`], kept out of the vectorised kernel likewise).
+#[inline(never)]
+fn from_lanes(lanes: &[f32], count: usize, width: usize, out: &mut [f32]) {
+    for (f, row) in out.chunks_exact_mut(width).take(count).enumerate() {
+        for (c, o) in row.iter_mut().enumerate() {
+            *o = lanes[c * SEQUENCE_LANES + f];
+        }
+    }
+}
+
+multiversion! {
+    /// Attention of up to [`SEQUENCE_LANES`] short sequences of layout `l` (each `l.len`
+    /// consecutive tokens, from sequence `first`) into `out`, their tokens' outputs. Each
+    /// sequence takes one lane of every vector: q, k and v are first transposed into
+    /// `[position][feature][lane]` in `scratch`, so scores, softmax and the weighted sum are
+    /// plain lane-wise arithmetic, with no horizontal sums. Masked keys get weight 0 and are
+    /// read as zeros (a NaN in them goes nowhere); a sequence with every key masked gets zeros.
+    #[allow(clippy::too_many_arguments)]
+    fn attend_short_sequences(
+        q: Rows<'_>,
+        k: Rows<'_>,
+        v: Rows<'_>,
+        mask: Option<&[f32]>,
+        l: AttentionLayout,
+        first: usize,
+        scratch: &mut Vec<f32>,
+        out: &mut [f32],
+    ) {
+        const F: usize = SEQUENCE_LANES;
+        let (len, hd, dim) = (l.len, l.head_dim, l.heads * l.head_dim);
+        if len == 0 || dim == 0 {
+            return;
+        }
+        let count = out.len() / (len * dim);
+        let plane = len * dim * F;
+        scratch.resize(3 * plane + len * F, 0.0);
+        let (qt, rest) = scratch.split_at_mut(plane);
+        let (kt, rest) = rest.split_at_mut(plane);
+        let (vt, keep) = rest.split_at_mut(plane);
+        for p in 0..len {
+            // Position p of each lane's sequence (an unused lane reads the first sequence's,
+            // with every key masked).
+            let token = |f: usize| (first + if f < count { f } else { 0 }) * l.outer_stride + p;
+            let kept: [bool; F] =
+                std::array::from_fn(|f| f < count && mask.is_none_or(|m| m[token(f)] != 0.0));
+            for f in 0..F {
+                keep[p * F + f] = if kept[f] { 1.0 } else { 0.0 };
+            }
+            for (x, xt, zero_masked) in [(&q, &mut *qt, false), (&k, &mut *kt, false), (&v, &mut *vt, true)] {
+                let rows: [&[f32]; F] = std::array::from_fn(|f| &x.row(token(f))[..dim]);
+                to_lanes(&rows, &kept, zero_masked, &mut xt[p * dim * F..][..dim * F]);
+            }
+        }
+        let scale = 1.0 / (hd as f32).sqrt();
+        let mut weights = [[0.0f32; F]; MAX_LANE_LEN];
+        for head in 0..l.heads {
+            let features = head * hd..(head + 1) * hd;
+            for p in 0..len {
+                for (j, w) in weights[..len].iter_mut().enumerate() {
+                    let mut acc = [0.0f32; F];
+                    for c in features.clone() {
+                        let (qa, ka) = (&qt[(p * dim + c) * F..][..F], &kt[(j * dim + c) * F..][..F]);
+                        for f in 0..F {
+                            acc[f] += qa[f] * ka[f];
+                        }
+                    }
+                    let kept = &keep[j * F..][..F];
+                    for f in 0..F {
+                        w[f] = if kept[f] != 0.0 { acc[f] * scale } else { f32::NEG_INFINITY };
+                    }
+                }
+                let mut max = [f32::NEG_INFINITY; F];
+                for w in &weights[..len] {
+                    for f in 0..F {
+                        max[f] = max[f].max(w[f]);
+                    }
+                }
+                let mut denom = [0.0f32; F];
+                for (j, w) in weights[..len].iter_mut().enumerate() {
+                    let kept = &keep[j * F..][..F];
+                    for f in 0..F {
+                        w[f] = if kept[f] != 0.0 { exp(w[f] - max[f]) } else { 0.0 };
+                        denom[f] += w[f];
+                    }
+                }
+                for w in &mut weights[..len] {
+                    for f in 0..F {
+                        // 0 only when every key is masked (the largest kept weight is 1); a NaN
+                        // stays NaN.
+                        w[f] = if denom[f] == 0.0 { 0.0 } else { w[f] / denom[f] };
+                    }
+                }
+                // Query p's outputs replace its q features of this head, which no later
+                // query reads.
+                for c in features.clone() {
+                    let mut o = [0.0f32; F];
+                    for (j, w) in weights[..len].iter().enumerate() {
+                        let va = &vt[(j * dim + c) * F..][..F];
+                        for f in 0..F {
+                            o[f] += w[f] * va[f];
+                        }
+                    }
+                    qt[(p * dim + c) * F..][..F].copy_from_slice(&o);
+                }
+            }
+        }
+        from_lanes(qt, count, len * dim, out);
+    }
 }
 
 multiversion! {
