@@ -26,48 +26,34 @@ override HAS_BETA: bool = false;
 @group(0) @binding(3) var<storage, read_write> y: array<f32>;
 @group(0) @binding(4) var<uniform> p: NormParams;
 
+// Threads per row; `workgroup_reduce` (reduce_shared.wgsl or reduce_subgroup.wgsl) combines
+// their partial results in `partial`.
 const WG: u32 = 128u;
 var<workgroup> partial: array<f32, WG>;
-
-// Sum (or, with `take_max`, maximum) of `v` over the workgroup; every thread gets the result.
-fn workgroup_reduce(lid: u32, v: f32, take_max: bool) -> f32 {
-    partial[lid] = v;
-    workgroupBarrier();
-    for (var stride = WG / 2u; stride > 0u; stride /= 2u) {
-        if (lid < stride) {
-            let other = partial[lid + stride];
-            partial[lid] = select(partial[lid] + other, max(partial[lid], other), take_max);
-        }
-        workgroupBarrier();
-    }
-    let total = partial[0];
-    workgroupBarrier();
-    return total;
-}
 
 @compute @workgroup_size(128, 1, 1)
 fn layer_norm(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
-    @builtin(local_invocation_id) lid3: vec3<u32>,
+    lanes: Lanes,
 ) {
     let row = wg.y * nwg.x + wg.x;
     if (row >= p.rows) {
         return;
     }
-    let lid = lid3.x;
+    let lid = lanes.index;
     let base = row * p.dim;
     var s = 0.0;
     for (var j = lid; j < p.dim; j += WG) {
         s += x[base + j];
     }
-    let mean = workgroup_reduce(lid, s, false) / f32(p.dim);
+    let mean = workgroup_reduce(lanes, s, false) / f32(p.dim);
     var s2 = 0.0;
     for (var j = lid; j < p.dim; j += WG) {
         let d = x[base + j] - mean;
         s2 += d * d;
     }
-    let inv = inverseSqrt(workgroup_reduce(lid, s2, false) / f32(p.dim) + p.eps);
+    let inv = inverseSqrt(workgroup_reduce(lanes, s2, false) / f32(p.dim) + p.eps);
     let mrow = (row / max(p.rows_per_group, 1u)) * p.dim;
     for (var j = lid; j < p.dim; j += WG) {
         var v = (x[base + j] - mean) * inv;
@@ -100,24 +86,24 @@ struct SoftmaxParams {
 fn softmax(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
-    @builtin(local_invocation_id) lid3: vec3<u32>,
+    lanes: Lanes,
 ) {
     let row = wg.y * nwg.x + wg.x;
     if (row >= s_p.rows) {
         return;
     }
-    let lid = lid3.x;
+    let lid = lanes.index;
     let base = row * s_p.dim;
     var m = -F32_MAX;
     for (var j = lid; j < s_p.dim; j += WG) {
         m = max(m, s_x[base + j]);
     }
-    let row_max = workgroup_reduce(lid, m, true);
+    let row_max = workgroup_reduce(lanes, m, true);
     var s = 0.0;
     for (var j = lid; j < s_p.dim; j += WG) {
         s += exp(s_x[base + j] - row_max);
     }
-    let denom = workgroup_reduce(lid, s, false);
+    let denom = workgroup_reduce(lanes, s, false);
     for (var j = lid; j < s_p.dim; j += WG) {
         s_y[base + j] = exp(s_x[base + j] - row_max) / denom;
     }
@@ -140,19 +126,19 @@ struct L2Params {
 fn l2_normalize(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
-    @builtin(local_invocation_id) lid3: vec3<u32>,
+    lanes: Lanes,
 ) {
     let row = wg.y * nwg.x + wg.x;
     if (row >= l_p.rows) {
         return;
     }
-    let lid = lid3.x;
+    let lid = lanes.index;
     let base = row * l_p.dim;
     var s = 0.0;
     for (var j = lid; j < l_p.dim; j += WG) {
         s += l_x[base + j] * l_x[base + j];
     }
-    let norm = max(sqrt(workgroup_reduce(lid, s, false)), l_p.eps);
+    let norm = max(sqrt(workgroup_reduce(lanes, s, false)), l_p.eps);
     for (var j = lid; j < l_p.dim; j += WG) {
         l_y[base + j] = l_x[base + j] / norm;
     }

@@ -11,20 +11,18 @@ use duethoi::CpuBackend;
 #[test]
 fn every_op_case_matches_the_cpu_reference_on_the_gpu_without_writing_past_its_outputs() {
     let Some(gpu) = gpu() else { return };
-    let guarded = gpu.with_guards();
     let cpu = CpuBackend::new();
-    let mut failures = Vec::new();
     let all = cases::all();
-    for case in &all {
-        let want = case.run_cpu(&cpu).unwrap_or_else(|e| panic!("{} on the CPU: {e}", case.name));
-        match case.run_gpu(&guarded) {
-            Ok(got) => {
-                if let Err(message) = case.compare(&got, &want) {
-                    failures.push(message);
-                }
-            }
-            Err(e) => failures.push(format!("{} on the GPU: {e}", case.name)),
-        }
+    let mut failures = failures_on(&gpu.with_guards(), &cpu, &all);
+    // Where the device has subgroups the kernels use them; the kernels for devices without
+    // them must match as well.
+    if gpu.uses_subgroups() {
+        let plain = gpu.without_subgroups().with_guards();
+        assert!(!plain.uses_subgroups());
+        failures
+            .extend(failures_on(&plain, &cpu, &all).into_iter().map(|f| format!("without subgroups: {f}")));
+    } else {
+        eprintln!("*** the adapter has no subgroups: only the kernels without them ran ***");
     }
     assert!(
         failures.is_empty(),
@@ -33,4 +31,21 @@ fn every_op_case_matches_the_cpu_reference_on_the_gpu_without_writing_past_its_o
         all.len(),
         failures.join("\n")
     );
+}
+
+/// What fails of `all` on `gpu` against `cpu`, one message per case.
+fn failures_on(gpu: &duethoi::GpuBackend, cpu: &CpuBackend, all: &[cases::OpCase]) -> Vec<String> {
+    let mut failures = Vec::new();
+    for case in all {
+        let want = case.run_cpu(cpu).unwrap_or_else(|e| panic!("{} on the CPU: {e}", case.name));
+        match case.run_gpu(gpu) {
+            Ok(got) => {
+                if let Err(message) = case.compare(&got, &want) {
+                    failures.push(message);
+                }
+            }
+            Err(e) => failures.push(format!("{} on the GPU: {e}", case.name)),
+        }
+    }
+    failures
 }

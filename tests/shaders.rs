@@ -6,10 +6,20 @@ use std::collections::BTreeSet;
 #[test]
 fn every_shader_module_parses_and_validates_with_naga() {
     let mut covered = BTreeSet::new();
-    for (files, source) in duethoi::backend::gpu::shader_modules() {
+    let mut with_subgroups = 0;
+    for (files, source, subgroups) in duethoi::backend::gpu::shader_modules() {
         let module = naga::front::wgsl::parse_str(&source)
             .unwrap_or_else(|e| panic!("{files:?} does not parse:\n{}", e.emit_to_string(&source)));
-        naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty())
+        // A module for devices without subgroups must validate without the capability.
+        let capabilities = if subgroups {
+            with_subgroups += 1;
+            naga::valid::Capabilities::SUBGROUP
+        } else {
+            naga::valid::Capabilities::empty()
+        };
+        naga::valid::Validator::new(naga::valid::ValidationFlags::all(), capabilities)
+            .subgroup_stages(naga::valid::ShaderStages::COMPUTE)
+            .subgroup_operations(naga::valid::SubgroupOperationSet::all())
             .validate(&module)
             .unwrap_or_else(|e| panic!("{files:?} does not validate:\n{}", e.emit_to_string(&source)));
         assert!(!module.entry_points.is_empty(), "{files:?} has no entry point");
@@ -23,6 +33,7 @@ fn every_shader_module_parses_and_validates_with_naga() {
         .collect();
     let covered: BTreeSet<String> = covered.into_iter().map(String::from).collect();
     assert_eq!(on_disk, covered, "shaders/ files and the engine's modules differ");
+    assert!(with_subgroups > 0, "no module uses subgroups");
 }
 
 #[test]

@@ -53,6 +53,12 @@ pub(crate) enum Kernel {
 const PRELUDE_WGSL: &str = include_str!("../../../shaders/prelude.wgsl");
 const ACTIVATION_WGSL: &str = include_str!("../../../shaders/activation.wgsl");
 const RNG_WGSL: &str = include_str!("../../../shaders/rng.wgsl");
+/// The row kernels' workgroup reduction, in workgroup memory or on subgroup operations.
+const REDUCE_SHARED_WGSL: (&str, &str) =
+    ("reduce_shared.wgsl", include_str!("../../../shaders/reduce_shared.wgsl"));
+const REDUCE_SUBGROUP_WGSL: (&str, &str) =
+    ("reduce_subgroup.wgsl", include_str!("../../../shaders/reduce_subgroup.wgsl"));
+const NORM_WGSL: (&str, &str) = ("norm.wgsl", include_str!("../../../shaders/norm.wgsl"));
 
 impl Kernel {
     const ALL: [Kernel; 10] = [
@@ -68,14 +74,16 @@ impl Kernel {
         Kernel::Proximity,
     ];
 
-    /// The shader files this kernel's module is made of, in order.
-    fn files(self) -> &'static [(&'static str, &'static str)] {
+    /// The shader files this kernel's module is made of, in order, for a device with
+    /// (`subgroups`) or without wgpu's `SUBGROUP` feature.
+    fn files(self, subgroups: bool) -> &'static [(&'static str, &'static str)] {
         match self {
             Kernel::Linear => &[
                 ("activation.wgsl", ACTIVATION_WGSL),
                 ("linear.wgsl", include_str!("../../../shaders/linear.wgsl")),
             ],
-            Kernel::Norm => &[("norm.wgsl", include_str!("../../../shaders/norm.wgsl"))],
+            Kernel::Norm if subgroups => &[REDUCE_SUBGROUP_WGSL, NORM_WGSL],
+            Kernel::Norm => &[REDUCE_SHARED_WGSL, NORM_WGSL],
             Kernel::Attention => &[("attention.wgsl", include_str!("../../../shaders/attention.wgsl"))],
             Kernel::Elementwise => &[
                 ("activation.wgsl", ACTIVATION_WGSL),
@@ -93,23 +101,30 @@ impl Kernel {
     }
 
     /// The module's source: [`PRELUDE_WGSL`], then [`Self::files`] in order.
-    fn source(self) -> String {
+    fn source(self, subgroups: bool) -> String {
         std::iter::once(PRELUDE_WGSL)
-            .chain(self.files().iter().map(|(_, src)| *src))
+            .chain(self.files(subgroups).iter().map(|(_, src)| *src))
             .collect::<Vec<_>>()
             .join("\n")
     }
 
     /// The module's files with the prelude, for messages and the validation test.
-    fn file_names(self) -> Vec<&'static str> {
-        std::iter::once("prelude.wgsl").chain(self.files().iter().map(|(name, _)| *name)).collect()
+    fn file_names(self, subgroups: bool) -> Vec<&'static str> {
+        std::iter::once("prelude.wgsl").chain(self.files(subgroups).iter().map(|(name, _)| *name)).collect()
     }
 }
 
-/// Every WGSL module the engine compiles, as `(files it is made of, full source)`; the naga
-/// validation test checks each and that together they cover every file in `shaders/`.
-pub fn shader_modules() -> Vec<(Vec<&'static str>, String)> {
-    Kernel::ALL.iter().map(|k| (k.file_names(), k.source())).collect()
+/// Every WGSL module the engine compiles, as `(files it is made of, full source, whether it
+/// needs the device's subgroup operations)`: each kernel's module for a device without
+/// subgroups, and the modules that differ where it has them. The naga validation test checks
+/// each and that together they cover every file in `shaders/`.
+pub fn shader_modules() -> Vec<(Vec<&'static str>, String, bool)> {
+    let plain = Kernel::ALL.iter().map(|k| (k.file_names(false), k.source(false), false));
+    let with_subgroups = Kernel::ALL
+        .iter()
+        .filter(|k| k.files(true) != k.files(false))
+        .map(|k| (k.file_names(true), k.source(true), true));
+    plain.chain(with_subgroups).collect()
 }
 
 /// The name of the override that sets a 1-D kernel's threads per workgroup
@@ -235,6 +250,9 @@ struct Context {
     submissions: std::sync::atomic::AtomicUsize,
     /// Tensors read back to the host so far.
     read_backs: std::sync::atomic::AtomicUsize,
+    /// The kernels use subgroup operations (the device has wgpu's `SUBGROUP` feature and they
+    /// were not turned off: [`GpuBackend::without_subgroups`]).
+    subgroups: bool,
 }
 
 /// A tensor in GPU memory: a pooled buffer plus a shape. Cloning shares the buffer.
@@ -319,7 +337,8 @@ impl GpuBackend {
 
     /// Creates its own instance, adapter and device. `WGPU_BACKEND` (e.g. `vulkan`),
     /// `WGPU_POWER_PREF` and `WGPU_ADAPTER_NAME` (a substring of the adapter's name) choose
-    /// among adapters. Storage-size limits are raised to the adapter's maxima.
+    /// among adapters. Storage-size limits are raised to the adapter's maxima. Subgroup
+    /// operations are requested where the adapter has them, unless `DUETHOI_GPU_SUBGROUPS=0`.
     pub fn headless() -> Result<Self> {
         crate::backend::block_on(Self::headless_async())
     }
@@ -355,12 +374,18 @@ impl GpuBackend {
                 })?,
         };
         let limits = Self::limits_for(&adapter)?;
+        let wanted_subgroups = match std::env::var("DUETHOI_GPU_SUBGROUPS").as_deref() {
+            Ok("0") => wgpu::Features::empty(),
+            _ => Self::subgroup_feature(),
+        };
         let (device, queue) = adapter
             .request_device(&wgpu::DeviceDescriptor {
                 label: Some("duethoi"),
-                // Timestamp queries where the adapter has them, for `time_kernels`.
+                // Timestamp queries where the adapter has them, for `time_kernels`, and
+                // subgroup operations for the row kernels' reductions unless
+                // DUETHOI_GPU_SUBGROUPS=0.
                 required_features: Self::required_features()
-                    | (adapter.features() & wgpu::Features::TIMESTAMP_QUERY),
+                    | (adapter.features() & (wgpu::Features::TIMESTAMP_QUERY | wanted_subgroups)),
                 required_limits: limits,
                 experimental_features: wgpu::ExperimentalFeatures::disabled(),
                 memory_hints: wgpu::MemoryHints::Performance,
@@ -398,7 +423,42 @@ impl GpuBackend {
         Ok(Self::with_device(device, queue, "host device".to_string(), false))
     }
 
+    /// The feature the subgroup kernels need: wgpu's `SUBGROUP` natively. None in a browser page,
+    /// where WGSL would also need `enable subgroups;`, which naga does not yet accept.
+    fn subgroup_feature() -> wgpu::Features {
+        if cfg!(target_arch = "wasm32") {
+            wgpu::Features::empty()
+        } else {
+            wgpu::Features::SUBGROUP
+        }
+    }
+
+    /// Whether the kernels use subgroup operations: the device has wgpu's `SUBGROUP` feature
+    /// (requested by [`Self::headless`] where the adapter offers it; a host's device from
+    /// [`Self::from_wgpu`] where the host enabled it), natively, and not
+    /// [`Self::without_subgroups`].
+    pub fn uses_subgroups(&self) -> bool {
+        self.ctx.subgroups
+    }
+
+    /// The same device and queue with kernels that use no subgroup operations: for comparing the
+    /// two, or working around a driver whose subgroups misbehave. It has its own pipelines,
+    /// buffer pool and pending work; tensors move between the two only through the host.
+    pub fn without_subgroups(&self) -> Self {
+        let mut plain = Self::with_device(
+            self.ctx.device.clone(),
+            self.ctx.queue.clone(),
+            self.ctx.description.clone(),
+            self.ctx.software,
+        );
+        Arc::get_mut(&mut plain.ctx).expect("just made").subgroups = false;
+        plain.guards = self.guards;
+        plain
+    }
+
     fn with_device(device: wgpu::Device, queue: wgpu::Queue, description: String, software: bool) -> Self {
+        let subgroups =
+            !Self::subgroup_feature().is_empty() && device.features().contains(Self::subgroup_feature());
         let dummy = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("duethoi.unused-binding"),
             size: MIN_BUFFER_BYTES,
@@ -418,6 +478,7 @@ impl GpuBackend {
                 refused: Arc::default(),
                 submissions: Default::default(),
                 read_backs: Default::default(),
+                subgroups,
             }),
             guards: false,
         }
@@ -508,8 +569,8 @@ impl GpuBackend {
         let module = match cache.modules.get(&key.kernel) {
             Some(module) => module.clone(),
             None => device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some(key.kernel.files().last().expect("one file").0),
-                source: wgpu::ShaderSource::Wgsl(key.kernel.source().into()),
+                label: Some(key.kernel.files(self.ctx.subgroups).last().expect("one file").0),
+                source: wgpu::ShaderSource::Wgsl(key.kernel.source(self.ctx.subgroups).into()),
             }),
         };
         let constants: Vec<(&str, f64)> = key.constants.iter().map(|&(n, v)| (n, f64::from(v))).collect();
@@ -529,7 +590,7 @@ impl GpuBackend {
         if let Some(error) = pollster::block_on(scope.pop()) {
             return Err(Error::Gpu(format!(
                 "compiling {} entry '{}' with {:?}: {error}",
-                key.kernel.file_names().join(" + "),
+                key.kernel.file_names(self.ctx.subgroups).join(" + "),
                 key.entry,
                 key.constants
             )));
