@@ -58,6 +58,12 @@ enum Kind {
     DualStep {
         batch: usize,
     },
+    /// Farthest point sampling of `m` of `n` points in each of `batch` clouds.
+    Fps {
+        batch: usize,
+        n: usize,
+        m: usize,
+    },
 }
 
 /// The composite cases, after the op table's.
@@ -75,6 +81,13 @@ fn composites() -> Vec<Case> {
             name: "proximity 21x2x64 joints vs 2k triangles",
             work: Work::Points((21 * 2 * 64) as f64),
             kind: Kind::Proximity { points: 21 * 2 * 64, segments: 32 },
+        },
+        // The size of PointNet++'s first set abstraction on a batch of object clouds; throughput
+        // counts point-distance updates (n per round).
+        Case {
+            name: "farthest point sample 8x2048 -> 512",
+            work: Work::Points((8 * 2048 * 511) as f64),
+            kind: Kind::Fps { batch: 8, n: 2048, m: 512 },
         },
     ]
 }
@@ -235,6 +248,13 @@ fn model_case<'b, B: duethoi::pointnet::PointCloudOps>(
             }))
         }
         Kind::Proximity { .. } => None,
+        Kind::Fps { batch, n, m } => {
+            let points = b.upload(&rand(&[batch, n, 3], 14)).unwrap();
+            Some(Box::new(move || {
+                b.farthest_point_sample(&points, m).unwrap();
+                b.sync().unwrap();
+            }))
+        }
         Kind::DualStep { batch } => {
             let config = small_config();
             let dual = DualFormer::load(b, &mut RandomParams::new(3), "dual", &config).unwrap();

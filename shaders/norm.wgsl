@@ -27,9 +27,8 @@ override HAS_BETA: bool = false;
 @group(0) @binding(4) var<uniform> p: NormParams;
 
 // Threads per row; `workgroup_reduce` (reduce_shared.wgsl or reduce_subgroup.wgsl) combines
-// their partial results in `partial`.
+// their partial results.
 const WG: u32 = 128u;
-var<workgroup> partial: array<f32, WG>;
 
 @compute @workgroup_size(128, 1, 1)
 fn layer_norm(
@@ -47,13 +46,13 @@ fn layer_norm(
     for (var j = lid; j < p.dim; j += WG) {
         s += x[base + j];
     }
-    let mean = workgroup_reduce(lanes, s, false) / f32(p.dim);
+    let mean = workgroup_reduce(lanes, WG, s, false) / f32(p.dim);
     var s2 = 0.0;
     for (var j = lid; j < p.dim; j += WG) {
         let d = x[base + j] - mean;
         s2 += d * d;
     }
-    let inv = inverseSqrt(workgroup_reduce(lanes, s2, false) / f32(p.dim) + p.eps);
+    let inv = inverseSqrt(workgroup_reduce(lanes, WG, s2, false) / f32(p.dim) + p.eps);
     let mrow = (row / max(p.rows_per_group, 1u)) * p.dim;
     for (var j = lid; j < p.dim; j += WG) {
         var v = (x[base + j] - mean) * inv;
@@ -98,12 +97,12 @@ fn softmax(
     for (var j = lid; j < s_p.dim; j += WG) {
         m = max(m, s_x[base + j]);
     }
-    let row_max = workgroup_reduce(lanes, m, true);
+    let row_max = workgroup_reduce(lanes, WG, m, true);
     var s = 0.0;
     for (var j = lid; j < s_p.dim; j += WG) {
         s += exp(s_x[base + j] - row_max);
     }
-    let denom = workgroup_reduce(lanes, s, false);
+    let denom = workgroup_reduce(lanes, WG, s, false);
     for (var j = lid; j < s_p.dim; j += WG) {
         s_y[base + j] = exp(s_x[base + j] - row_max) / denom;
     }
@@ -138,7 +137,7 @@ fn l2_normalize(
     for (var j = lid; j < l_p.dim; j += WG) {
         s += l_x[base + j] * l_x[base + j];
     }
-    let norm = max(sqrt(workgroup_reduce(lanes, s, false)), l_p.eps);
+    let norm = max(sqrt(workgroup_reduce(lanes, WG, s, false)), l_p.eps);
     for (var j = lid; j < l_p.dim; j += WG) {
         l_y[base + j] = l_x[base + j] / norm;
     }

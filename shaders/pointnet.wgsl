@@ -29,9 +29,9 @@ fn dist2(a: vec3<f32>, b: vec3<f32>) -> f32 {
 @group(0) @binding(2) var<storage, read_write> f_out: array<f32>;
 @group(0) @binding(3) var<uniform> f_p: PointParams;
 
+// Threads per cloud; each round's argmax is `workgroup_argmax` (reduce_shared.wgsl or
+// reduce_subgroup.wgsl).
 const FPS_WG: u32 = 256u;
-var<workgroup> best_d: array<f32, FPS_WG>;
-var<workgroup> best_i: array<u32, FPS_WG>;
 
 fn point(base: u32, j: u32) -> vec3<f32> {
     return vec3<f32>(f_points[base + j * 3u], f_points[base + j * 3u + 1u], f_points[base + j * 3u + 2u]);
@@ -41,13 +41,13 @@ fn point(base: u32, j: u32) -> vec3<f32> {
 fn farthest_point_sample(
     @builtin(workgroup_id) wg: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
-    @builtin(local_invocation_id) lid3: vec3<u32>,
+    lanes: Lanes,
 ) {
     let b = wg.y * nwg.x + wg.x;
     if (b >= f_p.batch) {
         return;
     }
-    let lid = lid3.x;
+    let lid = lanes.index;
     let base = b * f_p.n * 3u;
     for (var j = lid; j < f_p.n; j += FPS_WG) {
         f_nearest[b * f_p.n + j] = F32_MAX;
@@ -68,25 +68,10 @@ fn farthest_point_sample(
                 i_best = j;
             }
         }
-        best_d[lid] = d_best;
-        best_i[lid] = i_best;
-        workgroupBarrier();
-        for (var stride = FPS_WG / 2u; stride > 0u; stride /= 2u) {
-            if (lid < stride) {
-                let od = best_d[lid + stride];
-                let oi = best_i[lid + stride];
-                if (od > best_d[lid] || (od == best_d[lid] && oi < best_i[lid])) {
-                    best_d[lid] = od;
-                    best_i[lid] = oi;
-                }
-            }
-            workgroupBarrier();
-        }
-        last = best_i[0];
+        last = workgroup_argmax(lanes, FPS_WG, d_best, i_best);
         if (lid == 0u) {
             f_out[b * f_p.m + round] = f32(last);
         }
-        workgroupBarrier();
     }
 }
 

@@ -4,7 +4,7 @@ mod common;
 
 use common::{gpu, rand_tensor};
 use duethoi::pointnet::PointCloudOps;
-use duethoi::{Backend, CpuBackend, HostTensor};
+use duethoi::{Backend, CpuBackend, GpuBackend, HostTensor};
 
 fn host<B: Backend>(b: &B, t: &B::Tensor) -> Vec<f32> {
     b.to_host(t).unwrap().into_data()
@@ -51,25 +51,57 @@ fn ball_query_takes_the_first_points_in_reach_and_pads() {
 fn point_ops_match_cpu_on_gpu() {
     let Some(g) = gpu() else { return };
     let c = CpuBackend::new();
+    point_ops_match(&c, g);
+    // Where the adapter has subgroups, FPS's argmax uses them; the kernel without them must agree too.
+    if g.uses_subgroups() {
+        point_ops_match(&c, &g.without_subgroups());
+    }
+}
+
+#[test]
+fn farthest_point_sampling_breaks_exact_ties_by_the_lowest_index_on_every_backend() {
+    let Some(g) = gpu() else { return };
+    let c = CpuBackend::new();
+    // A 6 × 6 × 6 lattice at 0.25 spacing, in a scrambled order: squared distances are exact in
+    // f32, so every round has ties, which must go to the lowest index as on the CPU.
+    let mut coords = Vec::new();
+    for i in 0..216usize {
+        let j = (i * 97) % 216;
+        coords.extend([(j % 6) as f32 * 0.25, (j / 6 % 6) as f32 * 0.25, (j / 36) as f32 * 0.25]);
+    }
+    let pts = HostTensor::new(&[1, 216, 3], coords).unwrap();
+    let want = host(&c, &c.farthest_point_sample(&c.upload(&pts).unwrap(), 64).unwrap());
+    let mut backends = vec![g.clone()];
+    if g.uses_subgroups() {
+        backends.push(g.without_subgroups());
+    }
+    for b in &backends {
+        let got = host(b, &b.farthest_point_sample(&b.upload(&pts).unwrap(), 64).unwrap());
+        assert_eq!(got, want, "subgroups: {}", b.uses_subgroups());
+    }
+}
+
+fn point_ops_match(c: &CpuBackend, g: &GpuBackend) {
     // Random clouds make exact distance ties vanishingly unlikely, so indices must agree exactly.
     for (b, n, m, k, radius) in [(2, 1024, 256, 32, 0.1f32), (3, 300, 77, 16, 0.2), (1, 17, 17, 5, 0.5)] {
         let pts = rand_tensor(&[b, n, 3], n as u64, 0.3);
         let (pc, pg) = (c.upload(&pts).unwrap(), g.upload(&pts).unwrap());
+        let subgroups = g.uses_subgroups();
         let fc = c.farthest_point_sample(&pc, m).unwrap();
         let fg = g.farthest_point_sample(&pg, m).unwrap();
-        assert_eq!(host(&c, &fc), host(g, &fg), "FPS {b}x{n} -> {m}");
+        assert_eq!(host(c, &fc), host(g, &fg), "FPS {b}x{n} -> {m}, subgroups: {subgroups}");
         let centres = c.gather_rows(&pc, &fc).unwrap();
         let centres_h = c.to_host(&centres).unwrap();
         let gc = g.upload(&centres_h).unwrap();
         assert_eq!(host(g, &g.gather_rows(&pg, &fg).unwrap()), centres_h.data(), "gather of centres");
         let qc = c.ball_query(&pc, &centres, radius, k).unwrap();
         let qg = g.ball_query(&pg, &gc, radius, k).unwrap();
-        assert_eq!(host(&c, &qc), host(g, &qg), "ball query r={radius} k={k}");
+        assert_eq!(host(c, &qc), host(g, &qg), "ball query r={radius} k={k}");
         let feats = rand_tensor(&[b, n, 35], 9, 1.0);
         let grouped_c = c.gather_rows(&c.upload(&feats).unwrap(), &qc).unwrap();
         let grouped_g = g.gather_rows(&g.upload(&feats).unwrap(), &qg).unwrap();
-        assert_eq!(host(&c, &grouped_c), host(g, &grouped_g));
-        assert_eq!(host(&c, &c.max_pool(&grouped_c).unwrap()), host(g, &g.max_pool(&grouped_g).unwrap()));
+        assert_eq!(host(c, &grouped_c), host(g, &grouped_g));
+        assert_eq!(host(c, &c.max_pool(&grouped_c).unwrap()), host(g, &g.max_pool(&grouped_g).unwrap()));
     }
 }
 

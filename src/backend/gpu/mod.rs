@@ -53,12 +53,14 @@ pub(crate) enum Kernel {
 const PRELUDE_WGSL: &str = include_str!("../../../shaders/prelude.wgsl");
 const ACTIVATION_WGSL: &str = include_str!("../../../shaders/activation.wgsl");
 const RNG_WGSL: &str = include_str!("../../../shaders/rng.wgsl");
-/// The row kernels' workgroup reduction, in workgroup memory or on subgroup operations.
+/// The workgroup reductions of the row kernels and of farthest point sampling, in workgroup
+/// memory or on subgroup operations.
 const REDUCE_SHARED_WGSL: (&str, &str) =
     ("reduce_shared.wgsl", include_str!("../../../shaders/reduce_shared.wgsl"));
 const REDUCE_SUBGROUP_WGSL: (&str, &str) =
     ("reduce_subgroup.wgsl", include_str!("../../../shaders/reduce_subgroup.wgsl"));
 const NORM_WGSL: (&str, &str) = ("norm.wgsl", include_str!("../../../shaders/norm.wgsl"));
+const POINTNET_WGSL: (&str, &str) = ("pointnet.wgsl", include_str!("../../../shaders/pointnet.wgsl"));
 
 impl Kernel {
     const ALL: [Kernel; 10] = [
@@ -91,7 +93,8 @@ impl Kernel {
             ],
             Kernel::Embedding => &[("embedding.wgsl", include_str!("../../../shaders/embedding.wgsl"))],
             Kernel::Rng => &[("rng.wgsl", RNG_WGSL)],
-            Kernel::PointNet => &[("pointnet.wgsl", include_str!("../../../shaders/pointnet.wgsl"))],
+            Kernel::PointNet if subgroups => &[REDUCE_SUBGROUP_WGSL, POINTNET_WGSL],
+            Kernel::PointNet => &[REDUCE_SHARED_WGSL, POINTNET_WGSL],
             Kernel::Diffusion => {
                 &[("rng.wgsl", RNG_WGSL), ("diffusion.wgsl", include_str!("../../../shaders/diffusion.wgsl"))]
             }
