@@ -72,6 +72,40 @@ fn gelu_erf_matches_known_values() {
     }
 }
 
+/// `erf(x)` in f64 from its Maclaurin series, to about 1e-11 for |x| ≤ 4; ±1 beyond (1.6e-8 off).
+fn erf_series(x: f64) -> f64 {
+    if x.abs() > 4.0 {
+        return x.signum();
+    }
+    let (mut term, mut sum) = (x, x);
+    for n in 1..200 {
+        term *= -x * x / n as f64;
+        sum += term / (2 * n + 1) as f64;
+    }
+    sum * 2.0 / std::f64::consts::PI.sqrt()
+}
+
+#[test]
+fn erf_and_gelu_stay_within_their_stated_error_over_the_line() {
+    // docs: erf within 4.5e-7 everywhere, so GELU within 0.5·|x|·4.5e-7 plus rounding.
+    let (mut worst_erf, mut worst_gelu) = (0.0f64, 0.0f64);
+    for i in -12_000..=12_000 {
+        let x = i as f32 * 5e-4;
+        let want = erf_series(f64::from(x));
+        let got = f64::from(duethoi::backend::erf(x));
+        assert!(got.abs() <= 1.0, "erf({x}) = {got}");
+        worst_erf = worst_erf.max((got - want).abs());
+        let gelu_want =
+            0.5 * f64::from(x) * (1.0 + erf_series(f64::from(x) * std::f64::consts::FRAC_1_SQRT_2));
+        let err = (f64::from(duethoi::backend::gelu(x)) - gelu_want).abs();
+        worst_gelu =
+            worst_gelu.max(err / (0.5 * f64::from(x.abs()) * 4.5e-7 + 1e-6 * gelu_want.abs() + 1e-9));
+    }
+    assert!(worst_erf < 4.5e-7, "erf off by {worst_erf}");
+    assert!(worst_gelu < 1.0, "gelu off by {worst_gelu} of its bound");
+    assert!(duethoi::backend::erf(f32::NAN).is_nan() && duethoi::backend::gelu(f32::NAN).is_nan());
+}
+
 #[test]
 fn layer_norm_and_modulation_follow_their_formulas() {
     let x = rand_tensor(&[2, 3, 4, 10], 5, 3.0);

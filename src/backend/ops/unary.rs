@@ -96,26 +96,24 @@ pub fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + exp(-x))
 }
 
-/// The error function to about 1.2e-7 (Numerical Recipes' `erfc` Chebyshev fit); the same
-/// polynomial is in `shaders/activation.wgsl` so both backends agree to float rounding.
+/// The error function to within 4.5e-7 (4.4e-7 at its worst, near ±3.2): Eigen's rational
+/// minimax fit on [−4, 4], an odd degree-13 numerator over an even degree-8 denominator in
+/// `x²`, clamped to ±1 (beyond ±4, `erf` is 1 in `f32` to 1.6e-8). Branch-free, one division
+/// and no `exp`, so GELU loops run at full vector width; the same formula is in
+/// `shaders/activation.wgsl` so both backends agree to float rounding.
 #[inline(always)]
 pub fn erf(x: f32) -> f32 {
-    let z = x.abs();
-    let t = 1.0 / (1.0 + 0.5 * z);
-    let poly = -z * z - 1.265_512_2
-        + t * (1.000_023_7
-            + t * (0.374_091_96
-                + t * (0.096_784_18
-                    + t * (-0.186_288_06
-                        + t * (0.278_868_07
-                            + t * (-1.135_203_98
-                                + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
-    let erfc = t * exp(poly);
-    if x >= 0.0 {
-        1.0 - erfc
-    } else {
-        erfc - 1.0
+    let c = x.clamp(-4.0, 4.0);
+    let c2 = c * c;
+    let mut p = -2.726_142_4e-10;
+    for a in [2.770_681_5e-8, -2.101_024e-6, -5.692_506_2e-5, -7.349_906_4e-4, -2.954_6e-3, -1.609_603_3e-2] {
+        p = p * c2 + a;
     }
+    let mut q = -1.456_607_15e-5;
+    for b in [-2.133_740_5e-4, -1.682_827e-3, -7.373_329_3e-3, -1.426_473_9e-2] {
+        q = q * c2 + b;
+    }
+    (c * p / q).clamp(-1.0, 1.0)
 }
 
 /// `e^x` in `f32`, within 1 ulp of the exact value for results in the normal range, like a
