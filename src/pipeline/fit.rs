@@ -8,8 +8,10 @@
 //! where the object moves and no hand is that near, the nearest hand does; and short breaks in a
 //! hand's touching are bridged. A touching hand is brought to [`FitParams::gap_m`] from the
 //! surface. The offsets fade in and out over [`FitParams::ramp_frames`] frames around each
-//! stretch of touching and are smoothed over time, so the fit adds no jumps; a last pass per
-//! frame then takes out what penetration the smoothing let back in.
+//! stretch of touching and are smoothed over time, so the fit adds no jumps; a hand held on a
+//! part is smoothed in that part's frame, ramping in and out; a last pass per frame then takes
+//! out what penetration the smoothing let back in, frame after frame, keeping a hand that could
+//! leave a thin part through either face on the side it left it in the frame before.
 //!
 //! Depth is measured as the metrics measure it ([`crate::metrics`]): the hand as a solid against
 //! each part's closed shells, so that a finger through a thin lid counts at its full depth.
@@ -417,8 +419,10 @@ fn held_parts(track: &HandOnObject<'_>, poses: &[HandPose], wrists: &[Vec3]) -> 
 /// A hand held on a part moves with it: over each stretch of frames in which the hand touches
 /// one part, its wrist position and global orientation, taken into that part's frame, are
 /// smoothed with a Gaussian of [`HOLD_SIGMA_FRAMES`] (weights renormalised at the stretch's
-/// ends) and taken back, so the hand slides less on what it holds than the model's own frames
-/// would have it. Returns the poses and wrists.
+/// ends) and taken back; the [`FitParams::ramp_frames`] frames before and after the stretch that
+/// no hold takes move a falling share of the change at its ends, so that the hand does not jump
+/// into the hold or out of it. The hand then slides less on what it holds than the model's own
+/// frames would have it. Returns the poses and wrists.
 fn hold_on_parts(
     track: &HandOnObject<'_>,
     poses: &[HandPose],
@@ -476,10 +480,103 @@ fn hold_on_parts(
                 rotations[0] = Mat3::from_quat(Quat::from_mat3a(&world.matrix3) * rot);
                 out_poses[i] = HandPose::from_matrices(rotations)?;
             }
+            // Frames next to the stretch that no hold takes move a falling share of the change at
+            // its end, so that the hand goes into the hold and out of it without a jump.
+            let ramp = track.p.ramp_frames;
+            for (edge, outside) in [
+                (start, (1..=ramp).filter_map(|r| start.checked_sub(r)).collect::<Vec<_>>()),
+                (end, (1..=ramp).map(|r| end + r).filter(|&j| j < n).collect()),
+            ] {
+                let shift = out_wrists[edge] - wrists[edge];
+                let turn = Quat::from_mat3(&out_poses[edge].rotations()[0])
+                    * Quat::from_mat3(&poses[edge].rotations()[0]).inverse();
+                for (r, j) in outside.into_iter().enumerate() {
+                    if parts[j].is_some() {
+                        break;
+                    }
+                    let share = 1.0 - (r + 1) as f32 / (ramp + 1) as f32;
+                    out_wrists[j] += share * shift;
+                    let mut rotations = *out_poses[j].rotations();
+                    rotations[0] = Mat3::from_quat(Quat::IDENTITY.slerp(turn, share)) * rotations[0];
+                    out_poses[j] = HandPose::from_matrices(rotations)?;
+                }
+            }
         }
         start = end + 1;
     }
     Ok((out_poses, out_wrists))
+}
+
+/// A correction of the last pass that moves the hand this much farther between two frames than
+/// its held placement moves is a jump to be undone if it can (metres).
+const JUMP_M: f32 = 0.005;
+
+/// The share of the frame before's correction that a frame in which the hand does not touch
+/// carries over in [`keep_continuity`].
+const CARRY_FADE: f32 = 0.75;
+
+/// How much worse (in [`placement_score`]'s units, metres) a frame's placement may get for the
+/// sake of continuity: a tenth of a millimetre of gap.
+const SCORE_SLACK: f32 = 1e-4;
+
+/// How well a hand (`vertices`, placed) sits: its depth beyond the tolerance, weighed ten times,
+/// plus, where it touches, its nearest vertex's distance beyond twice the gap (what
+/// [`solve_offset`] minimises, with the metrics' depth). Returns the score and the depth.
+fn placement_score(
+    hand: &FitHand<'_>,
+    posed: &Posed<'_>,
+    vertices: &[Vec3],
+    touches: bool,
+    p: &FitParams,
+) -> (f32, f32) {
+    let depth = hand_depth(hand, posed, vertices);
+    let gap = if touches {
+        nearest(posed, vertices, Vec3::ZERO, &hand.kin.coarse, PULL_MAX_M).map_or(PULL_MAX_M, |n| n.0)
+    } else {
+        0.0
+    };
+    (10.0 * (depth - p.tolerance_m).max(0.0) + (gap - 2.0 * p.gap_m).max(0.0), depth)
+}
+
+/// The last pass, frame after frame: a hand partly inside a thin part can leave it through
+/// either face, and two neighbouring frames solved on their own may choose differently, so the
+/// hand would jump from face to face. Where a frame's offset `done[i].0` moves more than
+/// [`JUMP_M`] beyond what the held offsets move from the frame before, the frame is solved again
+/// starting from the frame before's correction carried over, and that solution is kept when it
+/// is nearer the frame before and sits as well ([`placement_score`], within [`SCORE_SLACK`]).
+fn keep_continuity(
+    track: &HandOnObject<'_>,
+    motion: &super::motion::HandMotion,
+    held_poses: &[HandPose],
+    held: &[Vec3],
+    mut done: Vec<(Vec3, HandPose, usize, f32)>,
+) -> Result<Vec<(Vec3, HandPose, usize, f32)>> {
+    let HandOnObject { hand, solids, states, touch, p } = *track;
+    for i in 1..done.len() {
+        let prev = done[i - 1].0;
+        let jump = (done[i].0 - prev).length();
+        if jump <= (held[i] - held[i - 1]).length() + JUMP_M {
+            continue;
+        }
+        let posed = solids.posed(&states[i], false);
+        // Carried over whole where the hand touches; fading out where it does not, so that a
+        // hand that lets go returns to its own track over a few frames.
+        let carried = prev - held[i - 1];
+        let start = held[i] + if touch[i] { carried } else { CARRY_FADE * carried };
+        let (t, pose, opened) =
+            finish_frame(hand, &posed, &held_poses[i], motion.wrist_m[i], start, touch[i], p)?;
+        if (t - prev).length() >= jump {
+            continue;
+        }
+        let wrist = motion.wrist_m[i];
+        let (score, depth) = placement_score(hand, &posed, &hand.vertices(&pose, wrist + t)?, touch[i], p);
+        let (first, _) =
+            placement_score(hand, &posed, &hand.vertices(&done[i].1, wrist + done[i].0)?, touch[i], p);
+        if score <= first + SCORE_SLACK {
+            done[i] = (t, pose, opened, depth);
+        }
+    }
+    Ok(done)
 }
 
 /// Fits `motion`'s hands to its `object` (the object the motion shows, placed as the motion's
@@ -568,51 +665,59 @@ pub fn fit_contacts(
     }
     report.touching = touching.iter().flatten().filter(|&&t| t).count();
 
+    // The hands side by side (the continuity pass goes frame after frame).
+    let solved: Vec<Vec<(Vec3, HandPose, usize, f32)>> = hands
+        .par_iter()
+        .enumerate()
+        .map(|(h, hand)| {
+            let (track, touch, reading) = (tracks[h], &touching[h], &readings[h]);
+            // First pass: each frame on its own.
+            let offsets: Vec<Vec3> = (0..frames)
+                .into_par_iter()
+                .map(|i| {
+                    if !touch[i] && reading[i].depth <= params.tolerance_m {
+                        return Ok(Vec3::ZERO);
+                    }
+                    let posed = solids.posed(&states[i], false);
+                    let vertices = hand.vertices(&track.poses[i], track.wrist_m[i])?;
+                    Ok(solve_offset(
+                        hand,
+                        &posed,
+                        &vertices,
+                        Vec3::ZERO,
+                        touch[i].then_some(2.0 * params.gap_m),
+                        params,
+                    ))
+                })
+                .collect::<Result<_>>()?;
+            let offsets = blend_offsets(&offsets, touch, params.ramp_frames);
+            let wrists: Vec<Vec3> = track.wrist_m.iter().zip(&offsets).map(|(w, t)| *w + *t).collect();
+            let on_object = HandOnObject { hand, solids: &solids, states, touch, p: params };
+            let (held_poses, held_wrists) = hold_on_parts(&on_object, &track.poses, &wrists)?;
+            let offsets: Vec<Vec3> = held_wrists.iter().zip(&track.wrist_m).map(|(h, w)| *h - *w).collect();
+            // Last pass: what the smoothing let back in.
+            let done: Vec<(Vec3, HandPose, usize, f32)> = (0..frames)
+                .into_par_iter()
+                .map(|i| {
+                    let posed = solids.posed(&states[i], false);
+                    let (t, pose, opened) = finish_frame(
+                        hand,
+                        &posed,
+                        &held_poses[i],
+                        track.wrist_m[i],
+                        offsets[i],
+                        touch[i],
+                        params,
+                    )?;
+                    let depth = hand_depth(hand, &posed, &hand.vertices(&pose, track.wrist_m[i] + t)?);
+                    Ok((t, pose, opened, depth))
+                })
+                .collect::<Result<_>>()?;
+            keep_continuity(&on_object, track, &held_poses, &offsets, done)
+        })
+        .collect::<Result<_>>()?;
     let mut fitted: Vec<(Vec<Vec3>, Vec<HandPose>)> = Vec::with_capacity(hands.len());
-    for (h, hand) in hands.iter().enumerate() {
-        let (track, touch, reading) = (tracks[h], &touching[h], &readings[h]);
-        // First pass: each frame on its own.
-        let offsets: Vec<Vec3> = (0..frames)
-            .into_par_iter()
-            .map(|i| {
-                if !touch[i] && reading[i].depth <= params.tolerance_m {
-                    return Ok(Vec3::ZERO);
-                }
-                let posed = solids.posed(&states[i], false);
-                let vertices = hand.vertices(&track.poses[i], track.wrist_m[i])?;
-                Ok(solve_offset(
-                    hand,
-                    &posed,
-                    &vertices,
-                    Vec3::ZERO,
-                    touch[i].then_some(2.0 * params.gap_m),
-                    params,
-                ))
-            })
-            .collect::<Result<_>>()?;
-        let offsets = blend_offsets(&offsets, touch, params.ramp_frames);
-        let wrists: Vec<Vec3> = track.wrist_m.iter().zip(&offsets).map(|(w, t)| *w + *t).collect();
-        let on_object = HandOnObject { hand, solids: &solids, states, touch, p: params };
-        let (held_poses, held_wrists) = hold_on_parts(&on_object, &track.poses, &wrists)?;
-        let offsets: Vec<Vec3> = held_wrists.iter().zip(&track.wrist_m).map(|(h, w)| *h - *w).collect();
-        // Last pass: what the smoothing let back in.
-        let done: Vec<(Vec3, HandPose, usize, f32)> = (0..frames)
-            .into_par_iter()
-            .map(|i| {
-                let posed = solids.posed(&states[i], false);
-                let (t, pose, opened) = finish_frame(
-                    hand,
-                    &posed,
-                    &held_poses[i],
-                    track.wrist_m[i],
-                    offsets[i],
-                    touch[i],
-                    params,
-                )?;
-                let depth = hand_depth(hand, &posed, &hand.vertices(&pose, track.wrist_m[i] + t)?);
-                Ok((t, pose, opened, depth))
-            })
-            .collect::<Result<_>>()?;
+    for (done, track) in solved.into_iter().zip(&tracks) {
         let mut wrists = Vec::with_capacity(frames);
         let mut poses = Vec::with_capacity(frames);
         for (i, (t, pose, opened, depth)) in done.into_iter().enumerate() {
@@ -684,14 +789,15 @@ mod tests {
 
 #[cfg(test)]
 mod motion_tests {
-    use glam::Vec3;
+    use glam::{Quat, Vec3};
 
-    use super::{fit_contacts, FitParams};
+    use super::{fit_contacts, hold_on_parts, keep_continuity, FitHand, FitParams, HandOnObject};
     use crate::hand::{HandModel, HandPose, Side};
     use crate::metrics::measure_motion;
     use crate::object::{library, ArticulatedObject, ObjectState};
     use crate::pipeline::{HandMotion, Motion, MotionObject, ObjectOrigin, Placement};
     use crate::synth::kinematics::HandKinematics;
+    use crate::synth::scene::SynthObject;
 
     const FRAMES: usize = 24;
 
@@ -784,8 +890,10 @@ mod motion_tests {
             "the fit jumps {} m in a frame",
             largest_step(&raw, &fitted)
         );
-        let first = fitted.right.as_ref().unwrap().wrist_m[0];
-        assert_eq!(first, raw.right.as_ref().unwrap().wrist_m[0], "a frame far from any touch moved");
+        let (fitted_right, raw_right) = (fitted.right.as_ref().unwrap(), raw.right.as_ref().unwrap());
+        for i in [0, FRAMES - 1] {
+            assert_eq!(fitted_right.wrist_m[i], raw_right.wrist_m[i], "frame {i}, far from any touch, moved");
+        }
     }
 
     #[test]
@@ -830,6 +938,64 @@ mod motion_tests {
         assert!(after < 0.5 * before, "the hand still shakes {after} m a frame on the cube (raw {before} m)");
         let m = measure_motion(&fitted, &cube, &model).unwrap();
         assert_eq!(m.moving_in_contact, m.moving_frames, "{m:?}");
+    }
+
+    #[test]
+    fn a_hand_goes_into_a_hold_and_out_of_it_without_a_jump() {
+        let (cube, model) = (library::builtin("cube").unwrap(), hands());
+        // On the cube in frames 6..=17 (it rises in 9..=15), sliding 5 mm a frame across it;
+        // still, 5 cm above it, before and after.
+        let (first, last) = (6, 17);
+        let mut raw = motion(&cube, &model, &|i| if (first..=last).contains(&i) { 0.001 } else { 0.05 });
+        for (i, w) in raw.right.as_mut().unwrap().wrist_m.iter_mut().enumerate() {
+            w.x += 0.005 * (i.clamp(first, last) as f32 - 11.5);
+        }
+        let right = raw.right.as_ref().unwrap();
+        let touch: Vec<bool> = (0..FRAMES).map(|i| (first..=last).contains(&i)).collect();
+        let hand = FitHand::new(&model, Side::Right, &right.betas).unwrap();
+        let solids = SynthObject::new(cube.clone(), String::new(), 1).unwrap();
+        let p = FitParams::default();
+        let on_object =
+            HandOnObject { hand: &hand, solids: &solids, states: &raw.object_states, touch: &touch, p: &p };
+        let (poses, wrists) = hold_on_parts(&on_object, &right.poses, &right.wrist_m).unwrap();
+        let shift: Vec<Vec3> = wrists.iter().zip(&right.wrist_m).map(|(a, b)| *a - *b).collect();
+        let largest = shift.iter().map(|s| s.length()).fold(0.0, f32::max);
+        let step = shift.windows(2).map(|w| w[1].distance(w[0])).fold(0.0, f32::max);
+        // The smoothing pulls the hold's first and last frames about 1 cm towards its middle;
+        // the frames around it take that up over the ramp instead of in one frame.
+        assert!(largest > 0.005, "the hold moved the hand only {largest} m");
+        assert!(step < 0.4 * largest, "a step of {step} m for a hold that moves the hand {largest} m");
+        assert!(shift[first - 1].length() > 0.5 * shift[first].length(), "{shift:?}");
+        assert_eq!(shift[first - p.ramp_frames - 1], Vec3::ZERO, "a frame beyond the ramp moved");
+        assert_eq!(shift[last + p.ramp_frames + 1], Vec3::ZERO, "a frame beyond the ramp moved");
+        let turn = |i: usize| {
+            Quat::from_mat3(&poses[i].rotations()[0])
+                .angle_between(Quat::from_mat3(&right.poses[i].rotations()[0]))
+        };
+        assert!((0..FRAMES).all(|i| turn(i) < 0.05), "the hold turned the hand");
+    }
+
+    #[test]
+    fn a_last_pass_that_leaves_a_touching_hand_one_way_then_the_other_is_made_continuous() {
+        let (cube, model) = (library::builtin("cube").unwrap(), hands());
+        // Resting on the cube throughout; the last pass (as given here) lifted the hand 3 cm off
+        // it in every other frame, a placement no better than the one it had.
+        let raw = motion(&cube, &model, &|_| 0.001);
+        let right = raw.right.as_ref().unwrap();
+        let touch = vec![true; FRAMES];
+        let hand = FitHand::new(&model, Side::Right, &right.betas).unwrap();
+        let solids = SynthObject::new(cube.clone(), String::new(), 1).unwrap();
+        let p = FitParams::default();
+        let on_object =
+            HandOnObject { hand: &hand, solids: &solids, states: &raw.object_states, touch: &touch, p: &p };
+        let held = vec![Vec3::ZERO; FRAMES];
+        let done: Vec<(Vec3, HandPose, usize, f32)> = (0..FRAMES)
+            .map(|i| (if i % 2 == 1 { Vec3::Y * 0.03 } else { Vec3::ZERO }, right.poses[i], 0, 0.0))
+            .collect();
+        let kept = keep_continuity(&on_object, right, &right.poses, &held, done).unwrap();
+        for (i, k) in kept.iter().enumerate() {
+            assert!(k.0.length() < 0.004, "frame {i} is still {} m off", k.0.length());
+        }
     }
 
     #[test]
