@@ -385,8 +385,8 @@ impl GpuBackend {
             .request_device(&wgpu::DeviceDescriptor {
                 label: Some("duethoi"),
                 // Timestamp queries where the adapter has them, for `time_kernels`, and
-                // subgroup operations for the row kernels' reductions unless
-                // DUETHOI_GPU_SUBGROUPS=0.
+                // subgroup operations for the row kernels' reductions and farthest point
+                // sampling's argmax unless DUETHOI_GPU_SUBGROUPS=0.
                 required_features: Self::required_features()
                     | (adapter.features() & (wgpu::Features::TIMESTAMP_QUERY | wanted_subgroups)),
                 required_limits: limits,
