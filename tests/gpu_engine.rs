@@ -172,3 +172,30 @@ fn kernel_times_name_every_dispatch_and_leave_the_results_alone() {
     let (_, again) = g.time_kernels(|| g.gelu(&x).map(|_| ())).unwrap();
     assert_eq!(again.dispatches(), 1);
 }
+
+#[test]
+fn tensors_read_back_together_are_those_read_one_by_one_in_one_read_back() {
+    if gpu().is_none() {
+        return;
+    }
+    // A backend of its own, so that no other test's read-backs are counted.
+    let g = GpuBackend::headless().unwrap();
+    let a = rand_tensor(&[3, 5], 1, 1.0);
+    let b = rand_tensor(&[7], 2, 1.0);
+    let empty = HostTensor::new(&[0, 4], Vec::new()).unwrap();
+    let (ga, gb, ge) = (g.upload(&a).unwrap(), g.upload(&b).unwrap(), g.upload(&empty).unwrap());
+    // Work recorded behind the uploads is read after it ran.
+    let gc = g.unary(duethoi::backend::UnaryOp::Exp, &ga).unwrap();
+    let before = g.read_backs();
+    let all = duethoi::backend::block_on(g.to_host_all_async(&[&gb, &ge, &gc, &ga])).unwrap();
+    assert_eq!(g.read_backs() - before, 1);
+    let one = |t: &duethoi::GpuTensor| g.to_host(t).unwrap();
+    assert_eq!(all, vec![one(&gb), one(&ge), one(&gc), one(&ga)]);
+    assert_eq!(all[3], a);
+    assert_eq!(all[1].shape(), &[0, 4]);
+    assert!(duethoi::backend::block_on(g.to_host_all_async(&[])).unwrap().is_empty());
+    // The CPU backend reads them as its to_host does.
+    let c = CpuBackend::new();
+    let (ca, cb) = (c.upload(&a).unwrap(), c.upload(&b).unwrap());
+    assert_eq!(duethoi::backend::block_on(c.to_host_all_async(&[&cb, &ca])).unwrap(), vec![b, a]);
+}

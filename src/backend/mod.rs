@@ -69,6 +69,13 @@ pub trait Backend {
         std::future::ready(self.to_host(t))
     }
 
+    /// Several tensors back to the host at once, in order: on the GPU one copy into one
+    /// buffer and one wait for all of them (one read-back), where one [`Backend::to_host_async`]
+    /// each would wait for the device once per tensor.
+    fn to_host_all_async(&self, ts: &[&Self::Tensor]) -> impl Future<Output = Result<Vec<HostTensor>>> {
+        std::future::ready(ts.iter().map(|t| self.to_host(t)).collect())
+    }
+
     /// The tensor's shape.
     fn shape<'a>(&self, t: &'a Self::Tensor) -> &'a [usize];
 

@@ -60,8 +60,9 @@ struct Prepared<'r> {
 /// One request conditioned for sampling ([`Model::condition`]): what the sampling loop reads,
 /// and what the stages after it need again.
 struct Conditioned<B: ModelBackend> {
-    points: B::Tensor,
     surface: SurfaceSamples,
+    /// ManiVAE's farthest-point picks of the surface points, read back with the sample.
+    picks: B::Tensor,
     conditional: DualCondition<B>,
     unconditional: Option<DualCondition<B>>,
     plan: SamplingPlan,
@@ -190,14 +191,18 @@ impl<B: ModelBackend> Model<B> {
                     });
                 }
             })?;
-            let x = crate::backend::block_on(b.to_host_async(&sample))?;
+            // The sample and every request's FPS picks in one read-back.
+            let wanted: Vec<&B::Tensor> =
+                std::iter::once(&sample).chain(conditioned.iter().map(|c| &c.picks)).collect();
+            let mut read = crate::backend::block_on(b.to_host_all_async(&wanted))?.into_iter();
+            let x = read.next().expect("the sample");
             let (frames, width) = (x.shape()[1], x.shape()[2]);
-            for (row, (&i, c)) in batch.iter().zip(&conditioned).enumerate() {
+            for (row, ((&i, c), picks)) in batch.iter().zip(&conditioned).zip(read).enumerate() {
                 let mut report = |stage| on_progress(Progress { request: i, requests: count, stage });
                 report(Stage::Refining);
                 let n = frames * width;
                 let x_row = HostTensor::new(&[1, frames, width], x.data()[row * n..(row + 1) * n].to_vec())?;
-                let motion = crate::backend::block_on(self.finish(b, &prepared[i], c, x_row))?;
+                let motion = crate::backend::block_on(self.finish(b, &prepared[i], c, x_row, &picks))?;
                 report(Stage::Done);
                 on_motion(i, motion)?;
             }
@@ -228,9 +233,9 @@ impl<B: ModelBackend> Model<B> {
     }
 
     /// One request's motion as a future, for hosts that cannot block on the device (a browser
-    /// page on WebGPU): the same work as [`Model::generate`], whose read-backs (after the text
-    /// encoder, the contact map, the articulation plan, the sample, the hand decoding and the
-    /// refinement) await [`crate::backend::Backend::to_host_async`] instead of waiting.
+    /// page on WebGPU): the same work as [`Model::generate`], whose read-backs (the sample with
+    /// the FPS picks, the hand decoding, the refinement and the joints) are awaited instead of
+    /// waited for ([`crate::backend::Backend::to_host_all_async`]).
     pub async fn generate_async(&self, b: &B, request: &Request) -> Result<Motion> {
         let prepared = self.prepare(0, request)?;
         self.generate_one(b, &prepared, &mut |_| {}).await
@@ -254,9 +259,9 @@ impl<B: ModelBackend> Model<B> {
         let sample = self.sample_together(b, &[&conditioned], &mut |step, steps| {
             report(Stage::Denoising { step, steps })
         })?;
-        let x = b.to_host_async(&sample).await?;
+        let [x, picks] = read_two(b.to_host_all_async(&[&sample, &conditioned.picks]).await?)?;
         report(Stage::Refining);
-        self.finish(b, p, &conditioned, x).await
+        self.finish(b, p, &conditioned, x, &picks).await
     }
 
     /// Everything before the sampling loop for one request: the text embedding, the surface
@@ -297,12 +302,13 @@ impl<B: ModelBackend> Model<B> {
         } else {
             None
         };
+        let picks = b.farthest_point_sample(&points, self.config.mani.points)?;
         let plan = SamplingPlan::new(&self.schedule, request.sampler)?;
         report(Stage::Sampling { steps: plan.len() });
         let x_t = b.randn(&[1, frames, dual.width()], request.seed, INITIAL_NOISE_STREAM)?;
         Ok(Conditioned {
-            points,
             surface,
+            picks,
             conditional,
             unconditional,
             plan,
@@ -369,14 +375,21 @@ impl<B: ModelBackend> Model<B> {
     /// Everything after the sampling loop for one request, from its row `x: [1, N, width]` of
     /// the destandardised sample: the object track, ManiVAE decoding, ProxiRefine, placement
     /// and the contact fit.
-    async fn finish(&self, b: &B, p: &Prepared<'_>, c: &Conditioned<B>, x: HostTensor) -> Result<Motion> {
+    async fn finish(
+        &self,
+        b: &B,
+        p: &Prepared<'_>,
+        c: &Conditioned<B>,
+        x: HostTensor,
+        picks: &HostTensor,
+    ) -> Result<Motion> {
         let (request, object) = (p.request, &*p.object);
         check_finite("DualFormer's sample", x.data())?;
         let widths = slot_widths(self.config.mani.latent);
         let slots = split_slots(&x, &widths);
         let states: Vec<ObjectState> = slots[4].iter().map(|o| object_state(object, o)).collect();
         let sides: Vec<Side> = SIDES.into_iter().filter(|&s| request.hands.has(s)).collect();
-        let decoded = self.decode_hands(b, object, &c.points, &c.surface, &states, &slots, &sides).await?;
+        let decoded = self.decode_hands(b, object, picks, &c.surface, &states, &slots, &sides).await?;
         let hands = match &self.refine {
             Some(refine) => self.refine_hands(b, refine, object, request, &states, decoded).await?,
             None => decoded,
@@ -415,21 +428,21 @@ impl<B: ModelBackend> Model<B> {
 
     /// ManiVAE decodes each present hand's tokens per frame in the canonical right-hand space
     /// (left hands mirrored in, and their poses mirrored back out), seeing the object's FPS
-    /// points rotated and articulated for the frame, relative to the wrist.
+    /// points (`picks`, indices into `surface`) rotated and articulated for the frame, relative
+    /// to the wrist.
     #[allow(clippy::too_many_arguments)]
     async fn decode_hands(
         &self,
         b: &B,
         object: &ArticulatedObject,
-        points: &B::Tensor,
+        picks: &HostTensor,
         surface: &SurfaceSamples,
         states: &[ObjectState],
         slots: &[Vec<&[f32]>],
         sides: &[Side],
     ) -> Result<HandStates> {
         let k = self.config.mani.points;
-        let picked = b.to_host_async(&b.farthest_point_sample(points, k)?).await?;
-        let picked: Vec<(Vec3, PartId)> = picked
+        let picked: Vec<(Vec3, PartId)> = picks
             .data()
             .iter()
             .map(|&i| (surface.points[i as usize], surface.part_ids[i as usize]))
@@ -563,7 +576,7 @@ impl<B: ModelBackend> Model<B> {
             &upload(&[1, frames, OBJECT_DIM], object_track)?,
             &upload(&[1, frames, 2], presence)?,
         )?;
-        let (r, pose) = (b.to_host_async(&refined.r).await?, b.to_host_async(&refined.pose).await?);
+        let [r, pose] = read_two(b.to_host_all_async(&[&refined.r, &refined.pose]).await?)?;
         check_finite("ProxiRefine's output", r.data())?;
         check_finite("ProxiRefine's output", pose.data())?;
         let mut out = HandStates { sides: hands.sides.clone(), r: Vec::new(), poses: Vec::new() };
@@ -648,6 +661,13 @@ impl<B: ModelBackend> Model<B> {
             right,
         })
     }
+}
+
+/// The two tensors of a two-tensor read-back ([`crate::backend::Backend::to_host_all_async`]).
+fn read_two(read: Vec<HostTensor>) -> Result<[HostTensor; 2]> {
+    let count = read.len();
+    read.try_into()
+        .map_err(|_| Error::invalid("generate", format!("a read-back of 2 tensors returned {count}")))
 }
 
 /// ProxiRefine's role slot of a hand: 0 left, 1 right.

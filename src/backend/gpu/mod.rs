@@ -504,7 +504,7 @@ impl GpuBackend {
         }
         let end = (crate::tensor::numel(&t.shape) * 4) as u64;
         let bytes = self.read_bytes(t.buffer(), end, GUARD_BYTES)?;
-        let words: &[u32] = bytemuck::cast_slice(&bytes);
+        let words: Vec<u32> = bytemuck::pod_collect_to_vec(&bytes);
         let hit: Vec<usize> = (0..words.len()).filter(|&i| words[i] != GUARD_WORD).collect();
         match hit.first() {
             None => Ok(()),
@@ -773,7 +773,32 @@ impl GpuBackend {
             return HostTensor::new(&t.shape, Vec::new());
         }
         let bytes = self.read_bytes_async(t.buffer(), 0, (n * 4) as u64).await?;
-        HostTensor::new(&t.shape, bytemuck::cast_slice::<u8, f32>(&bytes).to_vec())
+        HostTensor::new(&t.shape, bytemuck::pod_collect_to_vec::<u8, f32>(&bytes))
+    }
+
+    /// The tensors' values, copied out together into one buffer after one wait
+    /// ([`Backend::to_host_all_async`]); one read-back for all of them.
+    pub(crate) async fn download_all_async(&self, ts: &[&GpuTensor]) -> Result<Vec<HostTensor>> {
+        self.ctx.read_backs.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let lens: Vec<usize> = ts.iter().map(|t| t.shape.iter().product::<usize>()).collect();
+        let regions: Vec<(&wgpu::Buffer, u64, u64)> = ts
+            .iter()
+            .zip(&lens)
+            .filter(|(_, &n)| n > 0)
+            .map(|(t, &n)| (t.buffer(), 0, (n * 4) as u64))
+            .collect();
+        let bytes = if regions.is_empty() { Vec::new() } else { self.read_regions_async(&regions).await? };
+        // A `Vec<u8>` need not be aligned for `f32`: copied, not cast in place.
+        let values: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes);
+        let mut start = 0;
+        ts.iter()
+            .zip(&lens)
+            .map(|(t, &n)| {
+                let out = HostTensor::new(&t.shape, values[start..start + n].to_vec());
+                start += n;
+                out
+            })
+            .collect()
     }
 
     /// `len` bytes of `buffer` from `offset`, after the work recorded so far.
@@ -785,9 +810,17 @@ impl GpuBackend {
     /// before it returns; in a browser the map completes from the page's event loop, and the
     /// future resolves then.
     async fn read_bytes_async(&self, buffer: &wgpu::Buffer, offset: u64, len: u64) -> Result<Vec<u8>> {
+        self.read_regions_async(&[(buffer, offset, len)]).await
+    }
+
+    /// The bytes of `regions` (buffer, offset, length; offsets and lengths multiples of 4),
+    /// one after the other, copied into one staging buffer behind the work recorded so far and
+    /// mapped after one wait.
+    async fn read_regions_async(&self, regions: &[(&wgpu::Buffer, u64, u64)]) -> Result<Vec<u8>> {
+        let total: u64 = regions.iter().map(|r| r.2).sum();
         let staging = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("duethoi.readback"),
-            size: len,
+            size: total,
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
@@ -796,12 +829,14 @@ impl GpuBackend {
             // submissions keep the order in which work was recorded.
             let mut pending = lock(&self.ctx.pending);
             let device = &self.ctx.device;
-            pending
-                .encoder
-                .get_or_insert_with(|| {
-                    device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("duethoi") })
-                })
-                .copy_buffer_to_buffer(buffer, offset, &staging, 0, len);
+            let encoder = pending.encoder.get_or_insert_with(|| {
+                device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("duethoi") })
+            });
+            let mut at = 0;
+            for &(buffer, offset, len) in regions {
+                encoder.copy_buffer_to_buffer(buffer, offset, &staging, at, len);
+                at += len;
+            }
             self.ctx.submit(&mut pending);
         }
         let mapped = Mapped::default();

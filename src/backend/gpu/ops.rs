@@ -28,6 +28,13 @@ impl Backend for GpuBackend {
         self.download_async(t)
     }
 
+    fn to_host_all_async(
+        &self,
+        ts: &[&GpuTensor],
+    ) -> impl std::future::Future<Output = Result<Vec<HostTensor>>> {
+        self.download_all_async(ts)
+    }
+
     fn shape<'a>(&self, t: &'a GpuTensor) -> &'a [usize] {
         &t.shape
     }

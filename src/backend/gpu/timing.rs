@@ -126,7 +126,7 @@ impl GpuBackend {
         let mut kernels: Vec<KernelTime> = Vec::new();
         for (labels, buffer) in &timing.resolved {
             let bytes = self.read_bytes(buffer, 0, buffer.size())?;
-            let ticks: &[u64] = bytemuck::cast_slice(&bytes);
+            let ticks: Vec<u64> = bytemuck::pod_collect_to_vec(&bytes);
             for (entry, pair) in labels.iter().zip(ticks.chunks_exact(2)) {
                 let seconds = pair[1].saturating_sub(pair[0]) as f64 * period_s;
                 match kernels.iter_mut().find(|k| k.entry == *entry) {
