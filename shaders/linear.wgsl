@@ -1,5 +1,8 @@
 // Linear layer: y[rows, out] = act(x[rows, inp] · w[out, inp]ᵀ + b[out]).
-// Composed after activation.wgsl (the engine prepends it).
+// Composed after activation.wgsl and one of linear_weights_f32.wgsl / linear_weights_f16.wgsl,
+// which set `Weight`, the element type `w` is stored in: f32, or f16 where the device has
+// `shader-f16` and the weight was uploaded as one (`Backend::upload_weight`). Products and sums
+// are f32 either way: an f16 weight is widened where it is multiplied.
 // Tiled matrix product: a workgroup of 16×16 threads computes a 64×64 output tile, each thread a
 // 4×4 block, stepping through `inp` in slices of 16 that are staged in workgroup memory. Every
 // load and store is bounds-checked, so any shape works (tiles past the edge read zeros).
@@ -17,7 +20,7 @@ override HAS_BIAS: bool = true;
 override ACT: u32 = 0u;
 
 @group(0) @binding(0) var<storage, read> x: array<f32>;
-@group(0) @binding(1) var<storage, read> w: array<f32>;
+@group(0) @binding(1) var<storage, read> w: array<Weight>;
 @group(0) @binding(2) var<storage, read> b: array<f32>;
 @group(0) @binding(3) var<storage, read_write> y: array<f32>;
 @group(0) @binding(4) var<uniform> p: LinearParams;
@@ -28,7 +31,7 @@ const TILE_K: u32 = 16u;
 
 // Staged slices, k-major: xs[k * TILE_M + m], ws[k * TILE_N + n].
 var<workgroup> xs: array<f32, 1024>;
-var<workgroup> ws: array<f32, 1024>;
+var<workgroup> ws: array<Weight, 1024>;
 
 @compute @workgroup_size(16, 16, 1)
 fn linear(
@@ -58,7 +61,7 @@ fn linear(
             }
             xs[kk * TILE_M + mn] = xv;
             let c = col0 + mn;
-            var wv = 0.0;
+            var wv = Weight(0.0);
             if (c < p.out && k < p.inp) {
                 wv = w[c * p.inp + k];
             }
@@ -70,7 +73,7 @@ fn linear(
             var bv: array<f32, 4>;
             for (var i = 0u; i < 4u; i++) {
                 a[i] = xs[kk * TILE_M + lid.y * 4u + i];
-                bv[i] = ws[kk * TILE_N + lid.x * 4u + i];
+                bv[i] = f32(ws[kk * TILE_N + lid.x * 4u + i]);
             }
             for (var i = 0u; i < 4u; i++) {
                 for (var j = 0u; j < 4u; j++) {

@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{assert_close, gpu, rand_tensor};
+use common::{assert_close, gpu, gpu_f16, rand_tensor};
 use duethoi::{Activation, AttentionAxis, Backend, CpuBackend, Error, GpuBackend, HostTensor};
 
 #[test]
@@ -198,4 +198,49 @@ fn tensors_read_back_together_are_those_read_one_by_one_in_one_read_back() {
     let c = CpuBackend::new();
     let (ca, cb) = (c.upload(&a).unwrap(), c.upload(&b).unwrap());
     assert_eq!(duethoi::backend::block_on(c.to_host_all_async(&[&cb, &ca])).unwrap(), vec![b, a]);
+}
+
+#[test]
+fn f16_weights_give_the_products_of_the_rounded_weights_in_f32() {
+    let Some(g) = gpu_f16() else { return };
+    let cpu = CpuBackend::new();
+    // An odd element count (the last 32-bit word half padding) and edges past the 64×64 tiles.
+    let (x, w, bias) =
+        (rand_tensor(&[70, 37], 1, 1.0), rand_tensor(&[67, 37], 2, 0.5), rand_tensor(&[67], 3, 0.1));
+    let rounded =
+        HostTensor::new(w.shape(), w.data().iter().map(|&v| half::f16::from_f32(v).to_f32()).collect())
+            .unwrap();
+    assert_ne!(rounded, w);
+    let gw = g.upload_weight(&w).unwrap();
+    assert!(gw.is_half());
+    assert_eq!(g.to_host(&gw).unwrap(), rounded, "an f16 weight reads back as its rounded values");
+    let (gx, gb) = (g.upload(&x).unwrap(), g.upload(&bias).unwrap());
+    let got = g.to_host(&g.linear(&gx, &gw, Some(&gb), Activation::Gelu).unwrap()).unwrap();
+    let (cx, cb) = (cpu.upload(&x).unwrap(), cpu.upload(&bias).unwrap());
+    let of = |w: &HostTensor| {
+        cpu.to_host(&cpu.linear(&cx, &cpu.upload(w).unwrap(), Some(&cb), Activation::Gelu).unwrap()).unwrap()
+    };
+    // Sums in f32: the rounded weights' products to f32 accuracy, the exact weights' to f16's.
+    assert_close("f16-weight linear vs rounded weights", &got, &of(&rounded), 1e-5, 1e-5);
+    assert_close("f16-weight linear vs f32 weights", &got, &of(&w), 5e-3, 5e-3);
+    let worst = got.data().iter().zip(of(&w).data()).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(worst > 1e-6, "the f16 kernel gave the f32 weights' products: {worst}");
+    // Read back together with f32 tensors, each keeps its type.
+    let both = duethoi::backend::block_on(g.to_host_all_async(&[&gx, &gw, &gb])).unwrap();
+    assert_eq!(both, vec![x.clone(), rounded.clone(), bias.clone()]);
+    // A guarded backend's f16 weight is written within its buffer.
+    let guarded = g.with_guards();
+    let gw_guarded = guarded.upload_weight(&w).unwrap();
+    guarded.linear(&guarded.upload(&x).unwrap(), &gw_guarded, None, Activation::None).unwrap();
+    guarded.check_guard(&gw_guarded).unwrap();
+    // Only the weight may be f16; a value f16 cannot hold is refused, not made infinite.
+    assert!(matches!(g.linear(&gw, &gw, None, Activation::None), Err(Error::InvalidArgument { .. })));
+    let huge = HostTensor::new(&[1, 2], vec![1.0, 7.0e4]).unwrap();
+    assert!(matches!(g.upload_weight(&huge), Err(Error::InvalidArgument { .. })));
+    // Without f16 the same upload is f32 and exact.
+    let plain = g.without_f16();
+    assert!(!plain.uses_f16());
+    let pw = plain.upload_weight(&w).unwrap();
+    assert!(!pw.is_half());
+    assert_eq!(plain.to_host(&pw).unwrap(), w);
 }

@@ -4,9 +4,9 @@
 
 mod common;
 
-use common::gpu;
+use common::{gpu, gpu_f16};
 use duethoi::backend::cases;
-use duethoi::CpuBackend;
+use duethoi::{Backend, CpuBackend, HostTensor};
 
 #[test]
 fn every_op_case_matches_the_cpu_reference_on_the_gpu_without_writing_past_its_outputs() {
@@ -29,6 +29,49 @@ fn every_op_case_matches_the_cpu_reference_on_the_gpu_without_writing_past_its_o
         "{} of {} cases failed:\n{}",
         failures.len(),
         all.len(),
+        failures.join("\n")
+    );
+}
+
+#[test]
+fn cases_with_weights_match_the_cpu_on_the_weights_rounded_to_f16_where_the_gpu_stores_them_so() {
+    let Some(gpu) = gpu_f16() else { return };
+    let (gpu, cpu) = (gpu.with_guards(), CpuBackend::new());
+    let with_weights: Vec<_> = cases::all().into_iter().filter(|c| !c.weights.is_empty()).collect();
+    assert!(with_weights.len() > 10, "the linear cases mark their weights");
+    let mut failures = Vec::new();
+    for case in &with_weights {
+        // The CPU reference on the values the GPU holds: each weight rounded to f16.
+        let inputs: Vec<_> = case
+            .inputs
+            .iter()
+            .enumerate()
+            .map(|(i, t)| {
+                let t = if case.weights.contains(&i) {
+                    let rounded = t.data().iter().map(|&v| half::f16::from_f32(v).to_f32()).collect();
+                    HostTensor::new(t.shape(), rounded).unwrap()
+                } else {
+                    t.clone()
+                };
+                cpu.upload(&t).unwrap()
+            })
+            .collect();
+        let want: Vec<HostTensor> =
+            case.call_cpu(&cpu, &inputs).unwrap().iter().map(|t| cpu.to_host(t).unwrap()).collect();
+        match case.run_gpu(&gpu) {
+            Ok(got) => {
+                if let Err(message) = case.compare(&got, &want) {
+                    failures.push(message);
+                }
+            }
+            Err(e) => failures.push(format!("{} on the GPU: {e}", case.name)),
+        }
+    }
+    assert!(
+        failures.is_empty(),
+        "{} of {} cases failed:\n{}",
+        failures.len(),
+        with_weights.len(),
         failures.join("\n")
     );
 }

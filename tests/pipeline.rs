@@ -15,7 +15,7 @@ use duethoi::pipeline::{
     Hands, Model, ModelBackend, ModelBytes, ModelFiles, Motion, ObjectSource, Placement, Progress, Request,
     Stage, TEXT_WEIGHTS_FILE, TOKENIZER_FILE,
 };
-use duethoi::{Backend, CpuBackend, Error, HostTensor};
+use duethoi::{Backend, CpuBackend, Error, GpuBackend, HostTensor};
 use glam::{Quat, Vec3};
 
 /// An articulated object with both hands, and a rigid one with the left hand alone.
@@ -115,23 +115,40 @@ fn cpu_motion_is_well_formed_and_deterministic() {
     generate_checked(&CpuBackend::new());
 }
 
-#[test]
-fn gpu_motion_matches_cpu() {
-    let Some(g) = common::gpu() else { return };
+/// Generates the test requests on `g` and on the CPU and checks every motion value agrees to
+/// `tol` absolute plus `tol` relative.
+fn gpu_motion_matches_cpu_within(g: &GpuBackend, tol: f32) {
     let gpu = generate_checked(g);
     let cpu = generate_checked(&CpuBackend::new());
     for (g, c) in gpu.iter().zip(&cpu) {
         let (g, c) = (flatten(g), flatten(c));
         assert_eq!(g.len(), c.len());
-        // Each op agrees to ~1e-5 (docs/engine.md). The pipeline chains a few guided DDIM steps
-        // of DualFormer (guidance 2 doubles their differences), ManiVAE, Gram–Schmidt, the hand
-        // forward and the proximity cues (both on their WGSL kernels on the GPU) and ProxiRefine
-        // on values up to ~1.2; measured worst 4.1e-5 absolute (lavapipe), so 2e-4 abs + 2e-4
-        // rel leaves a 5× margin for other devices.
-        let worst =
-            g.iter().zip(&c).map(|(g, c)| (g - c).abs() - 2e-4 * c.abs()).fold(f32::NEG_INFINITY, f32::max);
-        assert!(worst <= 2e-4, "GPU and CPU motions differ by {worst} beyond 2e-4 rel");
+        let beyond =
+            g.iter().zip(&c).map(|(g, c)| (g - c).abs() - tol * c.abs()).fold(f32::NEG_INFINITY, f32::max);
+        let worst = g.iter().zip(&c).map(|(g, c)| (g - c).abs()).fold(0.0f32, f32::max);
+        eprintln!("GPU vs CPU motion: worst difference {worst}");
+        assert!(beyond <= tol, "GPU and CPU motions differ by {beyond} beyond {tol} rel");
     }
+}
+
+#[test]
+fn gpu_motion_matches_cpu() {
+    let Some(g) = common::gpu() else { return };
+    // Each op agrees to ~1e-5 (docs/engine.md). The pipeline chains a few guided DDIM steps
+    // of DualFormer (guidance 2 doubles their differences), ManiVAE, Gram–Schmidt, the hand
+    // forward and the proximity cues (both on their WGSL kernels on the GPU) and ProxiRefine
+    // on values up to ~1.2; measured worst 4.1e-5 absolute (lavapipe), so 2e-4 abs + 2e-4
+    // rel leaves a 5× margin for other devices.
+    gpu_motion_matches_cpu_within(g, 2e-4);
+}
+
+#[test]
+fn gpu_motion_with_f16_weights_stays_near_the_cpu_motion() {
+    let Some(g) = common::gpu_f16() else { return };
+    // Every linear weight rounded to f16 (relative error up to 2^-11 each) on the same path:
+    // measured worst 6.4e-3 absolute (lavapipe), so 3e-2 abs + 3e-2 rel leaves a margin of
+    // about 5×.
+    gpu_motion_matches_cpu_within(g, 3e-2);
 }
 
 #[test]

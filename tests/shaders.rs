@@ -6,17 +6,21 @@ use std::collections::BTreeSet;
 #[test]
 fn every_shader_module_parses_and_validates_with_naga() {
     let mut covered = BTreeSet::new();
-    let mut with_subgroups = 0;
-    for (files, source, subgroups) in duethoi::backend::gpu::shader_modules() {
+    let (mut with_subgroups, mut with_f16) = (0, 0);
+    for m in duethoi::backend::gpu::shader_modules() {
+        let (files, source) = (m.files, m.source);
         let module = naga::front::wgsl::parse_str(&source)
             .unwrap_or_else(|e| panic!("{files:?} does not parse:\n{}", e.emit_to_string(&source)));
-        // A module for devices without subgroups must validate without the capability.
-        let capabilities = if subgroups {
+        // A module must validate with only the capabilities it says it needs.
+        let mut capabilities = naga::valid::Capabilities::empty();
+        if m.subgroups {
             with_subgroups += 1;
-            naga::valid::Capabilities::SUBGROUP
-        } else {
-            naga::valid::Capabilities::empty()
-        };
+            capabilities |= naga::valid::Capabilities::SUBGROUP;
+        }
+        if m.f16 {
+            with_f16 += 1;
+            capabilities |= naga::valid::Capabilities::SHADER_FLOAT16;
+        }
         naga::valid::Validator::new(naga::valid::ValidationFlags::all(), capabilities)
             .subgroup_stages(naga::valid::ShaderStages::COMPUTE)
             .subgroup_operations(naga::valid::SubgroupOperationSet::all())
@@ -34,6 +38,7 @@ fn every_shader_module_parses_and_validates_with_naga() {
     let covered: BTreeSet<String> = covered.into_iter().map(String::from).collect();
     assert_eq!(on_disk, covered, "shaders/ files and the engine's modules differ");
     assert!(with_subgroups > 0, "no module uses subgroups");
+    assert!(with_f16 > 0, "no module uses f16");
 }
 
 #[test]

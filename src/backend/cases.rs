@@ -62,6 +62,9 @@ pub struct OpCase {
     pub name: String,
     /// The inputs, uploaded in this order.
     pub inputs: Vec<HostTensor>,
+    /// The inputs that are weights, uploaded with [`Backend::upload_weight`] (in f16 on a GPU
+    /// backend that [`GpuBackend::uses_f16`]); the others with [`Backend::upload`].
+    pub weights: Vec<usize>,
     /// How close outputs must be to the CPU reference (the reason sits beside each case).
     pub tolerance: Tolerance,
     /// Floating-point operations of one call (multiply and add counted apart); 0 where none
@@ -92,6 +95,7 @@ impl OpCase {
             family,
             name: name.into(),
             inputs,
+            weights: Vec::new(),
             tolerance: Tolerance::Exact,
             flops: 0.0,
             bytes: 0.0,
@@ -120,6 +124,12 @@ impl OpCase {
         self.work(0.0, bytes)
     }
 
+    /// With input `i` a weight ([`Self::weights`]).
+    pub fn weight_input(mut self, i: usize) -> Self {
+        self.weights.push(i);
+        self
+    }
+
     /// Marked as a benchmark case.
     pub fn bench(mut self) -> Self {
         self.bench = true;
@@ -128,7 +138,11 @@ impl OpCase {
 
     /// The inputs uploaded to `b`.
     pub fn upload<B: Backend>(&self, b: &B) -> Result<Vec<B::Tensor>> {
-        self.inputs.iter().map(|t| b.upload(t)).collect()
+        self.inputs
+            .iter()
+            .enumerate()
+            .map(|(i, t)| if self.weights.contains(&i) { b.upload_weight(t) } else { b.upload(t) })
+            .collect()
     }
 
     /// Runs the call on the CPU backend with inputs already uploaded.

@@ -57,6 +57,16 @@ pub trait Backend {
     /// Copies a host tensor to the backend.
     fn upload(&self, t: &HostTensor) -> Result<Self::Tensor>;
 
+    /// Copies a weight matrix to the backend for use only as [`Backend::linear`]'s `weight`;
+    /// a backend may store it at lower precision. The GPU backend keeps it in f16 where the
+    /// device has `shader-f16` ([`crate::backend::gpu::GpuBackend::uses_f16`]): half the bytes
+    /// to read, values rounded to about three significant digits, products and sums still f32.
+    /// Any other op given such a tensor reads it wrongly; [`Backend::to_host`] gives its values.
+    /// The CPU backend stores it as [`Backend::upload`] does.
+    fn upload_weight(&self, t: &HostTensor) -> Result<Self::Tensor> {
+        self.upload(t)
+    }
+
     /// Copies a tensor back to the host (waits for pending work on the GPU). In a browser
     /// page the GPU backend cannot wait and fails; use [`Backend::to_host_async`] there.
     fn to_host(&self, t: &Self::Tensor) -> Result<HostTensor>;

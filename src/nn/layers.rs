@@ -1,11 +1,12 @@
 //! Linear, layer norm, MLP and grid self-attention layers.
 
-use super::{upload_param, ParamSource};
+use super::{upload_linear_weight, upload_param, ParamSource};
 use crate::backend::{Activation, AttentionAxis, Backend};
 use crate::error::Result;
 
 /// `nn.Linear`: `weight [out, in]`, optional `bias [out]`.
 pub struct Linear<B: Backend> {
+    /// Uploaded by [`Backend::upload_weight`]: pass it only to [`Backend::linear`].
     pub weight: B::Tensor,
     pub bias: Option<B::Tensor>,
 }
@@ -20,7 +21,7 @@ impl<B: Backend> Linear<B> {
         out: usize,
         bias: bool,
     ) -> Result<Self> {
-        let weight = upload_param(b, src, &format!("{prefix}.weight"), &[out, inp])?;
+        let weight = upload_linear_weight(b, src, &format!("{prefix}.weight"), &[out, inp])?;
         let bias = if bias { Some(upload_param(b, src, &format!("{prefix}.bias"), &[out])?) } else { None };
         Ok(Self { weight, bias })
     }

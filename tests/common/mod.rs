@@ -9,18 +9,41 @@ use std::sync::OnceLock;
 
 use duethoi::{Backend, CpuBackend, GpuBackend, HostTensor};
 
-/// The GPU backend for tests. In CI (`CI` set) a missing adapter fails the test; elsewhere the
+/// The GPU backend for tests, with its weights in f32 (`GpuBackend::without_f16`), so that it
+/// agrees with the CPU reference and PyTorch to f32 rounding; [`gpu_f16`] is the backend as
+/// `headless` makes it. In CI (`CI` set) a missing adapter fails the test; elsewhere the
 /// test is skipped with a message on stderr.
 /// In the re-runs of [`rerun_on_narrower_simd_levels`] it is `None`: those runs repeat the CPU
 /// paths, and the GPU tests have run once already in the run that started them.
 pub fn gpu() -> Option<&'static GpuBackend> {
+    static GPU: OnceLock<Option<GpuBackend>> = OnceLock::new();
+    GPU.get_or_init(|| gpu_default().map(|g| g.without_f16())).as_ref()
+}
+
+/// The GPU backend as `GpuBackend::headless` makes it, where it stores linear weights in f16
+/// (the device has `shader-f16`); `None` where it does not. CI's lavapipe has the feature, so
+/// there this fails rather than skip (unless `DUETHOI_GPU_F16=0` turned it off).
+pub fn gpu_f16() -> Option<&'static GpuBackend> {
+    let g = gpu_default()?;
+    if g.uses_f16() {
+        return Some(g);
+    }
+    let lavapipe = g.name().contains("llvmpipe");
+    if std::env::var_os("CI").is_some() && lavapipe && std::env::var_os("DUETHOI_GPU_F16").is_none() {
+        panic!("CI's lavapipe has shader-f16, but the backend does not use f16 weights");
+    }
+    eprintln!("*** {} has no shader-f16: the f16 weight tests skip ***", g.name());
+    None
+}
+
+fn gpu_default() -> Option<&'static GpuBackend> {
     static GPU: OnceLock<Option<GpuBackend>> = OnceLock::new();
     if std::env::var_os(SIMD_RERUN).is_some() {
         return None;
     }
     GPU.get_or_init(|| match GpuBackend::headless() {
         Ok(g) => {
-            eprintln!("GPU tests run on {g:?}");
+            eprintln!("GPU tests run on {g:?} (f16 weights: {})", g.uses_f16());
             Some(g)
         }
         Err(e) if std::env::var_os("CI").is_some() => {

@@ -38,6 +38,8 @@ pub(crate) const MAX_GROUPS_PER_AXIS: u32 = 65_535;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub(crate) enum Kernel {
     Linear,
+    /// [`Kernel::Linear`] reading its weight in f16 (needs wgpu's `SHADER_F16`).
+    LinearHalf,
     Norm,
     Attention,
     Elementwise,
@@ -61,10 +63,12 @@ const REDUCE_SUBGROUP_WGSL: (&str, &str) =
     ("reduce_subgroup.wgsl", include_str!("../../../shaders/reduce_subgroup.wgsl"));
 const NORM_WGSL: (&str, &str) = ("norm.wgsl", include_str!("../../../shaders/norm.wgsl"));
 const POINTNET_WGSL: (&str, &str) = ("pointnet.wgsl", include_str!("../../../shaders/pointnet.wgsl"));
+const LINEAR_WGSL: (&str, &str) = ("linear.wgsl", include_str!("../../../shaders/linear.wgsl"));
 
 impl Kernel {
-    const ALL: [Kernel; 10] = [
+    const ALL: [Kernel; 11] = [
         Kernel::Linear,
+        Kernel::LinearHalf,
         Kernel::Norm,
         Kernel::Attention,
         Kernel::Elementwise,
@@ -82,7 +86,13 @@ impl Kernel {
         match self {
             Kernel::Linear => &[
                 ("activation.wgsl", ACTIVATION_WGSL),
-                ("linear.wgsl", include_str!("../../../shaders/linear.wgsl")),
+                ("linear_weights_f32.wgsl", include_str!("../../../shaders/linear_weights_f32.wgsl")),
+                LINEAR_WGSL,
+            ],
+            Kernel::LinearHalf => &[
+                ("activation.wgsl", ACTIVATION_WGSL),
+                ("linear_weights_f16.wgsl", include_str!("../../../shaders/linear_weights_f16.wgsl")),
+                LINEAR_WGSL,
             ],
             Kernel::Norm if subgroups => &[REDUCE_SUBGROUP_WGSL, NORM_WGSL],
             Kernel::Norm => &[REDUCE_SHARED_WGSL, NORM_WGSL],
@@ -103,9 +113,17 @@ impl Kernel {
         }
     }
 
-    /// The module's source: [`PRELUDE_WGSL`], then [`Self::files`] in order.
+    /// Whether the module uses f16 (wgpu's `SHADER_F16`, WGSL's `enable f16;`).
+    fn needs_f16(self) -> bool {
+        self == Kernel::LinearHalf
+    }
+
+    /// The module's source: its `enable` directive if any (directives precede every
+    /// declaration), [`PRELUDE_WGSL`], then [`Self::files`] in order.
     fn source(self, subgroups: bool) -> String {
-        std::iter::once(PRELUDE_WGSL)
+        let enables = if self.needs_f16() { "enable f16;\n" } else { "" };
+        std::iter::once(enables)
+            .chain(std::iter::once(PRELUDE_WGSL))
             .chain(self.files(subgroups).iter().map(|(_, src)| *src))
             .collect::<Vec<_>>()
             .join("\n")
@@ -117,16 +135,31 @@ impl Kernel {
     }
 }
 
-/// Every WGSL module the engine compiles, as `(files it is made of, full source, whether it
-/// needs the device's subgroup operations)`: each kernel's module for a device without
+/// One WGSL module the engine compiles ([`shader_modules`]).
+pub struct ShaderModule {
+    /// The files it is made of, in order.
+    pub files: Vec<&'static str>,
+    /// The full source.
+    pub source: String,
+    /// It needs the device's subgroup operations (wgpu's `SUBGROUP`).
+    pub subgroups: bool,
+    /// It needs f16 (wgpu's `SHADER_F16`).
+    pub f16: bool,
+}
+
+/// Every WGSL module the engine compiles: each kernel's module for a device without
 /// subgroups, and the modules that differ where it has them. The naga validation test checks
 /// each and that together they cover every file in `shaders/`.
-pub fn shader_modules() -> Vec<(Vec<&'static str>, String, bool)> {
-    let plain = Kernel::ALL.iter().map(|k| (k.file_names(false), k.source(false), false));
-    let with_subgroups = Kernel::ALL
-        .iter()
-        .filter(|k| k.files(true) != k.files(false))
-        .map(|k| (k.file_names(true), k.source(true), true));
+pub fn shader_modules() -> Vec<ShaderModule> {
+    let module = |k: &Kernel, subgroups: bool| ShaderModule {
+        files: k.file_names(subgroups),
+        source: k.source(subgroups),
+        subgroups,
+        f16: k.needs_f16(),
+    };
+    let plain = Kernel::ALL.iter().map(|k| module(k, false));
+    let with_subgroups =
+        Kernel::ALL.iter().filter(|k| k.files(true) != k.files(false)).map(|k| module(k, true));
     plain.chain(with_subgroups).collect()
 }
 
@@ -256,6 +289,9 @@ struct Context {
     /// The kernels use subgroup operations (the device has wgpu's `SUBGROUP` feature and they
     /// were not turned off: [`GpuBackend::without_subgroups`]).
     subgroups: bool,
+    /// [`Backend::upload_weight`] stores weights in f16, read by [`Kernel::LinearHalf`] (the
+    /// device has wgpu's `SHADER_F16` and it was not turned off: [`GpuBackend::without_f16`]).
+    f16: bool,
 }
 
 /// A tensor in GPU memory: a pooled buffer plus a shape. Cloning shares the buffer.
@@ -263,6 +299,9 @@ struct Context {
 pub struct GpuTensor {
     shape: Vec<usize>,
     buf: Arc<PooledBuffer>,
+    /// The elements are f16, two to a 32-bit word: a weight from [`Backend::upload_weight`]
+    /// on a backend that [`GpuBackend::uses_f16`], which only `linear` reads.
+    half: bool,
 }
 
 impl GpuTensor {
@@ -272,9 +311,38 @@ impl GpuTensor {
     }
 
     /// The underlying storage buffer (its size may exceed the tensor; elements start at 0), for
-    /// hosts that read the engine's results in their own passes.
+    /// hosts that read the engine's results in their own passes. Its elements are `f32`, or
+    /// `f16` where [`Self::is_half`].
     pub fn buffer(&self) -> &wgpu::Buffer {
         self.buf.buffer()
+    }
+
+    /// Whether the elements are stored as f16 (a weight uploaded for `linear` on a device with
+    /// `shader-f16`; [`GpuBackend::uses_f16`]).
+    pub fn is_half(&self) -> bool {
+        self.half
+    }
+
+    /// The bytes its elements take in the buffer (f16 elements padded to whole 32-bit words, the
+    /// copy alignment).
+    fn byte_len(&self) -> u64 {
+        let n = crate::tensor::numel(&self.shape) as u64;
+        if self.half {
+            (n * 2).next_multiple_of(4)
+        } else {
+            n * 4
+        }
+    }
+
+    /// Its elements from the bytes [`Self::byte_len`] read back.
+    fn values(&self, bytes: &[u8]) -> Vec<f32> {
+        let n = crate::tensor::numel(&self.shape);
+        if self.half {
+            bytes.chunks_exact(2).take(n).map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32()).collect()
+        } else {
+            // A `Vec<u8>` need not be aligned for `f32`: copied, not cast in place.
+            bytemuck::pod_collect_to_vec(&bytes[..n * 4])
+        }
     }
 }
 
@@ -341,7 +409,8 @@ impl GpuBackend {
     /// Creates its own instance, adapter and device. `WGPU_BACKEND` (e.g. `vulkan`),
     /// `WGPU_POWER_PREF` and `WGPU_ADAPTER_NAME` (a substring of the adapter's name) choose
     /// among adapters. Storage-size limits are raised to the adapter's maxima. Subgroup
-    /// operations are requested where the adapter has them, unless `DUETHOI_GPU_SUBGROUPS=0`.
+    /// operations are requested where the adapter has them, unless `DUETHOI_GPU_SUBGROUPS=0`,
+    /// and so is `shader-f16` (for f16 weights, [`Self::uses_f16`]) unless `DUETHOI_GPU_F16=0`.
     pub fn headless() -> Result<Self> {
         crate::backend::block_on(Self::headless_async())
     }
@@ -381,14 +450,20 @@ impl GpuBackend {
             Ok("0") => wgpu::Features::empty(),
             _ => Self::subgroup_feature(),
         };
+        let wanted_f16 = match std::env::var("DUETHOI_GPU_F16").as_deref() {
+            Ok("0") => wgpu::Features::empty(),
+            _ => Self::f16_feature(),
+        };
         let (device, queue) = adapter
             .request_device(&wgpu::DeviceDescriptor {
                 label: Some("duethoi"),
-                // Timestamp queries where the adapter has them, for `time_kernels`, and
-                // subgroup operations for the row kernels' reductions and farthest point
-                // sampling's argmax unless DUETHOI_GPU_SUBGROUPS=0.
+                // Timestamp queries where the adapter has them, for `time_kernels`; subgroup
+                // operations for the row kernels' reductions and farthest point sampling's
+                // argmax unless DUETHOI_GPU_SUBGROUPS=0; f16 for linear's weights unless
+                // DUETHOI_GPU_F16=0.
                 required_features: Self::required_features()
-                    | (adapter.features() & (wgpu::Features::TIMESTAMP_QUERY | wanted_subgroups)),
+                    | (adapter.features()
+                        & (wgpu::Features::TIMESTAMP_QUERY | wanted_subgroups | wanted_f16)),
                 required_limits: limits,
                 experimental_features: wgpu::ExperimentalFeatures::disabled(),
                 memory_hints: wgpu::MemoryHints::Performance,
@@ -448,20 +523,54 @@ impl GpuBackend {
     /// two, or working around a driver whose subgroups misbehave. It has its own pipelines,
     /// buffer pool and pending work; tensors move between the two only through the host.
     pub fn without_subgroups(&self) -> Self {
-        let mut plain = Self::with_device(
+        self.variant(false, self.ctx.f16)
+    }
+
+    /// Whether [`Backend::upload_weight`] stores weights in f16 for `linear`: the device has
+    /// wgpu's `SHADER_F16` (requested by [`Self::headless`] where the adapter offers it, unless
+    /// `DUETHOI_GPU_F16=0`; a host's device from [`Self::from_wgpu`] where the host enabled
+    /// it), natively, and not [`Self::without_f16`].
+    pub fn uses_f16(&self) -> bool {
+        self.ctx.f16
+    }
+
+    /// The same device and queue with every weight in f32, as on a device without
+    /// `shader-f16`: for parity with the CPU reference to f32 rounding, or to compare the two.
+    /// Like [`Self::without_subgroups`], a backend of its own.
+    pub fn without_f16(&self) -> Self {
+        self.variant(self.ctx.subgroups, false)
+    }
+
+    /// A backend of its own on the same device and queue, using subgroups and f16 weights only
+    /// where both asked for and available.
+    fn variant(&self, subgroups: bool, f16: bool) -> Self {
+        let mut other = Self::with_device(
             self.ctx.device.clone(),
             self.ctx.queue.clone(),
             self.ctx.description.clone(),
             self.ctx.software,
         );
-        Arc::get_mut(&mut plain.ctx).expect("just made").subgroups = false;
-        plain.guards = self.guards;
-        plain
+        let ctx = Arc::get_mut(&mut other.ctx).expect("just made");
+        ctx.subgroups &= subgroups;
+        ctx.f16 &= f16;
+        other.guards = self.guards;
+        other
+    }
+
+    /// The feature the f16 weights need: wgpu's `SHADER_F16` natively. None in a browser page,
+    /// where the engine's f16 kernel is untested.
+    fn f16_feature() -> wgpu::Features {
+        if cfg!(target_arch = "wasm32") {
+            wgpu::Features::empty()
+        } else {
+            wgpu::Features::SHADER_F16
+        }
     }
 
     fn with_device(device: wgpu::Device, queue: wgpu::Queue, description: String, software: bool) -> Self {
         let subgroups =
             !Self::subgroup_feature().is_empty() && device.features().contains(Self::subgroup_feature());
+        let f16 = !Self::f16_feature().is_empty() && device.features().contains(Self::f16_feature());
         let dummy = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("duethoi.unused-binding"),
             size: MIN_BUFFER_BYTES,
@@ -482,6 +591,7 @@ impl GpuBackend {
                 submissions: Default::default(),
                 read_backs: Default::default(),
                 subgroups,
+                f16,
             }),
             guards: false,
         }
@@ -502,8 +612,7 @@ impl GpuBackend {
         if !t.buf.guarded {
             return Ok(());
         }
-        let end = (crate::tensor::numel(&t.shape) * 4) as u64;
-        let bytes = self.read_bytes(t.buffer(), end, GUARD_BYTES)?;
+        let bytes = self.read_bytes(t.buffer(), t.byte_len(), GUARD_BYTES)?;
         let words: Vec<u32> = bytemuck::pod_collect_to_vec(&bytes);
         let hit: Vec<usize> = (0..words.len()).filter(|&i| words[i] != GUARD_WORD).collect();
         match hit.first() {
@@ -666,7 +775,7 @@ impl GpuBackend {
     pub(crate) fn empty(&self, shape: &[usize]) -> Result<GpuTensor> {
         let bytes = (crate::tensor::numel(shape) * 4) as u64;
         let buf = if self.guards { self.alloc_guarded(bytes)? } else { self.alloc(bytes)? };
-        Ok(GpuTensor { shape: shape.to_vec(), buf })
+        Ok(GpuTensor { shape: shape.to_vec(), buf, half: false })
     }
 
     /// Records `launch` into the pending encoder (nothing for an empty grid).
@@ -748,14 +857,45 @@ impl GpuBackend {
     }
 
     pub(crate) fn upload_host(&self, t: &HostTensor) -> Result<GpuTensor> {
+        self.upload_bytes(t.shape(), bytemuck::cast_slice(t.data()), false)
+    }
+
+    /// [`Backend::upload_weight`]: in f16 where [`Self::uses_f16`] (each value rounded to the
+    /// nearest f16; one outside its range fails rather than become infinite), else as
+    /// [`Self::upload_host`].
+    pub(crate) fn upload_weight_host(&self, t: &HostTensor) -> Result<GpuTensor> {
+        if !self.ctx.f16 {
+            return self.upload_host(t);
+        }
+        let mut bytes: Vec<u8> = Vec::with_capacity(t.numel() * 2 + 2);
+        for &v in t.data() {
+            let h = half::f16::from_f32(v);
+            if v.is_finite() && h.is_infinite() {
+                return Err(Error::invalid(
+                    "upload_weight",
+                    format!(
+                        "{v} is outside the f16 range (±65504); turn f16 weights off with DUETHOI_GPU_F16=0"
+                    ),
+                ));
+            }
+            bytes.extend_from_slice(&h.to_le_bytes());
+        }
+        bytes.resize(bytes.len().next_multiple_of(4), 0);
+        self.upload_bytes(t.shape(), &bytes, true)
+    }
+
+    /// A new tensor of `shape` holding `bytes` (f32 elements, or f16 pairs where `half`).
+    fn upload_bytes(&self, shape: &[usize], bytes: &[u8], half: bool) -> Result<GpuTensor> {
         // A pooled buffer may still be read by recorded, unsubmitted work, and `write_buffer` lands
         // before the next submission. So, with the pending encoder locked (no other thread can
         // record in between), submit it first, then take the buffer and write.
         let mut pending = lock(&self.ctx.pending);
         self.ctx.submit(&mut pending);
-        let out = self.empty(t.shape())?;
-        if t.numel() > 0 {
-            self.ctx.queue.write_buffer(out.buffer(), 0, bytemuck::cast_slice(t.data()));
+        let len = bytes.len() as u64;
+        let buf = if self.guards { self.alloc_guarded(len)? } else { self.alloc(len)? };
+        let out = GpuTensor { shape: shape.to_vec(), buf, half };
+        if !bytes.is_empty() {
+            self.ctx.queue.write_buffer(out.buffer(), 0, bytes);
         }
         drop(pending);
         Ok(out)
@@ -768,34 +908,26 @@ impl GpuBackend {
     /// The tensor's values once the device has copied them out ([`Backend::to_host_async`]).
     pub(crate) async fn download_async(&self, t: &GpuTensor) -> Result<HostTensor> {
         self.ctx.read_backs.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        let n = t.shape.iter().product::<usize>();
-        if n == 0 {
+        if t.byte_len() == 0 {
             return HostTensor::new(&t.shape, Vec::new());
         }
-        let bytes = self.read_bytes_async(t.buffer(), 0, (n * 4) as u64).await?;
-        HostTensor::new(&t.shape, bytemuck::pod_collect_to_vec::<u8, f32>(&bytes))
+        let bytes = self.read_bytes_async(t.buffer(), 0, t.byte_len()).await?;
+        HostTensor::new(&t.shape, t.values(&bytes))
     }
 
     /// The tensors' values, copied out together into one buffer after one wait
     /// ([`Backend::to_host_all_async`]); one read-back for all of them.
     pub(crate) async fn download_all_async(&self, ts: &[&GpuTensor]) -> Result<Vec<HostTensor>> {
         self.ctx.read_backs.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        let lens: Vec<usize> = ts.iter().map(|t| t.shape.iter().product::<usize>()).collect();
-        let regions: Vec<(&wgpu::Buffer, u64, u64)> = ts
-            .iter()
-            .zip(&lens)
-            .filter(|(_, &n)| n > 0)
-            .map(|(t, &n)| (t.buffer(), 0, (n * 4) as u64))
-            .collect();
+        let regions: Vec<(&wgpu::Buffer, u64, u64)> =
+            ts.iter().filter(|t| t.byte_len() > 0).map(|t| (t.buffer(), 0, t.byte_len())).collect();
         let bytes = if regions.is_empty() { Vec::new() } else { self.read_regions_async(&regions).await? };
-        // A `Vec<u8>` need not be aligned for `f32`: copied, not cast in place.
-        let values: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes);
         let mut start = 0;
         ts.iter()
-            .zip(&lens)
-            .map(|(t, &n)| {
-                let out = HostTensor::new(&t.shape, values[start..start + n].to_vec());
-                start += n;
+            .map(|t| {
+                let len = t.byte_len() as usize;
+                let out = HostTensor::new(&t.shape, t.values(&bytes[start..start + len]));
+                start += len;
                 out
             })
             .collect()
@@ -876,7 +1008,7 @@ impl GpuBackend {
     }
 
     pub(crate) fn view(&self, t: &GpuTensor, shape: &[usize]) -> GpuTensor {
-        GpuTensor { shape: shape.to_vec(), buf: t.buf.clone() }
+        GpuTensor { shape: shape.to_vec(), buf: t.buf.clone(), half: t.half }
     }
 }
 

@@ -20,6 +20,10 @@ impl Backend for GpuBackend {
         self.upload_host(t)
     }
 
+    fn upload_weight(&self, t: &HostTensor) -> Result<GpuTensor> {
+        self.upload_weight_host(t)
+    }
+
     fn to_host(&self, t: &GpuTensor) -> Result<HostTensor> {
         self.download(t)
     }

@@ -293,6 +293,12 @@ pub(crate) fn linear_gpu(
     act: Activation,
 ) -> Result<GpuTensor> {
     let d = check_linear(x.shape(), weight.shape(), bias.map(|b| b.shape()))?;
+    if x.is_half() || bias.is_some_and(|b| b.is_half()) {
+        return Err(Error::invalid(
+            "linear",
+            "an f16 weight (Backend::upload_weight) was given as the input or the bias; only the weight may be one",
+        ));
+    }
     let out = b.empty(&linear_out_shape(x.shape(), d.out))?;
     let params = LinearParams {
         rows: u32_of("rows", d.rows)?,
@@ -309,7 +315,7 @@ pub(crate) fn linear_gpu(
         ));
     }
     b.launch(&Launch {
-        kernel: Kernel::Linear,
+        kernel: if weight.is_half() { Kernel::LinearHalf } else { Kernel::Linear },
         entry: "linear",
         constants: &[("HAS_BIAS", u32::from(bias.is_some())), ("ACT", act.code())],
         bindings: &[
@@ -359,6 +365,7 @@ fn linear_case(
     // Length-`inp` dot products summed in different orders: errors grow like sqrt(inp)·eps; with
     // O(1) outputs 2e-5 covers inp up to 600 with margin.
     OpCase::new("linear", name, inputs, LinearCall { bias, act })
+        .weight_input(1)
         .tolerance(2e-5, 1e-5)
         .work(2.0 * (rows * inp * out) as f64, 4.0 * (rows * inp + inp * out + rows * out) as f64)
 }
