@@ -33,6 +33,23 @@ const TILE_K: u32 = 16u;
 var<workgroup> xs: array<f32, 1024>;
 var<workgroup> ws: array<Weight, 1024>;
 
+// One row of a thread's 4×4 output block: bias, activation, bounds-checked stores.
+fn store_row(r: u32, c0: u32, v: vec4<f32>) {
+    if (r >= p.rows) {
+        return;
+    }
+    for (var j = 0u; j < 4u; j++) {
+        let c = c0 + j;
+        if (c < p.out) {
+            var o = v[j];
+            if (HAS_BIAS) {
+                o += b[c];
+            }
+            y[r * p.out + c] = activate(o, ACT);
+        }
+    }
+}
+
 @compute @workgroup_size(16, 16, 1)
 fn linear(
     @builtin(workgroup_id) wg: vec3<u32>,
@@ -41,10 +58,12 @@ fn linear(
 ) {
     let row0 = wg.y * TILE_M;
     let col0 = wg.x * TILE_N;
-    var acc: array<f32, 16>;
-    for (var i = 0u; i < 16u; i++) {
-        acc[i] = 0.0;
-    }
+    // The 4×4 block in four vector registers, one per row (no indexed array, which compilers
+    // may keep in memory rather than registers).
+    var acc0 = vec4<f32>(0.0);
+    var acc1 = vec4<f32>(0.0);
+    var acc2 = vec4<f32>(0.0);
+    var acc3 = vec4<f32>(0.0);
 
     for (var k0 = 0u; k0 < p.inp; k0 += TILE_K) {
         // 256 threads stage 64×16 elements of x and of w each: 4 apiece, consecutive threads
@@ -69,35 +88,21 @@ fn linear(
         }
         workgroupBarrier();
         for (var kk = 0u; kk < TILE_K; kk++) {
-            var a: array<f32, 4>;
-            var bv: array<f32, 4>;
-            for (var i = 0u; i < 4u; i++) {
-                a[i] = xs[kk * TILE_M + lid.y * 4u + i];
-                bv[i] = f32(ws[kk * TILE_N + lid.x * 4u + i]);
-            }
-            for (var i = 0u; i < 4u; i++) {
-                for (var j = 0u; j < 4u; j++) {
-                    acc[i * 4u + j] = fma(a[i], bv[j], acc[i * 4u + j]);
-                }
-            }
+            let xb = kk * TILE_M + lid.y * 4u;
+            let wb = kk * TILE_N + lid.x * 4u;
+            let bv = vec4<f32>(f32(ws[wb]), f32(ws[wb + 1u]), f32(ws[wb + 2u]), f32(ws[wb + 3u]));
+            acc0 = fma(vec4<f32>(xs[xb]), bv, acc0);
+            acc1 = fma(vec4<f32>(xs[xb + 1u]), bv, acc1);
+            acc2 = fma(vec4<f32>(xs[xb + 2u]), bv, acc2);
+            acc3 = fma(vec4<f32>(xs[xb + 3u]), bv, acc3);
         }
         workgroupBarrier();
     }
 
-    for (var i = 0u; i < 4u; i++) {
-        let r = row0 + lid.y * 4u + i;
-        if (r >= p.rows) {
-            break;
-        }
-        for (var j = 0u; j < 4u; j++) {
-            let c = col0 + lid.x * 4u + j;
-            if (c < p.out) {
-                var v = acc[i * 4u + j];
-                if (HAS_BIAS) {
-                    v += b[c];
-                }
-                y[r * p.out + c] = activate(v, ACT);
-            }
-        }
-    }
+    let r0 = row0 + lid.y * 4u;
+    let c0 = col0 + lid.x * 4u;
+    store_row(r0, c0, acc0);
+    store_row(r0 + 1u, c0, acc1);
+    store_row(r0 + 2u, c0, acc2);
+    store_row(r0 + 3u, c0, acc3);
 }
