@@ -1,6 +1,6 @@
 //! Linear, layer norm, MLP and grid self-attention layers.
 
-use super::{upload_linear_weight, upload_param, ParamSource};
+use super::{upload_param, ParamSource};
 use crate::backend::{Activation, AttentionAxis, Backend};
 use crate::error::Result;
 
@@ -21,7 +21,8 @@ impl<B: Backend> Linear<B> {
         out: usize,
         bias: bool,
     ) -> Result<Self> {
-        let weight = upload_linear_weight(b, src, &format!("{prefix}.weight"), &[out, inp])?;
+        // Only `linear` reads it, so the backend may keep it at lower precision.
+        let weight = b.upload_weight(&src.param(&format!("{prefix}.weight"), &[out, inp])?)?;
         let bias = if bias { Some(upload_param(b, src, &format!("{prefix}.bias"), &[out])?) } else { None };
         Ok(Self { weight, bias })
     }

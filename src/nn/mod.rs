@@ -95,16 +95,6 @@ pub(crate) fn upload_param<B: Backend>(
     b.upload(&src.param(name, shape)?)
 }
 
-/// Uploads a weight matrix that only [`Backend::linear`] reads ([`Backend::upload_weight`]).
-pub(crate) fn upload_linear_weight<B: Backend>(
-    b: &B,
-    src: &mut dyn ParamSource,
-    name: &str,
-    shape: &[usize],
-) -> Result<B::Tensor> {
-    b.upload_weight(&src.param(name, shape)?)
-}
-
 impl ParamSource for crate::weights::WeightLoader<'_> {
     fn param(&mut self, name: &str, shape: &[usize]) -> Result<HostTensor> {
         self.try_take(name, shape)
