@@ -13,7 +13,9 @@ impl Backend for GpuBackend {
     type Tensor = GpuTensor;
 
     fn name(&self) -> String {
-        format!("gpu: {}", self.description())
+        // Weights in f16 change the results a little (docs/engine.md), so the name says so.
+        let f16 = if self.uses_f16() { ", f16 weights" } else { "" };
+        format!("gpu: {}{f16}", self.description())
     }
 
     fn upload(&self, t: &HostTensor) -> Result<GpuTensor> {
