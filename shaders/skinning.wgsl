@@ -7,6 +7,9 @@
 //              which share the record through workgroup memory. Pose correctives, then linear
 //              blend skinning with the blended matrix formed first, then placement and mirroring.
 //   hand_tips: one thread per (instance, fingertip): joints 16..20 are the skinned tip vertices.
+//   rot6d_orthonormalize: one thread per rotation: its rot6d written back with the columns of
+//              the Gram–Schmidt decode (HandOps::orthonormalize_rot6d; a model's raw pose output
+//              made the proper rotations the host would decode, without a read-back).
 // The shape blend and joint regression depend on β only; the host does them once per hand and
 // uploads the shaped vertices and a per-hand column (rest joints and x sign).
 //
@@ -69,12 +72,18 @@ fn any_orthonormal(n: vec3<f32>) -> vec3<f32> {
     return vec3<f32>(n.x * n.y * a, sign + n.y * n.y * a, -n.y);
 }
 
-fn rot6d_to_matrix(base: u32) -> mat3x3<f32> {
-    let a = vec3<f32>(fk_pose[base], fk_pose[base + 1u], fk_pose[base + 2u]);
-    let b = vec3<f32>(fk_pose[base + 3u], fk_pose[base + 4u], fk_pose[base + 5u]);
+// The rotation whose first two columns are rot6d's (a, b) made orthonormal by Gram–Schmidt
+// (geometry::rot6d_to_matrix on the CPU).
+fn gram_schmidt(a: vec3<f32>, b: vec3<f32>) -> mat3x3<f32> {
     let c0 = normalize_or(a, vec3<f32>(1.0, 0.0, 0.0));
     let c1 = normalize_or(b - c0 * dot(c0, b), any_orthonormal(c0));
     return mat3x3<f32>(c0, c1, cross(c0, c1));
+}
+
+fn rot6d_to_matrix(base: u32) -> mat3x3<f32> {
+    let a = vec3<f32>(fk_pose[base], fk_pose[base + 1u], fk_pose[base + 2u]);
+    let b = vec3<f32>(fk_pose[base + 3u], fk_pose[base + 4u], fk_pose[base + 5u]);
+    return gram_schmidt(a, b);
 }
 
 @compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
@@ -241,4 +250,40 @@ fn hand_tips(
     tp_joints[dst] = tp_vertices[src];
     tp_joints[dst + 1u] = tp_vertices[src + 1u];
     tp_joints[dst + 2u] = tp_vertices[src + 2u];
+}
+
+// ---- rot6d orthonormalisation ---------------------------------------------------------------
+
+struct OrthoParams {
+    rotations: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+@group(0) @binding(0) var<storage, read> or_rot6d: array<f32>;
+@group(0) @binding(1) var<storage, read_write> or_out: array<f32>;
+@group(0) @binding(2) var<uniform> or_p: OrthoParams;
+
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
+fn rot6d_orthonormalize(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_id) lid: vec3<u32>,
+) {
+    let i = flat_index(wg, nwg, lid);
+    if (i >= or_p.rotations) {
+        return;
+    }
+    let base = 6u * i;
+    let r = gram_schmidt(
+        vec3<f32>(or_rot6d[base], or_rot6d[base + 1u], or_rot6d[base + 2u]),
+        vec3<f32>(or_rot6d[base + 3u], or_rot6d[base + 4u], or_rot6d[base + 5u]),
+    );
+    or_out[base] = r[0].x;
+    or_out[base + 1u] = r[0].y;
+    or_out[base + 2u] = r[0].z;
+    or_out[base + 3u] = r[1].x;
+    or_out[base + 4u] = r[1].y;
+    or_out[base + 5u] = r[1].z;
 }

@@ -195,9 +195,10 @@ fn on_the_gpu_nothing_is_read_back_before_the_sample_and_a_known_few_after() {
         })
         .unwrap();
     // Text embedding, contact map, articulation plan and conditions stay on the device; the
-    // sample is read back once, with the FPS picks; after it ManiVAE's poses, ProxiRefine's
-    // two outputs together and the final joints (docs/pipeline.md, "What the GPU reads back").
-    assert_eq!(at, vec![0, 1, 4], "read-backs when sampling starts, after the sample, at the end");
+    // sample is read back once, with the FPS picks; after it ManiVAE's poses, the hand forward,
+    // the cues and ProxiRefine stay there too, and its wrists and poses are read back with the
+    // final joints (docs/pipeline.md, "What the GPU reads back").
+    assert_eq!(at, vec![0, 1, 2], "read-backs when sampling starts, after the sample, at the end");
 }
 
 /// Requests for batching: three laptop requests of one kind (sampler, guidance, hands) with

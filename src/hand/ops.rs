@@ -8,10 +8,12 @@ use super::forward::{HandBatch, HandTrack};
 use super::gpu::GpuHandModel;
 use super::rig::HandModel;
 use crate::backend::cases::{random, OpCall, OpCase, TableBackend};
-use crate::backend::cpu::{CpuBackend, CpuTensor};
+use crate::backend::cpu::{map_rows, CpuBackend, CpuTensor};
+use crate::backend::gpu::{u32_of, Grid, Kernel, Launch, THREADS_PER_GROUP};
 use crate::backend::gpu::{GpuBackend, GpuTensor};
 use crate::backend::Backend;
-use crate::error::Result;
+use crate::error::{Error, Result};
+use crate::geometry::rotation::{matrix_to_rot6d, rot6d_to_matrix};
 
 /// The hand forward's outputs on a backend (world space, metres).
 #[derive(Clone, Debug)]
@@ -42,6 +44,24 @@ pub trait HandOps: Backend {
         pose_rot6d: &Self::Tensor,
         wrist_m: &Self::Tensor,
     ) -> Result<HandTensors<Self::Tensor>>;
+
+    /// `rot6d: [.., 6k]` (k rotations a row, 6 numbers each) with every rotation's two columns
+    /// replaced by those of its Gram–Schmidt decode ([`rot6d_to_matrix`], the decode of
+    /// [`HandPose::from_rot6d`](super::HandPose::from_rot6d) and of the hand forward): a model's
+    /// raw pose output made proper rotations where it lies. Fails on a last axis that is not a
+    /// multiple of 6.
+    fn orthonormalize_rot6d(&self, rot6d: &Self::Tensor) -> Result<Self::Tensor>;
+}
+
+/// The shape rule of `orthonormalize_rot6d`: the number of rotations of `shape`.
+fn rot6d_rotations(shape: &[usize]) -> Result<usize> {
+    match shape.last() {
+        Some(&w) if w % 6 == 0 => Ok(crate::tensor::numel(shape) / 6),
+        _ => Err(Error::shape(
+            "orthonormalize_rot6d",
+            format!("rot6d must be [.., 6k] (6 numbers a rotation), got {shape:?}"),
+        )),
+    }
 }
 
 impl HandOps for CpuBackend {
@@ -61,6 +81,15 @@ impl HandOps for CpuBackend {
         let batch = HandBatch::new(tracks.to_vec(), self.to_host(pose_rot6d)?, self.to_host(wrist_m)?)?;
         let out = rig.forward(&batch)?;
         Ok(HandTensors { joints_m: self.upload(&out.joints_m)?, vertices_m: self.upload(&out.vertices_m)? })
+    }
+
+    fn orthonormalize_rot6d(&self, rot6d: &CpuTensor) -> Result<CpuTensor> {
+        rot6d_rotations(rot6d.shape())?;
+        Ok(map_rows(rot6d, 6, |_, x, out| {
+            for (r, o) in x.chunks_exact(6).zip(out.chunks_exact_mut(6)) {
+                o.copy_from_slice(&matrix_to_rot6d(rot6d_to_matrix(r.try_into().expect("six numbers"))));
+            }
+        }))
     }
 }
 
@@ -82,6 +111,27 @@ impl HandOps for GpuBackend {
         let out = rig.forward(&shapes, pose_rot6d, wrist_m)?;
         Ok(HandTensors { joints_m: out.joints_m, vertices_m: out.vertices_m })
     }
+
+    fn orthonormalize_rot6d(&self, rot6d: &GpuTensor) -> Result<GpuTensor> {
+        #[repr(C)]
+        #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+        struct OrthoParams {
+            rotations: u32,
+            _pad: [u32; 3],
+        }
+        let rotations = rot6d_rotations(rot6d.shape())?;
+        let out = self.empty(rot6d.shape())?;
+        let params = OrthoParams { rotations: u32_of("rotations", rotations)?, _pad: [0; 3] };
+        self.launch(&Launch {
+            kernel: Kernel::Skinning,
+            entry: "rot6d_orthonormalize",
+            constants: &[],
+            bindings: &[rot6d.buffer(), out.buffer()],
+            params: bytemuck::bytes_of(&params),
+            grid: Grid::Threads { threads: rotations, per_group: THREADS_PER_GROUP },
+        })?;
+        Ok(out)
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -98,6 +148,15 @@ impl OpCall for ForwardCall {
         let rig = b.upload_hand_rig(&self.model)?;
         let out = b.hand_forward(&rig, &self.tracks, &x[0], &x[1])?;
         Ok(vec![out.joints_m, out.vertices_m])
+    }
+}
+
+/// `orthonormalize_rot6d` of `x[0]`.
+struct OrthonormalizeCall;
+
+impl OpCall for OrthonormalizeCall {
+    fn call<B: TableBackend>(&self, b: &B, x: &[B::Tensor]) -> Result<Vec<B::Tensor>> {
+        Ok(vec![b.orthonormalize_rot6d(&x[0])?])
     }
 }
 
@@ -134,6 +193,24 @@ pub(crate) fn cases() -> Vec<OpCase> {
                 ForwardCall { model: model.clone(), tracks },
             )
             .tolerance(2e-6, 1e-6),
+        );
+    }
+    for (i, shape) in
+        [vec![1usize, 6], vec![64, 2, super::POSE_ROT6D_LEN], vec![3, 12]].into_iter().enumerate()
+    {
+        let mut x = random(&shape, 700 + i as u64, 2.0);
+        if x.numel() >= 12 {
+            // A zero first column (→ x̂) and a second column parallel to the first (→ the
+            // orthonormal fallback, exactly so): the decode's two degenerate cases.
+            x.data_mut()[..6].copy_from_slice(&[0.0, 0.0, 0.0, 0.3, -0.2, 0.9]);
+            x.data_mut()[6..12].copy_from_slice(&[0.0, 0.0, 2.0, 0.0, 0.0, -3.0]);
+        }
+        // Unit columns: a few roundings of a normalisation and a projection.
+        let n = x.numel();
+        cases.push(
+            OpCase::new("hand", format!("orthonormalize_rot6d {shape:?}"), vec![x], OrthonormalizeCall)
+                .tolerance(1e-6, 1e-6)
+                .memory_bound(n),
         );
     }
     cases

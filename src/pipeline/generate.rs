@@ -91,13 +91,20 @@ impl<B: ModelBackend> Conditioned<B> {
     }
 }
 
-/// Hand states of every present hand for all frames, in the order of `sides`, frame-major.
-struct HandStates {
+/// Every present hand for all frames on the backend, hands in the order of `sides`: what
+/// ManiVAE decoded, or ProxiRefine's residuals applied to it. Nothing of it is read back before
+/// the motion is assembled ([`Model::assemble`]).
+struct BackendHands<T> {
     sides: Vec<Side>,
-    /// `[frames][hand]` object-centred wrist positions `R = T − O^α` (world axes, metres).
-    r: Vec<Vec<Vec3>>,
-    /// `[frames][hand]` poses (world frame).
-    poses: Vec<Vec<HandPose>>,
+    /// `[frames, hands, 3]` object-centred wrist positions `R = T − O^α` (world axes, metres).
+    r: T,
+    /// `[frames, hands, 96]` rot6d poses (world frame) as the model gave them: columns that
+    /// Gram–Schmidt makes a rotation.
+    pose: T,
+    /// Whether `pose` holds its Gram–Schmidt decode's columns already.
+    proper: bool,
+    /// The model that gave them, for the error of a non-finite value.
+    from: &'static str,
 }
 
 impl<B: ModelBackend> Model<B> {
@@ -389,9 +396,9 @@ impl<B: ModelBackend> Model<B> {
         let slots = split_slots(&x, &widths);
         let states: Vec<ObjectState> = slots[4].iter().map(|o| object_state(object, o)).collect();
         let sides: Vec<Side> = SIDES.into_iter().filter(|&s| request.hands.has(s)).collect();
-        let decoded = self.decode_hands(b, object, picks, &c.surface, &states, &slots, &sides).await?;
+        let decoded = self.decode_hands(b, object, picks, &c.surface, &states, &slots, &sides)?;
         let hands = match &self.refine {
-            Some(refine) => self.refine_hands(b, refine, object, request, &states, decoded).await?,
+            Some(refine) => self.refine_hands(b, refine, object, request, &states, decoded)?,
             None => decoded,
         };
         let mut motion = self.assemble(b, object, request, states, hands).await?;
@@ -431,7 +438,7 @@ impl<B: ModelBackend> Model<B> {
     /// points (`picks`, indices into `surface`) rotated and articulated for the frame, relative
     /// to the wrist.
     #[allow(clippy::too_many_arguments)]
-    async fn decode_hands(
+    fn decode_hands(
         &self,
         b: &B,
         object: &ArticulatedObject,
@@ -440,7 +447,7 @@ impl<B: ModelBackend> Model<B> {
         states: &[ObjectState],
         slots: &[Vec<&[f32]>],
         sides: &[Side],
-    ) -> Result<HandStates> {
+    ) -> Result<BackendHands<B::Tensor>> {
         let k = self.config.mani.points;
         let picked: Vec<(Vec3, PartId)> = picks
             .data()
@@ -474,64 +481,78 @@ impl<B: ModelBackend> Model<B> {
         let z = b.upload(&HostTensor::new(&[s, token], z)?)?;
         let r_t = b.upload(&HostTensor::new(&[s, 3], r.clone())?)?;
         let g = self.mani.object_feature(b, &b.upload(&HostTensor::new(&[s, k, 3], posed)?)?, &r_t)?;
-        let decoded = b.to_host_async(&self.mani.decode(b, &z, &r_t, &g)?).await?;
-        check_finite("ManiVAE's poses", decoded.data())?;
-        let mut poses = Vec::with_capacity(frames);
-        let mut wrists = Vec::with_capacity(frames);
-        for i in 0..frames {
-            let mut frame_poses = Vec::with_capacity(hands);
-            let mut frame_r = Vec::with_capacity(hands);
-            for (h, &side) in sides.iter().enumerate() {
-                let sample = i * hands + h;
-                let pose =
-                    HandPose::from_rot6d(&decoded.data()[sample * POSE_ROT6D_LEN..][..POSE_ROT6D_LEN])?;
-                let r_canonical = Vec3::from_slice(&r[3 * sample..3 * sample + 3]);
-                let (pose, r_world) = match side {
-                    Side::Left => (pose.mirrored(), mirror_point(r_canonical)),
-                    Side::Right => (pose, r_canonical),
-                };
-                frame_poses.push(pose);
-                frame_r.push(r_world);
-            }
-            poses.push(frame_poses);
-            wrists.push(frame_r);
-        }
-        Ok(HandStates { sides: sides.to_vec(), r: wrists, poses })
+        // The poses made proper rotations and the left hands' mirrored back out, on the
+        // backend: M R M in rot6d (M = diag(−1, 1, 1)) negates c₀'s y, z and c₁'s x, which
+        // commutes with Gram–Schmidt exactly.
+        let decoded = self.mani.decode(b, &z, &r_t, &g)?;
+        let pose = b.reshape(&b.orthonormalize_rot6d(&decoded)?, &[frames, hands, POSE_ROT6D_LEN])?;
+        let pose = if sides.contains(&Side::Left) {
+            let signs: Vec<f32> = sides
+                .iter()
+                .flat_map(|&side| {
+                    let joint: [f32; 6] =
+                        if side == Side::Left { [1.0, -1.0, -1.0, -1.0, 1.0, 1.0] } else { [1.0; 6] };
+                    joint.repeat(POSE_ROT6D_LEN / 6)
+                })
+                .collect();
+            b.mul(&pose, &b.upload(&HostTensor::new(&[1, hands, POSE_ROT6D_LEN], signs)?)?)?
+        } else {
+            pose
+        };
+        let r_world: Vec<f32> = r
+            .chunks_exact(3)
+            .zip(sides.iter().cycle())
+            .flat_map(|(r, &side)| {
+                let r = Vec3::from_slice(r);
+                if side == Side::Left { mirror_point(r) } else { r }.to_array()
+            })
+            .collect();
+        Ok(BackendHands {
+            sides: sides.to_vec(),
+            r: b.upload(&HostTensor::new(&[frames, hands, 3], r_world)?)?,
+            pose,
+            proper: true,
+            from: "ManiVAE's poses",
+        })
     }
 
     /// The world joints `[frames, hands, 21, 3]` of `hands` with the object track `states`, on
-    /// the backend (the hand forward runs there).
+    /// the backend (the hand forward runs there, on the poses made proper rotations, as the
+    /// host decodes them).
     fn hand_joints(
         &self,
         b: &B,
         request: &Request,
         states: &[ObjectState],
-        hands: &HandStates,
+        hands: &BackendHands<B::Tensor>,
     ) -> Result<B::Tensor> {
         let tracks: Vec<HandTrack> =
             hands.sides.iter().map(|&side| HandTrack { side, betas: *request.betas(side) }).collect();
-        let pose: Vec<f32> = hands.poses.iter().flatten().flat_map(|p| p.to_rot6d()).collect();
-        let wrist: Vec<f32> = hands
-            .r
-            .iter()
-            .zip(states)
-            .flat_map(|(frame, state)| frame.iter().flat_map(move |r| (state.translation + *r).to_array()))
-            .collect();
-        Ok(self.forward_hands(b, tracks, states.len(), pose, wrist)?.joints_m)
+        let translation: Vec<f32> = states.iter().flat_map(|s| s.translation.to_array()).collect();
+        let translation = b.upload(&HostTensor::new(&[states.len(), 1, 3], translation)?)?;
+        let wrist = b.add(&translation, &hands.r)?;
+        let proper;
+        let pose = if hands.proper {
+            &hands.pose
+        } else {
+            proper = b.orthonormalize_rot6d(&hands.pose)?;
+            &proper
+        };
+        Ok(b.hand_forward(&self.rig, &tracks, pose, &wrist)?.joints_m)
     }
 
     /// ProxiRefine: the cues of the decoded hands against the posed object per frame, then the
-    /// residuals of R and P (world space, role slots 0 = left, 1 = right). The hand forward and
-    /// the cues run on the backend; only ProxiRefine's output is read back.
-    async fn refine_hands(
+    /// residuals of R and P (world space, role slots 0 = left, 1 = right). Everything runs on
+    /// the backend but the posing of the object's meshes; nothing is read back.
+    fn refine_hands(
         &self,
         b: &B,
         refine: &ProxiRefine<B>,
         object: &ArticulatedObject,
         request: &Request,
         states: &[ObjectState],
-        hands: HandStates,
-    ) -> Result<HandStates> {
+        hands: BackendHands<B::Tensor>,
+    ) -> Result<BackendHands<B::Tensor>> {
         let params = ProxiCueParams {
             eta_per_m: self.config.refine.eta,
             mask_below_m: self.config.refine.mask_distance,
@@ -546,50 +567,26 @@ impl<B: ModelBackend> Model<B> {
         let objects: Vec<&[_]> = posed.iter().map(Vec::as_slice).collect();
         let soups = b.upload_soups(&objects)?;
         let (cue, _) = b.proximity_cue(&soups, &joints, &params)?;
-        // [frames, hands, 21, 5] → the role slots [1, frames, 2, 105], zeros for an absent hand.
-        let per_hand =
-            b.split(&b.reshape(&cue, &[frames, count * HAND_CUE_WIDTH])?, &vec![HAND_CUE_WIDTH; count])?;
-        let absent = b.full(&[frames, HAND_CUE_WIDTH], 0.0)?;
-        let slots: Vec<&B::Tensor> = SIDES
-            .iter()
-            .map(|side| hands.sides.iter().position(|s| s == side).map_or(&absent, |h| &per_hand[h]))
-            .collect();
-        let cue = b.reshape(&b.concat(&slots)?, &[1, frames, 2, HAND_CUE_WIDTH])?;
-        let (mut r, mut pose, mut presence) =
-            (vec![0.0; frames * 2 * 3], vec![0.0; frames * 2 * POSE_ROT6D_LEN], vec![0.0; frames * 2]);
-        for i in 0..frames {
-            for (h, &side) in hands.sides.iter().enumerate() {
-                let slot = 2 * i + side_slot(side);
-                r[3 * slot..3 * slot + 3].copy_from_slice(&hands.r[i][h].to_array());
-                pose[POSE_ROT6D_LEN * slot..][..POSE_ROT6D_LEN]
-                    .copy_from_slice(&hands.poses[i][h].to_rot6d());
-                presence[slot] = 1.0;
-            }
-        }
+        let cue = b.reshape(&cue, &[frames, count, HAND_CUE_WIDTH])?;
+        let sides = &hands.sides;
+        let presence: Vec<f32> =
+            SIDES.iter().map(|side| if sides.contains(side) { 1.0 } else { 0.0 }).collect();
         let object_track: Vec<f32> = states.iter().flat_map(|s| s.to_array()).collect();
-        let upload = |shape: &[usize], data: Vec<f32>| b.upload(&HostTensor::new(shape, data)?);
         let refined = refine.forward(
             b,
-            &upload(&[1, frames, 2, 3], r)?,
-            &upload(&[1, frames, 2, POSE_ROT6D_LEN], pose)?,
-            &cue,
-            &upload(&[1, frames, OBJECT_DIM], object_track)?,
-            &upload(&[1, frames, 2], presence)?,
+            &to_role_slots(b, &hands.r, sides)?,
+            &to_role_slots(b, &hands.pose, sides)?,
+            &to_role_slots(b, &cue, sides)?,
+            &b.upload(&HostTensor::new(&[1, frames, OBJECT_DIM], object_track)?)?,
+            &b.upload(&HostTensor::new(&[1, frames, 2], presence.repeat(frames))?)?,
         )?;
-        let [r, pose] = read_two(b.to_host_all_async(&[&refined.r, &refined.pose]).await?)?;
-        check_finite("ProxiRefine's output", r.data())?;
-        check_finite("ProxiRefine's output", pose.data())?;
-        let mut out = HandStates { sides: hands.sides.clone(), r: Vec::new(), poses: Vec::new() };
-        for i in 0..frames {
-            let slots = hands.sides.iter().map(|&side| 2 * i + side_slot(side));
-            out.r.push(slots.clone().map(|s| Vec3::from_slice(&r.data()[3 * s..3 * s + 3])).collect());
-            out.poses.push(
-                slots
-                    .map(|s| HandPose::from_rot6d(&pose.data()[POSE_ROT6D_LEN * s..][..POSE_ROT6D_LEN]))
-                    .collect::<Result<_>>()?,
-            );
-        }
-        Ok(out)
+        Ok(BackendHands {
+            sides: sides.clone(),
+            r: from_role_slots(b, &refined.r, sides)?,
+            pose: from_role_slots(b, &refined.pose, sides)?,
+            proper: false,
+            from: "ProxiRefine's output",
+        })
     }
 
     /// The motion: final joints (if asked for), then the placement applied to everything.
@@ -599,13 +596,20 @@ impl<B: ModelBackend> Model<B> {
         object: &ArticulatedObject,
         request: &Request,
         states: Vec<ObjectState>,
-        hands: HandStates,
+        hands: BackendHands<B::Tensor>,
     ) -> Result<Motion> {
-        let joints = if request.joints {
-            Some(b.to_host_async(&self.hand_joints(b, request, &states, &hands)?).await?)
-        } else {
-            None
+        // The request's one read-back after the sample: wrists, poses and (if asked for) joints.
+        let joints = if request.joints { Some(self.hand_joints(b, request, &states, &hands)?) } else { None };
+        let mut wanted = vec![&hands.r, &hands.pose];
+        wanted.extend(joints.as_ref());
+        let mut read = b.to_host_all_async(&wanted).await?.into_iter();
+        let (Some(r), Some(pose)) = (read.next(), read.next()) else {
+            return Err(Error::invalid("generate", "a read-back returned fewer tensors than asked for"));
         };
+        let joints = read.next();
+        check_finite(hands.from, r.data())?;
+        check_finite(hands.from, pose.data())?;
+        let count = hands.sides.len();
         let placement = request.placement;
         let (rotation, transform) = (placement.rotation_matrix(), placement.transform());
         let mut tracks = [None, None];
@@ -613,11 +617,13 @@ impl<B: ModelBackend> Model<B> {
             let mut wrist_m = Vec::with_capacity(states.len());
             let mut poses = Vec::with_capacity(states.len());
             for (i, state) in states.iter().enumerate() {
-                wrist_m.push(transform.transform_point3(state.translation + hands.r[i][h]));
-                poses.push(place_pose(&hands.poses[i][h], rotation)?);
+                let at = i * count + h;
+                let r = Vec3::from_slice(&r.data()[3 * at..3 * at + 3]);
+                wrist_m.push(transform.transform_point3(state.translation + r));
+                let pose = HandPose::from_rot6d(&pose.data()[POSE_ROT6D_LEN * at..][..POSE_ROT6D_LEN])?;
+                poses.push(place_pose(&pose, rotation)?);
             }
             let joints_m = joints.as_ref().map(|j| {
-                let count = hands.sides.len();
                 j.data()
                     .chunks_exact(NUM_OUTPUT_JOINTS * 3)
                     .skip(h)
@@ -676,6 +682,42 @@ fn side_slot(side: Side) -> usize {
         Side::Left => 0,
         Side::Right => 1,
     }
+}
+
+/// `x: [frames, hands, w]` (hands in the order of `sides`) in ProxiRefine's role slots
+/// `[1, frames, 2, w]` (0 left, 1 right), zeros for an absent hand.
+fn to_role_slots<B: ModelBackend>(b: &B, x: &B::Tensor, sides: &[Side]) -> Result<B::Tensor> {
+    let [frames, hands, w] = *b.shape(x) else {
+        return Err(Error::shape("role slots", format!("[frames, hands, w] expected, got {:?}", b.shape(x))));
+    };
+    let slots = if sides == SIDES {
+        x.clone()
+    } else {
+        let per_hand = b.split(&b.reshape(x, &[frames, hands * w])?, &vec![w; hands])?;
+        let absent = b.full(&[frames, w], 0.0)?;
+        let slots: Vec<&B::Tensor> = SIDES
+            .iter()
+            .map(|side| sides.iter().position(|s| s == side).map_or(&absent, |h| &per_hand[h]))
+            .collect();
+        b.concat(&slots)?
+    };
+    b.reshape(&slots, &[1, frames, 2, w])
+}
+
+/// The present hands `[frames, hands, w]` (in the order of `sides`) of ProxiRefine's role slots
+/// `x: [1, frames, 2, w]`.
+fn from_role_slots<B: ModelBackend>(b: &B, x: &B::Tensor, sides: &[Side]) -> Result<B::Tensor> {
+    let [1, frames, 2, w] = *b.shape(x) else {
+        return Err(Error::shape("role slots", format!("[1, frames, 2, w] expected, got {:?}", b.shape(x))));
+    };
+    let hands = if sides == SIDES {
+        x.clone()
+    } else {
+        let slots = b.split(&b.reshape(x, &[frames, 2 * w])?, &[w, w])?;
+        let kept: Vec<&B::Tensor> = sides.iter().map(|&side| &slots[side_slot(side)]).collect();
+        b.concat(&kept)?
+    };
+    b.reshape(&hands, &[frames, sides.len(), w])
 }
 
 /// DualFormer's slot presence `[1, frames, 5]` for single-hand requests: the absent hand's z and
