@@ -285,9 +285,9 @@ fn batched_generation_matches_generating_each_request_alone_on_the_gpu() {
         .collect();
     assert_eq!(laptops.len(), 3);
     let count = |f: &dyn Fn()| {
-        let before = g.submissions();
+        let (before, reads) = (g.submissions(), g.read_backs());
         f();
-        g.submissions() - before
+        (g.submissions() - before, g.read_backs() - reads)
     };
     let one = count(&|| {
         model.generate_batched(&g, &laptops[..1], 8).unwrap();
@@ -298,9 +298,19 @@ fn batched_generation_matches_generating_each_request_alone_on_the_gpu() {
     let apart = count(&|| {
         model.generate_batched(&g, &laptops, 1).unwrap();
     });
-    eprintln!("submissions: one request {one}, three batched {three}, three apart {apart}");
+    eprintln!(
+        "(submissions, read-backs): one request {one:?}, three batched {three:?}, three apart {apart:?}"
+    );
+    let ((_, one_reads), (three, three_reads), (apart, apart_reads)) = (one, three, apart);
     assert!(three < apart, "batching three requests submitted {three} times, apart {apart}");
     assert!(three + 2 * 3 <= apart, "the batch's steps were not shared: {three} vs {apart}");
+    // The sample of the batch, then every row's finished hands: two read-backs for the batch
+    // as for one request, two each apart.
+    assert_eq!(
+        (one_reads, three_reads, apart_reads),
+        (2, 2, 6),
+        "read-backs: one, three batched, three apart"
+    );
 }
 
 /// [`Model::skinned_hands`] of each motion, downloaded: (joints, vertices).

@@ -107,6 +107,22 @@ struct BackendHands<T> {
     from: &'static str,
 }
 
+/// A request after everything that runs on the backend: the object track (on the host, from
+/// the sample) and the finished hands and joints on the backend, to be read back together.
+struct Finishing<T> {
+    states: Vec<ObjectState>,
+    hands: BackendHands<T>,
+    /// `[frames, hands, 21, 3]`, where the request asks for joints.
+    joints: Option<T>,
+}
+
+impl<T> Finishing<T> {
+    /// What is read back: the wrists, the poses and the joints (if any), in this order.
+    fn wanted(&self) -> Vec<&T> {
+        [&self.hands.r, &self.hands.pose].into_iter().chain(self.joints.as_ref()).collect()
+    }
+}
+
 impl<B: ModelBackend> Model<B> {
     /// Generates one motion per request, in order, on `b` (the backend the model was loaded on).
     /// Every request is checked first, so a bad one fails the call before any work (an
@@ -149,7 +165,8 @@ impl<B: ModelBackend> Model<B> {
     /// step count), the guidance scale and the hands run their reverse diffusion as one batch of
     /// up to `max_batch` rows, each row with its own conditions and seed, so one evaluation of the
     /// network per step serves them all. Conditioning and the stages after sampling still run
-    /// per request. Batches are formed in request order (a request joins the first batch of its
+    /// per request, but a batch's finished hands are read back together, once, and the contact
+    /// fits run after that read-back. Batches are formed in request order (a request joins the first batch of its
     /// kind); the motions come back in request order. With `max_batch = 1` this is
     /// [`Model::generate`]. A row of a batch draws the same noise as its request alone, but
     /// the matrix products of a larger batch may round differently (about 1e-3 m on the CPU), so
@@ -204,13 +221,21 @@ impl<B: ModelBackend> Model<B> {
             let mut read = crate::backend::block_on(b.to_host_all_async(&wanted))?.into_iter();
             let x = read.next().expect("the sample");
             let (frames, width) = (x.shape()[1], x.shape()[2]);
+            // Every row's hands through ManiVAE, the cues and ProxiRefine on the backend, then
+            // all of them in one read-back.
+            let mut finishing = Vec::with_capacity(batch.len());
             for (row, ((&i, c), picks)) in batch.iter().zip(&conditioned).zip(read).enumerate() {
-                let mut report = |stage| on_progress(Progress { request: i, requests: count, stage });
-                report(Stage::Refining);
+                on_progress(Progress { request: i, requests: count, stage: Stage::Refining });
                 let n = frames * width;
                 let x_row = HostTensor::new(&[1, frames, width], x.data()[row * n..(row + 1) * n].to_vec())?;
-                let motion = crate::backend::block_on(self.finish(b, &prepared[i], c, x_row, &picks))?;
-                report(Stage::Done);
+                finishing.push(self.finish_on_backend(b, &prepared[i], c, x_row, &picks)?);
+            }
+            let wanted: Vec<&B::Tensor> = finishing.iter().flat_map(Finishing::wanted).collect();
+            let mut read = crate::backend::block_on(b.to_host_all_async(&wanted))?.into_iter();
+            for (&i, finishing) in batch.iter().zip(finishing) {
+                let reads: Vec<HostTensor> = read.by_ref().take(finishing.wanted().len()).collect();
+                let motion = self.complete(&prepared[i], finishing, reads)?;
+                on_progress(Progress { request: i, requests: count, stage: Stage::Done });
                 on_motion(i, motion)?;
             }
         }
@@ -240,8 +265,8 @@ impl<B: ModelBackend> Model<B> {
     }
 
     /// One request's motion as a future, for hosts that cannot block on the device (a browser
-    /// page on WebGPU): the same work as [`Model::generate`], whose read-backs (the sample with
-    /// the FPS picks, the hand decoding, the refinement and the joints) are awaited instead of
+    /// page on WebGPU): the same work as [`Model::generate`], whose two read-backs (the sample
+    /// with the FPS picks, then the finished hands with their joints) are awaited instead of
     /// waited for ([`crate::backend::Backend::to_host_all_async`]).
     pub async fn generate_async(&self, b: &B, request: &Request) -> Result<Motion> {
         let prepared = self.prepare(0, request)?;
@@ -268,7 +293,9 @@ impl<B: ModelBackend> Model<B> {
         })?;
         let [x, picks] = read_two(b.to_host_all_async(&[&sample, &conditioned.picks]).await?)?;
         report(Stage::Refining);
-        self.finish(b, p, &conditioned, x, &picks).await
+        let finishing = self.finish_on_backend(b, p, &conditioned, x, &picks)?;
+        let reads = b.to_host_all_async(&finishing.wanted()).await?;
+        self.complete(p, finishing, reads)
     }
 
     /// Everything before the sampling loop for one request: the text embedding, the surface
@@ -379,17 +406,18 @@ impl<B: ModelBackend> Model<B> {
         dual.destandardise(b, &sample)
     }
 
-    /// Everything after the sampling loop for one request, from its row `x: [1, N, width]` of
-    /// the destandardised sample: the object track, ManiVAE decoding, ProxiRefine, placement
-    /// and the contact fit.
-    async fn finish(
+    /// Everything after the sampling loop for one request that runs on the backend, from its
+    /// row `x: [1, N, width]` of the destandardised sample: the object track, ManiVAE decoding,
+    /// ProxiRefine and the final joints. [`Model::complete`] finishes it from the read-back of
+    /// [`Finishing::wanted`].
+    fn finish_on_backend(
         &self,
         b: &B,
         p: &Prepared<'_>,
         c: &Conditioned<B>,
         x: HostTensor,
         picks: &HostTensor,
-    ) -> Result<Motion> {
+    ) -> Result<Finishing<B::Tensor>> {
         let (request, object) = (p.request, &*p.object);
         check_finite("DualFormer's sample", x.data())?;
         let widths = slot_widths(self.config.mani.latent);
@@ -401,7 +429,20 @@ impl<B: ModelBackend> Model<B> {
             Some(refine) => self.refine_hands(b, refine, object, request, &states, decoded)?,
             None => decoded,
         };
-        let mut motion = self.assemble(b, object, request, states, hands).await?;
+        let joints = if request.joints { Some(self.hand_joints(b, request, &states, &hands)?) } else { None };
+        Ok(Finishing { states, hands, joints })
+    }
+
+    /// A request's motion from its [`Finishing`] and the read-back of [`Finishing::wanted`]:
+    /// the motion assembled and placed, then the contact fit (on the host).
+    fn complete(
+        &self,
+        p: &Prepared<'_>,
+        finishing: Finishing<B::Tensor>,
+        reads: Vec<HostTensor>,
+    ) -> Result<Motion> {
+        let (request, object) = (p.request, &*p.object);
+        let mut motion = self.assemble(object, request, finishing, reads)?;
         if request.contact_fit {
             super::fit::fit_contacts(&mut motion, object, &self.hands, &super::fit::FitParams::default())?;
         }
@@ -589,24 +630,25 @@ impl<B: ModelBackend> Model<B> {
         })
     }
 
-    /// The motion: final joints (if asked for), then the placement applied to everything.
-    async fn assemble(
+    /// The motion from what was read back of a request's [`Finishing`], with the placement
+    /// applied to everything.
+    fn assemble(
         &self,
-        b: &B,
         object: &ArticulatedObject,
         request: &Request,
-        states: Vec<ObjectState>,
-        hands: BackendHands<B::Tensor>,
+        finishing: Finishing<B::Tensor>,
+        reads: Vec<HostTensor>,
     ) -> Result<Motion> {
-        // The request's one read-back after the sample: wrists, poses and (if asked for) joints.
-        let joints = if request.joints { Some(self.hand_joints(b, request, &states, &hands)?) } else { None };
-        let mut wanted = vec![&hands.r, &hands.pose];
-        wanted.extend(joints.as_ref());
-        let mut read = b.to_host_all_async(&wanted).await?.into_iter();
-        let (Some(r), Some(pose)) = (read.next(), read.next()) else {
-            return Err(Error::invalid("generate", "a read-back returned fewer tensors than asked for"));
-        };
-        let joints = read.next();
+        let Finishing { states, hands, joints } = finishing;
+        let wanted = 2 + usize::from(joints.is_some());
+        if reads.len() != wanted {
+            return Err(Error::invalid(
+                "generate",
+                format!("a read-back of {wanted} tensors returned {}", reads.len()),
+            ));
+        }
+        let mut read = reads.into_iter();
+        let (r, pose, joints) = (read.next().expect("counted"), read.next().expect("counted"), read.next());
         check_finite(hands.from, r.data())?;
         check_finite(hands.from, pose.data())?;
         let count = hands.sides.len();
