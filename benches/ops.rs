@@ -336,13 +336,16 @@ fn row(name: &str, backend: &str, secs: f64, throughput: &str, torch: Option<f64
     println!("{name:<48} {backend:<28} {:>10.1} µs {throughput}{ratio}", secs * 1e6);
 }
 
-fn report_op(backend: &str, case: &OpCase, secs: f64, torch: Option<f64>) {
+/// One op row; `half_weights` where the backend holds the case's weights in f16 (its bytes
+/// counted so).
+fn report_op(backend: &str, case: &OpCase, half_weights: bool, secs: f64, torch: Option<f64>) {
     let gflops = if case.flops > 0.0 {
         format!("{:>8.2} GFLOP/s{}", case.flops / secs / 1e9, of_peak(backend, case.flops / secs))
     } else {
         format!("{:>16}", "")
     };
-    let throughput = format!("{:>8.2} GB/s {gflops}", case.bytes / secs / 1e9);
+    let bytes = if half_weights { case.bytes_with_half_weights() } else { case.bytes };
+    let throughput = format!("{:>8.2} GB/s {gflops}", bytes / secs / 1e9);
     row(&case.name, backend, secs, &throughput, torch);
 }
 
@@ -386,7 +389,7 @@ fn main() {
     }
     println!("{:<48} {:<28} {:>13} {:>13} {:>16}", "case", "backend", "median", "memory", "compute");
     for case in &ops {
-        report_op(&cpu_name, case, cpu.time_op(case), torch.get(&case.name).copied());
+        report_op(&cpu_name, case, false, cpu.time_op(case), torch.get(&case.name).copied());
     }
     for case in &cases {
         report(&cpu_name, case, run_case(&cpu, case), torch.get(case.name).copied());
@@ -401,7 +404,7 @@ fn main() {
             println!("GPU: {name}");
             let timed = gpu.can_time_kernels();
             for case in &ops {
-                report_op(&short, case, gpu.time_op(case), torch.get(&case.name).copied());
+                report_op(&short, case, gpu.uses_f16(), gpu.time_op(case), torch.get(&case.name).copied());
                 if timed {
                     let inputs = case.upload(&gpu).unwrap();
                     kernel_row(&gpu, case.flops, || {

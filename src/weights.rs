@@ -545,19 +545,29 @@ impl StoreDtype {
         let values = tensor.data();
         match self {
             StoreDtype::F32 => Ok(values.iter().flat_map(|v| v.to_le_bytes()).collect()),
-            StoreDtype::F16 => {
-                // NaN and Inf are stored as given; a finite value that f16 would turn into Inf
-                // is refused, since the writer must not change values beyond rounding.
-                if let Some(v) = values.iter().find(|v| v.is_finite() && f16::from_f32(**v).is_infinite()) {
-                    return Err(Error::invalid(
-                        "save_weights",
-                        format!("tensor `{name}`: {v} is outside the f16 range (±65504); store as F32"),
-                    ));
-                }
-                Ok(values.iter().flat_map(|v| f16::from_f32(*v).to_le_bytes()).collect())
-            }
+            StoreDtype::F16 => f16_le_bytes(values).map_err(|v| {
+                Error::invalid(
+                    "save_weights",
+                    format!("tensor `{name}`: {v} is outside the f16 range (±65504); store as F32"),
+                )
+            }),
         }
     }
+}
+
+/// `values` as little-endian f16, each rounded to nearest. NaN and Inf are kept as given; a
+/// finite value that f16 would turn into Inf is refused (`Err` holds the first), since no
+/// writer of f16 here may change a value beyond rounding.
+pub(crate) fn f16_le_bytes(values: &[f32]) -> std::result::Result<Vec<u8>, f32> {
+    let mut bytes = Vec::with_capacity(2 * values.len());
+    for &v in values {
+        let h = f16::from_f32(v);
+        if v.is_finite() && h.is_infinite() {
+            return Err(v);
+        }
+        bytes.extend_from_slice(&h.to_le_bytes());
+    }
+    Ok(bytes)
 }
 
 /// An integer tensor (indices, parents, faces) for [`save_weights_with_indices`]: a shape and its

@@ -130,6 +130,13 @@ impl OpCase {
         self
     }
 
+    /// [`Self::bytes`] where the weights are held in f16 (2 bytes each rather than the 4 the
+    /// count assumes), as on a GPU backend that [`GpuBackend::uses_f16`].
+    pub fn bytes_with_half_weights(&self) -> f64 {
+        let weights: usize = self.weights.iter().map(|&i| self.inputs[i].numel()).sum();
+        self.bytes - 2.0 * weights as f64
+    }
+
     /// Marked as a benchmark case.
     pub fn bench(mut self) -> Self {
         self.bench = true;

@@ -446,14 +446,8 @@ impl GpuBackend {
                 })?,
         };
         let limits = Self::limits_for(&adapter)?;
-        let wanted_subgroups = match std::env::var("DUETHOI_GPU_SUBGROUPS").as_deref() {
-            Ok("0") => wgpu::Features::empty(),
-            _ => Self::subgroup_feature(),
-        };
-        let wanted_f16 = match std::env::var("DUETHOI_GPU_F16").as_deref() {
-            Ok("0") => wgpu::Features::empty(),
-            _ => Self::f16_feature(),
-        };
+        let wanted_subgroups = wanted("DUETHOI_GPU_SUBGROUPS", wgpu::Features::SUBGROUP);
+        let wanted_f16 = wanted("DUETHOI_GPU_F16", wgpu::Features::SHADER_F16);
         let (device, queue) = adapter
             .request_device(&wgpu::DeviceDescriptor {
                 label: Some("duethoi"),
@@ -499,16 +493,6 @@ impl GpuBackend {
             return Err(Error::GpuRequirements(describe_limit_failures(&required, &have)));
         }
         Ok(Self::with_device(device, queue, "host device".to_string(), false))
-    }
-
-    /// The feature the subgroup kernels need: wgpu's `SUBGROUP` natively. None in a browser page,
-    /// where WGSL would also need `enable subgroups;`, which naga does not yet accept.
-    fn subgroup_feature() -> wgpu::Features {
-        if cfg!(target_arch = "wasm32") {
-            wgpu::Features::empty()
-        } else {
-            wgpu::Features::SUBGROUP
-        }
     }
 
     /// Whether the kernels use subgroup operations: the device has wgpu's `SUBGROUP` feature
@@ -557,20 +541,9 @@ impl GpuBackend {
         other
     }
 
-    /// The feature the f16 weights need: wgpu's `SHADER_F16` natively. None in a browser page,
-    /// where the engine's f16 kernel is untested.
-    fn f16_feature() -> wgpu::Features {
-        if cfg!(target_arch = "wasm32") {
-            wgpu::Features::empty()
-        } else {
-            wgpu::Features::SHADER_F16
-        }
-    }
-
     fn with_device(device: wgpu::Device, queue: wgpu::Queue, description: String, software: bool) -> Self {
-        let subgroups =
-            !Self::subgroup_feature().is_empty() && device.features().contains(Self::subgroup_feature());
-        let f16 = !Self::f16_feature().is_empty() && device.features().contains(Self::f16_feature());
+        let subgroups = has_native(&device, wgpu::Features::SUBGROUP);
+        let f16 = has_native(&device, wgpu::Features::SHADER_F16);
         let dummy = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("duethoi.unused-binding"),
             size: MIN_BUFFER_BYTES,
@@ -867,19 +840,12 @@ impl GpuBackend {
         if !self.ctx.f16 {
             return self.upload_host(t);
         }
-        let mut bytes: Vec<u8> = Vec::with_capacity(t.numel() * 2 + 2);
-        for &v in t.data() {
-            let h = half::f16::from_f32(v);
-            if v.is_finite() && h.is_infinite() {
-                return Err(Error::invalid(
-                    "upload_weight",
-                    format!(
-                        "{v} is outside the f16 range (±65504); turn f16 weights off with DUETHOI_GPU_F16=0"
-                    ),
-                ));
-            }
-            bytes.extend_from_slice(&h.to_le_bytes());
-        }
+        let mut bytes = crate::weights::f16_le_bytes(t.data()).map_err(|v| {
+            Error::invalid(
+                "upload_weight",
+                format!("{v} is outside the f16 range (±65504); turn f16 weights off with DUETHOI_GPU_F16=0"),
+            )
+        })?;
         bytes.resize(bytes.len().next_multiple_of(4), 0);
         self.upload_bytes(t.shape(), &bytes, true)
     }
@@ -1065,6 +1031,31 @@ impl std::future::Future for Mapped {
             }
         }
     }
+}
+
+/// The optional `feature` (subgroups, `shader-f16`) where the engine uses it: natively only. In a
+/// browser page WGSL would also need `enable subgroups;`, which naga does not yet accept, and the
+/// f16 kernel is untested there.
+fn native(feature: wgpu::Features) -> wgpu::Features {
+    if cfg!(target_arch = "wasm32") {
+        wgpu::Features::empty()
+    } else {
+        feature
+    }
+}
+
+/// [`native`]`(feature)`, unless the environment variable `switch` is `0`.
+fn wanted(switch: &str, feature: wgpu::Features) -> wgpu::Features {
+    match std::env::var(switch).as_deref() {
+        Ok("0") => wgpu::Features::empty(),
+        _ => native(feature),
+    }
+}
+
+/// Whether `device` has `feature` and the engine uses it there ([`native`]).
+fn has_native(device: &wgpu::Device, feature: wgpu::Features) -> bool {
+    let feature = native(feature);
+    !feature.is_empty() && device.features().contains(feature)
 }
 
 fn describe_limit_failures(required: &wgpu::Limits, have: &wgpu::Limits) -> String {
