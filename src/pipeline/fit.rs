@@ -186,12 +186,8 @@ fn deepest(
 /// The nearest of a hand's vertices `ids` (shifted by `t`) to the object within `max`: its
 /// distance (0 inside) and the vector from it to its nearest surface point.
 fn nearest(posed: &Posed<'_>, vertices: &[Vec3], t: Vec3, ids: &[u32], max: f32) -> Option<(f32, Vec3)> {
-    ids.iter()
-        .filter_map(|&v| {
-            let q = vertices[v as usize] + t;
-            posed.nearest_point_within(q, max).map(|(s, d)| (d, s - q))
-        })
-        .reduce(|a, b| if b.0 < a.0 { b } else { a })
+    let point = |v: u32| vertices[v as usize] + t;
+    posed.nearest_of(ids.iter().map(|&v| point(v)), max).map(|(i, s, d)| (d, s - point(ids[i])))
 }
 
 /// Farthest a touching hand is pulled from (metres): a hand given a touch in a moving frame may

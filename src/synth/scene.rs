@@ -242,6 +242,50 @@ impl Posed<'_> {
             .reduce(|a, b| if b.1 < a.1 { b } else { a })
     }
 
+    /// Of `points`, the first whose [`Self::nearest_point_within`] distance (within `max`) is the
+    /// least: its index, its nearest surface point (world) and that distance (0 inside). The
+    /// same as reducing [`Self::nearest_point_within`] over the points, keeping the first of
+    /// equal distances, but each query after the first hit searches only within the least
+    /// distance found so far, and none runs once a point inside is found.
+    pub fn nearest_of(&self, points: impl IntoIterator<Item = Vec3>, max: f32) -> Option<(usize, Vec3, f32)> {
+        let mut best: Option<(usize, Vec3, f32)> = None;
+        for (i, p) in points.into_iter().enumerate() {
+            // A later point must come strictly nearer to replace the best; nothing is nearer
+            // than inside.
+            let bound = match best {
+                Some((_, _, 0.0)) => break,
+                Some((_, _, d)) => d.min(max),
+                None => max,
+            };
+            let mut point: Option<(Vec3, f32)> = None;
+            for (index, (part, to_part)) in self.indexed_parts() {
+                let q = to_part.transform_point3(p);
+                // The part's bounds hold its surface, so a point beyond them by more than the
+                // bound is outside the part and farther than the bound from its surface.
+                if q.cmplt(part.lo - bound).any() || q.cmpgt(part.hi + bound).any() {
+                    continue;
+                }
+                // Inside: distance 0 whatever the bound, with the surface point within `max`.
+                let found = if part.scene.depth_unchecked(q) > 0.0 {
+                    part.scene.nearest_point_within(q, max).map(|s| (s, 0.0))
+                } else {
+                    part.scene.nearest_point_within(q, bound).map(|s| (s, q.distance(s)))
+                };
+                if let Some((s, d)) = found {
+                    if point.is_none_or(|(_, pd)| d < pd) {
+                        point = Some((self.from_part[index].transform_point3(s), d));
+                    }
+                }
+            }
+            if let Some((s, d)) = point {
+                if best.is_none_or(|(_, _, bd)| d < bd) {
+                    best = Some((i, s, d));
+                }
+            }
+        }
+        best
+    }
+
     /// Every part's transform (part frame → world), in the object's part order.
     pub fn part_transforms(&self) -> &[Affine3A] {
         &self.from_part
@@ -296,5 +340,55 @@ mod tests {
             Vec3::new(0.0, hi.y - at_origin.vertices_m.iter().map(|v| v.y).fold(f32::MAX, f32::min), 0.0);
         kin.vertices(&pose, resting, &kin.all, &mut vertices);
         assert_eq!(posed.hand_depth(&vertices, &kin.across), posed.max_depth(&vertices));
+    }
+
+    /// `nearest_of` gives what reducing `nearest_point_within` over the points gives (the first
+    /// of the least distance): over clouds outside, touching and inside the laptop's two parts,
+    /// opened and turned, with bounds from 1 mm to 1 m, for the whole object and one part.
+    #[test]
+    fn the_nearest_of_many_points_is_the_least_of_their_nearest_points() {
+        use crate::object::{ObjectState, PartId};
+        let laptop = library::builtin("laptop").unwrap();
+        let object = SynthObject::new(laptop, "test".into(), 64).unwrap();
+        let rest = object.object.canonical_state(1.2);
+        let state = ObjectState::new(
+            rest.translation + Vec3::new(0.05, 0.0, -0.02),
+            glam::Mat3::from_rotation_y(0.4),
+            1.2,
+        );
+        let (lo, hi) = object.object.bounds(1.2);
+        let (centre, size) = (state.translation + 0.5 * (lo + hi), hi - lo);
+        let mut draws = 0u64;
+        let mut uniform = || {
+            draws += 1;
+            crate::rng::uniform(11, 0, draws)
+        };
+        let (mut inside, mut near, mut none) = (0, 0, 0);
+        for (cloud, spread) in (0..60).map(|c| (c, [0.1f32, 0.6, 1.1, 3.0][c % 4])) {
+            // 40 points around a point of the object's box, `spread` times its size across.
+            let anchor = centre + (Vec3::new(uniform(), uniform(), uniform()) - 0.5) * size;
+            let points: Vec<Vec3> = (0..40)
+                .map(|_| anchor + (Vec3::new(uniform(), uniform(), uniform()) - 0.5) * size * spread)
+                .collect();
+            for max in [0.001, 0.01, 0.05, 1.0] {
+                for posed in [object.posed(&state, false), object.posed(&state, false).only(PartId::Moving)] {
+                    let want = points
+                        .iter()
+                        .enumerate()
+                        .filter_map(|(i, &p)| posed.nearest_point_within(p, max).map(|(s, d)| (i, s, d)))
+                        .reduce(|a, b| if b.2 < a.2 { b } else { a });
+                    let got = posed.nearest_of(points.iter().copied(), max);
+                    assert_eq!(got, want, "cloud {cloud}, max {max}");
+                    match want {
+                        Some((_, _, 0.0)) => inside += 1,
+                        Some(_) => near += 1,
+                        None => none += 1,
+                    }
+                }
+            }
+        }
+        // Clouds with a point inside, with only points outside within the bound, and with none
+        // within it all occurred.
+        assert!(inside > 20 && near > 20 && none > 20, "inside {inside}, near {near}, none {none}");
     }
 }
