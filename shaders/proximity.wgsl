@@ -174,3 +174,61 @@ fn proxi_cue(
     c_cue[5u * i + 4u] = exp(-c_p.eta * d);
     c_mask[i] = select(0.0, 1.0, d < c_p.threshold);
 }
+
+// ---- posing an object's points ----------------------------------------------------------------
+//   pose_points: one thread per (frame, point). The frame's DualFormer object slot [α, β, γ] is
+//   read as the pipeline reads it (β by Gram–Schmidt, γ clamped to the joint range), and the
+//   point (x, y, z, part) posed as ArticulatedObject::part_transform poses it: a moving-part point
+//   through the joint first, then R_obj, then α where `translate` is set.
+
+struct PoseParams {
+    frames: u32,
+    n: u32,
+    translate: u32,
+    // 0 rigid, 1 revolute, 2 prismatic.
+    kind: u32,
+    axis: vec4<f32>,
+    pivot: vec4<f32>,
+    // x: the joint range's min, y: its max.
+    range: vec4<f32>,
+}
+
+@group(0) @binding(0) var<storage, read> pp_slots: array<f32>;
+@group(0) @binding(1) var<storage, read> pp_points: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read_write> pp_out: array<f32>;
+@group(0) @binding(3) var<uniform> pp_p: PoseParams;
+
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
+fn pose_points(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_id) lid: vec3<u32>,
+) {
+    let i = flat_index(wg, nwg, lid);
+    if (i >= pp_p.frames * pp_p.n) {
+        return;
+    }
+    let base = 10u * (i / pp_p.n);
+    let r_obj = gram_schmidt(
+        vec3<f32>(pp_slots[base + 3u], pp_slots[base + 4u], pp_slots[base + 5u]),
+        vec3<f32>(pp_slots[base + 6u], pp_slots[base + 7u], pp_slots[base + 8u]),
+    );
+    let gamma = min(max(pp_slots[base + 9u], pp_p.range.x), pp_p.range.y);
+    let q = pp_points[i % pp_p.n];
+    var p = q.xyz;
+    if (q.w == 1.0) {
+        if (pp_p.kind == 1u) {
+            let pivot = pp_p.pivot.xyz;
+            p = axis_angle_matrix(pp_p.axis.xyz, gamma) * (p - pivot) + pivot;
+        } else if (pp_p.kind == 2u) {
+            p = p + pp_p.axis.xyz * gamma;
+        }
+    }
+    var w = r_obj * p;
+    if (pp_p.translate != 0u) {
+        w = w + vec3<f32>(pp_slots[base], pp_slots[base + 1u], pp_slots[base + 2u]);
+    }
+    pp_out[3u * i] = w.x;
+    pp_out[3u * i + 1u] = w.y;
+    pp_out[3u * i + 2u] = w.z;
+}

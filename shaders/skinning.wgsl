@@ -54,32 +54,6 @@ struct FkParams {
 @group(0) @binding(4) var<storage, read_write> fk_joints: array<f32>;
 @group(0) @binding(5) var<uniform> fk_p: FkParams;
 
-// v / |v|, or `fallback` where that is not finite (glam's normalize_or, as the CPU decode uses;
-// the threshold stands in for "1/|v| overflows", which only differs for |v| below 1e-30).
-fn normalize_or(v: vec3<f32>, fallback: vec3<f32>) -> vec3<f32> {
-    let len = length(v);
-    if (len > 1e-30) {
-        return v * (1.0 / len);
-    }
-    return fallback;
-}
-
-// A unit vector orthogonal to the unit vector `n` (Duff et al. 2017, as glam's
-// any_orthonormal_vector): the fallback second column when rot6d's columns are parallel.
-fn any_orthonormal(n: vec3<f32>) -> vec3<f32> {
-    let sign = select(1.0, -1.0, (bitcast<u32>(n.z) >> 31u) == 1u);
-    let a = -1.0 / (sign + n.z);
-    return vec3<f32>(n.x * n.y * a, sign + n.y * n.y * a, -n.y);
-}
-
-// The rotation whose first two columns are rot6d's (a, b) made orthonormal by Gram–Schmidt
-// (geometry::rot6d_to_matrix on the CPU).
-fn gram_schmidt(a: vec3<f32>, b: vec3<f32>) -> mat3x3<f32> {
-    let c0 = normalize_or(a, vec3<f32>(1.0, 0.0, 0.0));
-    let c1 = normalize_or(b - c0 * dot(c0, b), any_orthonormal(c0));
-    return mat3x3<f32>(c0, c1, cross(c0, c1));
-}
-
 fn rot6d_to_matrix(base: u32) -> mat3x3<f32> {
     let a = vec3<f32>(fk_pose[base], fk_pose[base + 1u], fk_pose[base + 2u]);
     let b = vec3<f32>(fk_pose[base + 3u], fk_pose[base + 4u], fk_pose[base + 5u]);

@@ -436,6 +436,13 @@ impl ArticulatedObject {
         self.joint.range()
     }
 
+    /// The state a DualFormer object slot `[α (3), β (6), γ]` stands for: β orthonormalised by
+    /// Gram–Schmidt, γ clamped to the joint range (0 for a rigid object).
+    pub fn state_from_slot(&self, o: &[f32; 10]) -> ObjectState {
+        let rot6d: [f32; 6] = o[3..9].try_into().expect("six rot6d numbers");
+        ObjectState::new(Vec3::from_slice(&o[..3]), rot6d_to_matrix(rot6d), self.joint_range().clamp(o[9]))
+    }
+
     /// Fails unless `articulation` lies inside the joint range; `what` names it in the error.
     pub fn check_articulation(&self, what: &'static str, articulation: f32) -> Result<()> {
         let range = self.joint_range();

@@ -14,7 +14,6 @@ use crate::diffusion::SamplingPlan;
 use crate::error::{Error, Result};
 use crate::geometry::mirror::mirror_point;
 use crate::geometry::proximity::ProxiCueParams;
-use crate::geometry::rotation::rot6d_to_matrix;
 use crate::hand::{HandPose, HandTrack, Side, NUM_OUTPUT_JOINTS, POSE_ROT6D_LEN};
 use crate::models::{
     slot_widths, stack_rows, DualCondition, ProxiRefine, SlotPresence, HAND_CUE_WIDTH, INITIAL_NOISE_STREAM,
@@ -785,11 +784,10 @@ fn split_slots<'x>(x: &'x HostTensor, widths: &[usize; 5]) -> Vec<Vec<&'x [f32]>
         .collect()
 }
 
-/// The object state a DualFormer object slot `[α, β, γ]` stands for: β orthonormalised by
-/// Gram–Schmidt, γ clamped to the joint range (0 for a rigid object).
+/// The object state a DualFormer object slot `[α, β, γ]` stands for
+/// ([`ArticulatedObject::state_from_slot`]).
 fn object_state(object: &ArticulatedObject, o: &[f32]) -> ObjectState {
-    let rot6d: [f32; 6] = o[3..9].try_into().expect("six rot6d numbers");
-    ObjectState::new(Vec3::from_slice(&o[..3]), rot6d_to_matrix(rot6d), object.joint_range().clamp(o[9]))
+    object.state_from_slot(o.try_into().expect("ten numbers a slot"))
 }
 
 /// `pose` with its global orient turned by `rotation` (the placement; finger joints are

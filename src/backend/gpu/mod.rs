@@ -63,6 +63,7 @@ const REDUCE_SUBGROUP_WGSL: (&str, &str) =
     ("reduce_subgroup.wgsl", include_str!("../../../shaders/reduce_subgroup.wgsl"));
 const NORM_WGSL: (&str, &str) = ("norm.wgsl", include_str!("../../../shaders/norm.wgsl"));
 const POINTNET_WGSL: (&str, &str) = ("pointnet.wgsl", include_str!("../../../shaders/pointnet.wgsl"));
+const ROTATION_WGSL: (&str, &str) = ("rotation.wgsl", include_str!("../../../shaders/rotation.wgsl"));
 const LINEAR_WGSL: (&str, &str) = ("linear.wgsl", include_str!("../../../shaders/linear.wgsl"));
 
 impl Kernel {
@@ -108,8 +109,12 @@ impl Kernel {
             Kernel::Diffusion => {
                 &[("rng.wgsl", RNG_WGSL), ("diffusion.wgsl", include_str!("../../../shaders/diffusion.wgsl"))]
             }
-            Kernel::Skinning => &[("skinning.wgsl", include_str!("../../../shaders/skinning.wgsl"))],
-            Kernel::Proximity => &[("proximity.wgsl", include_str!("../../../shaders/proximity.wgsl"))],
+            Kernel::Skinning => {
+                &[ROTATION_WGSL, ("skinning.wgsl", include_str!("../../../shaders/skinning.wgsl"))]
+            }
+            Kernel::Proximity => {
+                &[ROTATION_WGSL, ("proximity.wgsl", include_str!("../../../shaders/proximity.wgsl"))]
+            }
         }
     }
 

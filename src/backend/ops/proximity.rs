@@ -19,7 +19,9 @@ use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::geometry::proximity::{points_lead_shape, ProxiCueParams, ProximityScene, JOINT_CUE_WIDTH};
 use crate::geometry::TriMesh;
+use crate::object::{ArticulatedObject, Joint, PartId};
 use crate::tensor::{numel, HostTensor};
+use glam::Vec3;
 
 /// The ProxiRefine cue of joints against posed objects, on a backend.
 pub trait ProximityOps: Backend {
@@ -39,6 +41,31 @@ pub trait ProximityOps: Backend {
         joints_m: &Self::Tensor,
         params: &ProxiCueParams,
     ) -> Result<(Self::Tensor, Self::Tensor)>;
+
+    /// `object`'s points `points: [n, 4]` (x, y, z in the object frame, metres, then the part:
+    /// 0 base, 1 moving) posed by each frame's DualFormer object slot `slots: [frames, 10]`
+    /// `[α, β, γ]`, read as [`ArticulatedObject::state_from_slot`] reads it: `[frames, n, 3]`,
+    /// world frame, as [`ArticulatedObject::part_transform`] poses them, up to f32 rounding; without
+    /// the translation α where `translate` is false (the object rotated and articulated about
+    /// its origin). Fails on other shapes; on the CPU also on a part that is not 0 or 1.
+    fn pose_points(
+        &self,
+        object: &ArticulatedObject,
+        slots: &Self::Tensor,
+        points: &Self::Tensor,
+        translate: bool,
+    ) -> Result<Self::Tensor>;
+}
+
+/// The shape rule of `pose_points`: `slots: [frames, 10]`, `points: [n, 4]`; (frames, n).
+fn check_pose_points(slots: &[usize], points: &[usize]) -> Result<(usize, usize)> {
+    match (slots, points) {
+        (&[frames, 10], &[n, 4]) => Ok((frames, n)),
+        _ => Err(Error::shape(
+            "pose_points",
+            format!("slots must be [frames, 10] and points [n, 4], got {slots:?} and {points:?}"),
+        )),
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -90,6 +117,40 @@ impl ProximityOps for CpuBackend {
         };
         Ok((gather(|c| &c.cue, &[JOINT_CUE_WIDTH])?, gather(|c| &c.mask, &[])?))
     }
+
+    fn pose_points(
+        &self,
+        object: &ArticulatedObject,
+        slots: &CpuTensor,
+        points: &CpuTensor,
+        translate: bool,
+    ) -> Result<CpuTensor> {
+        let (frames, n) = check_pose_points(slots.shape(), points.shape())?;
+        let points: Vec<(Vec3, usize)> = points
+            .data()
+            .chunks_exact(4)
+            .map(|q| match q[3] {
+                0.0 => Ok((Vec3::from_slice(q), 0)),
+                1.0 => Ok((Vec3::from_slice(q), 1)),
+                part => Err(Error::invalid(
+                    "pose_points",
+                    format!("part {part}: parts are 0 (base) and 1 (moving)"),
+                )),
+            })
+            .collect::<Result<_>>()?;
+        let mut out = Vec::with_capacity(frames * n * 3);
+        for o in slots.data().chunks_exact(10) {
+            let mut state = object.state_from_slot(o.try_into().expect("ten numbers a slot"));
+            if !translate {
+                state.translation = Vec3::ZERO;
+            }
+            let transforms = PartId::ALL.map(|id| object.part_transform(id, &state));
+            for &(p, part) in &points {
+                out.extend(transforms[part].transform_point3(p).to_array());
+            }
+        }
+        self.upload(&HostTensor::new(&[frames, n, 3], out)?)
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -111,6 +172,18 @@ struct NearestParams {
     triangles: u32,
     soup_stride: u32,
     _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct PoseParams {
+    frames: u32,
+    n: u32,
+    translate: u32,
+    kind: u32,
+    axis: [f32; 4],
+    pivot: [f32; 4],
+    range: [f32; 4],
 }
 
 #[repr(C)]
@@ -323,6 +396,42 @@ impl ProximityOps for GpuBackend {
         let cue = self.proxi_cue(soups, joints_m, params)?;
         Ok((cue.cue, cue.mask))
     }
+
+    fn pose_points(
+        &self,
+        object: &ArticulatedObject,
+        slots: &GpuTensor,
+        points: &GpuTensor,
+        translate: bool,
+    ) -> Result<GpuTensor> {
+        let (frames, n) = check_pose_points(slots.shape(), points.shape())?;
+        u32_of("posed points", 3 * frames * n)?;
+        let range = object.joint_range();
+        let (kind, axis, pivot) = match *object.joint() {
+            Joint::Rigid => (0, Vec3::ZERO, Vec3::ZERO),
+            Joint::Revolute { axis, pivot, .. } => (1, axis, pivot),
+            Joint::Prismatic { axis, .. } => (2, axis, Vec3::ZERO),
+        };
+        let params = PoseParams {
+            frames: frames as u32,
+            n: n as u32,
+            translate: u32::from(translate),
+            kind,
+            axis: axis.extend(0.0).to_array(),
+            pivot: pivot.extend(0.0).to_array(),
+            range: [range.min, range.max, 0.0, 0.0],
+        };
+        let out = self.empty(&[frames, n, 3])?;
+        self.launch(&Launch {
+            kernel: Kernel::Proximity,
+            entry: "pose_points",
+            constants: &[],
+            bindings: &[slots.buffer(), points.buffer(), out.buffer()],
+            params: bytemuck::bytes_of(&params),
+            grid: Grid::Threads { threads: frames * n, per_group: crate::backend::gpu::THREADS_PER_GROUP },
+        })?;
+        Ok(out)
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -350,7 +459,57 @@ impl OpCall for CueCall {
     }
 }
 
+/// `pose_points` of the built-in `object` on slots `x[0]` and points `x[1]`.
+struct PoseCall {
+    object: ArticulatedObject,
+    translate: bool,
+}
+
+impl OpCall for PoseCall {
+    fn call<B: TableBackend>(&self, b: &B, x: &[B::Tensor]) -> Result<Vec<B::Tensor>> {
+        Ok(vec![b.pose_points(&self.object, &x[0], &x[1], self.translate)?])
+    }
+}
+
+/// Object slots over `frames` frames (α up to 0.5 m, β any non-degenerate pair, γ up to ±3,
+/// beyond most joints' ranges so that the clamp shows) and `n` points of both parts.
+fn pose_inputs(frames: usize, n: usize, seed: u64) -> Vec<HostTensor> {
+    let mut slots = crate::backend::cases::random(&[frames, 10], seed, 1.0);
+    for o in slots.data_mut().chunks_exact_mut(10) {
+        o[..3].iter_mut().for_each(|v| *v *= 0.5);
+        o[3] += 1.5;
+        o[7] += 1.5;
+        o[9] *= 3.0;
+    }
+    let mut points = crate::backend::cases::random(&[n, 4], seed + 1, 0.3);
+    for (i, q) in points.data_mut().chunks_exact_mut(4).enumerate() {
+        q[3] = (i % 2) as f32;
+    }
+    vec![slots, points]
+}
+
 pub(crate) fn cases() -> Vec<OpCase> {
+    let mut cases: Vec<OpCase> = Vec::new();
+    // A revolute, a prismatic and a rigid joint, translated and not. The GPU's sin and cos and
+    // the order of the joint's and the object's products round differently; positions are
+    // within 1 m.
+    for (i, (name, translate, frames, n)) in
+        [("laptop", true, 64, 128), ("laptop", false, 3, 5), ("drawer", true, 7, 33), ("cube", true, 2, 9)]
+            .into_iter()
+            .enumerate()
+    {
+        let object = crate::object::library::builtin(name).expect("a built-in object");
+        cases.push(
+            OpCase::new(
+                "proximity",
+                format!("pose_points {name} {frames} frames x {n} points translate={translate}"),
+                pose_inputs(frames, n, 900 + i as u64),
+                PoseCall { object, translate },
+            )
+            .tolerance(2e-6, 1e-5),
+        );
+    }
+
     // Joints 5.5–8 cm from each frame's box centre: outside the box (half-diagonal 5.4 cm), where
     // the nearest point of a convex object is unique (an inside point can be equally near two
     // faces, and either answer is right), some within the 2 cm mask. The nearest point and its
@@ -378,5 +537,6 @@ pub(crate) fn cases() -> Vec<OpCase> {
             )
             .tolerance(1e-4, 1e-5)
         })
-        .collect()
+        .for_each(|case| cases.push(case));
+    cases
 }
