@@ -19,7 +19,7 @@ use crate::models::{
     slot_widths, stack_rows, DualCondition, ProxiRefine, SlotPresence, HAND_CUE_WIDTH, INITIAL_NOISE_STREAM,
     OBJECT_DIM, SLOT_NAMES,
 };
-use crate::object::{ArticulatedObject, Joint, ObjectState, PartId, SurfaceSamples};
+use crate::object::{ArticulatedObject, Joint, ObjectState, SurfaceSamples};
 use crate::tensor::HostTensor;
 
 pub use crate::object::SURFACE_POINTS_SEED;
@@ -223,11 +223,16 @@ impl<B: ModelBackend> Model<B> {
             // Every row's hands through ManiVAE, the cues and ProxiRefine on the backend, then
             // all of them in one read-back.
             let mut finishing = Vec::with_capacity(batch.len());
-            for (row, ((&i, c), picks)) in batch.iter().zip(&conditioned).zip(read).enumerate() {
+            let rows = b.split(
+                &b.reshape(&sample, &[1, batch.len() * frames * width])?,
+                &vec![frames * width; batch.len()],
+            )?;
+            for (row, ((&i, c), _picks)) in batch.iter().zip(&conditioned).zip(read).enumerate() {
                 on_progress(Progress { request: i, requests: count, stage: Stage::Refining });
                 let n = frames * width;
                 let x_row = HostTensor::new(&[1, frames, width], x.data()[row * n..(row + 1) * n].to_vec())?;
-                finishing.push(self.finish_on_backend(b, &prepared[i], c, x_row, &picks)?);
+                let x_dev = b.reshape(&rows[row], &[frames, width])?;
+                finishing.push(self.finish_on_backend(b, &prepared[i], c, x_row, &x_dev)?);
             }
             let wanted: Vec<&B::Tensor> = finishing.iter().flat_map(Finishing::wanted).collect();
             let mut read = crate::backend::block_on(b.to_host_all_async(&wanted))?.into_iter();
@@ -290,9 +295,11 @@ impl<B: ModelBackend> Model<B> {
         let sample = self.sample_together(b, &[&conditioned], &mut |step, steps| {
             report(Stage::Denoising { step, steps })
         })?;
-        let [x, picks] = read_two(b.to_host_all_async(&[&sample, &conditioned.picks]).await?)?;
+        let [x, _picks] = read_two(b.to_host_all_async(&[&sample, &conditioned.picks]).await?)?;
         report(Stage::Refining);
-        let finishing = self.finish_on_backend(b, p, &conditioned, x, &picks)?;
+        let (frames, width) = (x.shape()[1], x.shape()[2]);
+        let x_dev = b.reshape(&sample, &[frames, width])?;
+        let finishing = self.finish_on_backend(b, p, &conditioned, x, &x_dev)?;
         let reads = b.to_host_all_async(&finishing.wanted()).await?;
         self.complete(p, finishing, reads)
     }
@@ -415,7 +422,7 @@ impl<B: ModelBackend> Model<B> {
         p: &Prepared<'_>,
         c: &Conditioned<B>,
         x: HostTensor,
-        picks: &HostTensor,
+        x_dev: &B::Tensor,
     ) -> Result<Finishing<B::Tensor>> {
         let (request, object) = (p.request, &*p.object);
         check_finite("DualFormer's sample", x.data())?;
@@ -423,7 +430,9 @@ impl<B: ModelBackend> Model<B> {
         let slots = split_slots(&x, &widths);
         let states: Vec<ObjectState> = slots[4].iter().map(|o| object_state(object, o)).collect();
         let sides: Vec<Side> = SIDES.into_iter().filter(|&s| request.hands.has(s)).collect();
-        let decoded = self.decode_hands(b, object, picks, &c.surface, &states, &slots, &sides)?;
+        let object_slot = b.split(x_dev, &widths)?.pop().expect("five slots");
+        let decoded =
+            self.decode_hands(b, object, &c.picks, &object_slot, &c.surface, &states, &slots, &sides)?;
         let hands = match &self.refine {
             Some(refine) => self.refine_hands(b, refine, object, request, &states, decoded)?,
             None => decoded,
@@ -482,45 +491,53 @@ impl<B: ModelBackend> Model<B> {
         &self,
         b: &B,
         object: &ArticulatedObject,
-        picks: &HostTensor,
+        picks: &B::Tensor,
+        object_slot: &B::Tensor,
         surface: &SurfaceSamples,
         states: &[ObjectState],
         slots: &[Vec<&[f32]>],
         sides: &[Side],
     ) -> Result<BackendHands<B::Tensor>> {
         let k = self.config.mani.points;
-        let picked: Vec<(Vec3, PartId)> = picks
-            .data()
-            .iter()
-            .map(|&i| (surface.points[i as usize], surface.part_ids[i as usize]))
-            .collect();
         let frames = states.len();
         let hands = sides.len();
         let token = self.config.mani.latent;
-        let (mut z, mut r, mut posed) = (Vec::new(), Vec::new(), Vec::new());
-        for (i, state) in states.iter().enumerate() {
-            // Rotated and articulated, not translated (docs/models.md, ManiVAE).
-            let unplaced = ObjectState { translation: Vec3::ZERO, ..*state };
-            let transforms = PartId::ALL.map(|id| object.part_transform(id, &unplaced));
+        let (mut z, mut r) = (Vec::new(), Vec::new());
+        for i in 0..frames {
             for &side in sides {
                 let (z_slot, r_slot) = match side {
                     Side::Left => (0, 2),
                     Side::Right => (1, 3),
                 };
                 let r_world = Vec3::from_slice(slots[r_slot][i]);
-                let canonical = |p: Vec3| if side == Side::Left { mirror_point(p) } else { p };
                 z.extend_from_slice(slots[z_slot][i]);
-                r.extend(canonical(r_world).to_array());
-                for &(p, part) in &picked {
-                    let q = transforms[part.index() as usize].transform_point3(p);
-                    posed.extend(canonical(q).to_array());
-                }
+                r.extend(if side == Side::Left { mirror_point(r_world) } else { r_world }.to_array());
             }
         }
+        // The FPS points, rotated and articulated per frame but not translated (docs/models.md,
+        // ManiVAE), on the backend; a left hand sees them mirrored (x negated).
+        let table: Vec<f32> = surface
+            .points
+            .iter()
+            .zip(&surface.part_ids)
+            .flat_map(|(p, part)| [p.x, p.y, p.z, part.index() as f32])
+            .collect();
+        let table = b.upload(&HostTensor::new(&[1, surface.points.len(), 4], table)?)?;
+        let picked = b.reshape(&b.gather_rows(&table, picks)?, &[k, 4])?;
+        let posed = b.reshape(&b.pose_points(object, object_slot, &picked, false)?, &[frames, k * 3])?;
+        let mirrored;
+        let per_side: Vec<&B::Tensor> = if sides.contains(&Side::Left) {
+            let mirror = b.upload(&HostTensor::new(&[1, k, 3], [-1.0, 1.0, 1.0].repeat(k))?)?;
+            mirrored = b.reshape(&b.mul(&b.reshape(&posed, &[frames, k, 3])?, &mirror)?, &[frames, k * 3])?;
+            sides.iter().map(|&side| if side == Side::Left { &mirrored } else { &posed }).collect()
+        } else {
+            vec![&posed; hands]
+        };
+        let posed = if hands == 1 { per_side[0].clone() } else { b.concat(&per_side)? };
         let s = frames * hands;
         let z = b.upload(&HostTensor::new(&[s, token], z)?)?;
         let r_t = b.upload(&HostTensor::new(&[s, 3], r.clone())?)?;
-        let g = self.mani.object_feature(b, &b.upload(&HostTensor::new(&[s, k, 3], posed)?)?, &r_t)?;
+        let g = self.mani.object_feature(b, &b.reshape(&posed, &[s, k, 3])?, &r_t)?;
         // The poses made proper rotations and the left hands' mirrored back out, on the
         // backend: M R M in rot6d (M = diag(−1, 1, 1)) negates c₀'s y, z and c₁'s x, which
         // commutes with Gram–Schmidt exactly.
