@@ -176,13 +176,15 @@ fn proxi_cue(
 }
 
 // ---- posing an object's points ----------------------------------------------------------------
-//   pose_points: one thread per (frame, point). The frame's DualFormer object slot [α, β, γ] is
-//   read as the pipeline reads it (β by Gram–Schmidt, γ clamped to the joint range), and the
-//   point (x, y, z, part) posed as ArticulatedObject::part_transform poses it: a moving-part point
+//   pose_points: one thread per (frame, point); pose_soup: one per (frame, triangle); and
+//   object_states: one per frame. The frame's DualFormer object slot [α, β, γ] is read as the
+//   pipeline reads it (β by Gram–Schmidt, γ clamped to the joint range: state_from_slot), and a
+//   point of a part posed as ArticulatedObject::part_transform poses it: a moving-part point
 //   through the joint first, then R_obj, then α where `translate` is set.
 
 struct PoseParams {
     frames: u32,
+    // Points (pose_points) or triangles (pose_soup) per frame.
     n: u32,
     translate: u32,
     // 0 rigid, 1 revolute, 2 prismatic.
@@ -198,6 +200,39 @@ struct PoseParams {
 @group(0) @binding(2) var<storage, read_write> pp_out: array<f32>;
 @group(0) @binding(3) var<uniform> pp_p: PoseParams;
 
+// The object pose of the slot at `base` (in `pp_slots`): the rotation and the clamped γ.
+struct SlotPose {
+    r_obj: mat3x3<f32>,
+    gamma: f32,
+}
+
+fn slot_pose(base: u32) -> SlotPose {
+    let r_obj = gram_schmidt(
+        vec3<f32>(pp_slots[base + 3u], pp_slots[base + 4u], pp_slots[base + 5u]),
+        vec3<f32>(pp_slots[base + 6u], pp_slots[base + 7u], pp_slots[base + 8u]),
+    );
+    let gamma = min(max(pp_slots[base + 9u], pp_p.range.x), pp_p.range.y);
+    return SlotPose(r_obj, gamma);
+}
+
+// Point `p` of part `part` (0 base, 1 moving) posed by the slot at `base`.
+fn posed_point(base: u32, pose: SlotPose, p_rest: vec3<f32>, part: f32) -> vec3<f32> {
+    var p = p_rest;
+    if (part == 1.0) {
+        if (pp_p.kind == 1u) {
+            let pivot = pp_p.pivot.xyz;
+            p = axis_angle_matrix(pp_p.axis.xyz, pose.gamma) * (p - pivot) + pivot;
+        } else if (pp_p.kind == 2u) {
+            p = p + pp_p.axis.xyz * pose.gamma;
+        }
+    }
+    var w = pose.r_obj * p;
+    if (pp_p.translate != 0u) {
+        w = w + vec3<f32>(pp_slots[base], pp_slots[base + 1u], pp_slots[base + 2u]);
+    }
+    return w;
+}
+
 @compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
 fn pose_points(
     @builtin(workgroup_id) wg: vec3<u32>,
@@ -209,26 +244,69 @@ fn pose_points(
         return;
     }
     let base = 10u * (i / pp_p.n);
-    let r_obj = gram_schmidt(
-        vec3<f32>(pp_slots[base + 3u], pp_slots[base + 4u], pp_slots[base + 5u]),
-        vec3<f32>(pp_slots[base + 6u], pp_slots[base + 7u], pp_slots[base + 8u]),
-    );
-    let gamma = min(max(pp_slots[base + 9u], pp_p.range.x), pp_p.range.y);
     let q = pp_points[i % pp_p.n];
-    var p = q.xyz;
-    if (q.w == 1.0) {
-        if (pp_p.kind == 1u) {
-            let pivot = pp_p.pivot.xyz;
-            p = axis_angle_matrix(pp_p.axis.xyz, gamma) * (p - pivot) + pivot;
-        } else if (pp_p.kind == 2u) {
-            p = p + pp_p.axis.xyz * gamma;
-        }
-    }
-    var w = r_obj * p;
-    if (pp_p.translate != 0u) {
-        w = w + vec3<f32>(pp_slots[base], pp_slots[base + 1u], pp_slots[base + 2u]);
-    }
+    let w = posed_point(base, slot_pose(base), q.xyz, q.w);
     pp_out[3u * i] = w.x;
     pp_out[3u * i + 1u] = w.y;
     pp_out[3u * i + 2u] = w.z;
+}
+
+// The rest soup (one soup, `n` triangles laid out as nearest_triangle reads them: (a, part id),
+// (b, face id), (c, 0)) posed per frame: `frames` soups of the same layout, ids kept.
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
+fn pose_soup(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_id) lid: vec3<u32>,
+) {
+    let i = flat_index(wg, nwg, lid);
+    if (i >= pp_p.frames * pp_p.n) {
+        return;
+    }
+    let base = 10u * (i / pp_p.n);
+    let pose = slot_pose(base);
+    let t = 3u * (i % pp_p.n);
+    let part = pp_points[t].w;
+    for (var k = 0u; k < 3u; k = k + 1u) {
+        let q = pp_points[t + k];
+        let w = posed_point(base, pose, q.xyz, part);
+        let o = 12u * i + 4u * k;
+        pp_out[o] = w.x;
+        pp_out[o + 1u] = w.y;
+        pp_out[o + 2u] = w.z;
+        pp_out[o + 3u] = q.w;
+    }
+}
+
+@group(0) @binding(0) var<storage, read> os_slots: array<f32>;
+@group(0) @binding(1) var<storage, read_write> os_out: array<f32>;
+@group(0) @binding(2) var<uniform> os_p: PoseParams;
+
+// Each frame's slot [α, β, γ] as the state it stands for: [α, the Gram–Schmidt columns c0, c1,
+// γ clamped] (ArticulatedObject::state_from_slot, then ObjectState::to_array).
+@compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
+fn object_states(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_id) lid: vec3<u32>,
+) {
+    let i = flat_index(wg, nwg, lid);
+    if (i >= os_p.frames) {
+        return;
+    }
+    let base = 10u * i;
+    let r = gram_schmidt(
+        vec3<f32>(os_slots[base + 3u], os_slots[base + 4u], os_slots[base + 5u]),
+        vec3<f32>(os_slots[base + 6u], os_slots[base + 7u], os_slots[base + 8u]),
+    );
+    os_out[base] = os_slots[base];
+    os_out[base + 1u] = os_slots[base + 1u];
+    os_out[base + 2u] = os_slots[base + 2u];
+    os_out[base + 3u] = r[0].x;
+    os_out[base + 4u] = r[0].y;
+    os_out[base + 5u] = r[0].z;
+    os_out[base + 6u] = r[1].x;
+    os_out[base + 7u] = r[1].y;
+    os_out[base + 8u] = r[1].z;
+    os_out[base + 9u] = min(max(os_slots[base + 9u], os_p.range.x), os_p.range.y);
 }

@@ -194,11 +194,11 @@ fn on_the_gpu_nothing_is_read_back_before_the_sample_and_a_known_few_after() {
             _ => {}
         })
         .unwrap();
-    // Text embedding, contact map, articulation plan and conditions stay on the device; the
-    // sample is read back once, with the FPS picks; after it ManiVAE's poses, the hand forward,
-    // the cues and ProxiRefine stay there too, and its wrists and poses are read back with the
-    // final joints (docs/pipeline.md, "What the GPU reads back").
-    assert_eq!(at, vec![0, 1, 2], "read-backs when sampling starts, after the sample, at the end");
+    // Text embedding, contact map, articulation plan and conditions stay on the device; so do
+    // the sample, the object track, ManiVAE's poses, the hand forward, the posed object, the
+    // cues and ProxiRefine. The sample is read back once, with the finished wrists, poses and
+    // joints (docs/pipeline.md, "What the GPU reads back").
+    assert_eq!(at, vec![0, 0, 1], "read-backs when sampling starts, after the sample, at the end");
 }
 
 /// Requests for batching: three laptop requests of one kind (sampler, guidance, hands) with
@@ -304,11 +304,11 @@ fn batched_generation_matches_generating_each_request_alone_on_the_gpu() {
     let ((_, one_reads), (three, three_reads), (apart, apart_reads)) = (one, three, apart);
     assert!(three < apart, "batching three requests submitted {three} times, apart {apart}");
     assert!(three + 2 * 3 <= apart, "the batch's steps were not shared: {three} vs {apart}");
-    // The sample of the batch, then every row's finished hands: two read-backs for the batch
-    // as for one request, two each apart.
+    // Every row's sample with its finished hands: one read-back for the batch as for one
+    // request, one each apart.
     assert_eq!(
         (one_reads, three_reads, apart_reads),
-        (2, 2, 6),
+        (1, 1, 3),
         "read-backs: one, three batched, three apart"
     );
 }

@@ -562,6 +562,35 @@ fn bad_input_gives_clear_errors() {
 }
 
 #[test]
+fn posing_the_object_from_its_slots_refuses_bad_slots_naming_the_frame() {
+    use duethoi::backend::ops::proximity::ProximityOps;
+    let cpu = duethoi::CpuBackend::new();
+    let laptop = duethoi::object::library::builtin("laptop").unwrap();
+    let mut slots = vec![0.0f32; 30];
+    for o in slots.chunks_exact_mut(10) {
+        o[3] = 1.0;
+        o[7] = 1.0;
+    }
+    let good = cpu.upload(&HostTensor::new(&[3, 10], slots.clone()).unwrap()).unwrap();
+    assert_eq!(cpu.to_host(&cpu.object_states(&laptop, &good).unwrap()).unwrap().shape(), &[3, 10]);
+    assert_eq!(cpu.pose_soups(&laptop, &good).unwrap().len(), 3);
+    slots[2 * 10 + 9] = f32::NAN;
+    let bad = cpu.upload(&HostTensor::new(&[3, 10], slots).unwrap()).unwrap();
+    let msg = invalid_message(cpu.object_states(&laptop, &bad));
+    assert!(msg.contains("frame 2") && msg.contains("NaN"), "{msg}");
+    let msg = invalid_message(cpu.pose_soups(&laptop, &bad));
+    assert!(msg.contains("frame 2") && msg.contains("NaN"), "{msg}");
+    let wrong = cpu.upload(&HostTensor::new(&[3, 9], vec![0.0; 27]).unwrap()).unwrap();
+    assert!(invalid_message(cpu.object_states(&laptop, &wrong)).contains("[frames, 10]"));
+    assert!(invalid_message(cpu.pose_soups(&laptop, &wrong)).contains("[frames, 10]"));
+    if let Some(g) = gpu() {
+        let wrong = g.upload(&HostTensor::new(&[3, 9], vec![0.0; 27]).unwrap()).unwrap();
+        assert!(invalid_message(g.object_states(&laptop, &wrong)).contains("[frames, 10]"));
+        assert!(invalid_message(g.pose_soups(&laptop, &wrong)).contains("[frames, 10]"));
+    }
+}
+
+#[test]
 fn open_or_inward_shells_refuse_the_inside_test_but_answer_nearest() {
     let cube = box_mesh(Vec3::ZERO, Vec3::ONE);
     let mut open = cube.clone();

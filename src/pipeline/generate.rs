@@ -5,14 +5,12 @@
 use std::sync::Arc;
 
 use glam::{Mat3, Vec3};
-use rayon::prelude::*;
 
 use super::model::{Model, ModelBackend};
 use super::motion::{HandMotion, Motion, MotionObject, ObjectOrigin};
 use super::request::{Hands, ObjectSource, Request};
 use crate::diffusion::SamplingPlan;
 use crate::error::{Error, Result};
-use crate::geometry::mirror::mirror_point;
 use crate::geometry::proximity::ProxiCueParams;
 use crate::hand::{HandPose, HandTrack, Side, NUM_OUTPUT_JOINTS, POSE_ROT6D_LEN};
 use crate::models::{
@@ -60,7 +58,7 @@ struct Prepared<'r> {
 /// and what the stages after it need again.
 struct Conditioned<B: ModelBackend> {
     surface: SurfaceSamples,
-    /// ManiVAE's farthest-point picks of the surface points, read back with the sample.
+    /// ManiVAE's farthest-point picks of the surface points (indices, on the backend).
     picks: B::Tensor,
     conditional: DualCondition<B>,
     unconditional: Option<DualCondition<B>>,
@@ -106,19 +104,22 @@ struct BackendHands<T> {
     from: &'static str,
 }
 
-/// A request after everything that runs on the backend: the object track (on the host, from
-/// the sample) and the finished hands and joints on the backend, to be read back together.
+/// A request after everything that runs on the backend: its row of the sample and the
+/// finished hands and joints, all on the backend, to be read back together.
 struct Finishing<T> {
-    states: Vec<ObjectState>,
+    /// `[N, width]`: the request's row of the destandardised sample (the object track is read
+    /// from it on the host).
+    sample: T,
     hands: BackendHands<T>,
     /// `[frames, hands, 21, 3]`, where the request asks for joints.
     joints: Option<T>,
 }
 
 impl<T> Finishing<T> {
-    /// What is read back: the wrists, the poses and the joints (if any), in this order.
+    /// What is read back: the sample row, the wrists, the poses and the joints (if any), in
+    /// this order.
     fn wanted(&self) -> Vec<&T> {
-        [&self.hands.r, &self.hands.pose].into_iter().chain(self.joints.as_ref()).collect()
+        [&self.sample, &self.hands.r, &self.hands.pose].into_iter().chain(self.joints.as_ref()).collect()
     }
 }
 
@@ -164,7 +165,7 @@ impl<B: ModelBackend> Model<B> {
     /// step count), the guidance scale and the hands run their reverse diffusion as one batch of
     /// up to `max_batch` rows, each row with its own conditions and seed, so one evaluation of the
     /// network per step serves them all. Conditioning and the stages after sampling still run
-    /// per request, but a batch's finished hands are read back together, once, and the contact
+    /// per request, but a batch's samples and finished hands are read back together, once, and the contact
     /// fits run after that read-back. Batches are formed in request order (a request joins the first batch of its
     /// kind); the motions come back in request order. With `max_batch = 1` this is
     /// [`Model::generate`]. A row of a batch draws the same noise as its request alone, but
@@ -214,25 +215,18 @@ impl<B: ModelBackend> Model<B> {
                     });
                 }
             })?;
-            // The sample and every request's FPS picks in one read-back.
-            let wanted: Vec<&B::Tensor> =
-                std::iter::once(&sample).chain(conditioned.iter().map(|c| &c.picks)).collect();
-            let mut read = crate::backend::block_on(b.to_host_all_async(&wanted))?.into_iter();
-            let x = read.next().expect("the sample");
-            let (frames, width) = (x.shape()[1], x.shape()[2]);
             // Every row's hands through ManiVAE, the cues and ProxiRefine on the backend, then
-            // all of them in one read-back.
-            let mut finishing = Vec::with_capacity(batch.len());
+            // all of them with the sample in one read-back.
+            let (frames, width) = (self.config.frames, self.dual.width());
             let rows = b.split(
                 &b.reshape(&sample, &[1, batch.len() * frames * width])?,
                 &vec![frames * width; batch.len()],
             )?;
-            for (row, ((&i, c), _picks)) in batch.iter().zip(&conditioned).zip(read).enumerate() {
+            let mut finishing = Vec::with_capacity(batch.len());
+            for ((&i, c), row) in batch.iter().zip(&conditioned).zip(&rows) {
                 on_progress(Progress { request: i, requests: count, stage: Stage::Refining });
-                let n = frames * width;
-                let x_row = HostTensor::new(&[1, frames, width], x.data()[row * n..(row + 1) * n].to_vec())?;
-                let x_dev = b.reshape(&rows[row], &[frames, width])?;
-                finishing.push(self.finish_on_backend(b, &prepared[i], c, x_row, &x_dev)?);
+                let x = b.reshape(row, &[frames, width])?;
+                finishing.push(self.finish_on_backend(b, &prepared[i], c, x)?);
             }
             let wanted: Vec<&B::Tensor> = finishing.iter().flat_map(Finishing::wanted).collect();
             let mut read = crate::backend::block_on(b.to_host_all_async(&wanted))?.into_iter();
@@ -269,9 +263,9 @@ impl<B: ModelBackend> Model<B> {
     }
 
     /// One request's motion as a future, for hosts that cannot block on the device (a browser
-    /// page on WebGPU): the same work as [`Model::generate`], whose two read-backs (the sample
-    /// with the FPS picks, then the finished hands with their joints) are awaited instead of
-    /// waited for ([`crate::backend::Backend::to_host_all_async`]).
+    /// page on WebGPU): the same work as [`Model::generate`], whose one read-back (the sample
+    /// with the finished hands and their joints) is awaited instead of waited for
+    /// ([`crate::backend::Backend::to_host_all_async`]).
     pub async fn generate_async(&self, b: &B, request: &Request) -> Result<Motion> {
         let prepared = self.prepare(0, request)?;
         self.generate_one(b, &prepared, &mut |_| {}).await
@@ -295,11 +289,9 @@ impl<B: ModelBackend> Model<B> {
         let sample = self.sample_together(b, &[&conditioned], &mut |step, steps| {
             report(Stage::Denoising { step, steps })
         })?;
-        let [x, _picks] = read_two(b.to_host_all_async(&[&sample, &conditioned.picks]).await?)?;
         report(Stage::Refining);
-        let (frames, width) = (x.shape()[1], x.shape()[2]);
-        let x_dev = b.reshape(&sample, &[frames, width])?;
-        let finishing = self.finish_on_backend(b, p, &conditioned, x, &x_dev)?;
+        let x = b.reshape(&sample, &[self.config.frames, self.dual.width()])?;
+        let finishing = self.finish_on_backend(b, p, &conditioned, x)?;
         let reads = b.to_host_all_async(&finishing.wanted()).await?;
         self.complete(p, finishing, reads)
     }
@@ -412,8 +404,8 @@ impl<B: ModelBackend> Model<B> {
         dual.destandardise(b, &sample)
     }
 
-    /// Everything after the sampling loop for one request that runs on the backend, from its
-    /// row `x: [1, N, width]` of the destandardised sample: the object track, ManiVAE decoding,
+    /// Everything after the sampling loop for one request, all on the backend, from its row
+    /// `x: [N, width]` of the destandardised sample: the object track, ManiVAE decoding,
     /// ProxiRefine and the final joints. [`Model::complete`] finishes it from the read-back of
     /// [`Finishing::wanted`].
     fn finish_on_backend(
@@ -421,24 +413,23 @@ impl<B: ModelBackend> Model<B> {
         b: &B,
         p: &Prepared<'_>,
         c: &Conditioned<B>,
-        x: HostTensor,
-        x_dev: &B::Tensor,
+        x: B::Tensor,
     ) -> Result<Finishing<B::Tensor>> {
         let (request, object) = (p.request, &*p.object);
-        check_finite("DualFormer's sample", x.data())?;
-        let widths = slot_widths(self.config.mani.latent);
-        let slots = split_slots(&x, &widths);
-        let states: Vec<ObjectState> = slots[4].iter().map(|o| object_state(object, o)).collect();
+        let slots: [B::Tensor; 5] = b
+            .split(&x, &slot_widths(self.config.mani.latent))?
+            .try_into()
+            .map_err(|_| Error::invalid("generate", "the sample has five slots"))?;
+        // `[N, 10]`: the object state of each frame, as the host reads it from the sample.
+        let track = b.object_states(object, &slots[4])?;
         let sides: Vec<Side> = SIDES.into_iter().filter(|&s| request.hands.has(s)).collect();
-        let object_slot = b.split(x_dev, &widths)?.pop().expect("five slots");
-        let decoded =
-            self.decode_hands(b, object, &c.picks, &object_slot, &c.surface, &states, &slots, &sides)?;
+        let decoded = self.decode_hands(b, object, &c.picks, &c.surface, &slots, &sides)?;
         let hands = match &self.refine {
-            Some(refine) => self.refine_hands(b, refine, object, request, &states, decoded)?,
+            Some(refine) => self.refine_hands(b, refine, object, request, &slots[4], &track, decoded)?,
             None => decoded,
         };
-        let joints = if request.joints { Some(self.hand_joints(b, request, &states, &hands)?) } else { None };
-        Ok(Finishing { states, hands, joints })
+        let joints = if request.joints { Some(self.hand_joints(b, request, &track, &hands)?) } else { None };
+        Ok(Finishing { sample: x, hands, joints })
     }
 
     /// A request's motion from its [`Finishing`] and the read-back of [`Finishing::wanted`]:
@@ -485,37 +476,43 @@ impl<B: ModelBackend> Model<B> {
     /// ManiVAE decodes each present hand's tokens per frame in the canonical right-hand space
     /// (left hands mirrored in, and their poses mirrored back out), seeing the object's FPS
     /// points (`picks`, indices into `surface`) rotated and articulated for the frame, relative
-    /// to the wrist.
-    #[allow(clippy::too_many_arguments)]
+    /// to the wrist. `slots` are the sample's five slots `[N, w]` on the backend.
     fn decode_hands(
         &self,
         b: &B,
         object: &ArticulatedObject,
         picks: &B::Tensor,
-        object_slot: &B::Tensor,
         surface: &SurfaceSamples,
-        states: &[ObjectState],
-        slots: &[Vec<&[f32]>],
+        slots: &[B::Tensor; 5],
         sides: &[Side],
     ) -> Result<BackendHands<B::Tensor>> {
         let k = self.config.mani.points;
-        let frames = states.len();
+        let frames = self.config.frames;
         let hands = sides.len();
+        let s = frames * hands;
         let token = self.config.mani.latent;
-        let (mut z, mut r) = (Vec::new(), Vec::new());
-        for i in 0..frames {
-            for &side in sides {
-                let (z_slot, r_slot) = match side {
-                    Side::Left => (0, 2),
-                    Side::Right => (1, 3),
-                };
-                let r_world = Vec3::from_slice(slots[r_slot][i]);
-                z.extend_from_slice(slots[z_slot][i]);
-                r.extend(if side == Side::Left { mirror_point(r_world) } else { r_world }.to_array());
+        // x negated: a left hand's wrist and points in the canonical right-hand space.
+        let mirror = b.upload(&HostTensor::new(&[1, 3], vec![-1.0, 1.0, 1.0])?)?;
+        let canonical = |side: Side, x: &B::Tensor| -> Result<B::Tensor> {
+            match side {
+                Side::Left => b.mul(x, &mirror),
+                Side::Right => Ok(x.clone()),
             }
-        }
+        };
+        // Per frame, hand after hand: each hand's `[N, w]` side by side, `[N, hands · w]`.
+        let per_hand = |of: &dyn Fn(Side) -> Result<B::Tensor>| -> Result<B::Tensor> {
+            let parts = sides.iter().map(|&side| of(side)).collect::<Result<Vec<_>>>()?;
+            match parts.as_slice() {
+                [one] => Ok(one.clone()),
+                parts => b.concat(&parts.iter().collect::<Vec<_>>()),
+            }
+        };
+        let (z_slot, r_slot) = (|side| side_slot(side), |side| 2 + side_slot(side));
+        let z = b.reshape(&per_hand(&|side| Ok(slots[z_slot(side)].clone()))?, &[s, token])?;
+        let r_t = b.reshape(&per_hand(&|side| canonical(side, &slots[r_slot(side)]))?, &[s, 3])?;
+        let r_world = b.reshape(&per_hand(&|side| Ok(slots[r_slot(side)].clone()))?, &[frames, hands, 3])?;
         // The FPS points, rotated and articulated per frame but not translated (docs/models.md,
-        // ManiVAE), on the backend; a left hand sees them mirrored (x negated).
+        // ManiVAE), on the backend; a left hand sees them mirrored.
         let table: Vec<f32> = surface
             .points
             .iter()
@@ -524,19 +521,8 @@ impl<B: ModelBackend> Model<B> {
             .collect();
         let table = b.upload(&HostTensor::new(&[1, surface.points.len(), 4], table)?)?;
         let picked = b.reshape(&b.gather_rows(&table, picks)?, &[k, 4])?;
-        let posed = b.reshape(&b.pose_points(object, object_slot, &picked, false)?, &[frames, k * 3])?;
-        let mirrored;
-        let per_side: Vec<&B::Tensor> = if sides.contains(&Side::Left) {
-            let mirror = b.upload(&HostTensor::new(&[1, k, 3], [-1.0, 1.0, 1.0].repeat(k))?)?;
-            mirrored = b.reshape(&b.mul(&b.reshape(&posed, &[frames, k, 3])?, &mirror)?, &[frames, k * 3])?;
-            sides.iter().map(|&side| if side == Side::Left { &mirrored } else { &posed }).collect()
-        } else {
-            vec![&posed; hands]
-        };
-        let posed = if hands == 1 { per_side[0].clone() } else { b.concat(&per_side)? };
-        let s = frames * hands;
-        let z = b.upload(&HostTensor::new(&[s, token], z)?)?;
-        let r_t = b.upload(&HostTensor::new(&[s, 3], r.clone())?)?;
+        let posed = b.pose_points(object, &slots[4], &picked, false)?;
+        let posed = per_hand(&|side| b.reshape(&canonical(side, &posed)?, &[frames, k * 3]))?;
         let g = self.mani.object_feature(b, &b.reshape(&posed, &[s, k, 3])?, &r_t)?;
         // The poses made proper rotations and the left hands' mirrored back out, on the
         // backend: M R M in rot6d (M = diag(−1, 1, 1)) negates c₀'s y, z and c₁'s x, which
@@ -556,38 +542,24 @@ impl<B: ModelBackend> Model<B> {
         } else {
             pose
         };
-        let r_world: Vec<f32> = r
-            .chunks_exact(3)
-            .zip(sides.iter().cycle())
-            .flat_map(|(r, &side)| {
-                let r = Vec3::from_slice(r);
-                if side == Side::Left { mirror_point(r) } else { r }.to_array()
-            })
-            .collect();
-        Ok(BackendHands {
-            sides: sides.to_vec(),
-            r: b.upload(&HostTensor::new(&[frames, hands, 3], r_world)?)?,
-            pose,
-            proper: true,
-            from: "ManiVAE's poses",
-        })
+        Ok(BackendHands { sides: sides.to_vec(), r: r_world, pose, proper: true, from: "ManiVAE's poses" })
     }
 
-    /// The world joints `[frames, hands, 21, 3]` of `hands` with the object track `states`, on
-    /// the backend (the hand forward runs there, on the poses made proper rotations, as the
-    /// host decodes them).
+    /// The world joints `[frames, hands, 21, 3]` of `hands` with the object track `track:
+    /// [frames, 10]` ([`ProximityOps::object_states`]), on the backend (the hand forward runs
+    /// there, on the poses made proper rotations, as the host decodes them).
     fn hand_joints(
         &self,
         b: &B,
         request: &Request,
-        states: &[ObjectState],
+        track: &B::Tensor,
         hands: &BackendHands<B::Tensor>,
     ) -> Result<B::Tensor> {
         let tracks: Vec<HandTrack> =
             hands.sides.iter().map(|&side| HandTrack { side, betas: *request.betas(side) }).collect();
-        let translation: Vec<f32> = states.iter().flat_map(|s| s.translation.to_array()).collect();
-        let translation = b.upload(&HostTensor::new(&[states.len(), 1, 3], translation)?)?;
-        let wrist = b.add(&translation, &hands.r)?;
+        let frames = self.config.frames;
+        let translation = b.split(track, &[3, OBJECT_DIM - 3])?.swap_remove(0);
+        let wrist = b.add(&b.reshape(&translation, &[frames, 1, 3])?, &hands.r)?;
         let proper;
         let pose = if hands.proper {
             &hands.pose
@@ -598,43 +570,40 @@ impl<B: ModelBackend> Model<B> {
         Ok(b.hand_forward(&self.rig, &tracks, pose, &wrist)?.joints_m)
     }
 
-    /// ProxiRefine: the cues of the decoded hands against the posed object per frame, then the
-    /// residuals of R and P (world space, role slots 0 = left, 1 = right). Everything runs on
-    /// the backend but the posing of the object's meshes; nothing is read back.
+    /// ProxiRefine: the cues of the decoded hands against the object posed per frame by its
+    /// slot `object_slot: [frames, 10]`, then the residuals of R and P (world space, role slots
+    /// 0 = left, 1 = right), from the object track `track: [frames, 10]`. Everything runs on the
+    /// backend; nothing is read back.
+    #[allow(clippy::too_many_arguments)]
     fn refine_hands(
         &self,
         b: &B,
         refine: &ProxiRefine<B>,
         object: &ArticulatedObject,
         request: &Request,
-        states: &[ObjectState],
+        object_slot: &B::Tensor,
+        track: &B::Tensor,
         hands: BackendHands<B::Tensor>,
     ) -> Result<BackendHands<B::Tensor>> {
         let params = ProxiCueParams {
             eta_per_m: self.config.refine.eta,
             mask_below_m: self.config.refine.mask_distance,
         };
-        let joints = self.hand_joints(b, request, states, &hands)?;
+        let joints = self.hand_joints(b, request, track, &hands)?;
         let count = hands.sides.len();
-        let frames = states.len();
-        let posed: Vec<Vec<_>> = states
-            .par_iter()
-            .map(|state| object.posed_meshes(state).into_iter().map(|(_, mesh)| mesh).collect())
-            .collect();
-        let objects: Vec<&[_]> = posed.iter().map(Vec::as_slice).collect();
-        let soups = b.upload_soups(&objects)?;
+        let frames = self.config.frames;
+        let soups = b.pose_soups(object, object_slot)?;
         let (cue, _) = b.proximity_cue(&soups, &joints, &params)?;
         let cue = b.reshape(&cue, &[frames, count, HAND_CUE_WIDTH])?;
         let sides = &hands.sides;
         let presence: Vec<f32> =
             SIDES.iter().map(|side| if sides.contains(side) { 1.0 } else { 0.0 }).collect();
-        let object_track: Vec<f32> = states.iter().flat_map(|s| s.to_array()).collect();
         let refined = refine.forward(
             b,
             &to_role_slots(b, &hands.r, sides)?,
             &to_role_slots(b, &hands.pose, sides)?,
             &to_role_slots(b, &cue, sides)?,
-            &b.upload(&HostTensor::new(&[1, frames, OBJECT_DIM], object_track)?)?,
+            &b.reshape(track, &[1, frames, OBJECT_DIM])?,
             &b.upload(&HostTensor::new(&[1, frames, 2], presence.repeat(frames))?)?,
         )?;
         Ok(BackendHands {
@@ -655,16 +624,20 @@ impl<B: ModelBackend> Model<B> {
         finishing: Finishing<B::Tensor>,
         reads: Vec<HostTensor>,
     ) -> Result<Motion> {
-        let Finishing { states, hands, joints } = finishing;
-        let wanted = 2 + usize::from(joints.is_some());
+        let wanted = finishing.wanted().len();
         if reads.len() != wanted {
             return Err(Error::invalid(
                 "generate",
                 format!("a read-back of {wanted} tensors returned {}", reads.len()),
             ));
         }
+        let Finishing { hands, .. } = finishing;
         let mut read = reads.into_iter();
-        let (r, pose, joints) = (read.next().expect("counted"), read.next().expect("counted"), read.next());
+        let [x, r, pose] = [(); 3].map(|_| read.next().expect("counted"));
+        let joints = read.next();
+        check_finite("DualFormer's sample", x.data())?;
+        let slots = split_slots(&x, &slot_widths(self.config.mani.latent));
+        let states: Vec<ObjectState> = slots[4].iter().map(|o| object_state(object, o)).collect();
         check_finite(hands.from, r.data())?;
         check_finite(hands.from, pose.data())?;
         let count = hands.sides.len();
@@ -725,13 +698,6 @@ impl<B: ModelBackend> Model<B> {
             right,
         })
     }
-}
-
-/// The two tensors of a two-tensor read-back ([`crate::backend::Backend::to_host_all_async`]).
-fn read_two(read: Vec<HostTensor>) -> Result<[HostTensor; 2]> {
-    let count = read.len();
-    read.try_into()
-        .map_err(|_| Error::invalid("generate", format!("a read-back of 2 tensors returned {count}")))
 }
 
 /// ProxiRefine's role slot of a hand: 0 left, 1 right.

@@ -19,7 +19,7 @@ use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::geometry::proximity::{points_lead_shape, ProxiCueParams, ProximityScene, JOINT_CUE_WIDTH};
 use crate::geometry::TriMesh;
-use crate::object::{ArticulatedObject, Joint, PartId};
+use crate::object::{ArticulatedObject, Joint, ObjectState, PartId};
 use crate::tensor::{numel, HostTensor};
 use glam::Vec3;
 
@@ -55,6 +55,29 @@ pub trait ProximityOps: Backend {
         points: &Self::Tensor,
         translate: bool,
     ) -> Result<Self::Tensor>;
+
+    /// The object states `[frames, 10]` `[α, β, γ]` that DualFormer's object slots `slots:
+    /// [frames, 10]` stand for ([`ArticulatedObject::state_from_slot`] then
+    /// [`crate::object::ObjectState::to_array`]): β made the first two columns of a rotation by
+    /// Gram–Schmidt, γ clamped to `object`'s joint range. Fails on another shape; on the CPU also
+    /// on a non-finite slot, naming its frame.
+    fn object_states(&self, object: &ArticulatedObject, slots: &Self::Tensor) -> Result<Self::Tensor>;
+
+    /// `object`'s part meshes posed by each frame's object slot `slots: [frames, 10]` (as
+    /// [`Self::pose_points`] poses points, translated): one soup per frame for
+    /// [`Self::proximity_cue`], as [`Self::upload_soups`] of
+    /// [`ArticulatedObject::posed_meshes`] at [`ArticulatedObject::state_from_slot`] gives them,
+    /// up to f32 rounding. Nothing is read back. Fails on another shape; on the CPU also on a
+    /// non-finite slot, naming its frame.
+    fn pose_soups(&self, object: &ArticulatedObject, slots: &Self::Tensor) -> Result<Self::Soups>;
+}
+
+/// The shape rule of `object_states` and `pose_soups`: `slots: [frames, 10]`; frames.
+fn check_slots(what: &'static str, slots: &[usize]) -> Result<usize> {
+    match *slots {
+        [frames, 10] => Ok(frames),
+        _ => Err(Error::shape(what, format!("slots must be [frames, 10], got {slots:?}"))),
+    }
 }
 
 /// The shape rule of `pose_points`: `slots: [frames, 10]`, `points: [n, 4]`; (frames, n).
@@ -151,6 +174,43 @@ impl ProximityOps for CpuBackend {
         }
         self.upload(&HostTensor::new(&[frames, n, 3], out)?)
     }
+
+    fn object_states(&self, object: &ArticulatedObject, slots: &CpuTensor) -> Result<CpuTensor> {
+        let frames = check_slots("object_states", slots.shape())?;
+        let states = host_states("object_states", object, slots)?;
+        let data: Vec<f32> = states.iter().flat_map(|s| s.to_array()).collect();
+        self.upload(&HostTensor::new(&[frames, 10], data)?)
+    }
+
+    fn pose_soups(&self, object: &ArticulatedObject, slots: &CpuTensor) -> Result<Vec<ProximityScene>> {
+        check_slots("pose_soups", slots.shape())?;
+        host_states("pose_soups", object, slots)?
+            .par_iter()
+            .map(|state| {
+                let parts: Vec<TriMesh> =
+                    object.posed_meshes(state).into_iter().map(|(_, mesh)| mesh).collect();
+                ProximityScene::new(&parts)
+            })
+            .collect()
+    }
+}
+
+/// The object state of each frame's slot `slots: [frames, 10]` on the CPU; fails on a
+/// non-finite slot, naming its frame.
+fn host_states(
+    what: &'static str,
+    object: &ArticulatedObject,
+    slots: &CpuTensor,
+) -> Result<Vec<ObjectState>> {
+    slots
+        .data()
+        .chunks_exact(10)
+        .enumerate()
+        .map(|(frame, o)| match o.iter().find(|v| !v.is_finite()) {
+            Some(v) => Err(Error::invalid(what, format!("the object slot of frame {frame} holds {v}"))),
+            None => Ok(object.state_from_slot(o.try_into().expect("ten numbers a slot"))),
+        })
+        .collect()
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -406,21 +466,7 @@ impl ProximityOps for GpuBackend {
     ) -> Result<GpuTensor> {
         let (frames, n) = check_pose_points(slots.shape(), points.shape())?;
         u32_of("posed points", 3 * frames * n)?;
-        let range = object.joint_range();
-        let (kind, axis, pivot) = match *object.joint() {
-            Joint::Rigid => (0, Vec3::ZERO, Vec3::ZERO),
-            Joint::Revolute { axis, pivot, .. } => (1, axis, pivot),
-            Joint::Prismatic { axis, .. } => (2, axis, Vec3::ZERO),
-        };
-        let params = PoseParams {
-            frames: frames as u32,
-            n: n as u32,
-            translate: u32::from(translate),
-            kind,
-            axis: axis.extend(0.0).to_array(),
-            pivot: pivot.extend(0.0).to_array(),
-            range: [range.min, range.max, 0.0, 0.0],
-        };
+        let params = pose_params(object, frames, n, translate);
         let out = self.empty(&[frames, n, 3])?;
         self.launch(&Launch {
             kernel: Kernel::Proximity,
@@ -431,6 +477,65 @@ impl ProximityOps for GpuBackend {
             grid: Grid::Threads { threads: frames * n, per_group: crate::backend::gpu::THREADS_PER_GROUP },
         })?;
         Ok(out)
+    }
+
+    fn object_states(&self, object: &ArticulatedObject, slots: &GpuTensor) -> Result<GpuTensor> {
+        let frames = check_slots("object_states", slots.shape())?;
+        u32_of("object states", 10 * frames)?;
+        let params = pose_params(object, frames, 0, true);
+        let out = self.empty(&[frames, 10])?;
+        self.launch(&Launch {
+            kernel: Kernel::Proximity,
+            entry: "object_states",
+            constants: &[],
+            bindings: &[slots.buffer(), out.buffer()],
+            params: bytemuck::bytes_of(&params),
+            grid: Grid::Threads { threads: frames, per_group: crate::backend::gpu::THREADS_PER_GROUP },
+        })?;
+        Ok(out)
+    }
+
+    fn pose_soups(&self, object: &ArticulatedObject, slots: &GpuTensor) -> Result<GpuTriangles> {
+        let frames = check_slots("pose_soups", slots.shape())?;
+        // The rest soup (articulation 0, object frame), posed per frame on the device.
+        let rest: Vec<TriMesh> = object.parts().map(|(_, part)| part.mesh().clone()).collect();
+        let rest = self.upload_host(&pack_soups(&[&rest])?)?;
+        let triangles = rest.shape()[1];
+        u32_of("posed soups", SOUP_TRIANGLE_WIDTH * frames * triangles)?;
+        let params = pose_params(object, frames, triangles, true);
+        let soup = self.empty(&[frames, triangles, SOUP_TRIANGLE_WIDTH])?;
+        self.launch(&Launch {
+            kernel: Kernel::Proximity,
+            entry: "pose_soup",
+            constants: &[],
+            bindings: &[slots.buffer(), rest.buffer(), soup.buffer()],
+            params: bytemuck::bytes_of(&params),
+            grid: Grid::Threads {
+                threads: frames * triangles,
+                per_group: crate::backend::gpu::THREADS_PER_GROUP,
+            },
+        })?;
+        Ok(GpuTriangles { soup })
+    }
+}
+
+/// The uniform of `pose_points`, `pose_soup` and `object_states`: `frames` slots, `n` points or
+/// triangles, and `object`'s joint.
+fn pose_params(object: &ArticulatedObject, frames: usize, n: usize, translate: bool) -> PoseParams {
+    let range = object.joint_range();
+    let (kind, axis, pivot) = match *object.joint() {
+        Joint::Rigid => (0, Vec3::ZERO, Vec3::ZERO),
+        Joint::Revolute { axis, pivot, .. } => (1, axis, pivot),
+        Joint::Prismatic { axis, .. } => (2, axis, Vec3::ZERO),
+    };
+    PoseParams {
+        frames: frames as u32,
+        n: n as u32,
+        translate: u32::from(translate),
+        kind,
+        axis: axis.extend(0.0).to_array(),
+        pivot: pivot.extend(0.0).to_array(),
+        range: [range.min, range.max, 0.0, 0.0],
     }
 }
 
@@ -471,6 +576,31 @@ impl OpCall for PoseCall {
     }
 }
 
+/// `object_states` of the built-in `object` on slots `x[0]`.
+struct StatesCall {
+    object: ArticulatedObject,
+}
+
+impl OpCall for StatesCall {
+    fn call<B: TableBackend>(&self, b: &B, x: &[B::Tensor]) -> Result<Vec<B::Tensor>> {
+        Ok(vec![b.object_states(&self.object, &x[0])?])
+    }
+}
+
+/// The cue of joints `x[1]: [frames, j, 3]` against the built-in `object` posed per frame by
+/// `pose_soups` on slots `x[0]`.
+struct PosedCueCall {
+    object: ArticulatedObject,
+}
+
+impl OpCall for PosedCueCall {
+    fn call<B: TableBackend>(&self, b: &B, x: &[B::Tensor]) -> Result<Vec<B::Tensor>> {
+        let soups = b.pose_soups(&self.object, &x[0])?;
+        let (cue, mask) = b.proximity_cue(&soups, &x[1], &ProxiCueParams::default())?;
+        Ok(vec![cue, mask])
+    }
+}
+
 /// Object slots over `frames` frames (α up to 0.5 m, β any non-degenerate pair, γ up to ±3,
 /// beyond most joints' ranges so that the clamp shows) and `n` points of both parts.
 fn pose_inputs(frames: usize, n: usize, seed: u64) -> Vec<HostTensor> {
@@ -507,6 +637,53 @@ pub(crate) fn cases() -> Vec<OpCase> {
                 PoseCall { object, translate },
             )
             .tolerance(2e-6, 1e-5),
+        );
+    }
+
+    // The states of the same slots: Gram–Schmidt rounds differently on the GPU (its
+    // reciprocal square root), to an ulp or two of unit columns.
+    for (i, (name, frames)) in [("laptop", 64), ("drawer", 7), ("cube", 2)].into_iter().enumerate() {
+        let object = crate::object::library::builtin(name).expect("a built-in object");
+        let mut inputs = pose_inputs(frames, 1, 940 + i as u64);
+        inputs.truncate(1);
+        cases.push(
+            OpCase::new(
+                "proximity",
+                format!("object_states {name} {frames} frames"),
+                inputs,
+                StatesCall { object },
+            )
+            .tolerance(1e-6, 1e-6),
+        );
+    }
+
+    // The cue against the object posed on the device: joints within 25 cm of each frame's
+    // object origin, so some are inside, some on the mask's edge and most beyond it. The
+    // nearest points agree as in the cue cases below, from soups posed to the rounding of
+    // `pose_points`.
+    for (i, (name, frames, j)) in
+        [("laptop", 5, 42), ("drawer", 3, 21), ("cube", 2, 7)].into_iter().enumerate()
+    {
+        let object = crate::object::library::builtin(name).expect("a built-in object");
+        let seed = 960 + i as u64;
+        let mut inputs = pose_inputs(frames, 1, seed);
+        inputs.truncate(1);
+        let offsets = crate::backend::cases::random(&[frames, j, 3], seed + 2, 0.25);
+        let joints: Vec<f32> = offsets
+            .data()
+            .chunks_exact(3 * j)
+            .zip(inputs[0].data().chunks_exact(10))
+            .flat_map(|(frame, o)| frame.chunks_exact(3).flat_map(move |d| [0, 1, 2].map(|k| o[k] + d[k])))
+            .collect();
+        inputs.push(HostTensor::new(&[frames, j, 3], joints).expect("shape and data agree"));
+        cases.push(
+            OpCase::new(
+                "proximity",
+                format!("pose_soups {name} {frames} frames, cue of {j} joints"),
+                inputs,
+                PosedCueCall { object },
+            )
+            .tolerance(1e-4, 1e-5),
         );
     }
 
