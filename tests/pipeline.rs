@@ -381,6 +381,115 @@ fn ablated_models_run_without_their_modules() {
     }
 }
 
+/// [`Model::generate_on_device`] of the test requests (the laptop placed on a table) against
+/// [`Model::generate`]: the same motion in the model's frame, under the request's placement, with
+/// the object's vertices posed per frame; a request that asks for the contact fit is refused.
+fn check_device_motion<B: ModelBackend>(b: &B) {
+    let model = tiny_model(b, serde_json::json!({}));
+    let mut requests = requests();
+    requests[0].placement = Placement::on_table(Vec3::new(0.4, 0.75, -0.2), 0.8);
+    let close = |what: &str, a: Vec3, want: Vec3| {
+        assert!((a - want).length() < 2e-5, "{}: {what} {a} vs {want}", b.name());
+    };
+    for request in &requests {
+        let motion = model.generate(b, std::slice::from_ref(request)).unwrap().remove(0);
+        let kept = model.generate_on_device(b, request).unwrap();
+        let t = request.placement.transform();
+        assert_eq!(kept.placement, t);
+        let host = |x: &B::Tensor| b.to_host(x).unwrap();
+        let (track, wrist, pose) = (host(&kept.object_track), host(&kept.wrist_m), host(&kept.pose_rot6d));
+        let (joints, vertices) = (host(&kept.hands.joints_m), host(&kept.hands.vertices_m));
+        let frames = motion.frames();
+        let hands = kept.sides.len();
+        assert_eq!(track.shape(), &[frames, 10]);
+        assert_eq!(vertices.shape()[..2], [frames, hands]);
+        let object = library::builtin(&motion.object.name).unwrap();
+        let posed = host(&kept.object_vertices_m);
+        let per_frame = posed.shape()[1];
+        assert_eq!(posed.shape(), &[frames, per_frame, 3]);
+        let (mut n, mut faces) = (0, 0);
+        for f in 0..frames {
+            let state =
+                duethoi::object::ObjectState::from_array(track.data()[10 * f..][..10].try_into().unwrap());
+            let placed = &motion.object_states[f];
+            close("object translation", t.transform_point3(state.translation), placed.translation);
+            assert!((state.articulation - placed.articulation).abs() < 1e-6);
+            // The posed vertices are the motion's posed meshes, base first.
+            let mut at = 0;
+            for (_, mesh) in object.posed_meshes(placed) {
+                for p in &mesh.positions {
+                    let v = Vec3::from_slice(&posed.data()[3 * (f * per_frame + at)..][..3]);
+                    close("object vertex", t.transform_point3(v), *p);
+                    at += 1;
+                }
+                if f == 0 {
+                    faces += mesh.faces.len();
+                }
+            }
+            n = at;
+        }
+        assert_eq!(n, per_frame);
+        assert_eq!(kept.object_triangles.len(), faces);
+        assert!(kept.object_triangles.iter().flatten().all(|&v| (v as usize) < per_frame));
+        for (h, &side) in kept.sides.iter().enumerate() {
+            let hand = motion.hand(side).unwrap();
+            for f in 0..frames {
+                let at = f * hands + h;
+                close(
+                    "wrist",
+                    t.transform_point3(Vec3::from_slice(&wrist.data()[3 * at..][..3])),
+                    hand.wrist_m[f],
+                );
+                let j = &joints.data()[at * NUM_OUTPUT_JOINTS * 3..][..NUM_OUTPUT_JOINTS * 3];
+                for (k, want) in hand.joints_m.as_ref().unwrap()[f].iter().enumerate() {
+                    close("joint", t.transform_point3(Vec3::from_slice(&j[3 * k..][..3])), *want);
+                }
+                // The finger joints are the motion's; the global orient is turned by the placement.
+                let p = &pose.data()[96 * at..][..96];
+                let want = hand.poses[f].to_rot6d();
+                assert!(p[6..].iter().zip(&want[6..]).all(|(a, w)| (a - w).abs() < 1e-5));
+                let orient = duethoi::geometry::rotation::rot6d_to_matrix(p[..6].try_into().unwrap());
+                let placed = request.placement.rotation_matrix() * orient;
+                assert!(
+                    placed.abs_diff_eq(hand.poses[f].rotations()[0], 1e-5),
+                    "{}: global orient",
+                    b.name()
+                );
+            }
+        }
+    }
+    let mut fitted = requests[0].clone();
+    fitted.contact_fit = true;
+    match model.generate_on_device(b, &fitted) {
+        Err(Error::InvalidRequest { field: "contact_fit", .. }) => {}
+        Err(other) => panic!("a request for the contact fit kept on the device: {other}"),
+        Ok(_) => panic!("a request for the contact fit was kept on the device"),
+    }
+}
+
+#[test]
+fn a_motion_kept_on_the_cpu_is_the_generated_motion_in_the_model_frame() {
+    check_device_motion(&CpuBackend::new());
+}
+
+#[test]
+fn a_motion_kept_on_the_gpu_is_the_generated_motion_and_nothing_is_read_back() {
+    let Some(g) = common::gpu() else { return };
+    check_device_motion(g);
+    // A backend of its own: other tests read back on the shared one.
+    let g = GpuBackend::headless().unwrap();
+    let model = tiny_model(&g, serde_json::json!({}));
+    let request = requests().remove(0);
+    let before = g.read_backs();
+    let kept = model.generate_on_device(&g, &request).unwrap();
+    assert_eq!(g.read_backs(), before, "generating on the device read back");
+    // The vertices are storage buffers a host renderer can bind.
+    for t in [&kept.hands.vertices_m, &kept.object_vertices_m] {
+        assert!(t.buffer().usage().contains(wgpu::BufferUsages::STORAGE));
+        assert!(t.buffer().size() as usize >= 4 * t.shape().iter().product::<usize>());
+    }
+}
+
 #[test]
 fn placement_moves_the_whole_scene_rigidly() {
     let b = CpuBackend::new();

@@ -4,7 +4,7 @@
 
 use std::sync::Arc;
 
-use glam::{Mat3, Vec3};
+use glam::{Affine3A, Mat3, Vec3};
 
 use super::model::{Model, ModelBackend};
 use super::motion::{HandMotion, Motion, MotionObject, ObjectOrigin};
@@ -110,6 +110,8 @@ struct Finishing<T> {
     /// `[N, width]`: the request's row of the destandardised sample (the object track is read
     /// from it on the host).
     sample: T,
+    /// `[N, 10]`: the object track ([`crate::backend::ops::proximity::ProximityOps::object_states`]), not read back.
+    track: T,
     hands: BackendHands<T>,
     /// `[frames, hands, 21, 3]`, where the request asks for joints.
     joints: Option<T>,
@@ -123,7 +125,83 @@ impl<T> Finishing<T> {
     }
 }
 
+/// A motion kept on the backend ([`Model::generate_on_device`]): everything a renderer draws,
+/// per frame, in the model's frame; draw it under [`DeviceMotion::placement`]. On a
+/// [`crate::GpuBackend`] each tensor's `buffer()` is a wgpu storage buffer (`STORAGE |
+/// COPY_SRC`) of row-major `f32`s from offset 0. Keep the tensors while the host uses the
+/// buffers: a dropped tensor's buffer goes back to the engine's pool.
+pub struct DeviceMotion<T> {
+    /// The hands, in the order of the tensors' hand axis (left before right).
+    pub sides: Vec<Side>,
+    /// `[frames, 10]`: the object's state per frame `[α (3), β (6), γ]`, as
+    /// [`ObjectState::to_array`] writes it (β the first two columns of `R_obj`).
+    pub object_track: T,
+    /// `[frames, V_obj, 3]`: the object's vertices posed per frame, metres, the base part's
+    /// vertices first, then the moving part's ([`DeviceMotion::object_triangles`] indexes them).
+    pub object_vertices_m: T,
+    /// The object's triangles, counter-clockwise seen from outside, indices into a frame of
+    /// [`DeviceMotion::object_vertices_m`].
+    pub object_triangles: Vec<[u32; 3]>,
+    /// `[frames, hands, 3]`: the wrists, metres.
+    pub wrist_m: T,
+    /// `[frames, hands, 16·6]`: the hands' rot6d poses (global orient first), each pair of
+    /// columns orthonormal.
+    pub pose_rot6d: T,
+    /// `joints_m: [frames, hands, 21, 3]` and the skinned `vertices_m: [frames, hands, V, 3]`
+    /// (the rig's faces index them, mirrored for a left hand), as [`Model::skinned_hands`] gives.
+    pub hands: crate::hand::HandTensors<T>,
+    /// The request's placement: the transform from the model's frame to the host's world.
+    pub placement: Affine3A,
+}
+
 impl<B: ModelBackend> Model<B> {
+    /// One request generated with nothing read back: the motion's tensors stay on `b`
+    /// ([`DeviceMotion`]), every stage recorded and submitted (not waited for), so a host
+    /// renderer sharing the device draws them without a round trip. The motion is
+    /// [`Model::generate`]'s without the contact fit, which runs on the host on a read-back
+    /// motion: a request asking for it (`contact_fit`, the default) is refused, naming the
+    /// field. Values are not checked for NaN or Inf (that needs a read-back); weights that
+    /// overflow f32 give non-finite vertices.
+    pub fn generate_on_device(&self, b: &B, request: &Request) -> Result<DeviceMotion<B::Tensor>> {
+        let p = self.prepare(0, request)?;
+        if request.contact_fit {
+            return Err(Error::InvalidRequest {
+                index: 0,
+                field: "contact_fit",
+                message: "the contact fit runs on the host, on a motion read back; set it false to keep \
+                          the motion on the device, or generate the motion with Model::generate"
+                    .into(),
+            });
+        }
+        let object = &*p.object;
+        let c = crate::backend::block_on(self.condition(b, &p, &mut |_| {}))?;
+        let sample = self.sample_together(b, &[&c], &mut |_, _| {})?;
+        let x = b.reshape(&sample, &[self.config.frames, self.dual.width()])?;
+        let Finishing { sample, track, hands, .. } = self.finish_on_backend(b, &p, &c, x, false)?;
+        let (wrist_m, pose_rot6d, tensors) = self.world_hands(b, request, &track, &hands)?;
+        let slot = b.split(&sample, &slot_widths(self.config.mani.latent))?.pop().expect("five slots");
+        let (mut points, mut object_triangles) = (Vec::new(), Vec::new());
+        for (id, part) in object.parts() {
+            let mesh = part.mesh();
+            let first = (points.len() / 4) as u32;
+            points.extend(mesh.positions.iter().flat_map(|v| [v.x, v.y, v.z, id.index() as f32]));
+            object_triangles.extend(mesh.faces.iter().map(|f| f.map(|v| first + v)));
+        }
+        let points = b.upload(&HostTensor::new(&[points.len() / 4, 4], points)?)?;
+        let object_vertices_m = b.pose_points(object, &slot, &points, true)?;
+        b.submit();
+        Ok(DeviceMotion {
+            sides: hands.sides,
+            object_track: track,
+            object_vertices_m,
+            object_triangles,
+            wrist_m,
+            pose_rot6d,
+            hands: tensors,
+            placement: request.placement.transform(),
+        })
+    }
+
     /// Generates one motion per request, in order, on `b` (the backend the model was loaded on).
     /// Every request is checked first, so a bad one fails the call before any work (an
     /// [`Error::InvalidRequest`] naming it and its field).
@@ -226,7 +304,7 @@ impl<B: ModelBackend> Model<B> {
             for ((&i, c), row) in batch.iter().zip(&conditioned).zip(&rows) {
                 on_progress(Progress { request: i, requests: count, stage: Stage::Refining });
                 let x = b.reshape(row, &[frames, width])?;
-                finishing.push(self.finish_on_backend(b, &prepared[i], c, x)?);
+                finishing.push(self.finish_on_backend(b, &prepared[i], c, x, true)?);
             }
             let wanted: Vec<&B::Tensor> = finishing.iter().flat_map(Finishing::wanted).collect();
             let mut read = crate::backend::block_on(b.to_host_all_async(&wanted))?.into_iter();
@@ -291,7 +369,7 @@ impl<B: ModelBackend> Model<B> {
         })?;
         report(Stage::Refining);
         let x = b.reshape(&sample, &[self.config.frames, self.dual.width()])?;
-        let finishing = self.finish_on_backend(b, p, &conditioned, x)?;
+        let finishing = self.finish_on_backend(b, p, &conditioned, x, true)?;
         let reads = b.to_host_all_async(&finishing.wanted()).await?;
         self.complete(p, finishing, reads)
     }
@@ -406,14 +484,15 @@ impl<B: ModelBackend> Model<B> {
 
     /// Everything after the sampling loop for one request, all on the backend, from its row
     /// `x: [N, width]` of the destandardised sample: the object track, ManiVAE decoding,
-    /// ProxiRefine and the final joints. [`Model::complete`] finishes it from the read-back of
-    /// [`Finishing::wanted`].
+    /// ProxiRefine and the final joints (where the request asks for them and `joints` is set).
+    /// [`Model::complete`] finishes it from the read-back of [`Finishing::wanted`].
     fn finish_on_backend(
         &self,
         b: &B,
         p: &Prepared<'_>,
         c: &Conditioned<B>,
         x: B::Tensor,
+        joints: bool,
     ) -> Result<Finishing<B::Tensor>> {
         let (request, object) = (p.request, &*p.object);
         let slots: [B::Tensor; 5] = b
@@ -428,8 +507,12 @@ impl<B: ModelBackend> Model<B> {
             Some(refine) => self.refine_hands(b, refine, object, request, &slots[4], &track, decoded)?,
             None => decoded,
         };
-        let joints = if request.joints { Some(self.hand_joints(b, request, &track, &hands)?) } else { None };
-        Ok(Finishing { sample: x, hands, joints })
+        let joints = if joints && request.joints {
+            Some(self.world_hands(b, request, &track, &hands)?.2.joints_m)
+        } else {
+            None
+        };
+        Ok(Finishing { sample: x, track, hands, joints })
     }
 
     /// A request's motion from its [`Finishing`] and the read-back of [`Finishing::wanted`]:
@@ -545,29 +628,25 @@ impl<B: ModelBackend> Model<B> {
         Ok(BackendHands { sides: sides.to_vec(), r: r_world, pose, proper: true, from: "ManiVAE's poses" })
     }
 
-    /// The world joints `[frames, hands, 21, 3]` of `hands` with the object track `track:
-    /// [frames, 10]` ([`ProximityOps::object_states`]), on the backend (the hand forward runs
-    /// there, on the poses made proper rotations, as the host decodes them).
-    fn hand_joints(
+    /// The hand forward of `hands` with the object track `track: [frames, 10]`
+    /// ([`crate::backend::ops::proximity::ProximityOps::object_states`]), on the backend: the wrists `[frames, hands, 3]` in the
+    /// model's frame, the poses made proper rotations (as the host decodes them) and the joints
+    /// and skinned vertices.
+    fn world_hands(
         &self,
         b: &B,
         request: &Request,
         track: &B::Tensor,
         hands: &BackendHands<B::Tensor>,
-    ) -> Result<B::Tensor> {
+    ) -> Result<(B::Tensor, B::Tensor, crate::hand::HandTensors<B::Tensor>)> {
         let tracks: Vec<HandTrack> =
             hands.sides.iter().map(|&side| HandTrack { side, betas: *request.betas(side) }).collect();
         let frames = self.config.frames;
         let translation = b.split(track, &[3, OBJECT_DIM - 3])?.swap_remove(0);
         let wrist = b.add(&b.reshape(&translation, &[frames, 1, 3])?, &hands.r)?;
-        let proper;
-        let pose = if hands.proper {
-            &hands.pose
-        } else {
-            proper = b.orthonormalize_rot6d(&hands.pose)?;
-            &proper
-        };
-        Ok(b.hand_forward(&self.rig, &tracks, pose, &wrist)?.joints_m)
+        let pose = if hands.proper { hands.pose.clone() } else { b.orthonormalize_rot6d(&hands.pose)? };
+        let tensors = b.hand_forward(&self.rig, &tracks, &pose, &wrist)?;
+        Ok((wrist, pose, tensors))
     }
 
     /// ProxiRefine: the cues of the decoded hands against the object posed per frame by its
@@ -589,7 +668,7 @@ impl<B: ModelBackend> Model<B> {
             eta_per_m: self.config.refine.eta,
             mask_below_m: self.config.refine.mask_distance,
         };
-        let joints = self.hand_joints(b, request, track, &hands)?;
+        let joints = self.world_hands(b, request, track, &hands)?.2.joints_m;
         let count = hands.sides.len();
         let frames = self.config.frames;
         let soups = b.pose_soups(object, object_slot)?;

@@ -21,7 +21,7 @@ mod motion_file;
 mod request;
 
 pub use fit::{fit_contacts, FitParams, FitReport};
-pub use generate::{Progress, Stage, SURFACE_POINTS_SEED};
+pub use generate::{DeviceMotion, Progress, Stage, SURFACE_POINTS_SEED};
 pub use model::{
     Model, ModelBackend, ModelBytes, ModelFiles, SkinnedHands, DEFAULT_HAND_RIG, DEFAULT_MODEL_FILE,
     TEXT_ENCODER_DIR, TEXT_WEIGHTS_FILE, TOKENIZER_FILE,
