@@ -229,17 +229,7 @@ impl Posed<'_> {
     /// The nearest surface point (world) to the world point `p`, with its distance, when it is
     /// within `max` (metres); the distance is 0 for a point inside.
     pub fn nearest_point_within(&self, p: Vec3, max: f32) -> Option<(Vec3, f32)> {
-        self.indexed_parts()
-            .filter_map(|(index, (part, to_part))| {
-                let q = to_part.transform_point3(p);
-                if q.cmplt(part.lo - max).any() || q.cmpgt(part.hi + max).any() {
-                    return None;
-                }
-                let s = part.scene.nearest_point_within(q, max)?;
-                let distance = if part.scene.depth_unchecked(q) > 0.0 { 0.0 } else { q.distance(s) };
-                Some((self.from_part[index].transform_point3(s), distance))
-            })
-            .reduce(|a, b| if b.1 < a.1 { b } else { a })
+        self.nearest_of([p], max).map(|(_, s, d)| (s, d))
     }
 
     /// Of `points`, the first whose [`Self::nearest_point_within`] distance (within `max`) is the
@@ -342,8 +332,23 @@ mod tests {
         assert_eq!(posed.hand_depth(&vertices, &kin.across), posed.max_depth(&vertices));
     }
 
-    /// `nearest_of` gives what reducing `nearest_point_within` over the points gives (the first
-    /// of the least distance): over clouds outside, touching and inside the laptop's two parts,
+    /// One point's nearest surface point within `max` by the plain reduction over the parts
+    /// (each part searched within `max`; 0 inside), the reference for `nearest_of`.
+    fn plain_nearest(posed: &super::Posed<'_>, p: Vec3, max: f32) -> Option<(Vec3, f32)> {
+        posed
+            .indexed_parts()
+            .filter_map(|(index, (part, to_part))| {
+                let q = to_part.transform_point3(p);
+                let s = part.scene.nearest_point_within(q, max)?;
+                let distance = if part.scene.depth_unchecked(q) > 0.0 { 0.0 } else { q.distance(s) };
+                Some((posed.from_part[index].transform_point3(s), distance))
+            })
+            .reduce(|a, b| if b.1 < a.1 { b } else { a })
+    }
+
+    /// `nearest_of` (and `nearest_point_within`, which is `nearest_of` of one point) gives what
+    /// the plain reduction over the parts and points gives (the first of the least distance):
+    /// over clouds outside, touching and inside the laptop's two parts,
     /// opened and turned, with bounds from 1 mm to 1 m, for the whole object and one part.
     #[test]
     fn the_nearest_of_many_points_is_the_least_of_their_nearest_points() {
@@ -375,10 +380,15 @@ mod tests {
                     let want = points
                         .iter()
                         .enumerate()
-                        .filter_map(|(i, &p)| posed.nearest_point_within(p, max).map(|(s, d)| (i, s, d)))
+                        .filter_map(|(i, &p)| plain_nearest(&posed, p, max).map(|(s, d)| (i, s, d)))
                         .reduce(|a, b| if b.2 < a.2 { b } else { a });
                     let got = posed.nearest_of(points.iter().copied(), max);
                     assert_eq!(got, want, "cloud {cloud}, max {max}");
+                    assert_eq!(
+                        posed.nearest_point_within(points[0], max),
+                        plain_nearest(&posed, points[0], max),
+                        "cloud {cloud}, max {max}: one point"
+                    );
                     match want {
                         Some((_, _, 0.0)) => inside += 1,
                         Some(_) => near += 1,
