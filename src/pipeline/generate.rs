@@ -110,7 +110,8 @@ struct Finishing<T> {
     /// `[N, width]`: the request's row of the destandardised sample (the object track is read
     /// from it on the host).
     sample: T,
-    /// `[N, 10]`: the object track ([`crate::backend::ops::proximity::ProximityOps::object_states`]), not read back.
+    /// `[N, 10]`: the object track
+    /// ([`crate::backend::ops::proximity::ProximityOps::object_states`]), not read back.
     track: T,
     hands: BackendHands<T>,
     /// `[frames, hands, 21, 3]`, where the request asks for joints.
@@ -243,10 +244,10 @@ impl<B: ModelBackend> Model<B> {
     /// step count), the guidance scale and the hands run their reverse diffusion as one batch of
     /// up to `max_batch` rows, each row with its own conditions and seed, so one evaluation of the
     /// network per step serves them all. Conditioning and the stages after sampling still run
-    /// per request, but a batch's samples and finished hands are read back together, once, and the contact
-    /// fits run after that read-back. Batches are formed in request order (a request joins the first batch of its
-    /// kind); the motions come back in request order. With `max_batch = 1` this is
-    /// [`Model::generate`]. A row of a batch draws the same noise as its request alone, but
+    /// per request, but a batch's samples and finished hands are read back together, once, and
+    /// the contact fits run after that read-back. Batches are formed in request order (a request
+    /// joins the first batch of its kind); the motions come back in request order. With
+    /// `max_batch = 1` this is [`Model::generate`]. A row of a batch draws the same noise as its request alone, but
     /// the matrix products of a larger batch may round differently (about 1e-3 m on the CPU), so
     /// a motion's bytes depend on the batch it was sampled in.
     pub fn generate_batched(&self, b: &B, requests: &[Request], max_batch: usize) -> Result<Vec<Motion>> {
@@ -629,9 +630,9 @@ impl<B: ModelBackend> Model<B> {
     }
 
     /// The hand forward of `hands` with the object track `track: [frames, 10]`
-    /// ([`crate::backend::ops::proximity::ProximityOps::object_states`]), on the backend: the wrists `[frames, hands, 3]` in the
-    /// model's frame, the poses made proper rotations (as the host decodes them) and the joints
-    /// and skinned vertices.
+    /// ([`crate::backend::ops::proximity::ProximityOps::object_states`]), on the backend: the
+    /// wrists `[frames, hands, 3]` in the model's frame, the poses made proper rotations (as the
+    /// host decodes them) and the joints and skinned vertices.
     fn world_hands(
         &self,
         b: &B,
