@@ -580,6 +580,14 @@ fn posing_the_object_from_its_slots_refuses_bad_slots_naming_the_frame() {
     assert!(msg.contains("frame 2") && msg.contains("NaN"), "{msg}");
     let msg = invalid_message(cpu.pose_soups(&laptop, &bad));
     assert!(msg.contains("frame 2") && msg.contains("NaN"), "{msg}");
+    let points =
+        cpu.upload(&HostTensor::new(&[2, 4], vec![0.1, 0.0, 0.0, 0.0, 0.0, 0.1, 0.0, 1.0]).unwrap()).unwrap();
+    assert_eq!(
+        cpu.to_host(&cpu.pose_points(&laptop, &good, &points, true).unwrap()).unwrap().shape(),
+        &[3, 2, 3]
+    );
+    let msg = invalid_message(cpu.pose_points(&laptop, &bad, &points, false));
+    assert!(msg.contains("pose_points") && msg.contains("frame 2") && msg.contains("NaN"), "{msg}");
     let wrong = cpu.upload(&HostTensor::new(&[3, 9], vec![0.0; 27]).unwrap()).unwrap();
     assert!(invalid_message(cpu.object_states(&laptop, &wrong)).contains("[frames, 10]"));
     assert!(invalid_message(cpu.pose_soups(&laptop, &wrong)).contains("[frames, 10]"));

@@ -47,7 +47,8 @@ pub trait ProximityOps: Backend {
     /// `[α, β, γ]`, read as [`ArticulatedObject::state_from_slot`] reads it: `[frames, n, 3]`,
     /// world frame, as [`ArticulatedObject::part_transform`] poses them, up to f32 rounding; without
     /// the translation α where `translate` is false (the object rotated and articulated about
-    /// its origin). Fails on other shapes; on the CPU also on a part that is not 0 or 1.
+    /// its origin). Fails on other shapes; on the CPU also on a part that is not 0 or 1 and on
+    /// a non-finite slot, naming its frame.
     fn pose_points(
         &self,
         object: &ArticulatedObject,
@@ -162,8 +163,7 @@ impl ProximityOps for CpuBackend {
             })
             .collect::<Result<_>>()?;
         let mut out = Vec::with_capacity(frames * n * 3);
-        for o in slots.data().chunks_exact(10) {
-            let mut state = object.state_from_slot(o.try_into().expect("ten numbers a slot"));
+        for mut state in host_states("pose_points", object, slots)? {
             if !translate {
                 state.translation = Vec3::ZERO;
             }
@@ -391,13 +391,7 @@ impl GpuBackend {
             kernel: Kernel::Proximity,
             entry: "nearest_triangle",
             constants: &[],
-            bindings: &[
-                points_m.buffer(),
-                triangles.soup.buffer(),
-                out.point.buffer(),
-                out.distance.buffer(),
-                out.part_face.buffer(),
-            ],
+            bindings: &[points_m, &triangles.soup, &out.point, &out.distance, &out.part_face],
             params: bytemuck::bytes_of(&params),
             grid: Grid::Groups { groups: [x, y, z as u32], per_group: Some(POINTS_PER_GROUP) },
         })?;
@@ -426,13 +420,7 @@ impl GpuBackend {
             kernel: Kernel::Proximity,
             entry: "proxi_cue",
             constants: &[],
-            bindings: &[
-                joints_m.buffer(),
-                nearest.point.buffer(),
-                nearest.distance.buffer(),
-                cue.buffer(),
-                mask.buffer(),
-            ],
+            bindings: &[joints_m, &nearest.point, &nearest.distance, &cue, &mask],
             params: bytemuck::bytes_of(&uniform),
             grid: Grid::Threads { threads: n, per_group: POINTS_PER_GROUP },
         })?;
@@ -472,7 +460,7 @@ impl ProximityOps for GpuBackend {
             kernel: Kernel::Proximity,
             entry: "pose_points",
             constants: &[],
-            bindings: &[slots.buffer(), points.buffer(), out.buffer()],
+            bindings: &[slots, points, &out],
             params: bytemuck::bytes_of(&params),
             grid: Grid::Threads { threads: frames * n, per_group: crate::backend::gpu::THREADS_PER_GROUP },
         })?;
@@ -488,7 +476,7 @@ impl ProximityOps for GpuBackend {
             kernel: Kernel::Proximity,
             entry: "object_states",
             constants: &[],
-            bindings: &[slots.buffer(), out.buffer()],
+            bindings: &[slots, &out],
             params: bytemuck::bytes_of(&params),
             grid: Grid::Threads { threads: frames, per_group: crate::backend::gpu::THREADS_PER_GROUP },
         })?;
@@ -508,7 +496,7 @@ impl ProximityOps for GpuBackend {
             kernel: Kernel::Proximity,
             entry: "pose_soup",
             constants: &[],
-            bindings: &[slots.buffer(), rest.buffer(), soup.buffer()],
+            bindings: &[slots, &rest, &soup],
             params: bytemuck::bytes_of(&params),
             grid: Grid::Threads {
                 threads: frames * triangles,
