@@ -18,9 +18,15 @@ struct AttentionParams {
     heads: u32,
     head_dim: u32,
     scale: f32,
+    // Token t's row of q starts at q_offset + t · q_stride, and likewise for k and v (views of
+    // the qkv product's columns are read in place).
+    q_offset: u32,
+    q_stride: u32,
+    k_offset: u32,
+    k_stride: u32,
+    v_offset: u32,
+    v_stride: u32,
     _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
 }
 
 override HAS_MASK: bool = false;
@@ -62,7 +68,9 @@ fn attention_small(
     let seq = t / (p.len * p.heads);
     let dim = p.heads * p.head_dim;
     let hoff = head * p.head_dim;
-    let qbase = token_index(seq, qpos) * dim + hoff;
+    let qtoken = token_index(seq, qpos);
+    let qbase = p.q_offset + qtoken * p.q_stride + hoff;
+    let obase = qtoken * dim + hoff;
 
     var qv: array<f32, MAX_HEAD_DIM>;
     var acc: array<f32, MAX_HEAD_DIM>;
@@ -76,7 +84,9 @@ fn attention_small(
         if (!key_valid(seq, kp)) {
             continue;
         }
-        let kbase = token_index(seq, kp) * dim + hoff;
+        let ktoken = token_index(seq, kp);
+        let kbase = p.k_offset + ktoken * p.k_stride + hoff;
+        let vbase = p.v_offset + ktoken * p.v_stride + hoff;
         var s = 0.0;
         for (var d = 0u; d < p.head_dim; d++) {
             s = fma(qv[d], k[kbase + d], s);
@@ -86,13 +96,13 @@ fn attention_small(
         let w = exp(s - new_max);
         denom = denom * correction + w;
         for (var d = 0u; d < p.head_dim; d++) {
-            acc[d] = acc[d] * correction + w * v[kbase + d];
+            acc[d] = acc[d] * correction + w * v[vbase + d];
         }
         running_max = new_max;
     }
     let inv = select(0.0, 1.0 / denom, denom > 0.0);
     for (var d = 0u; d < p.head_dim; d++) {
-        out[qbase + d] = acc[d] * inv;
+        out[obase + d] = acc[d] * inv;
     }
 }
 
@@ -125,8 +135,11 @@ fn attention_tiled(
     var qv: array<f32, MAX_HEAD_DIM>;
     var acc: array<f32, MAX_HEAD_DIM>;
     var qbase = 0u;
+    var obase = 0u;
     if (has_query) {
-        qbase = token_index(seq, qpos) * dim + hoff;
+        let qtoken = token_index(seq, qpos);
+        qbase = p.q_offset + qtoken * p.q_stride + hoff;
+        obase = qtoken * dim + hoff;
     }
     for (var d = 0u; d < p.head_dim; d++) {
         qv[d] = select(0.0, q[qbase + d] * p.scale, has_query);
@@ -138,10 +151,10 @@ fn attention_tiled(
     for (var k0 = 0u; k0 < p.len; k0 += tile_keys) {
         let count = min(tile_keys, p.len - k0);
         for (var e = lid; e < count * p.head_dim; e += QUERIES_PER_GROUP) {
-            let kp = k0 + e / p.head_dim;
-            let src = token_index(seq, kp) * dim + hoff + e % p.head_dim;
-            k_tile[e] = k[src];
-            v_tile[e] = v[src];
+            let ktoken = token_index(seq, k0 + e / p.head_dim);
+            let c = hoff + e % p.head_dim;
+            k_tile[e] = k[p.k_offset + ktoken * p.k_stride + c];
+            v_tile[e] = v[p.v_offset + ktoken * p.v_stride + c];
         }
         if (lid < count) {
             valid_tile[lid] = select(0.0, 1.0, key_valid(seq, k0 + lid));
@@ -171,7 +184,7 @@ fn attention_tiled(
     if (has_query) {
         let inv = select(0.0, 1.0 / denom, denom > 0.0);
         for (var d = 0u; d < p.head_dim; d++) {
-            out[qbase + d] = acc[d] * inv;
+            out[obase + d] = acc[d] * inv;
         }
     }
 }

@@ -89,12 +89,17 @@ fn binary(
 
 // ---- adaLN modulate and gated residual ------------------------------------------------------
 
-// Row r of x (length dim) uses modulation row r / rows_per_group.
+// Row r of x (length dim) uses modulation row g = r / rows_per_group, which starts at
+// a_offset + g · a_stride of its operand (views of another tensor's columns are read in place).
 struct GroupParams {
     n: u32,
     dim: u32,
     rows_per_group: u32,
     _pad: u32,
+    a0_offset: u32,
+    a0_stride: u32,
+    a1_offset: u32,
+    a1_stride: u32,
 }
 
 @group(0) @binding(0) var<storage, read> m_x: array<f32>;
@@ -103,9 +108,9 @@ struct GroupParams {
 @group(0) @binding(3) var<storage, read_write> m_y: array<f32>;
 @group(0) @binding(4) var<uniform> m_p: GroupParams;
 
-fn modulation_index(i: u32, dim: u32, rows_per_group: u32) -> u32 {
+fn modulation_index(i: u32, dim: u32, rows_per_group: u32, offset: u32, stride: u32) -> u32 {
     let row = i / dim;
-    return (row / max(rows_per_group, 1u)) * dim + i % dim;
+    return offset + (row / max(rows_per_group, 1u)) * stride + i % dim;
 }
 
 @compute @workgroup_size(WORKGROUP_SIZE, 1, 1)
@@ -116,8 +121,9 @@ fn modulate(
 ) {
     let i = flat_index(wg, nwg, lid);
     if (i < m_p.n) {
-        let g = modulation_index(i, m_p.dim, m_p.rows_per_group);
-        m_y[i] = m_x[i] * (1.0 + m_scale[g]) + m_shift[g];
+        let shift = m_shift[modulation_index(i, m_p.dim, m_p.rows_per_group, m_p.a0_offset, m_p.a0_stride)];
+        let scale = m_scale[modulation_index(i, m_p.dim, m_p.rows_per_group, m_p.a1_offset, m_p.a1_stride)];
+        m_y[i] = m_x[i] * (1.0 + scale) + shift;
     }
 }
 
@@ -135,7 +141,7 @@ fn gated_residual(
 ) {
     let i = flat_index(wg, nwg, lid);
     if (i < g_p.n) {
-        let g = modulation_index(i, g_p.dim, g_p.rows_per_group);
+        let g = modulation_index(i, g_p.dim, g_p.rows_per_group, g_p.a0_offset, g_p.a0_stride);
         g_y[i] = g_x[i] + g_gate[g] * g_r[i];
     }
 }

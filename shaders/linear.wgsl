@@ -7,11 +7,17 @@
 // 4×4 block, stepping through `inp` in slices of 16 that are staged in workgroup memory. Every
 // load and store is bounds-checked, so any shape works (tiles past the edge read zeros).
 
+// Row r of x starts at x_offset + r · x_stride (a view of another tensor's columns is read in
+// place; a dense x has offset 0 and stride inp).
 struct LinearParams {
     rows: u32,
     inp: u32,
     out: u32,
-    _pad: u32,
+    x_offset: u32,
+    x_stride: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 // Variants, set at pipeline creation: whether `b` is read, and which activation is fused
@@ -76,7 +82,7 @@ fn linear(
             let r = row0 + mn;
             var xv = 0.0;
             if (r < p.rows && k < p.inp) {
-                xv = x[r * p.inp + k];
+                xv = x[p.x_offset + r * p.x_stride + k];
             }
             xs[kk * TILE_M + mn] = xv;
             let c = col0 + mn;

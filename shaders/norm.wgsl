@@ -8,11 +8,17 @@
 // l2_normalize: y = x / max(‖x‖₂, eps), one workgroup per row.
 // masked_mean: y[g, c] = Σ_r mask[g, r] · x[g, r, c] / max(Σ_r mask[g, r], 1e-9), a thread per output.
 
+// Row g of p0 starts at p0_offset + g · p0_stride, and likewise for p1 (views of another
+// tensor's columns are read in place; gamma and beta have one row).
 struct NormParams {
     rows: u32,
     dim: u32,
     rows_per_group: u32,
     eps: f32,
+    p0_offset: u32,
+    p0_stride: u32,
+    p1_offset: u32,
+    p1_stride: u32,
 }
 
 // 0: affine (gamma/beta read per HAS_GAMMA/HAS_BETA), 1: modulate (p0 = shift, p1 = scale).
@@ -53,17 +59,19 @@ fn layer_norm(
         s2 += d * d;
     }
     let inv = inverseSqrt(workgroup_reduce(lanes, WG, s2, false) / f32(p.dim) + p.eps);
-    let mrow = (row / max(p.rows_per_group, 1u)) * p.dim;
+    let group = row / max(p.rows_per_group, 1u);
+    let row0 = p.p0_offset + group * p.p0_stride;
+    let row1 = p.p1_offset + group * p.p1_stride;
     for (var j = lid; j < p.dim; j += WG) {
         var v = (x[base + j] - mean) * inv;
         if (MODE == 1u) {
-            v = v * (1.0 + p1[mrow + j]) + p0[mrow + j];
+            v = v * (1.0 + p1[row1 + j]) + p0[row0 + j];
         } else {
             if (HAS_GAMMA) {
-                v *= p0[j];
+                v *= p0[p.p0_offset + j];
             }
             if (HAS_BETA) {
-                v += p1[j];
+                v += p1[p.p1_offset + j];
             }
         }
         y[base + j] = v;

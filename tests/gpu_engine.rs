@@ -174,6 +174,58 @@ fn kernel_times_name_every_dispatch_and_leave_the_results_alone() {
 }
 
 #[test]
+fn split_pieces_are_read_in_place_and_copied_once_for_a_kernel_that_needs_them_dense() {
+    let Some(_) = gpu() else { return };
+    // A backend of its own: timing is per device, and other tests record on the shared one.
+    let g = GpuBackend::headless().unwrap();
+    if !g.can_time_kernels() {
+        eprintln!("*** {} has no timestamp queries; view dispatches untested ***", g.name());
+        return;
+    }
+    let qkv = rand_tensor(&[2, 9, 5, 3 * 16], 1, 1.0);
+    let x = g.upload(&qkv).unwrap();
+    let w = g.upload(&rand_tensor(&[8, 16], 2, 0.3)).unwrap();
+    let c = CpuBackend::new();
+    let cx = c.upload(&qkv).unwrap();
+    let cw = c.upload(&g.to_host(&w).unwrap()).unwrap();
+    let (out, times) = g
+        .time_kernels(|| {
+            let p = g.split(&x, &[16, 16, 16])?;
+            assert!(p.iter().all(|t| t.is_view()));
+            let a = g.attention(&p[0], &p[1], &p[2], 2, AttentionAxis::Temporal, None)?;
+            let l = g.linear(&p[2], &w, None, Activation::None)?;
+            // Two ops that need piece 1 dense share one copy.
+            let s = g.silu(&p[1])?;
+            let e = g.unary(duethoi::backend::UnaryOp::Exp, &p[1])?;
+            Ok([g.to_host(&a)?, g.to_host(&l)?, g.to_host(&s)?, g.to_host(&e)?])
+        })
+        .unwrap();
+    let counts: Vec<(&str, usize)> = times.kernels.iter().map(|k| (k.entry, k.dispatches)).collect();
+    assert!(counts.contains(&("copy_columns", 1)), "one copy, for the ops that need it dense: {counts:?}");
+    assert_eq!(times.dispatches(), 5, "{counts:?}");
+    let p = c.split(&cx, &[16, 16, 16]).unwrap();
+    let want = [
+        c.attention(&p[0], &p[1], &p[2], 2, AttentionAxis::Temporal, None).unwrap(),
+        c.linear(&p[2], &cw, None, Activation::None).unwrap(),
+        c.silu(&p[1]).unwrap(),
+        c.unary(duethoi::backend::UnaryOp::Exp, &p[1]).unwrap(),
+    ];
+    for (got, want) in out.iter().zip(&want) {
+        let want = c.to_host(want).unwrap();
+        for (a, b) in got.data().iter().zip(want.data()) {
+            assert!((a - b).abs() <= 2e-5 + 1e-5 * b.abs(), "{a} vs {b}");
+        }
+    }
+    // A host reading a buffer in place gets a dense tensor, and a read-back of a view its values.
+    let piece = g.split(&x, &[16, 32]).unwrap().pop().unwrap();
+    let dense = g.contiguous(&piece).unwrap();
+    assert!(!dense.is_view() && dense.row_layout().offset == 0 && dense.row_layout().stride == 32);
+    assert_eq!(piece.row_layout().offset, 16);
+    assert_eq!(piece.row_layout().stride, 48);
+    assert_eq!(g.to_host(&dense).unwrap(), g.to_host(&piece).unwrap());
+}
+
+#[test]
 fn tensors_read_back_together_are_those_read_one_by_one_in_one_read_back() {
     if gpu().is_none() {
         return;

@@ -488,6 +488,19 @@ fn a_motion_kept_on_the_gpu_is_the_generated_motion_and_nothing_is_read_back() {
         assert!(t.buffer().usage().contains(wgpu::BufferUsages::STORAGE));
         assert!(t.buffer().size() as usize >= 4 * t.shape().iter().product::<usize>());
     }
+    // Every tensor's elements start at 0 of its buffer: none is a view of a split.
+    let tensors = [
+        &kept.object_track,
+        &kept.object_vertices_m,
+        &kept.wrist_m,
+        &kept.pose_rot6d,
+        &kept.hands.joints_m,
+        &kept.hands.vertices_m,
+    ];
+    for t in tensors {
+        assert!(!t.is_view(), "a {:?} tensor of the device motion is a view", t.shape());
+        assert_eq!(t.row_layout().offset, 0);
+    }
 }
 
 #[test]

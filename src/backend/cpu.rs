@@ -241,6 +241,13 @@ impl Backend for CpuBackend {
         Ok(CpuTensor { shape: shape.to_vec(), data, view, dense, transposed: Arc::default() })
     }
 
+    fn contiguous(&self, t: &CpuTensor) -> Result<CpuTensor> {
+        Ok(match t.view {
+            None => t.clone(),
+            Some(_) => CpuTensor::new(t.shape.clone(), Buffer::copied(t.data())),
+        })
+    }
+
     fn sync(&self) -> Result<()> {
         Ok(())
     }

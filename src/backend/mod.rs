@@ -92,6 +92,11 @@ pub trait Backend {
     /// The same storage viewed under another shape with the same element count (no copy).
     fn reshape(&self, t: &Self::Tensor, shape: &[usize]) -> Result<Self::Tensor>;
 
+    /// `t` with its elements row-major from the start of its storage: `t` itself, or a copy of
+    /// a view ([`Backend::split`]'s pieces view the split tensor's storage). For hosts that
+    /// read a tensor's storage in place ([`crate::GpuTensor::buffer`]).
+    fn contiguous(&self, t: &Self::Tensor) -> Result<Self::Tensor>;
+
     /// Submits recorded work and waits for it (a no-op on the CPU).
     fn sync(&self) -> Result<()>;
 

@@ -93,7 +93,7 @@ impl DiffusionOps for GpuBackend {
             kernel: Kernel::Diffusion,
             entry: "diffusion_step",
             constants: &[],
-            bindings: &[x_t.buffer(), x0.buffer(), table.buffer(), out.buffer()],
+            bindings: &[x_t, x0, table, &out],
             params: bytemuck::bytes_of(&params),
             grid: Grid::Threads { threads: n, per_group: THREADS_PER_GROUP },
         })?;

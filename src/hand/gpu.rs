@@ -204,13 +204,7 @@ impl GpuHandModel {
             kernel: Kernel::Skinning,
             entry: "hand_fk",
             constants: &[],
-            bindings: &[
-                pose_rot6d.buffer(),
-                wrist_m.buffer(),
-                shapes.columns.buffer(),
-                records.buffer(),
-                joints.buffer(),
-            ],
+            bindings: &[pose_rot6d, wrist_m, &shapes.columns, &records, &joints],
             params: bytemuck::bytes_of(&fk),
             grid: Grid::Threads { threads: n, per_group: WORKGROUP },
         })?;
@@ -220,13 +214,7 @@ impl GpuHandModel {
             kernel: Kernel::Skinning,
             entry: "hand_skin",
             constants: &[],
-            bindings: &[
-                shapes.shaped.buffer(),
-                self.posedirs_t.buffer(),
-                self.weights_t.buffer(),
-                records.buffer(),
-                vertices.buffer(),
-            ],
+            bindings: &[&shapes.shaped, &self.posedirs_t, &self.weights_t, &records, &vertices],
             params: bytemuck::bytes_of(&skin),
             grid: Grid::Groups { groups: skin_grid(n, v)?, per_group: Some(WORKGROUP) },
         })?;
@@ -243,7 +231,7 @@ impl GpuHandModel {
             kernel: Kernel::Skinning,
             entry: "hand_tips",
             constants: &[],
-            bindings: &[vertices.buffer(), joints.buffer()],
+            bindings: &[&vertices, &joints],
             params: bytemuck::bytes_of(&tips),
             grid: Grid::Threads { threads: n * NUM_TIPS, per_group: WORKGROUP },
         })?;

@@ -126,7 +126,7 @@ impl HandOps for GpuBackend {
             kernel: Kernel::Skinning,
             entry: "rot6d_orthonormalize",
             constants: &[],
-            bindings: &[rot6d.buffer(), out.buffer()],
+            bindings: &[rot6d, &out],
             params: bytemuck::bytes_of(&params),
             grid: Grid::Threads { threads: rotations, per_group: THREADS_PER_GROUP },
         })?;

@@ -190,17 +190,22 @@ impl<B: ModelBackend> Model<B> {
         }
         let points = b.upload(&HostTensor::new(&[points.len() / 4, 4], points)?)?;
         let object_vertices_m = b.pose_points(object, &slot, &points, true)?;
-        b.submit();
-        Ok(DeviceMotion {
+        // A host reads these buffers in place: none may be a view.
+        let motion = DeviceMotion {
             sides: hands.sides,
-            object_track: track,
-            object_vertices_m,
+            object_track: b.contiguous(&track)?,
+            object_vertices_m: b.contiguous(&object_vertices_m)?,
             object_triangles,
-            wrist_m,
-            pose_rot6d,
-            hands: tensors,
+            wrist_m: b.contiguous(&wrist_m)?,
+            pose_rot6d: b.contiguous(&pose_rot6d)?,
+            hands: crate::hand::HandTensors {
+                joints_m: b.contiguous(&tensors.joints_m)?,
+                vertices_m: b.contiguous(&tensors.vertices_m)?,
+            },
             placement: request.placement.transform(),
-        })
+        };
+        b.submit();
+        Ok(motion)
     }
 
     /// Generates one motion per request, in order, on `b` (the backend the model was loaded on).

@@ -233,7 +233,7 @@ impl PointCloudOps for GpuBackend {
             kernel: Kernel::PointNet,
             entry: "farthest_point_sample",
             constants: &[],
-            bindings: &[points.buffer(), nearest.buffer(), out.buffer()],
+            bindings: &[points, &nearest, &out],
             params: bytemuck::bytes_of(&p),
             // One workgroup per cloud, of the shader's own FPS_WG threads.
             grid: Grid::Groups { groups: grid_1d(b, 1)?, per_group: None },
@@ -254,7 +254,7 @@ impl PointCloudOps for GpuBackend {
             kernel: Kernel::PointNet,
             entry: "ball_query",
             constants: &[],
-            bindings: &[points.buffer(), centres.buffer(), out.buffer()],
+            bindings: &[points, centres, &out],
             params: bytemuck::bytes_of(&params(b, n, m, k, 0, 0, radius)?),
             grid: Grid::Threads { threads: b * m, per_group: BALL_QUERY_THREADS },
         })?;
@@ -269,7 +269,7 @@ impl PointCloudOps for GpuBackend {
             kernel: Kernel::PointNet,
             entry: "gather_rows",
             constants: &[],
-            bindings: &[x.buffer(), index.buffer(), out.buffer()],
+            bindings: &[x, index, &out],
             params: bytemuck::bytes_of(&params(b, n, 0, 0, c, per_batch, 0.0)?),
             grid: Grid::Threads { threads: total, per_group: THREADS_PER_GROUP },
         })?;
@@ -283,7 +283,7 @@ impl PointCloudOps for GpuBackend {
             kernel: Kernel::PointNet,
             entry: "max_pool",
             constants: &[],
-            bindings: &[x.buffer(), out.buffer()],
+            bindings: &[x, &out],
             params: bytemuck::bytes_of(&params(groups, 0, 0, k, c, 0, 0.0)?),
             grid: Grid::Threads { threads: groups * c, per_group: THREADS_PER_GROUP },
         })?;

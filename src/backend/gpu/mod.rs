@@ -12,7 +12,7 @@ mod ops;
 mod timing;
 
 use std::collections::HashMap;
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
 
 use wgpu::util::DeviceExt;
 
@@ -190,13 +190,16 @@ pub(crate) enum Grid {
 }
 
 /// One kernel launch, the only way work reaches the GPU: the pipeline variant (kernel, entry,
-/// override constants), the storage buffers bound at 0.., the uniform parameters bound after
-/// them, and the grid.
+/// override constants), the tensors whose storage is bound at 0.., the uniform parameters bound
+/// after them, and the grid. A view ([`GpuTensor::is_view`]) among the bindings is bound as a
+/// dense copy ([`GpuBackend::contiguous`]) unless the launch goes through
+/// [`GpuBackend::launch_reading_views`] with its index, for kernels that take its rows' place
+/// from their parameters ([`GpuTensor::row_layout`]).
 pub(crate) struct Launch<'a> {
     pub kernel: Kernel,
     pub entry: &'static str,
     pub constants: &'a [(&'static str, u32)],
-    pub bindings: &'a [&'a wgpu::Buffer],
+    pub bindings: &'a [&'a GpuTensor],
     pub params: &'a [u8],
     pub grid: Grid,
 }
@@ -282,7 +285,7 @@ struct Context {
     pool: Arc<Mutex<BufferPool>>,
     pending: Mutex<Pending>,
     /// Bound in place of an absent optional input (no bias, no mask).
-    dummy: wgpu::Buffer,
+    dummy: GpuTensor,
     /// Errors the device reported outside an error scope. In a browser page, where the engine
     /// cannot wait for a scope, its own device's handler collects them here and the next
     /// read-back fails with the first one.
@@ -300,6 +303,13 @@ struct Context {
 }
 
 /// A tensor in GPU memory: a pooled buffer plus a shape. Cloning shares the buffer.
+///
+/// A piece of [`Backend::split`] is a view, as on the CPU: its rows are columns of the split
+/// tensor's rows, in the same buffer, so splitting records no copy. The kernels that read their
+/// operands a row at a time where they lie (the linear layer's input, attention's q, k and v,
+/// the adaLN modulations) take a view's row offset and stride as parameters; any other kernel
+/// is given a dense copy, made on the device the first time one is needed and kept with the
+/// view ([`GpuBackend::contiguous`]).
 #[derive(Clone, Debug)]
 pub struct GpuTensor {
     shape: Vec<usize>,
@@ -307,19 +317,68 @@ pub struct GpuTensor {
     /// The elements are f16, two to a 32-bit word: a weight from [`Backend::upload_weight`]
     /// on a backend that [`GpuBackend::uses_f16`], which only `linear` reads.
     half: bool,
+    /// Where a view's rows lie in `buf`; `None` when `buf` holds the elements row-major from 0.
+    view: Option<RowLayout>,
+    /// A view's dense copy, made the first time a kernel that cannot read the view needs it.
+    dense: Arc<OnceLock<Arc<PooledBuffer>>>,
+}
+
+/// Where a tensor's rows lie in its buffer, in elements: row `r` (its last axis) starts at
+/// `offset + r · stride`. A dense tensor has offset 0 and its last axis as the stride.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RowLayout {
+    pub offset: usize,
+    pub stride: usize,
 }
 
 impl GpuTensor {
+    fn dense_tensor(shape: Vec<usize>, buf: Arc<PooledBuffer>, half: bool) -> Self {
+        Self { shape, buf, half, view: None, dense: Arc::default() }
+    }
+
     /// The shape.
     pub fn shape(&self) -> &[usize] {
         &self.shape
     }
 
-    /// The underlying storage buffer (its size may exceed the tensor; elements start at 0), for
-    /// hosts that read the engine's results in their own passes. Its elements are `f32`, or
-    /// `f16` where [`Self::is_half`].
+    /// The underlying storage buffer (its size may exceed the tensor), for hosts that read the
+    /// engine's results in their own passes. Its elements are `f32`, or `f16` where
+    /// [`Self::is_half`]; they start at 0, row-major, unless the tensor [`Self::is_view`]s
+    /// another's storage, whose rows lie as [`Self::row_layout`] says
+    /// ([`GpuBackend::contiguous`] gives a dense tensor).
     pub fn buffer(&self) -> &wgpu::Buffer {
         self.buf.buffer()
+    }
+
+    /// Whether the tensor is a view of another's storage (a piece of [`Backend::split`]).
+    pub fn is_view(&self) -> bool {
+        self.view.is_some()
+    }
+
+    /// Where the rows lie in [`Self::buffer`].
+    pub fn row_layout(&self) -> RowLayout {
+        let width = self.shape.last().copied().unwrap_or(1);
+        self.view.unwrap_or(RowLayout { offset: 0, stride: width })
+    }
+
+    /// [`Self::row_layout`] as a kernel's parameters `[offset, stride]`.
+    pub(crate) fn row_params(&self) -> Result<[u32; 2]> {
+        let rows = self.row_layout();
+        Ok([u32_of("view offset", rows.offset)?, u32_of("view stride", rows.stride)?])
+    }
+
+    /// Columns `start..start + width` of every row, as a view of the same storage.
+    pub(crate) fn columns(&self, start: usize, width: usize) -> Self {
+        let rows = self.row_layout();
+        let mut shape = self.shape.clone();
+        *shape.last_mut().expect("a split tensor has an axis") = width;
+        Self {
+            shape,
+            buf: self.buf.clone(),
+            half: self.half,
+            view: Some(RowLayout { offset: rows.offset + start, stride: rows.stride }),
+            dense: Arc::default(),
+        }
     }
 
     /// Whether the elements are stored as f16 (a weight uploaded for `linear` on a device with
@@ -549,12 +608,17 @@ impl GpuBackend {
     fn with_device(device: wgpu::Device, queue: wgpu::Queue, description: String, software: bool) -> Self {
         let subgroups = has_native(&device, wgpu::Features::SUBGROUP);
         let f16 = has_native(&device, wgpu::Features::SHADER_F16);
+        let pool = Arc::new(Mutex::new(BufferPool::default()));
         let dummy = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("duethoi.unused-binding"),
             size: MIN_BUFFER_BYTES,
             usage: wgpu::BufferUsages::STORAGE,
             mapped_at_creation: false,
         });
+        // Marked guarded so that it never joins the pool.
+        let dummy =
+            PooledBuffer { buffer: Some(dummy), class: MIN_BUFFER_BYTES, pool: pool.clone(), guarded: true };
+        let dummy = GpuTensor::dense_tensor(vec![1], Arc::new(dummy), false);
         GpuBackend {
             ctx: Arc::new(Context {
                 device,
@@ -562,7 +626,7 @@ impl GpuBackend {
                 description,
                 software,
                 kernels: Mutex::new(KernelCache::default()),
-                pool: Arc::new(Mutex::new(BufferPool::default())),
+                pool,
                 pending: Mutex::new(Pending::default()),
                 dummy,
                 refused: Arc::default(),
@@ -587,7 +651,8 @@ impl GpuBackend {
     /// pass unchecked). Waits for pending work. An error says how many words were overwritten
     /// and where the first one is.
     pub fn check_guard(&self, t: &GpuTensor) -> Result<()> {
-        if !t.buf.guarded {
+        // A view wrote nothing; its storage's guard is checked with that tensor.
+        if !t.buf.guarded || t.is_view() {
             return Ok(());
         }
         let bytes = self.read_bytes(t.buffer(), t.byte_len(), GUARD_BYTES)?;
@@ -753,11 +818,30 @@ impl GpuBackend {
     pub(crate) fn empty(&self, shape: &[usize]) -> Result<GpuTensor> {
         let bytes = (crate::tensor::numel(shape) * 4) as u64;
         let buf = if self.guards { self.alloc_guarded(bytes)? } else { self.alloc(bytes)? };
-        Ok(GpuTensor { shape: shape.to_vec(), buf, half: false })
+        Ok(GpuTensor::dense_tensor(shape.to_vec(), buf, false))
     }
 
     /// Records `launch` into the pending encoder (nothing for an empty grid).
     pub(crate) fn launch(&self, launch: &Launch<'_>) -> Result<()> {
+        self.launch_reading_views(launch, &[])
+    }
+
+    /// [`Self::launch`] for a kernel that reads the bindings at indices `strided` where their
+    /// rows lie ([`GpuTensor::row_layout`], which the caller put in the parameters): a view
+    /// there is bound as its storage, a view elsewhere as its dense copy.
+    pub(crate) fn launch_reading_views(&self, launch: &Launch<'_>, strided: &[usize]) -> Result<()> {
+        let mut dense = Vec::new();
+        for (i, t) in launch.bindings.iter().enumerate() {
+            if t.is_view() && !strided.contains(&i) {
+                dense.push((i, self.contiguous(t)?));
+            }
+        }
+        let buffers: Vec<&wgpu::Buffer> = launch
+            .bindings
+            .iter()
+            .enumerate()
+            .map(|(i, t)| dense.iter().find(|(j, _)| *j == i).map_or(t.buffer(), |(_, d)| d.buffer()))
+            .collect();
         let mut constants = launch.constants.to_vec();
         let (groups, per_group) = match launch.grid {
             Grid::Threads { threads, per_group } => (grid_1d(threads, per_group)?, Some(per_group)),
@@ -771,7 +855,7 @@ impl GpuBackend {
         }
         let key = PipelineKey { kernel: launch.kernel, entry: launch.entry, constants };
         let cached = self.pipeline(&key)?;
-        self.record(&key, &cached, launch.bindings, launch.params, groups);
+        self.record(&key, &cached, &buffers, launch.params, groups);
         Ok(())
     }
 
@@ -829,8 +913,8 @@ impl GpuBackend {
         }
     }
 
-    /// The buffer bound in place of an absent optional input.
-    pub(crate) fn unused_binding(&self) -> &wgpu::Buffer {
+    /// The tensor bound in place of an absent optional input.
+    pub(crate) fn unused_binding(&self) -> &GpuTensor {
         &self.ctx.dummy
     }
 
@@ -864,7 +948,7 @@ impl GpuBackend {
         self.ctx.submit(&mut pending);
         let len = bytes.len() as u64;
         let buf = if self.guards { self.alloc_guarded(len)? } else { self.alloc(len)? };
-        let out = GpuTensor { shape: shape.to_vec(), buf, half };
+        let out = GpuTensor::dense_tensor(shape.to_vec(), buf, half);
         if !bytes.is_empty() {
             self.ctx.queue.write_buffer(out.buffer(), 0, bytes);
         }
@@ -882,6 +966,7 @@ impl GpuBackend {
         if t.byte_len() == 0 {
             return HostTensor::new(&t.shape, Vec::new());
         }
+        let t = &self.contiguous(t)?;
         let bytes = self.read_bytes_async(t.buffer(), 0, t.byte_len()).await?;
         HostTensor::new(&t.shape, t.values(&bytes))
     }
@@ -890,6 +975,7 @@ impl GpuBackend {
     /// ([`Backend::to_host_all_async`]); one read-back for all of them.
     pub(crate) async fn download_all_async(&self, ts: &[&GpuTensor]) -> Result<Vec<HostTensor>> {
         self.ctx.read_backs.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let ts = ts.iter().map(|t| self.contiguous(t)).collect::<Result<Vec<_>>>()?;
         let regions: Vec<(&wgpu::Buffer, u64, u64)> =
             ts.iter().filter(|t| t.byte_len() > 0).map(|t| (t.buffer(), 0, t.byte_len())).collect();
         let bytes = if regions.is_empty() { Vec::new() } else { self.read_regions_async(&regions).await? };
@@ -978,8 +1064,30 @@ impl GpuBackend {
         &self.ctx.description
     }
 
-    pub(crate) fn view(&self, t: &GpuTensor, shape: &[usize]) -> GpuTensor {
-        GpuTensor { shape: shape.to_vec(), buf: t.buf.clone(), half: t.half }
+    /// `t` under `shape` (same element count): the same storage, a view staying one while its
+    /// rows stay rows; a view under another last axis is its dense copy.
+    pub(crate) fn view(&self, t: &GpuTensor, shape: &[usize]) -> Result<GpuTensor> {
+        if t.view.is_some() && shape.last() != t.shape.last() {
+            let dense = self.contiguous(t)?;
+            return Ok(GpuTensor::dense_tensor(shape.to_vec(), dense.buf, dense.half));
+        }
+        Ok(GpuTensor { shape: shape.to_vec(), ..t.clone() })
+    }
+
+    /// `t` with its elements row-major from 0: itself, or a view's dense copy, recorded the
+    /// first time it is asked for and shared by the view's clones.
+    pub fn contiguous(&self, t: &GpuTensor) -> Result<GpuTensor> {
+        if t.view.is_none() {
+            return Ok(t.clone());
+        }
+        let buf = match t.dense.get() {
+            Some(buf) => buf.clone(),
+            None => {
+                let out = crate::backend::ops::layout::dense_copy(self, t)?;
+                t.dense.get_or_init(|| out.buf).clone()
+            }
+        };
+        Ok(GpuTensor::dense_tensor(t.shape.clone(), buf, t.half))
     }
 }
 
@@ -1115,7 +1223,7 @@ mod tests {
                 kernel: Kernel::Rng,
                 entry,
                 constants,
-                bindings: &[out.buffer()],
+                bindings: &[&out],
                 params: bytemuck::cast_slice(&params),
                 grid: Grid::Threads { threads: 4, per_group: 64 },
             })
@@ -1150,7 +1258,7 @@ mod tests {
                 kernel: Kernel::Elementwise,
                 entry: "ramp",
                 constants: &[],
-                bindings: &[out.buffer()],
+                bindings: &[&out],
                 params: bytemuck::cast_slice(&params),
                 grid: Grid::Threads { threads: n as usize, per_group: 64 },
             })

@@ -49,7 +49,11 @@ impl Backend for GpuBackend {
         if numel(shape) != numel(&t.shape) {
             return Err(Error::shape("reshape", format!("cannot view {:?} as {shape:?}", t.shape)));
         }
-        Ok(self.view(t, shape))
+        self.view(t, shape)
+    }
+
+    fn contiguous(&self, t: &GpuTensor) -> Result<GpuTensor> {
+        GpuBackend::contiguous(self, t)
     }
 
     fn sync(&self) -> Result<()> {
@@ -135,7 +139,7 @@ impl Backend for GpuBackend {
     }
 
     fn split(&self, x: &GpuTensor, widths: &[usize]) -> Result<Vec<GpuTensor>> {
-        layout::split_gpu(self, x, widths)
+        layout::split_gpu(x, widths)
     }
 
     fn sinusoidal(&self, positions: &GpuTensor, dim: usize, max_period: f32) -> Result<GpuTensor> {

@@ -392,7 +392,11 @@ struct AttentionParams {
     heads: u32,
     head_dim: u32,
     scale: f32,
-    _pad: [u32; 3],
+    /// Where q's, k's and v's rows lie (views of the qkv product's columns are read in place).
+    q_rows: [u32; 2],
+    k_rows: [u32; 2],
+    v_rows: [u32; 2],
+    _pad: u32,
 }
 
 pub(crate) fn attention_gpu(
@@ -423,7 +427,10 @@ pub(crate) fn attention_gpu(
         heads: l.heads as u32,
         head_dim: l.head_dim as u32,
         scale: 1.0 / (l.head_dim as f32).sqrt(),
-        _pad: [0; 3],
+        q_rows: q.row_params()?,
+        k_rows: k.row_params()?,
+        v_rows: v.row_params()?,
+        _pad: 0,
     };
     let (entry, grid) = if l.len <= SMALL_ATTENTION_LEN {
         (
@@ -442,20 +449,17 @@ pub(crate) fn attention_gpu(
     if l.head_dim == 0 || l.len == 0 {
         return Ok(out);
     }
-    b.launch(&Launch {
-        kernel: Kernel::Attention,
-        entry,
-        constants: &[("HAS_MASK", u32::from(key_mask.is_some()))],
-        bindings: &[
-            q.buffer(),
-            k.buffer(),
-            v.buffer(),
-            key_mask.map_or(b.unused_binding(), |m| m.buffer()),
-            out.buffer(),
-        ],
-        params: bytemuck::bytes_of(&params),
-        grid,
-    })?;
+    b.launch_reading_views(
+        &Launch {
+            kernel: Kernel::Attention,
+            entry,
+            constants: &[("HAS_MASK", u32::from(key_mask.is_some()))],
+            bindings: &[q, k, v, key_mask.unwrap_or(b.unused_binding()), &out],
+            params: bytemuck::bytes_of(&params),
+            grid,
+        },
+        &[0, 1, 2],
+    )?;
     Ok(out)
 }
 

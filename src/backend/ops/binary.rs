@@ -175,7 +175,7 @@ pub(crate) fn binary_gpu(g: &GpuBackend, op: BinaryOp, a: &GpuTensor, b: &GpuTen
         kernel: Kernel::Elementwise,
         entry: "binary",
         constants: &[("OP", op.code())],
-        bindings: &[a.buffer(), b.buffer(), out.buffer()],
+        bindings: &[a, b, &out],
         params: bytemuck::bytes_of(&params),
         grid: Grid::Threads { threads: n, per_group: THREADS_PER_GROUP },
     })?;

@@ -102,7 +102,7 @@ pub(crate) fn sinusoidal_gpu(
         kernel: Kernel::Embedding,
         entry: "sinusoidal",
         constants: &[],
-        bindings: &[positions.buffer(), out.buffer()],
+        bindings: &[positions, &out],
         params: bytemuck::bytes_of(&params),
         grid: Grid::Threads { threads: n * dim, per_group: THREADS_PER_GROUP },
     })?;
@@ -118,7 +118,7 @@ pub(crate) fn ramp_gpu(b: &GpuBackend, shape: &[usize], start: f32, step: f32) -
         kernel: Kernel::Elementwise,
         entry: "ramp",
         constants: &[],
-        bindings: &[out.buffer()],
+        bindings: &[&out],
         params: bytemuck::bytes_of(&params),
         grid: Grid::Threads { threads: n, per_group: THREADS_PER_GROUP },
     })?;

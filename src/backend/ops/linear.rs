@@ -279,7 +279,9 @@ struct LinearParams {
     rows: u32,
     inp: u32,
     out: u32,
-    _pad: u32,
+    /// Where the input's rows lie (a view's columns are read in place).
+    x_rows: [u32; 2],
+    _pad: [u32; 3],
 }
 
 /// Output rows and columns of one workgroup's tile (`TILE` in `shaders/linear.wgsl`).
@@ -304,7 +306,8 @@ pub(crate) fn linear_gpu(
         rows: u32_of("rows", d.rows)?,
         inp: u32_of("in features", d.inp)?,
         out: u32_of("out features", d.out)?,
-        _pad: 0,
+        x_rows: x.row_params()?,
+        _pad: [0; 3],
     };
     u32_of("tensor size", d.rows * d.inp.max(d.out))?;
     let groups = [d.out.div_ceil(LINEAR_TILE), d.rows.div_ceil(LINEAR_TILE)];
@@ -314,19 +317,17 @@ pub(crate) fn linear_gpu(
             format!("{} rows × {} outputs exceed the dispatch limit", d.rows, d.out),
         ));
     }
-    b.launch(&Launch {
-        kernel: if weight.is_half() { Kernel::LinearHalf } else { Kernel::Linear },
-        entry: "linear",
-        constants: &[("HAS_BIAS", u32::from(bias.is_some())), ("ACT", act.code())],
-        bindings: &[
-            x.buffer(),
-            weight.buffer(),
-            bias.map_or(b.unused_binding(), |b| b.buffer()),
-            out.buffer(),
-        ],
-        params: bytemuck::bytes_of(&params),
-        grid: Grid::Groups { groups: [groups[0] as u32, groups[1] as u32, 1], per_group: None },
-    })?;
+    b.launch_reading_views(
+        &Launch {
+            kernel: if weight.is_half() { Kernel::LinearHalf } else { Kernel::Linear },
+            entry: "linear",
+            constants: &[("HAS_BIAS", u32::from(bias.is_some())), ("ACT", act.code())],
+            bindings: &[x, weight, bias.unwrap_or(b.unused_binding()), &out],
+            params: bytemuck::bytes_of(&params),
+            grid: Grid::Groups { groups: [groups[0] as u32, groups[1] as u32, 1], per_group: None },
+        },
+        &[0],
+    )?;
     Ok(out)
 }
 

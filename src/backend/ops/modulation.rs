@@ -103,16 +103,22 @@ struct GroupParams {
     dim: u32,
     rows_per_group: u32,
     _pad: u32,
+    /// Where `a0`'s and `a1`'s modulation rows lie (views of the adaLN product's columns are
+    /// read in place); `[0, 0]` for an operand shaped as `x`, read densely.
+    a0_rows: [u32; 2],
+    a1_rows: [u32; 2],
 }
 
-/// One thread per element of `x`, with the two operands `a`, `b` bound after it.
+/// One thread per element of `x`, with the two operands `a`, `b` bound after it; `a1_grouped`
+/// says whether `a1` is a modulation (one row per group, read where its rows lie) or shaped as
+/// `x` (read densely).
 fn grouped_gpu(
     b: &GpuBackend,
     entry: &'static str,
     x: &GpuTensor,
     g: GroupDims,
     a0: &GpuTensor,
-    a1: &GpuTensor,
+    (a1, a1_grouped): (&GpuTensor, bool),
 ) -> Result<GpuTensor> {
     let out = b.empty(x.shape())?;
     let n = numel(x.shape());
@@ -121,15 +127,21 @@ fn grouped_gpu(
         dim: u32_of("dim", g.dim)?,
         rows_per_group: u32_of("rows", g.rows_per_group)?,
         _pad: 0,
+        a0_rows: a0.row_params()?,
+        a1_rows: if a1_grouped { a1.row_params()? } else { [0, 0] },
     };
-    b.launch(&Launch {
-        kernel: Kernel::Elementwise,
-        entry,
-        constants: &[],
-        bindings: &[x.buffer(), a0.buffer(), a1.buffer(), out.buffer()],
-        params: bytemuck::bytes_of(&params),
-        grid: Grid::Threads { threads: n, per_group: THREADS_PER_GROUP },
-    })?;
+    let strided: &[usize] = if a1_grouped { &[1, 2] } else { &[1] };
+    b.launch_reading_views(
+        &Launch {
+            kernel: Kernel::Elementwise,
+            entry,
+            constants: &[],
+            bindings: &[x, a0, a1, &out],
+            params: bytemuck::bytes_of(&params),
+            grid: Grid::Threads { threads: n, per_group: THREADS_PER_GROUP },
+        },
+        strided,
+    )?;
     Ok(out)
 }
 
@@ -141,7 +153,7 @@ pub(crate) fn modulate_gpu(
 ) -> Result<GpuTensor> {
     let g = check_grouped("modulate", x.shape(), shift.shape())?;
     check_same("modulate", shift.shape(), scale.shape())?;
-    grouped_gpu(b, "modulate", x, g, shift, scale)
+    grouped_gpu(b, "modulate", x, g, shift, (scale, true))
 }
 
 pub(crate) fn gated_residual_gpu(
@@ -152,7 +164,7 @@ pub(crate) fn gated_residual_gpu(
 ) -> Result<GpuTensor> {
     let g = check_grouped("gated_residual", x.shape(), gate.shape())?;
     check_same("gated_residual", x.shape(), y.shape())?;
-    grouped_gpu(b, "gated_residual", x, g, gate, y)
+    grouped_gpu(b, "gated_residual", x, g, gate, (y, false))
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -145,6 +145,9 @@ struct NormParams {
     dim: u32,
     rows_per_group: u32,
     eps: f32,
+    /// Where `p0`'s and `p1`'s rows lie (views of the adaLN product's columns are read in place).
+    p0_rows: [u32; 2],
+    p1_rows: [u32; 2],
 }
 
 #[repr(C)]
@@ -179,21 +182,21 @@ fn norm_gpu(
         dim: u32_of("dim", dim)?,
         rows_per_group: u32_of("rows", rows_per_group)?,
         eps,
+        p0_rows: p0.map_or(Ok([0, 0]), |t| t.row_params())?,
+        p1_rows: p1.map_or(Ok([0, 0]), |t| t.row_params())?,
     };
     let unused = b.unused_binding();
-    b.launch(&Launch {
-        kernel: Kernel::Norm,
-        entry: "layer_norm",
-        constants,
-        bindings: &[
-            x.buffer(),
-            p0.map_or(unused, |t| t.buffer()),
-            p1.map_or(unused, |t| t.buffer()),
-            out.buffer(),
-        ],
-        params: bytemuck::bytes_of(&params),
-        grid: row_grid(rows, dim)?,
-    })?;
+    b.launch_reading_views(
+        &Launch {
+            kernel: Kernel::Norm,
+            entry: "layer_norm",
+            constants,
+            bindings: &[x, p0.unwrap_or(unused), p1.unwrap_or(unused), &out],
+            params: bytemuck::bytes_of(&params),
+            grid: row_grid(rows, dim)?,
+        },
+        &[1, 2],
+    )?;
     Ok(out)
 }
 
@@ -232,7 +235,7 @@ pub(crate) fn softmax_gpu(b: &GpuBackend, x: &GpuTensor) -> Result<GpuTensor> {
         kernel: Kernel::Norm,
         entry: "softmax",
         constants: &[],
-        bindings: &[x.buffer(), out.buffer()],
+        bindings: &[x, &out],
         params: bytemuck::bytes_of(&params),
         grid: row_grid(rows, dim)?,
     })?;

@@ -118,7 +118,7 @@ pub(crate) fn masked_mean_gpu(b: &GpuBackend, x: &GpuTensor, mask: &GpuTensor) -
         kernel: Kernel::Norm,
         entry: "masked_mean",
         constants: &[],
-        bindings: &[x.buffer(), mask.buffer(), out.buffer()],
+        bindings: &[x, mask, &out],
         params: bytemuck::bytes_of(&params),
         grid: Grid::Threads { threads: groups * c, per_group: THREADS_PER_GROUP },
     })?;
@@ -134,7 +134,7 @@ pub(crate) fn l2_normalize_gpu(b: &GpuBackend, x: &GpuTensor, eps: f32) -> Resul
         kernel: Kernel::Norm,
         entry: "l2_normalize",
         constants: &[],
-        bindings: &[x.buffer(), out.buffer()],
+        bindings: &[x, &out],
         params: bytemuck::bytes_of(&params),
         grid: super::norm::row_grid(rows, dim)?,
     })?;

@@ -40,7 +40,7 @@ pub(crate) fn randn_gpu(b: &GpuBackend, shape: &[usize], seed: u64, stream: u64)
         kernel: Kernel::Rng,
         entry: "randn",
         constants: &[],
-        bindings: &[out.buffer()],
+        bindings: &[&out],
         params: bytemuck::bytes_of(&params),
         grid: Grid::Threads { threads: n, per_group: THREADS_PER_GROUP },
     })?;

@@ -190,7 +190,7 @@ pub(crate) fn unary_gpu(b: &GpuBackend, op: UnaryOp, x: &GpuTensor) -> Result<Gp
         kernel: Kernel::Elementwise,
         entry: "unary",
         constants: &[("ACT", op.code())],
-        bindings: &[x.buffer(), out.buffer()],
+        bindings: &[x, &out],
         params: bytemuck::bytes_of(&params),
         grid: Grid::Threads { threads: n, per_group: THREADS_PER_GROUP },
     })?;
