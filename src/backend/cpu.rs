@@ -4,6 +4,8 @@
 //! Matrix products go through the `gemm` crate; the other loops are plain Rust that
 //! [`simd::multiversion!`] compiles for the widest vector instructions the CPU has.
 
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod gemm_avx2;
 pub(crate) mod pool;
 pub(crate) mod simd;
 
@@ -43,6 +45,11 @@ pub struct CpuTensor {
     /// contiguous as it is, where it would repack `[out, in]` for every call (64 × 512 → 512 ran
     /// 1.5× faster). The cost is a second copy of each linear layer's weight.
     transposed: Arc<OnceLock<Buffer>>,
+    /// The matrix packed for the AVX2 product ([`gemm_avx2::pack`]), made the first time it is
+    /// the weight of a [`Backend::linear`] on a CPU whose widest vectors are AVX2, instead of
+    /// [`CpuTensor::transposed`].
+    #[cfg(target_arch = "x86_64")]
+    packed: Arc<OnceLock<Buffer>>,
 }
 
 /// A view's place in its storage: row `r` starts at `offset + r · row_stride`.
@@ -74,7 +81,24 @@ impl<'a> Rows<'a> {
 impl CpuTensor {
     pub(crate) fn new(shape: Vec<usize>, data: Buffer) -> Self {
         debug_assert_eq!(numel(&shape), data.len());
-        Self { shape, data: Arc::new(data), view: None, dense: Arc::default(), transposed: Arc::default() }
+        Self {
+            shape,
+            data: Arc::new(data),
+            view: None,
+            dense: Arc::default(),
+            transposed: Arc::default(),
+            #[cfg(target_arch = "x86_64")]
+            packed: Arc::default(),
+        }
+    }
+
+    /// This `[out, inp]` matrix packed for [`gemm_avx2::matmul_packed`].
+    #[cfg(target_arch = "x86_64")]
+    pub(crate) fn packed(&self) -> &[f32] {
+        self.packed.get_or_init(|| {
+            let (out, inp) = rows_cols(&self.shape);
+            gemm_avx2::pack(self.data(), out, inp)
+        })
     }
 
     /// The transpose `[cols, rows]` of this `[rows, cols]` matrix, row-major.
@@ -134,6 +158,8 @@ impl CpuTensor {
             view: Some(ColumnView { offset: rows.offset + start, row_stride: rows.row_stride }),
             dense: Arc::default(),
             transposed: Arc::default(),
+            #[cfg(target_arch = "x86_64")]
+            packed: Arc::default(),
         }
     }
 
@@ -238,7 +264,15 @@ impl Backend for CpuBackend {
             }
             _ => (t.data.clone(), t.view, t.dense.clone()),
         };
-        Ok(CpuTensor { shape: shape.to_vec(), data, view, dense, transposed: Arc::default() })
+        Ok(CpuTensor {
+            shape: shape.to_vec(),
+            data,
+            view,
+            dense,
+            transposed: Arc::default(),
+            #[cfg(target_arch = "x86_64")]
+            packed: Arc::default(),
+        })
     }
 
     fn contiguous(&self, t: &CpuTensor) -> Result<CpuTensor> {

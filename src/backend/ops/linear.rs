@@ -7,7 +7,11 @@ use rayon::prelude::*;
 
 use super::unary::UnaryOp;
 use crate::backend::cases::{random, random_size, OpCall, OpCase, TableBackend};
+#[cfg(target_arch = "x86_64")]
+use crate::backend::cpu::gemm_avx2;
 use crate::backend::cpu::pool::Buffer;
+#[cfg(target_arch = "x86_64")]
+use crate::backend::cpu::simd;
 use crate::backend::cpu::simd::multiversion;
 use crate::backend::cpu::CpuTensor;
 use crate::backend::gpu::{u32_of, GpuBackend, GpuTensor, Grid, Kernel, Launch, MAX_GROUPS_PER_AXIS};
@@ -87,10 +91,16 @@ pub(crate) fn linear_cpu(
     let tiles = LinearTiles::new(d);
     let (row_tiles, col_tiles) = (d.rows.div_ceil(tiles.rows), d.out.div_ceil(tiles.cols));
     let len = d.rows * d.out;
-    let weight_t = weight.transposed();
+    // The product: the AVX2 kernel on its packed weight where AVX2 is the widest level, else
+    // gemm on the transposed weight.
+    #[cfg(target_arch = "x86_64")]
+    let packed = (simd::level() == simd::Level::Avx2).then(|| weight.packed());
+    #[cfg(not(target_arch = "x86_64"))]
+    let packed: Option<&[f32]> = None;
+    let weight_t = if packed.is_none() { weight.transposed() } else { &[] };
     let mut out = Buffer::uninitialised(len);
     let shared = SharedOutput(out.as_mut_slice().as_mut_ptr());
-    // The input may be a view (a piece of a split): gemm reads its rows where they lie.
+    // The input may be a view (a piece of a split): the product reads its rows where they lie.
     let xr = x.rows();
     (0..row_tiles * col_tiles).into_par_iter().for_each(|t| {
         let (r0, c0) = ((t / col_tiles) * tiles.rows, (t % col_tiles) * tiles.cols);
@@ -99,24 +109,62 @@ pub(crate) fn linear_cpu(
         let xm =
             Strided { offset: xr.offset + r0 * xr.row_stride, rows, cols: d.inp, row_stride: xr.row_stride };
         let wm = Strided { offset: c0, rows: d.inp, cols, row_stride: d.out };
-        // SAFETY: `out` holds `len` elements and the tiles partition them, so no other task
-        // touches this tile.
-        unsafe { matmul_into(shared.ptr(), len, tile, xr.data, xm, weight_t, wm, false, 1.0) };
         let bias = bias.map(|b| &b[c0..c0 + cols]);
-        for r in 0..rows {
-            // SAFETY: the row lies inside `out` and belongs to this tile only.
-            let row =
-                unsafe { std::slice::from_raw_parts_mut(shared.ptr().add(tile.offset + r * d.out), cols) };
-            // While the tile is still in cache.
-            bias_activation(row, cols, bias, act);
+        // Adds the bias and applies the activation to rows `lo..hi` of the tile while they are
+        // still in cache.
+        let finish = |lo: usize, hi: usize| {
+            for r in lo..hi {
+                // SAFETY: the row lies inside `out` and belongs to this tile only.
+                let row = unsafe {
+                    std::slice::from_raw_parts_mut(shared.ptr().add(tile.offset + r * d.out), cols)
+                };
+                bias_activation(row, cols, bias, act);
+            }
+        };
+        match packed {
+            #[cfg(target_arch = "x86_64")]
+            Some(packed) => {
+                assert!(tile.end() <= len && xm.end() <= xr.data.len(), "linear tile out of bounds");
+                // Strips of rows, each finished before the next is multiplied: the strip's
+                // outputs are still in L1/L2 for the bias pass, and its inputs stay there while
+                // every panel of the weight passes over them.
+                for lo in (0..rows).step_by(gemm_avx2::STRIP_ROWS) {
+                    let n = gemm_avx2::STRIP_ROWS.min(rows - lo);
+                    // SAFETY: the level is AVX2 (so the CPU has AVX2 and FMA); the assertion
+                    // keeps the tile's rows inside `out` and the input's inside `x`, and the
+                    // strip lies inside the tile; column tiles start at multiples of 16
+                    // (`LinearTiles`), and the packed weight covers every feature. `out` holds
+                    // `len` elements and the tiles partition them, so no other task touches
+                    // this tile.
+                    unsafe {
+                        gemm_avx2::matmul_packed(
+                            shared.ptr().add(tile.offset + lo * d.out),
+                            d.out,
+                            xr.data.as_ptr().add(xm.offset + lo * xr.row_stride),
+                            xr.row_stride,
+                            n,
+                            d.inp,
+                            packed,
+                            (c0, cols),
+                        )
+                    }
+                    finish(lo, lo + n);
+                }
+            }
+            _ => {
+                // SAFETY: `out` holds `len` elements and the tiles partition them, so no other
+                // task touches this tile.
+                unsafe { matmul_into(shared.ptr(), len, tile, xr.data, xm, weight_t, wm, false, 1.0) };
+                finish(0, rows);
+            }
         }
     });
     Ok(CpuTensor::new(linear_out_shape(x.shape(), d.out), out))
 }
 
 /// How `linear` cuts its output `[rows, out]` into tiles of `rows × cols`, one task each. A task
-/// multiplies its rows of `x` with its columns of the transposed weight, then adds the bias and
-/// applies the activation while the tile is still in cache.
+/// multiplies its rows of `x` with its columns of the weight (packed, or transposed for gemm),
+/// then adds the bias and applies the activation while the outputs are still in cache.
 #[derive(Clone, Copy, Debug)]
 struct LinearTiles {
     rows: usize,
@@ -133,8 +181,11 @@ impl LinearTiles {
         // With fewer rows, split the columns instead, so that each task reads only its part of
         // the weight: at 64 × 512 → 512 two column halves ran twice as fast as two row halves.
         const MIN_ROWS_FOR_ROW_TILES: usize = 128;
-        // Column tiles in whole AVX-512 registers.
+        // Column tiles in whole AVX-512 registers, and in whole panels of the AVX2 kernel's
+        // packed weight (which `matmul_packed` requires).
         const COL_ALIGN: usize = 16;
+        #[cfg(target_arch = "x86_64")]
+        const _: () = assert!(COL_ALIGN % gemm_avx2::PANEL == 0);
         let macs = d.rows * d.inp * d.out;
         let tasks = rayon::current_num_threads().min(macs / MIN_TILE_MACS).max(1);
         if d.rows < MIN_ROWS_FOR_ROW_TILES {
