@@ -38,10 +38,11 @@ const METADATA_HEADER_KEY: &str = "__metadata__";
 ///
 /// Opening checks the header and that every tensor's byte range fits its dtype and shape and that
 /// the ranges exactly cover the data; tensors are decoded to `f32` only when a [`WeightLoader`]
-/// takes them. The whole file stays in memory until this value is dropped.
+/// takes them. The whole file stays in memory (or mapped, see [`WeightFile::open`]) until this
+/// value is dropped.
 pub struct WeightFile {
     path: PathBuf,
-    bytes: Vec<u8>,
+    bytes: FileBytes,
     /// Offset of the tensor data in `bytes`; tensor `data_offsets` are relative to it.
     data_start: usize,
     tensors: BTreeMap<String, TensorInfo>,
@@ -50,6 +51,48 @@ pub struct WeightFile {
     config: std::result::Result<Value, String>,
     /// The other metadata entries (`module`, a trained file's `provenance`, …), for `describe`.
     other_metadata: BTreeMap<String, String>,
+}
+
+/// A weight file's bytes: mapped from the file where the platform can map it, else read.
+///
+/// Mapping spares reading the whole file into fresh memory before its tensors are decoded:
+/// MiniLM's 45 MB file took about 45 ms to read on the 2-core EPYC of docs/benchmarks.md, most of
+/// it faulting in the new pages, where the mapping shares the pages the OS already caches.
+enum FileBytes {
+    Owned(Vec<u8>),
+    #[cfg(not(target_arch = "wasm32"))]
+    Mapped(memmap2::Mmap),
+}
+
+impl FileBytes {
+    /// The file at `path`, mapped read-only, or read where it cannot be mapped (an empty file,
+    /// a pipe, a file system without mappings).
+    fn read(path: &Path) -> std::io::Result<Self> {
+        #[cfg(not(target_arch = "wasm32"))]
+        {
+            let file = fs::File::open(path)?;
+            // SAFETY: the mapping is read-only and private to this value. Its contents can change
+            // only if another process writes the file in place while it is mapped, which the
+            // engine never does (its writers replace files by renaming a finished temporary,
+            // `files::write_atomically`); a `WeightFile` lives only while a model loads.
+            if let Ok(map) = unsafe { memmap2::Mmap::map(&file) } {
+                return Ok(FileBytes::Mapped(map));
+            }
+        }
+        fs::read(path).map(FileBytes::Owned)
+    }
+}
+
+impl std::ops::Deref for FileBytes {
+    type Target = [u8];
+
+    fn deref(&self) -> &[u8] {
+        match self {
+            FileBytes::Owned(bytes) => bytes,
+            #[cfg(not(target_arch = "wasm32"))]
+            FileBytes::Mapped(map) => map,
+        }
+    }
 }
 
 /// One tensor as the file's header describes it.
@@ -79,7 +122,7 @@ impl WeightFile {
     pub fn open(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref().to_path_buf();
         crate::limits::check_file_size(&path)?;
-        match fs::read(&path) {
+        match FileBytes::read(&path) {
             Ok(bytes) => Self::parse(path, bytes),
             Err(source) => Err(Error::Io { path, source }),
         }
@@ -89,10 +132,10 @@ impl WeightFile {
     /// asset pack), with the same checks as [`WeightFile::open`]; `name` stands for its path in
     /// errors.
     pub fn from_bytes(name: impl Into<PathBuf>, bytes: Vec<u8>) -> Result<Self> {
-        Self::parse(name.into(), bytes)
+        Self::parse(name.into(), FileBytes::Owned(bytes))
     }
 
-    fn parse(path: PathBuf, bytes: Vec<u8>) -> Result<Self> {
+    fn parse(path: PathBuf, bytes: FileBytes) -> Result<Self> {
         let (header_len, metadata) = match SafeTensors::read_metadata(&bytes) {
             Ok(parsed) => parsed,
             Err(err) => {

@@ -111,6 +111,27 @@ fn f32_round_trip_is_exact() {
     assert_eq!(load_all(&file, &tensors), tensors);
 }
 
+/// `WeightFile::open` maps the file where it can: a file replaced while it is open (as
+/// `save_weights` and every writer of the engine replace one, by renaming a finished temporary)
+/// leaves the open file's tensors as they were, and the new file opens with the new ones.
+#[test]
+fn an_open_weight_file_keeps_its_tensors_when_the_file_is_replaced() {
+    let dir = TempDir::new("weights", "replaced");
+    let path = dir.file("model.safetensors");
+    let old = model_tensors();
+    save_weights(&path, &old, &config(), StoreDtype::F32).unwrap();
+    let file = WeightFile::open(&path).unwrap();
+    let new: BTreeMap<String, HostTensor> =
+        old.iter().map(|(name, t)| (name.clone(), tensor(t.shape(), 9.0))).collect();
+    assert_ne!(new, old);
+    save_weights(&path, &new, &config(), StoreDtype::F32).unwrap();
+    assert_eq!(load_all(&file, &old), old);
+    assert_eq!(load_all(&WeightFile::open(&path).unwrap(), &new), new);
+    // The same bytes held in memory give the same tensors.
+    let in_memory = WeightFile::from_bytes(&path, fs::read(&path).unwrap()).unwrap();
+    assert_eq!(load_all(&in_memory, &new), new);
+}
+
 #[test]
 fn f16_round_trip_is_within_f16_rounding() {
     let dir = TempDir::new("weights", "f16");
