@@ -256,26 +256,37 @@ impl WeightFile {
         info: &TensorInfo,
         shape: &[usize],
     ) -> std::result::Result<HostTensor, Vec<String>> {
-        let mut problems = Vec::new();
-        let decoder = float_decoder(info.dtype);
-        if decoder.is_none() {
-            problems.push(format!("wrong dtype: `{name}` is {}; only F32, F16 and BF16 load", info.dtype));
-        }
-        if info.shape != shape {
-            problems.push(format!("misshapen: `{name}` expected shape {shape:?}, found {:?}", info.shape));
-        }
-        let Some(decode) = decoder.filter(|_| problems.is_empty()) else {
-            return Err(problems);
-        };
+        let decode = float_checks(name, info, shape)?;
         let values = decode(self.data(info));
-        let non_finite = values.iter().filter(|v| !v.is_finite()).count();
-        if non_finite > 0 {
-            return Err(vec![format!(
-                "non-finite: `{name}` has {non_finite} NaN/Inf values out of {}",
-                values.len()
-            )]);
-        }
+        check_finite(name, values.iter().filter(|v| !v.is_finite()).count(), values.len())?;
         HostTensor::new(shape, values).map_err(|e| vec![format!("`{name}`: {e}")])
+    }
+
+    /// [`WeightFile::checked_tensor`] as a [`RowTable`]: a 16-bit tensor keeps its 16-bit values
+    /// (checked finite, not widened).
+    fn checked_table(
+        &self,
+        name: &str,
+        info: &TensorInfo,
+        shape: [usize; 2],
+    ) -> std::result::Result<RowTable, Vec<String>> {
+        let (rows, cols) = (shape[0], shape[1]);
+        let values = match info.dtype {
+            Dtype::F16 => {
+                float_checks(name, info, &shape)?;
+                let halves = halves(self.data(info), f16::from_le_bytes);
+                check_finite(name, halves.iter().filter(|v| !v.is_finite()).count(), halves.len())?;
+                TableValues::F16(halves)
+            }
+            Dtype::BF16 => {
+                float_checks(name, info, &shape)?;
+                let halves = halves(self.data(info), bf16::from_le_bytes);
+                check_finite(name, halves.iter().filter(|v| !v.is_finite()).count(), halves.len())?;
+                TableValues::Bf16(halves)
+            }
+            _ => TableValues::F32(self.checked_tensor(name, info, &shape)?.into_data()),
+        };
+        Ok(RowTable { rows, cols, values })
     }
 
     /// The integer tensor as `i64` if it has the expected shape and dtype `I32` or `I64`;
@@ -337,6 +348,90 @@ fn float_decoder(dtype: Dtype) -> Option<Decoder> {
             _ => bytes.chunks_exact(2).map(|b| bf16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
         }),
         _ => None,
+    }
+}
+
+/// The decoder of a float tensor that has the expected shape and a loadable dtype; otherwise
+/// every reason it has not.
+fn float_checks(name: &str, info: &TensorInfo, shape: &[usize]) -> std::result::Result<Decoder, Vec<String>> {
+    let mut problems = Vec::new();
+    let decoder = float_decoder(info.dtype);
+    if decoder.is_none() {
+        problems.push(format!("wrong dtype: `{name}` is {}; only F32, F16 and BF16 load", info.dtype));
+    }
+    if info.shape != shape {
+        problems.push(format!("misshapen: `{name}` expected shape {shape:?}, found {:?}", info.shape));
+    }
+    decoder.filter(|_| problems.is_empty()).ok_or(problems)
+}
+
+/// The problem of a tensor with `non_finite` NaN/Inf values out of `len`, if any.
+fn check_finite(name: &str, non_finite: usize, len: usize) -> std::result::Result<(), Vec<String>> {
+    match non_finite {
+        0 => Ok(()),
+        _ => Err(vec![format!("non-finite: `{name}` has {non_finite} NaN/Inf values out of {len}")]),
+    }
+}
+
+/// A 16-bit tensor's little-endian bytes as its values (copied as they are where the bytes can
+/// be viewed as values).
+fn halves<H: bytemuck::Pod>(bytes: &[u8], from_le: fn([u8; 2]) -> H) -> Vec<H> {
+    match bytemuck::try_cast_slice::<u8, H>(bytes) {
+        Ok(values) if cfg!(target_endian = "little") => values.to_vec(),
+        _ => bytes.chunks_exact(2).map(|b| from_le([b[0], b[1]])).collect(),
+    }
+}
+
+/// A float matrix `[rows, cols]` held as its file stores it (f32, f16 or bf16) and widened to
+/// `f32` a row at a time ([`RowTable::row_into`]): for lookup tables of which a request reads a
+/// few rows, such as MiniLM's 30522 word embeddings, which load in about half the time and half
+/// the memory of the widened matrix ([`WeightLoader::take_table`], docs/benchmarks.md).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RowTable {
+    rows: usize,
+    cols: usize,
+    values: TableValues,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+enum TableValues {
+    F32(Vec<f32>),
+    F16(Vec<f16>),
+    Bf16(Vec<bf16>),
+}
+
+impl RowTable {
+    /// The table of a 2-D tensor's rows.
+    pub fn from_tensor(t: HostTensor) -> Result<Self> {
+        let &[rows, cols] = t.shape() else {
+            return Err(Error::shape("row table", format!("a table is 2-D, got {:?}", t.shape())));
+        };
+        Ok(Self { rows, cols, values: TableValues::F32(t.into_data()) })
+    }
+
+    /// `[rows, cols]`.
+    pub fn shape(&self) -> [usize; 2] {
+        [self.rows, self.cols]
+    }
+
+    /// Row `r` widened into `out` (`cols` long).
+    ///
+    /// # Panics
+    /// If `r` is not below `rows` or `out` is not `cols` long.
+    pub fn row_into(&self, r: usize, out: &mut [f32]) {
+        use half::slice::HalfFloatSliceExt;
+        assert!(
+            r < self.rows && out.len() == self.cols,
+            "row {r} of a {:?} table into {}",
+            self.shape(),
+            out.len()
+        );
+        let span = r * self.cols..(r + 1) * self.cols;
+        match &self.values {
+            TableValues::F32(v) => out.copy_from_slice(&v[span]),
+            TableValues::F16(v) => v[span].convert_to_f32_slice(out),
+            TableValues::Bf16(v) => v[span].convert_to_f32_slice(out),
+        }
     }
 }
 
@@ -530,6 +625,25 @@ impl<'f> WeightLoader<'f> {
             self.problems.extend(problems);
             HostTensor::zeros(shape)
         }))
+    }
+
+    /// The 2-D float tensor `name` as a [`RowTable`], kept in its stored width, with the checks
+    /// and the problems of [`WeightLoader::try_take`] (a problem gives a table of zeros).
+    pub fn take_table(&mut self, name: &str, shape: [usize; 2]) -> Result<RowTable> {
+        if let Some((stored_name, info)) = self.file.tensors.get_key_value(name) {
+            if info.shape == shape {
+                self.taken.insert(stored_name);
+                return Ok(self.file.checked_table(name, info, shape).unwrap_or_else(|problems| {
+                    self.problems.extend(problems);
+                    RowTable {
+                        rows: shape[0],
+                        cols: shape[1],
+                        values: TableValues::F32(vec![0.0; shape[0] * shape[1]]),
+                    }
+                }));
+            }
+        }
+        RowTable::from_tensor(self.try_take(name, &shape)?)
     }
 
     /// The integer tensor `name` (stored as `I32` or `I64`) as row-major `i64` values with the

@@ -190,6 +190,59 @@ fn bf16_tensors_load() {
     }
 }
 
+/// A table (`take_table`) gives, row by row, exactly what `take` gives for the whole tensor, from
+/// f32, f16 and bf16 files; its problems are `take`'s, in the one error of `finish`.
+#[test]
+fn tables_read_rows_as_take_reads_the_tensor_and_report_the_same_problems() {
+    let dir = TempDir::new("weights", "tables");
+    let t = tensor(&[6, 5], 7.0);
+    let mut rows_checked = 0;
+    for label in ["f32", "f16", "bf16"] {
+        let path = dir.file(&format!("{label}.safetensors"));
+        let tensors = BTreeMap::from([("table".to_owned(), t.clone())]);
+        match label {
+            "f32" => save_weights(&path, &tensors, &config(), StoreDtype::F32).unwrap(),
+            "f16" => save_weights(&path, &tensors, &config(), StoreDtype::F16).unwrap(),
+            _ => {
+                let bytes = t.data().iter().flat_map(|v| half::bf16::from_f32(*v).to_le_bytes()).collect();
+                write_raw(&path, &[("table", Dtype::BF16, &[6, 5], bytes)], Some(&config()));
+            }
+        }
+        let file = WeightFile::open(&path).unwrap();
+        let mut loader = WeightLoader::new(&file);
+        let whole = loader.take("table", &[6, 5]);
+        let table = loader.take_table("table", [6, 5]).unwrap();
+        loader.finish().unwrap();
+        assert_eq!(table.shape(), [6, 5]);
+        let mut row = vec![0.0; 5];
+        for r in 0..6 {
+            table.row_into(r, &mut row);
+            assert_eq!(row, whole.data()[r * 5..(r + 1) * 5], "{label} row {r}");
+            rows_checked += 1;
+        }
+    }
+    assert_eq!(rows_checked, 18);
+
+    // Non-finite values in an f16 table, a misshapen table and a missing one.
+    let path = dir.file("bad.safetensors");
+    let bad = HostTensor::new(&[2, 2], vec![1.0, f32::NAN, f32::INFINITY, 2.0]).unwrap();
+    let tensors = BTreeMap::from([("bad".to_owned(), bad), ("table".to_owned(), t)]);
+    save_weights(&path, &tensors, &config(), StoreDtype::F16).unwrap();
+    let file = WeightFile::open(&path).unwrap();
+    let mut loader = WeightLoader::new(&file);
+    let zeros = loader.take_table("bad", [2, 2]).unwrap();
+    let mut row = vec![1.0; 2];
+    zeros.row_into(1, &mut row);
+    assert_eq!(row, [0.0, 0.0]);
+    loader.take_table("table", [5, 6]).unwrap();
+    loader.take_table("absent", [3, 2]).unwrap();
+    let (problems, _) = mismatch_problems(loader.finish(), &path);
+    assert_eq!(problems.len(), 3, "{problems:#?}");
+    assert!(problems[0].contains("`bad`") && problems[0].contains("2 NaN/Inf"), "{problems:#?}");
+    assert!(problems[1].starts_with("misshapen: `table`"), "{problems:#?}");
+    assert!(problems[2].starts_with("missing: `absent`"), "{problems:#?}");
+}
+
 #[test]
 fn integer_tensors_load_from_i32_and_i64() {
     let dir = TempDir::new("weights", "indices");

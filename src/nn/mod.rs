@@ -43,6 +43,12 @@ pub trait ParamSource {
     /// Fails only where the source cannot hand out `shape` at all (a weight file whose config
     /// asks for far more than it holds, [`crate::WeightLoader::try_take`]).
     fn param(&mut self, name: &str, shape: &[usize]) -> Result<HostTensor>;
+
+    /// The 2-D tensor `name` of `shape` as a lookup table whose rows are read one at a time; a
+    /// source may keep it in its stored width (a weight file's f16 table stays f16).
+    fn table(&mut self, name: &str, shape: [usize; 2]) -> Result<crate::weights::RowTable> {
+        crate::weights::RowTable::from_tensor(self.param(name, &shape)?)
+    }
 }
 
 /// PyTorch-style random parameters from the engine's counter-based RNG: weights and biases of a
@@ -98,6 +104,10 @@ pub(crate) fn upload_param<B: Backend>(
 impl ParamSource for crate::weights::WeightLoader<'_> {
     fn param(&mut self, name: &str, shape: &[usize]) -> Result<HostTensor> {
         self.try_take(name, shape)
+    }
+
+    fn table(&mut self, name: &str, shape: [usize; 2]) -> Result<crate::weights::RowTable> {
+        self.take_table(name, shape)
     }
 }
 

@@ -14,7 +14,7 @@ use crate::backend::{Activation, AttentionAxis, Backend};
 use crate::error::{Error, Result};
 use crate::nn::{LayerNorm, Linear, ParamSource};
 use crate::tensor::HostTensor;
-use crate::weights::{WeightFile, WeightLoader, TEXT_WEIGHTS_FILE, TOKENIZER_FILE};
+use crate::weights::{RowTable, WeightFile, WeightLoader, TEXT_WEIGHTS_FILE, TOKENIZER_FILE};
 
 /// The encoder's config, stored as JSON in its weight file (`duethoi.text/1`).
 #[derive(Clone, Debug, Deserialize)]
@@ -46,7 +46,8 @@ struct BertLayer<B: Backend> {
 pub struct MiniLm<B: Backend> {
     config: MiniLmConfig,
     tokenizer: tokenizers::Tokenizer,
-    word_embeddings: HostTensor,
+    /// Kept as the file stores it (f16 in the shipped file); a request widens its tokens' rows.
+    word_embeddings: RowTable,
     position_embeddings: HostTensor,
     token_type_embeddings: HostTensor,
     embedding_norm: LayerNorm<B>,
@@ -111,7 +112,7 @@ impl<B: Backend> MiniLm<B> {
         let mut loader = WeightLoader::new(file);
         let (d, f) = (config.hidden_size, config.intermediate_size);
         let src: &mut dyn ParamSource = &mut loader;
-        let word_embeddings = src.param("embeddings.word_embeddings.weight", &[config.vocab_size, d])?;
+        let word_embeddings = src.table("embeddings.word_embeddings.weight", [config.vocab_size, d])?;
         let position_embeddings =
             src.param("embeddings.position_embeddings.weight", &[config.max_position_embeddings, d])?;
         let token_type_embeddings =
@@ -169,10 +170,11 @@ impl<B: Backend> MiniLm<B> {
     fn embed_tokens(&self, ids: &[Vec<u32>], len: usize) -> Result<HostTensor> {
         let d = self.config.hidden_size;
         let mut out = vec![0.0f32; ids.len() * len * d];
+        let mut word = vec![0.0f32; d];
         for (b, row) in ids.iter().enumerate() {
             for (t, &id) in row.iter().enumerate() {
                 let o = &mut out[(b * len + t) * d..(b * len + t + 1) * d];
-                let word = &self.word_embeddings.data()[id as usize * d..(id as usize + 1) * d];
+                self.word_embeddings.row_into(id as usize, &mut word);
                 let pos = &self.position_embeddings.data()[t * d..(t + 1) * d];
                 let typ = &self.token_type_embeddings.data()[..d];
                 for j in 0..d {
